@@ -1,0 +1,43 @@
+# Two entry points for a fresh Debian machine (run as root, or with sudo available for apt):
+#   make quickstart   set everything up, then run the quickstart slice
+#   make test         set everything up, then run the test suite (what CI runs)
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+EXTRAS ?= test
+export MUJOCO_GL ?= egl
+
+.PHONY: setup system-deps vulkan test quickstart clean-venv
+
+# System libraries MuJoCo's EGL rendering and SAPIEN's Vulkan loader need; installed only if missing.
+SYSTEM_LIBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libvulkan1
+system-deps:
+	@missing=""; for p in $(SYSTEM_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing system libraries:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+
+# The venv is rebuilt only when pyproject.toml changes.
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -e ".[$(EXTRAS)]"
+	touch $@
+
+# A newer lavapipe for SAPIEN rendering on CPU, unpacked into ~/.cache (system Mesa untouched).
+vulkan:
+	bash scripts/install-vulkan.sh
+
+setup: system-deps $(VENV)/.installed vulkan
+
+test: setup
+	source scripts/env.sh && $(PY) -m pytest -q tests
+
+quickstart: setup
+	source scripts/env.sh && bash scripts/quickstart.sh
+
+clean-venv:
+	rm -rf $(VENV)

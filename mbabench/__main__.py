@@ -1,0 +1,3 @@
+from mbabench.cli import main
+
+main()

@@ -1,0 +1,44 @@
+"""Names shared across modules: observation keys, zarr keys, run-folder files. Look them up here."""
+
+# Observation dict keys: the contract between suites and policies (docs/style.md habit 1).
+POINT_CLOUD = "point_cloud"  # (N, 6) float32: xyz + rgb (0-255), in the suite's point-cloud frame
+IMAGE = "image"  # (H, W, 3) uint8 RGB, correctly oriented
+DEPTH = "depth"  # (H, W) float32 metric depth of the point-cloud camera
+AGENT_POS = "agent_pos"  # (S,) float32 robot state as DP3 defines it per suite
+OBJECT_POSE = "object_pose"  # (7,) float32: position xyz + quaternion wxyz, same frame as the point cloud
+FULL_STATE = "full_state"  # (D,) float32 the simulator's raw observation (MetaWorld's 39-d), for experts
+IMAGINED_ROBOT = "imagin_robot"  # (96, 7) float32 DexArt imagined hand points (DP3's key name)
+
+OBS_KEYS = (POINT_CLOUD, IMAGE, AGENT_POS, OBJECT_POSE)
+
+# Training-sample keys (produced by mbabench.demos.dataset, consumed by policies).
+ACTION = "action"  # (horizon, A)
+OBJECT_MOTION = "object_motion"  # (horizon, 9): translation + 6D rotation, aligned with the action window
+
+# Zarr layout, DP3's names (docs/protocol.md §0, §1): data/<key>, meta/episode_ends.
+ZARR_DATA = "data"
+ZARR_META = "meta"
+ZARR_EPISODE_ENDS = "episode_ends"
+# observation key -> zarr key. DP3 calls the RGB image `img` and the robot state `state`.
+ZARR_KEY = {
+    POINT_CLOUD: "point_cloud",
+    IMAGE: "img",
+    DEPTH: "depth",
+    AGENT_POS: "state",
+    OBJECT_POSE: "object_pose",
+    FULL_STATE: "full_state",
+    IMAGINED_ROBOT: "imagin_robot",
+    ACTION: "action",
+}
+
+# Version of each suite's observation semantics. Bump when camera, crop, pose frame or body choice
+# changes, so that old demos and results are never silently mixed with new ones (style.md habit 8).
+SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 1}
+
+# Run folder contents (mbabench.results owns their schemas).
+RUN_CONFIG = "config.json"
+RUN_CHECKPOINT = "checkpoint.pt"
+RUN_TRAIN_LOG = "train_log.parquet"
+RUN_EVALS = "evals.parquet"
+RUN_EPISODES = "episodes.parquet"
+RUN_RESULT = "result.json"

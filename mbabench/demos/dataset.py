@@ -1,0 +1,163 @@
+"""DP3-style training windows over a demo store.
+
+A window has `horizon` frames (16) starting at index -pad_before ... L-horizon+pad_after of an
+episode, with `pad_before = n_obs_steps - 1` and `pad_after = n_action_steps - 1`; out-of-range
+frames repeat the first/last frame, so an episode of length L gives L-7 windows
+(docs/protocol.md §0). Observations are returned for the first `n_obs_steps` frames only (the
+policy never encodes the rest); actions and the object motion span the whole window, so
+`object_motion[t]` is the object's pose at the observation time of `action[t]`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mbabench import constants as C
+from mbabench.demos.store import DemoStore
+from mbabench.errors import MbabenchError
+from mbabench.rotations import pose7_to_pose9
+
+VAL_SPLIT_SEED = 42  # DP3's fixed split seed, independent of the training seed
+
+
+def val_episode_mask(n_episodes: int, val_ratio: float = 0.02, seed: int = VAL_SPLIT_SEED) -> np.ndarray:
+    """DP3's split: at least one episode is held out, so 10 demos train on 9."""
+    n_val = min(max(1, round(n_episodes * val_ratio)), n_episodes - 1) if n_episodes > 1 else 0
+    mask = np.zeros(n_episodes, dtype=bool)
+    if n_val > 0:
+        rng = np.random.default_rng(seed=seed)
+        mask[rng.choice(n_episodes, size=n_val, replace=False)] = True
+    return mask
+
+
+def downsample_mask(mask: np.ndarray, max_n: int | None, seed: int = VAL_SPLIT_SEED) -> np.ndarray:
+    """DP3's `max_train_episodes`: keep at most `max_n` of the selected episodes (DexArt: 90 of 98)."""
+    if max_n is None or mask.sum() <= max_n:
+        return mask
+    rng = np.random.default_rng(seed=seed)
+    keep = rng.choice(np.flatnonzero(mask), size=max_n, replace=False)
+    out = np.zeros_like(mask)
+    out[keep] = True
+    return out
+
+
+def window_indices(episode_ends: np.ndarray, episodes: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
+    """(num_windows, horizon) absolute frame indices, padded by repeating the episode's edge frames."""
+    rows = []
+    for i in episodes:
+        start = 0 if i == 0 else int(episode_ends[i - 1])
+        end = int(episode_ends[i])
+        length = end - start
+        for s in range(-pad_before, length - horizon + pad_after + 1):
+            rows.append(start + np.clip(np.arange(s, s + horizon), 0, length - 1))
+    if not rows:
+        raise MbabenchError(f"no training windows: episodes shorter than the horizon {horizon} minus padding")
+    return np.stack(rows).astype(np.int64)
+
+
+class DemoDataset(torch.utils.data.Dataset):
+    """Windows of one store as torch tensors.
+
+    Each item is a dict:
+      `point_cloud` (To, N, 3 or 6) float32, `image` (To, 3, H, W) float32 in [0, 1],
+      `agent_pos` (To, S), `imagin_robot` (To, 96, 3) if requested, `action` (T, A),
+      `object_motion` (T, 9) if `with_object_motion`.
+    """
+
+    def __init__(
+        self,
+        path: Path | str,
+        obs_keys: tuple[str, ...] = (C.POINT_CLOUD, C.AGENT_POS),
+        horizon: int = 16,
+        n_obs_steps: int = 2,
+        n_action_steps: int = 8,
+        split: str = "train",
+        val_ratio: float = 0.02,
+        max_train_episodes: int | None = None,
+        with_object_motion: bool = False,
+        use_pc_color: bool = False,
+    ):
+        if split not in ("train", "val", "all"):
+            raise MbabenchError(f"split must be train, val or all, got {split!r}")
+        if n_obs_steps > horizon:
+            raise MbabenchError(f"n_obs_steps ({n_obs_steps}) cannot exceed horizon ({horizon})")
+        zkeys = [C.ZARR_KEY[k] for k in obs_keys] + [C.ZARR_KEY[C.ACTION]]
+        if with_object_motion:
+            zkeys.append(C.ZARR_KEY[C.OBJECT_POSE])
+        try:
+            self.store = DemoStore(path, keys=tuple(dict.fromkeys(zkeys)))
+        except MbabenchError as e:
+            if with_object_motion and "object_pose" in str(e):
+                raise MbabenchError(
+                    f"{path}: has no data/object_pose, which MBA policies need (DP3's own demos lack it; "
+                    "regenerate with `mbabench generate-demos`)"
+                ) from None
+            raise
+        self.obs_keys = tuple(obs_keys)
+        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
+        self.with_object_motion = with_object_motion
+        self.use_pc_color = use_pc_color
+        n = self.store.num_episodes
+        val = val_episode_mask(n, val_ratio)
+        train = downsample_mask(~val, max_train_episodes)
+        chosen = {"train": train, "val": val, "all": np.ones(n, dtype=bool)}[split]
+        self.episodes = np.flatnonzero(chosen)
+        self.indices = window_indices(self.store.episode_ends, self.episodes, horizon, n_obs_steps - 1, n_action_steps - 1)
+        self._check_shapes()
+        if with_object_motion:
+            pose = self.store.arrays[C.ZARR_KEY[C.OBJECT_POSE]].astype(np.float32)
+            if pose.ndim != 2 or pose.shape[1] != 7:
+                raise MbabenchError(f"{path}: data/object_pose must be (T, 7) xyz+wxyz, got {pose.shape}")
+            self._motion9 = pose7_to_pose9(pose).astype(np.float32)
+
+    def _check_shapes(self) -> None:
+        a = self.store.arrays
+        expect_ndim = {"point_cloud": 3, "img": 4, "state": 2, "action": 2, "imagin_robot": 3}
+        for k, nd in expect_ndim.items():
+            if k in a and a[k].ndim != nd:
+                raise MbabenchError(f"{self.store.path}: data/{k} should have {nd} dims, has shape {a[k].shape}")
+        if "point_cloud" in a and a["point_cloud"].shape[-1] not in (3, 6):
+            raise MbabenchError(f"{self.store.path}: data/point_cloud last dim must be 3 or 6, got {a['point_cloud'].shape}")
+        if "img" in a and a["img"].shape[-1] != 3:
+            raise MbabenchError(f"{self.store.path}: data/img must be (T, H, W, 3), got {a['img'].shape}")
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    # -- full-buffer arrays for fitting normalizers (DP3 fits on every episode, held-out included) --
+    def fit_arrays(self) -> dict[str, np.ndarray]:
+        """Per-frame arrays keyed like the samples, flattened over everything but the last dim."""
+        a = self.store.arrays
+        out = {C.ACTION: a["action"].astype(np.float32)}
+        if "state" in a:
+            out[C.AGENT_POS] = a["state"].astype(np.float32)
+        if "point_cloud" in a:
+            pc = a["point_cloud"][..., : (6 if self.use_pc_color else 3)]
+            out[C.POINT_CLOUD] = pc.reshape(-1, pc.shape[-1]).astype(np.float32)
+        if self.with_object_motion:
+            out[C.OBJECT_MOTION] = self._motion9
+        return out
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        idx = self.indices[i]
+        obs_idx = idx[: self.n_obs_steps]
+        a = self.store.arrays
+        item: dict[str, torch.Tensor] = {}
+        for key in self.obs_keys:
+            arr = a[C.ZARR_KEY[key]][obs_idx]
+            if key == C.POINT_CLOUD:
+                arr = arr[..., : (6 if self.use_pc_color else 3)].astype(np.float32)
+            elif key == C.IMAGE:
+                arr = np.moveaxis(arr, -1, -3).astype(np.float32) / 255.0
+            elif key == C.IMAGINED_ROBOT:
+                arr = arr[..., :3].astype(np.float32)
+            else:
+                arr = arr.astype(np.float32)
+            item[key] = torch.from_numpy(np.ascontiguousarray(arr))
+        item[C.ACTION] = torch.from_numpy(a["action"][idx].astype(np.float32))
+        if self.with_object_motion:
+            item[C.OBJECT_MOTION] = torch.from_numpy(self._motion9[idx])
+        return item

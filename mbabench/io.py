@@ -1,0 +1,98 @@
+"""Atomic writes: a crash leaves either the old file or the new one, never half of either."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+
+@contextmanager
+def atomic_path(path: Path | str, suffix: str = "") -> Iterator[Path]:
+    """Yield a temp path in the target's folder; on success rename it over `path` (files or folders)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    tmp_path.unlink()  # the writer creates it (a file or a folder)
+    try:
+        yield tmp_path
+        if path.is_dir() and not path.is_symlink():
+            # os.replace cannot overwrite a non-empty folder: move the old one aside first.
+            old = path.with_name(f".{path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(path, old)
+            os.replace(tmp_path, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp_path, path)
+    finally:
+        if tmp_path.is_dir():
+            shutil.rmtree(tmp_path, ignore_errors=True)
+        elif tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_text(path: Path | str, text: str) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def write_json(path: Path | str, obj: Any) -> None:
+    write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def read_json(path: Path | str) -> Any:
+    from mbabench.errors import MbabenchError
+
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise MbabenchError(f"file not found: {path}") from None
+    except json.JSONDecodeError as e:
+        raise MbabenchError(f"{path}: corrupt JSON ({e.msg} at line {e.lineno})") from None
+
+
+def torch_save(obj: Any, path: Path | str) -> None:
+    import torch
+
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def torch_load(path: Path | str, map_location: str = "cpu") -> Any:
+    """Load a checkpoint of plain tensors/containers only (`weights_only=True`: no code runs)."""
+    import torch
+
+    from mbabench.errors import MbabenchError
+
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise MbabenchError(f"checkpoint not found: {path}") from None
+    except Exception as e:  # pickle errors, truncated zip, ...
+        raise MbabenchError(f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+
+
+def write_parquet(df, path: Path | str) -> None:
+    with atomic_path(path, suffix=".parquet") as tmp:
+        df.to_parquet(tmp, index=False)
+
+
+def append_parquet(path: Path | str, rows: list[dict]) -> None:
+    """Append rows to a small Parquet log by rewrite + rename (logs are KBs; atomicity beats speed)."""
+    import pandas as pd
+
+    path = Path(path)
+    new = pd.DataFrame(rows)
+    if path.exists():
+        new = pd.concat([pd.read_parquet(path), new], ignore_index=True)
+    write_parquet(new, path)

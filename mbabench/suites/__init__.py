@@ -1,0 +1,16 @@
+"""Simulator adapters. Each suite module is imported lazily, so `mbabench tasks` never loads a simulator."""
+
+from __future__ import annotations
+
+import importlib
+
+from mbabench.tasks import TaskSpec, get_task
+
+_MODULES = {"metaworld": "mbabench.suites.metaworld", "adroit": "mbabench.suites.adroit", "dexart": "mbabench.suites.dexart"}
+
+
+def make_env(task: TaskSpec | str, seed: int | None = None, **kwargs):
+    """Build the gymnasium env of any task (see `mbabench.suites.base` for the contract)."""
+    spec = get_task(task) if isinstance(task, str) else task
+    module = importlib.import_module(_MODULES[spec.suite])
+    return module.make_env(spec, seed=seed, **kwargs)

@@ -1,0 +1,170 @@
+"""The task registry: `tasks.yaml` turned into frozen, validated `TaskSpec`s.
+
+Every other module asks this one for task facts; per-task numbers never live in code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import yaml
+
+from mbabench.errors import MbabenchError
+
+SUITES = ("metaworld", "adroit", "dexart")
+GROUPS = ("adroit", "dexart", "easy", "medium", "hard", "very_hard")
+EXPERTS = ("scripted", "vrl3", "ppo")
+SUCCESS_RULES = ("any_step", "end_of_episode")
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """One benchmark task, after merging its suite defaults."""
+
+    id: str  # "suite/name", e.g. "metaworld/hammer"
+    suite: str
+    group: str  # easy / medium / hard / very_hard for MetaWorld; the suite name otherwise
+    env_id: str  # the simulator's own id (MetaWorld "hammer-v3", "AdroitHandDoor-v1", ...)
+    expert: str  # scripted | vrl3 | ppo
+    num_demos: int
+    episode_length: int  # policy-visible env steps per episode (after action repeat)
+    action_repeat: int
+    action_dim: int
+    agent_pos_dim: int
+    camera: str
+    image_size: int
+    depth_size: int
+    num_points: int
+    crop_min: tuple[float, float, float]
+    crop_max: tuple[float, float, float]
+    success: str  # any_step | end_of_episode
+    object: str  # body (MuJoCo) or link (SAPIEN) whose pose MBA predicts
+    object_note: str
+    eval_max_steps: int | None = None  # evaluation cap when shorter than episode_length (DexArt: 50)
+
+    @property
+    def name(self) -> str:
+        return self.id.split("/", 1)[1]
+
+    @property
+    def eval_steps(self) -> int:
+        return self.eval_max_steps or self.episode_length
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(TaskSpec)}
+_REQUIRED = {n for n, f in _FIELDS.items() if f.default is dataclasses.MISSING}
+
+
+def registry_path() -> Path:
+    """`$MBABENCH_TASKS`, else the repository's `tasks.yaml`, else the copy shipped in the package."""
+    env = os.environ.get("MBABENCH_TASKS")
+    if env:
+        return Path(env)
+    repo = Path(__file__).resolve().parents[1] / "tasks.yaml"
+    return repo if repo.exists() else Path(__file__).resolve().parent / "data" / "tasks.yaml"
+
+
+def _build(row: dict, defaults: dict, where: str) -> TaskSpec:
+    if not isinstance(row, dict) or "id" not in row:
+        raise MbabenchError(f"{where}: each task needs an 'id'")
+    tid = row["id"]
+    if not isinstance(tid, str) or tid.count("/") != 1:
+        raise MbabenchError(f"{where} ({tid!r}): id must look like 'suite/name'")
+    suite = tid.split("/")[0]
+    if suite not in SUITES:
+        raise MbabenchError(f"{where} ({tid}): unknown suite {suite!r}; expected one of {', '.join(SUITES)}")
+    merged = {**defaults.get(suite, {}), **row, "suite": suite}
+    unknown = set(merged) - set(_FIELDS)
+    if unknown:
+        raise MbabenchError(f"task {tid}: unknown field(s) {', '.join(sorted(unknown))}")
+    missing = _REQUIRED - set(merged)
+    if missing:
+        raise MbabenchError(f"task {tid}: missing field(s) {', '.join(sorted(missing))}")
+    for key in ("crop_min", "crop_max"):
+        v = merged[key]
+        if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
+            raise MbabenchError(f"task {tid}: {key} must be a list of 3 numbers, got {v!r}")
+        merged[key] = tuple(float(x) for x in v)
+    for key in ("num_demos", "episode_length", "action_repeat", "action_dim", "agent_pos_dim",
+                "image_size", "depth_size", "num_points"):
+        if not isinstance(merged[key], int) or merged[key] <= 0:
+            raise MbabenchError(f"task {tid}: {key} must be a positive integer, got {merged[key]!r}")
+    checks = (("group", GROUPS), ("expert", EXPERTS), ("success", SUCCESS_RULES))
+    for key, allowed in checks:
+        if merged[key] not in allowed:
+            raise MbabenchError(f"task {tid}: {key} {merged[key]!r} is not one of {', '.join(allowed)}")
+    if suite != "metaworld" and merged["group"] != suite:
+        raise MbabenchError(f"task {tid}: group must be {suite!r} for the {suite} suite")
+    if suite == "metaworld" and merged["group"] in ("adroit", "dexart"):
+        raise MbabenchError(f"task {tid}: MetaWorld tasks need group easy, medium, hard or very_hard")
+    return TaskSpec(**merged)
+
+
+def load_registry(path: Path | str | None = None) -> dict[str, TaskSpec]:
+    """Parse and validate the registry; the error names the bad entry."""
+    path = Path(path) if path else registry_path()
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise MbabenchError(f"task registry not found: {path}") from None
+    except yaml.YAMLError as e:
+        raise MbabenchError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("tasks"), list):
+        raise MbabenchError(f"{path}: expected a mapping with a 'tasks' list")
+    defaults = doc.get("suites") or {}
+    tasks: dict[str, TaskSpec] = {}
+    for i, row in enumerate(doc["tasks"]):
+        spec = _build(row, defaults, f"{path.name} entry {i}")
+        if spec.id in tasks:
+            raise MbabenchError(f"task {spec.id}: listed twice in {path.name}")
+        tasks[spec.id] = spec
+    return tasks
+
+
+@lru_cache(maxsize=None)
+def _cached_registry() -> dict[str, TaskSpec]:
+    return load_registry()
+
+
+def all_tasks() -> list[TaskSpec]:
+    return list(_cached_registry().values())
+
+
+def get_task(task_id: str) -> TaskSpec:
+    """Look a task up by id; the bare name works when it is unique (`drawer-open`, not `hammer`)."""
+    reg = _cached_registry()
+    if task_id in reg:
+        return reg[task_id]
+    matches = [t for t in reg.values() if t.name == task_id]
+    if len(matches) == 1:
+        return matches[0]
+    if len(matches) > 1:
+        raise MbabenchError(f"task name {task_id!r} is ambiguous: use one of {', '.join(t.id for t in matches)}")
+    raise MbabenchError(f"unknown task {task_id!r}; run `mbabench tasks` for the {len(reg)} valid ids")
+
+
+def _split(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+def select_tasks(suite: str | None = None, group: str | None = None, tasks: str | None = None) -> list[TaskSpec]:
+    """The CLI's task filter: `--suite metaworld|adroit|dexart|all`, `--group easy,hard`, `--tasks a,b`."""
+    suites = _split(suite)
+    for s in suites:
+        if s != "all" and s not in SUITES:
+            raise MbabenchError(f"unknown suite {s!r}; valid: {', '.join(SUITES)}, all")
+    groups = _split(group)
+    for g in groups:
+        if g not in GROUPS:
+            raise MbabenchError(f"unknown group {g!r}; valid: {', '.join(GROUPS)}")
+    chosen = [get_task(t) for t in _split(tasks)] if tasks else all_tasks()
+    if suites and "all" not in suites:
+        chosen = [t for t in chosen if t.suite in suites]
+    if groups:
+        chosen = [t for t in chosen if t.group in groups]
+    if not chosen:
+        raise MbabenchError("no task matches the given --suite/--group/--tasks filters")
+    return chosen

@@ -1,0 +1,68 @@
+"""The task registry: counts, groups, lookups, and errors that name the bad entry."""
+
+from collections import Counter
+
+import pytest
+
+from mbabench.errors import MbabenchError
+from mbabench.tasks import all_tasks, get_task, load_registry, select_tasks
+
+
+def test_registry_has_57_tasks_with_paper_group_counts():
+    tasks = all_tasks()
+    assert len(tasks) == 57
+    counts = Counter(t.group for t in tasks)
+    assert counts == {"easy": 28, "medium": 11, "hard": 6, "very_hard": 5, "adroit": 3, "dexart": 4}
+    assert Counter(t.suite for t in tasks) == {"metaworld": 50, "adroit": 3, "dexart": 4}
+
+
+def test_every_task_names_its_object_and_expert():
+    for t in all_tasks():
+        assert t.object and t.object_note, t.id
+        assert t.expert == {"metaworld": "scripted", "adroit": "vrl3", "dexart": "ppo"}[t.suite]
+        assert t.num_demos == {"metaworld": 10, "adroit": 10, "dexart": 100}[t.suite]
+
+
+def test_registry_matches_paper_csv_task_set():
+    import csv
+    from importlib.resources import files
+
+    rows = list(csv.DictReader(files("mbabench").joinpath("data/sim_results.csv").open()))
+    paper = {f"{r['suite']}/{r['task']}" for r in rows}
+    assert paper == {t.id for t in all_tasks()}
+
+
+def test_lookup_by_unique_name_and_ambiguity():
+    assert get_task("drawer-open").id == "metaworld/drawer-open"
+    with pytest.raises(MbabenchError, match="ambiguous"):
+        get_task("hammer")
+    with pytest.raises(MbabenchError, match="unknown task"):
+        get_task("metaworld/not-a-task")
+
+
+def test_filters():
+    assert len(select_tasks(suite="metaworld", group="very_hard")) == 5
+    assert {t.suite for t in select_tasks(suite="adroit,dexart")} == {"adroit", "dexart"}
+    assert [t.id for t in select_tasks(tasks="metaworld/hammer,adroit/door")] == ["metaworld/hammer", "adroit/door"]
+    with pytest.raises(MbabenchError, match="unknown suite"):
+        select_tasks(suite="robosuite")
+    with pytest.raises(MbabenchError, match="unknown group"):
+        select_tasks(group="trivial")
+
+
+@pytest.mark.parametrize(
+    "row, message",
+    [
+        ("{id: metaworld/x, group: easy, env_id: x-v3, object: obj}", "missing field.*object_note"),
+        ("{id: metaworld/x, group: impossible, env_id: x-v3, object: obj, object_note: n}", "task metaworld/x: group"),
+        ("{id: metaworld/x, group: easy, env_id: x-v3, object: obj, object_note: n, colour: red}", "unknown field.*colour"),
+        ("{id: nosuite, group: easy}", "suite/name"),
+    ],
+)
+def test_bad_entries_are_named(tmp_path, row, message):
+    src = open(__import__("mbabench.tasks").tasks.registry_path()).read()
+    head = src.split("\ntasks:")[0]
+    p = tmp_path / "tasks.yaml"
+    p.write_text(head + "\ntasks:\n  - " + row + "\n")
+    with pytest.raises(MbabenchError, match=message):
+        load_registry(p)
