@@ -1,0 +1,155 @@
+"""The results schema: run identity, run-folder files, their columns, and Parquet/JSON I/O.
+
+Trainer, evaluator, sweep and report all go through this module, so a column is named once.
+
+A run is one (task, policy, profile, seed). Its folder is named by that key, never a timestamp:
+`<out>/<suite>/<task>/<policy>/<profile>/seed<k>/` holding
+  config.json          the resolved profile (every field), code and suite versions
+  checkpoint.pt        latest training state (state dicts only; loaded with weights_only=True)
+  train_log.parquet    one row per epoch: TRAIN_LOG_COLUMNS
+  evals.parquet        one row per evaluation: EVAL_COLUMNS
+  episodes.parquet     one row per evaluated episode: EPISODE_COLUMNS
+  result.json          RunResult, written once when the run is complete (its presence = done)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.io import append_parquet, read_json, write_json
+
+POLICIES = ("dp", "dp_mba", "dp3", "dp3_mba")
+
+TRAIN_LOG_COLUMNS = {
+    "epoch": "int64", "step": "int64", "loss": "float64", "loss_action": "float64",
+    "loss_object": "float64", "lr": "float64", "epoch_time_s": "float64", "wall_time_s": "float64",
+}
+EVAL_COLUMNS = {
+    "epoch": "int64", "step": "int64", "success_rate": "float64", "n_episodes": "int64",
+    "mean_return": "float64", "top5_so_far": "float64", "eval_time_s": "float64", "protocol": "str",
+}
+EPISODE_COLUMNS = {
+    "epoch": "int64", "episode": "int64", "seed": "int64", "success": "float64",
+    "return": "float64", "steps": "int64",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunKey:
+    task: str  # "suite/name"
+    policy: str
+    profile: str
+    seed: int
+
+    def __str__(self) -> str:
+        return f"{self.task}/{self.policy}/{self.profile}/seed{self.seed}"
+
+    def folder(self, out: Path | str) -> Path:
+        suite, name = self.task.split("/", 1)
+        return Path(out) / suite / name / self.policy / self.profile / f"seed{self.seed}"
+
+
+def run_dir(out: Path | str, task: str, policy: str, profile: str, seed: int) -> Path:
+    return RunKey(task, policy, profile, seed).folder(out)
+
+
+@dataclasses.dataclass
+class RunResult:
+    """The one-line summary of a finished run (what the report aggregates)."""
+
+    task: str
+    policy: str
+    profile: str
+    seed: int
+    top5_success: float  # DP3's metric: mean of the 5 best evaluation success rates (fewer if <5 evals)
+    final_success: float  # success rate of the last evaluation (final checkpoint)
+    best_success: float
+    best_epoch: int
+    n_evals: int
+    epochs: int
+    wall_time_s: float
+    code_version: str
+    suite_version: int
+
+    def write(self, folder: Path | str) -> None:
+        write_json(Path(folder) / C.RUN_RESULT, dataclasses.asdict(self))
+
+    @classmethod
+    def read(cls, folder: Path | str) -> "RunResult":
+        raw = read_json(Path(folder) / C.RUN_RESULT)
+        names = {f.name for f in dataclasses.fields(cls)}
+        missing = names - set(raw)
+        if missing:
+            raise MbabenchError(f"{folder}/{C.RUN_RESULT}: missing field(s) {', '.join(sorted(missing))}")
+        return cls(**{k: raw[k] for k in names})
+
+
+def is_done(folder: Path | str) -> bool:
+    return (Path(folder) / C.RUN_RESULT).exists()
+
+
+def top_k_mean(rates, k: int = 5) -> float:
+    """Mean of the k largest values (all of them if fewer): DP3's `SR_test_L5` at the end of a run."""
+    values = sorted((float(r) for r in rates), reverse=True)[:k]
+    if not values:
+        raise MbabenchError("top-k of an empty list of success rates")
+    return float(np.mean(values))
+
+
+def running_top_k(rates, k: int = 5) -> list[float]:
+    """DP3's LargestKRecorder logged after each evaluation: top-k mean of the rates seen so far."""
+    return [top_k_mean(rates[: i + 1], k) for i in range(len(rates))]
+
+
+def _coerce(rows: list[dict], columns: dict[str, str], what: str) -> list[dict]:
+    for r in rows:
+        extra = set(r) - set(columns)
+        missing = set(columns) - set(r)
+        if extra or missing:
+            raise MbabenchError(f"{what} row has wrong columns (extra {sorted(extra)}, missing {sorted(missing)})")
+    return rows
+
+
+def append_train_log(folder: Path | str, rows: list[dict]) -> None:
+    append_parquet(Path(folder) / C.RUN_TRAIN_LOG, _coerce(rows, TRAIN_LOG_COLUMNS, "train log"))
+
+
+def append_evals(folder: Path | str, rows: list[dict]) -> None:
+    append_parquet(Path(folder) / C.RUN_EVALS, _coerce(rows, EVAL_COLUMNS, "eval"))
+
+
+def append_episodes(folder: Path | str, rows: list[dict]) -> None:
+    append_parquet(Path(folder) / C.RUN_EPISODES, _coerce(rows, EPISODE_COLUMNS, "episode"))
+
+
+def read_table(folder: Path | str, name: str):
+    """Read one of the run's Parquet logs (empty DataFrame with the right columns if absent)."""
+    import pandas as pd
+
+    columns = {C.RUN_TRAIN_LOG: TRAIN_LOG_COLUMNS, C.RUN_EVALS: EVAL_COLUMNS, C.RUN_EPISODES: EPISODE_COLUMNS}[name]
+    path = Path(folder) / name
+    if not path.exists():
+        return pd.DataFrame({c: pd.Series(dtype=t if t != "str" else "object") for c, t in columns.items()})
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:
+        raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__})") from None
+
+
+def code_version() -> str:
+    """Package version plus the git commit when run from a checkout (every results row carries it)."""
+    import subprocess
+
+    from mbabench import __version__
+
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5).stdout.strip()
+    except Exception:
+        sha = ""
+    return f"{__version__}+{sha}" if sha else __version__

@@ -1,0 +1,43 @@
+"""Results schema: run folders named by key, top-k metric, atomic logs."""
+
+import pytest
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.results import RunKey, RunResult, append_evals, read_table, running_top_k, top_k_mean
+
+
+def test_run_folder_is_named_by_key(tmp_path):
+    key = RunKey("metaworld/hammer", "dp3_mba", "smoke", 2)
+    assert key.folder(tmp_path) == tmp_path / "metaworld" / "hammer" / "dp3_mba" / "smoke" / "seed2"
+    assert str(key) == "metaworld/hammer/dp3_mba/smoke/seed2"
+
+
+def test_top5_on_a_known_sequence():
+    rates = [0.0, 0.1, 0.5, 0.3, 0.9, 0.2, 0.8, 0.4]
+    assert top_k_mean(rates) == pytest.approx((0.9 + 0.8 + 0.5 + 0.4 + 0.3) / 5)
+    assert top_k_mean([0.2, 0.4]) == pytest.approx(0.3)  # fewer than 5 evaluations
+    run = running_top_k(rates)
+    assert run[0] == 0.0 and run[4] == pytest.approx((0.9 + 0.5 + 0.3 + 0.1 + 0.0) / 5)
+    assert run[-1] == pytest.approx(top_k_mean(rates))
+    with pytest.raises(MbabenchError):
+        top_k_mean([])
+
+
+def test_eval_log_appends_and_validates_columns(tmp_path):
+    row = dict(epoch=0, step=10, success_rate=0.5, n_episodes=2, mean_return=1.0, top5_so_far=0.5, eval_time_s=1.0, protocol="mbabench")
+    append_evals(tmp_path, [row])
+    append_evals(tmp_path, [{**row, "epoch": 1}])
+    df = read_table(tmp_path, C.RUN_EVALS)
+    assert list(df.epoch) == [0, 1]
+    with pytest.raises(MbabenchError, match="wrong columns"):
+        append_evals(tmp_path, [{"epoch": 2}])
+
+
+def test_result_round_trip_and_corrupt_file(tmp_path):
+    r = RunResult("metaworld/reach", "dp3", "smoke", 0, 0.5, 0.4, 0.6, 3, 4, 5, 12.0, "0.1.0", 1)
+    r.write(tmp_path)
+    assert RunResult.read(tmp_path) == r
+    (tmp_path / C.RUN_RESULT).write_text("{not json")
+    with pytest.raises(MbabenchError, match="corrupt JSON"):
+        RunResult.read(tmp_path)
