@@ -46,9 +46,52 @@ def tasks_cmd(
 
 
 # ---------------------------------------------------------------- demos (suites, experts, demo store)
+@app.command("generate-demos")
+def generate_demos_cmd(
+    suite: Optional[str] = typer.Option(None, help="metaworld, adroit, dexart or all"),
+    tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
+    group: Optional[str] = typer.Option(None, help="difficulty group filter (easy, medium, hard, very_hard, ...)"),
+    episodes: Optional[int] = typer.Option(None, help="demos per task (default: the registry's num_demos)"),
+    seed: int = typer.Option(0, help="base seed; episode k uses a seed derived from it"),
+    out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
+    workers: int = typer.Option(1, help="tasks generated in parallel processes"),
+    expert: Optional[Path] = typer.Option(None, help="expert checkpoint folder (learned experts; default data/experts)"),
+    no_filter: bool = typer.Option(False, "--no-filter", help="keep every episode (skip the DP3 success filter; for tests)"),
+    force: bool = typer.Option(False, help="regenerate stores that are already complete"),
+) -> None:
+    """Run the expert agents and store demos (with object poses) in DP3's zarr layout."""
+    from mbabench.demos.generate import generate
+    from mbabench.tasks import select_tasks
+
+    if suite is None and tasks is None:
+        raise MbabenchError("give --suite or --tasks (e.g. --suite metaworld)")
+    chosen = select_tasks(suite=suite, group=group, tasks=tasks)
+    summary = generate(chosen, episodes=episodes, seed=seed, out=out, workers=workers, expert=expert,
+                       filter_demos=not no_filter, force=force, console=console)
+    console.print(summary)
 
 
 # ---------------------------------------------------------------- experts (train-expert)
+@app.command("train-expert")
+def train_expert_cmd(
+    task: str = typer.Option(..., help="an Adroit or DexArt task id, e.g. adroit/door"),
+    profile: str = typer.Option("cpu", help="paper, cpu or smoke"),
+    frames: Optional[int] = typer.Option(None, help="VRL3 (Adroit): environment frames to train for"),
+    timesteps: Optional[int] = typer.Option(None, help="PPO (DexArt): environment timesteps to train for"),
+    out: Path = typer.Option(Path("data/experts"), help="folder for <suite>/<task>/ expert checkpoints"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda"),
+    resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
+) -> None:
+    """Train the learned expert of an Adroit (VRL3) or DexArt (PPO) task."""
+    from mbabench.experts import train_expert
+    from mbabench.tasks import get_task
+
+    spec = get_task(task)
+    if frames is not None and timesteps is not None:
+        raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
+    ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
+                        device=device, resume=resume)
+    console.print(f"expert checkpoint: {ckpt}")
 
 
 # ---------------------------------------------------------------- policies (train, eval)

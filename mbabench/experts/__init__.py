@@ -1,0 +1,52 @@
+"""Expert agents that generate demonstrations: scripted (MetaWorld), VRL3 (Adroit), PPO (DexArt).
+
+Each expert module exposes
+  `load_expert(spec, checkpoint: Path | None) -> Expert`   (a clear MbabenchError if no checkpoint
+                                                            exists, naming the command that trains one)
+  `train(spec, out: Path, profile: str, budget: int | None, device: str, resume: bool) -> Path`
+                                                           (experts that are learned; returns the checkpoint)
+where an `Expert` has `reset()` and `act(obs: dict) -> np.ndarray` (deterministic action for one env).
+Modules are imported lazily so that MetaWorld users never import SAPIEN or SB3.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from mbabench.errors import MbabenchError
+from mbabench.tasks import TaskSpec
+
+_MODULES = {"scripted": "mbabench.experts.scripted", "vrl3": "mbabench.experts.vrl3", "ppo": "mbabench.experts.ppo"}
+
+DEFAULT_EXPERT_DIR = Path("data/experts")
+
+
+class Expert(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, obs: dict) -> np.ndarray: ...
+
+
+def expert_dir(out: Path | str, spec: TaskSpec) -> Path:
+    """Where a learned expert of `spec` lives: `<out>/<suite>/<task>/`."""
+    return Path(out) / spec.suite / spec.name
+
+
+def _module(spec: TaskSpec):
+    return importlib.import_module(_MODULES[spec.expert])
+
+
+def load_expert(spec: TaskSpec, checkpoint: Path | str | None = None) -> Expert:
+    return _module(spec).load_expert(spec, Path(checkpoint) if checkpoint else None)
+
+
+def train_expert(spec: TaskSpec, out: Path | str = DEFAULT_EXPERT_DIR, profile: str = "cpu", budget: int | None = None,
+                 device: str = "auto", resume: bool = True) -> Path:
+    module = _module(spec)
+    if not hasattr(module, "train"):
+        raise MbabenchError(f"{spec.id}: the {spec.expert} expert is scripted and needs no training")
+    return module.train(spec, out=expert_dir(out, spec), profile=profile, budget=budget, device=device, resume=resume)
