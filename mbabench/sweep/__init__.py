@@ -1,0 +1,74 @@
+"""Sweeps: a plan of independent runs (tasks x policies x seeds), executed locally or on Ray, resumable.
+
+    plan.py          filters -> RunKey list; remaining-time estimate for --dry-run
+    state.py         per-run state on disk (pending / running / done / failed) and the resume rules
+    worker.py        one run in its own process (calls the trainer with resume=True)
+    local.py         up to K worker processes on this machine, retries, live progress
+    ray_executor.py  the same plan as Ray tasks (one GPU per run when the cluster has GPUs)
+
+`run_sweep` is what the `mbabench sweep` verb calls.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.console import Console
+
+from mbabench.errors import MbabenchError
+from mbabench.sweep.local import SweepOutcome, run_local
+from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
+from mbabench.sweep.worker import DEFAULT_TRAINER
+
+EXECUTORS = ("local", "ray")
+
+__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "ensure_demos", "estimate", "make_plan", "run_sweep"]
+
+
+def missing_demos(plan: Plan, demos: Path | str) -> list:
+    """Tasks of the plan (with runs still to do) whose demo store is absent or incomplete."""
+    from mbabench.demos.store import is_complete, store_path
+
+    todo = {k.task for k in plan.pending()}
+    return [t for t in plan.tasks if t.id in todo and not is_complete(store_path(demos, t.id))]
+
+
+def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: Console | None = None) -> None:
+    """Generate the demos the plan needs, or (generate=False) name the exact command that would."""
+    missing = missing_demos(plan, demos)
+    if not missing:
+        return
+    ids = ",".join(t.id for t in missing)
+    if not generate:
+        raise MbabenchError(f"{len(missing)} task(s) have no complete demo store under {demos}: "
+                            f"run `mbabench generate-demos --tasks {ids} --out {demos}` first")
+    from mbabench.demos.generate import generate as generate_demos
+
+    (console or Console()).print(f"generating demos for {len(missing)} task(s): {ids}", highlight=False)
+    generate_demos(missing, out=Path(demos), console=console)
+    still = missing_demos(plan, demos)
+    if still:
+        raise MbabenchError(f"demo generation left {len(still)} store(s) incomplete: {','.join(t.id for t in still)}")
+
+
+def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("data"), generate: bool = True,
+              workers: int = 1, retries: int = 1, device: str = "auto", overrides: dict | None = None,
+              address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
+              trainer: str = DEFAULT_TRAINER, console: Console | None = None) -> SweepOutcome:
+    """Bring every run of the plan to done (or failed after its retries); safe to call again after any crash."""
+    if executor not in EXECUTORS:
+        raise MbabenchError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
+    if workers < 1:
+        raise MbabenchError(f"--workers must be at least 1, got {workers}")
+    if retries < 0:
+        raise MbabenchError(f"--retries must be non-negative, got {retries}")
+    console = console or Console()
+    ensure_demos(plan, demos, generate=generate, console=console)
+    if executor == "ray":
+        from mbabench.sweep.ray_executor import run_ray
+
+        return run_ray(plan, demos=Path(demos), retries=retries, device=device, overrides=overrides,
+                       address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, trainer=trainer,
+                       console=console)
+    return run_local(plan, demos=Path(demos), workers=workers, retries=retries, device=device,
+                     overrides=overrides, trainer=trainer, console=console)

@@ -1,0 +1,231 @@
+"""The local executor: up to K worker processes on this machine, retries, a live progress view.
+
+Each run executes in its own process (`python -m mbabench.sweep.worker`), so a crash, an OOM kill or a
+CUDA error takes down one run, never the sweep. Workers die with the sweep (Linux parent-death
+signal): a killed sweep leaves "running" states whose owner is gone, which the next invocation of
+the same command resumes from their checkpoints (mbabench.sweep.state).
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from mbabench.results import RunKey
+from mbabench.sweep import state as S
+from mbabench.sweep.plan import Plan
+from mbabench.sweep.worker import DEFAULT_TRAINER, Job
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclasses.dataclass
+class SweepOutcome:
+    done: list[RunKey] = dataclasses.field(default_factory=list)  # done at the end (including already done)
+    ran: list[RunKey] = dataclasses.field(default_factory=list)  # completed by this invocation
+    failed: dict[RunKey, str] = dataclasses.field(default_factory=dict)  # out of attempts: last error
+    busy: list[RunKey] = dataclasses.field(default_factory=list)  # owned by another live sweep
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.busy
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Ask Linux to SIGTERM this worker when the sweep process dies (even by kill -9)."""
+    try:
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass  # not Linux: orphaned workers finish their run; the next sweep waits for them (pid check)
+
+
+def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str) -> Job:
+    return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=str(plan.out),
+               demos=str(demos), device=device, overrides=overrides, trainer=trainer)
+
+
+def _gpu_count() -> int:
+    """Visible CUDA devices, without importing torch (slow) when there is obviously none."""
+    if os.environ.get("CUDA_VISIBLE_DEVICES", None) == "":
+        return 0
+    try:
+        import torch
+
+        return torch.cuda.device_count()
+    except Exception:
+        return 0
+
+
+class _Running:
+    def __init__(self, key: RunKey, proc: subprocess.Popen, log: Path, started: float):
+        self.key, self.proc, self.log, self.started = key, proc, log, started
+
+
+class LocalExecutor:
+    """Run a plan with at most `workers` concurrent runs; each run gets 1 + `retries` attempts per invocation."""
+
+    def __init__(self, plan: Plan, *, demos: Path, workers: int = 1, retries: int = 1, device: str = "auto",
+                 overrides: dict | None = None, trainer: str = DEFAULT_TRAINER, console: Console | None = None,
+                 poll_s: float = 0.5):
+        self.plan, self.demos, self.workers, self.retries = plan, Path(demos), max(1, workers), max(0, retries)
+        self.device, self.overrides, self.trainer = device, overrides, trainer
+        self.console = console or Console()
+        self.poll_s = poll_s
+        self.gpus = _gpu_count() if device in ("auto", "cuda") else 0
+        self.outcome = SweepOutcome()
+        self._attempts: collections.Counter[RunKey] = collections.Counter()
+        self._running: dict[RunKey, _Running] = {}
+        self._durations: list[float] = []
+        self._last_beat = 0.0
+        self._free_slots = list(range(self.workers))
+        self._slot_of: dict[RunKey, int] = {}
+
+    # ---------------------------------------------------------------- process management
+    def _spawn(self, key: RunKey, slot: int) -> _Running | None:
+        folder = self.plan.folder(key)
+        with S.claim_lock(folder):
+            st = S.read_state(folder)
+            if st.status in ("done", "running"):
+                return None
+            log = folder / S.WORKER_LOG
+            env = dict(os.environ)
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
+            if self.gpus:
+                env["CUDA_VISIBLE_DEVICES"] = str(slot % self.gpus)  # one GPU per concurrent run
+            job = job_for(key, self.plan, self.demos, self.device, self.overrides, self.trainer)
+            with open(log, "a") as f:
+                f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} at {time.strftime('%Y-%m-%d %H:%M:%S')}"
+                        f"{' (resuming an interrupted attempt)' if st.stale else ''} ===\n")
+                f.flush()
+                proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep.worker", job.to_json()],
+                                        stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+            S.mark_running(folder, proc.pid)
+        return _Running(key, proc, log, time.time())
+
+    def _reap(self, run: _Running, rc: int) -> None:
+        folder = self.plan.folder(run.key)
+        error = None if rc == 0 else (S.last_error_line(run.log) or f"worker exited with code {rc}")
+        st = S.mark_finished(folder, error)
+        label = str(run.key)
+        if st.status == "done":
+            self._durations.append(time.time() - run.started)
+            self.outcome.ran.append(run.key)
+            self.console.print(f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)", highlight=False)
+        elif self._attempts[run.key] <= self.retries:
+            self.console.print(f"[yellow]retry[/]   {label}: {st.error}", highlight=False)
+            self._queue.append(run.key)
+        else:
+            self.outcome.failed[run.key] = st.error
+            self.console.print(f"[red]failed[/]  {label}: {st.error} (log: {run.log})", highlight=False)
+
+    # ---------------------------------------------------------------- view
+    def _eta(self) -> str:
+        left = len(self._queue) + len(self._running) + len(self._waiting)
+        if not left:
+            return "0 s"
+        if not self._durations:
+            return "after the first run finishes"
+        mean = sum(self._durations) / len(self._durations)
+        seconds = mean * left / min(self.workers, left)
+        return time.strftime("%H:%M:%S", time.gmtime(seconds)) if seconds < 86400 else f"{seconds / 86400:.1f} days"
+
+    def _view(self) -> Group:
+        total = len(self.plan)
+        done = len(self.outcome.done) + len(self.outcome.ran)
+        head = Text.from_markup(
+            f"[bold]{done}/{total} done[/] · [cyan]{len(self._running)} running[/] · "
+            f"[red]{len(self.outcome.failed)} failed[/] · {len(self._queue)} queued"
+            f"{f' · {len(self._waiting)} owned by another sweep' if self._waiting else ''} · ETA {self._eta()}")
+        table = Table(box=None, show_header=bool(self._running), pad_edge=False)
+        table.add_column("running")
+        table.add_column("attempt", justify="right")
+        table.add_column("elapsed", justify="right")
+        for run in self._running.values():
+            table.add_row(str(run.key), str(self._attempts[run.key]), f"{time.time() - run.started:.0f} s")
+        return Group(head, table)
+
+    # ---------------------------------------------------------------- main loop
+    def run(self) -> SweepOutcome:
+        self._queue: collections.deque[RunKey] = collections.deque()
+        self._waiting: list[RunKey] = []
+        for key in self.plan.runs:
+            st = S.read_state(self.plan.folder(key))
+            if st.status == "done":
+                self.outcome.done.append(key)
+            elif st.status == "running":
+                self._waiting.append(key)  # another live sweep has it; we watch until it lets go
+            else:
+                self._queue.append(key)
+        try:
+            with Live(self._view(), console=self.console, refresh_per_second=2, transient=False) as live:
+                while self._queue or self._running or self._waiting:
+                    self._step()
+                    live.update(self._view())
+                    time.sleep(self.poll_s)
+                live.update(self._view())
+        except BaseException:
+            self._stop_all()
+            raise
+        return self.outcome
+
+    def _step(self) -> None:
+        for key, run in list(self._running.items()):
+            rc = run.proc.poll()
+            if rc is not None:
+                del self._running[key]
+                self._free_slots.append(self._slot_of.pop(key))
+                self._reap(run, rc)
+        for key in list(self._waiting):
+            st = S.read_state(self.plan.folder(key))
+            if st.status == "done":
+                self._waiting.remove(key)
+                self.outcome.done.append(key)
+            elif st.status != "running":
+                self._waiting.remove(key)
+                self._queue.append(key)
+        while self._queue and len(self._running) < self.workers:
+            key = self._queue.popleft()
+            slot = self._free_slots.pop(0)
+            self._attempts[key] += 1
+            run = self._spawn(key, slot)
+            if run is None:  # taken or finished meanwhile: look again later
+                self._attempts[key] -= 1
+                self._free_slots.append(slot)
+                self._waiting.append(key)
+                continue
+            self._slot_of[key] = slot
+            self._running[key] = run
+        now = time.time()
+        if now - self._last_beat > S.HEARTBEAT_S:
+            self._last_beat = now
+            for key in self._running:
+                S.heartbeat(self.plan.folder(key))
+
+    def _stop_all(self) -> None:
+        """Interrupted (Ctrl-C, an exception): stop the workers; their runs resume next time."""
+        for run in self._running.values():
+            if run.proc.poll() is None:
+                run.proc.terminate()
+        for run in self._running.values():
+            try:
+                run.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                run.proc.kill()
+
+
+def run_local(plan: Plan, **kwargs) -> SweepOutcome:
+    return LocalExecutor(plan, **kwargs).run()

@@ -1,0 +1,150 @@
+"""The sweep plan: tasks x policies x seeds expanded into run keys with a deterministic identity.
+
+A plan is data, not a process: the local and Ray executors consume the same list of `RunKey`s, and
+each key names its run folder (`results.RunKey.folder`), so re-running a command finds its runs
+again (docs/style.md habit 11).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+from pathlib import Path
+
+from mbabench.errors import MbabenchError
+from mbabench.results import POLICIES, RunKey, RunResult, is_done
+from mbabench.tasks import TaskSpec, select_tasks
+
+# Profiles the trainer knows; `mbabench.profiles` is the authority when it is importable.
+FALLBACK_PROFILES = ("paper", "cpu", "smoke")
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """Every run of one sweep command, in a stable order (task, policy, seed)."""
+
+    runs: tuple[RunKey, ...]
+    tasks: tuple[TaskSpec, ...]
+    out: Path
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def folder(self, key: RunKey) -> Path:
+        return key.folder(self.out)
+
+    def pending(self) -> list[RunKey]:
+        """Runs without a result.json (not done yet, whatever their recorded state)."""
+        return [k for k in self.runs if not is_done(self.folder(k))]
+
+
+def _split(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+def parse_policies(value: str | None) -> list[str]:
+    """`dp3,dp3_mba` -> ["dp3", "dp3_mba"]; `all` or None -> every policy."""
+    names = _split(value) or ["all"]
+    if names == ["all"]:
+        return list(POLICIES)
+    for n in names:
+        if n not in POLICIES:
+            raise MbabenchError(f"unknown policy {n!r}; valid: {', '.join(POLICIES)}, all")
+    return list(dict.fromkeys(names))
+
+
+def parse_seeds(value: str | None) -> list[int]:
+    """`0,1,2` or a range `0-2` -> [0, 1, 2]. The paper's protocol uses seeds 0, 1, 2."""
+    if value is None:
+        return [0, 1, 2]
+    seeds: list[int] = []
+    for part in _split(value):
+        lo, sep, hi = part.partition("-")
+        try:
+            chunk = list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
+        except ValueError:
+            raise MbabenchError(f"bad seed {part!r}: use integers like 0,1,2 or a range 0-2") from None
+        if not chunk or min(chunk) < 0:
+            raise MbabenchError(f"bad seed {part!r}: seeds are non-negative integers")
+        seeds.extend(chunk)
+    if not seeds:
+        raise MbabenchError("--seeds is empty")
+    return list(dict.fromkeys(seeds))
+
+
+def known_profiles() -> tuple[str, ...]:
+    try:
+        from mbabench import profiles
+    except ImportError:
+        return FALLBACK_PROFILES
+    names = getattr(profiles, "PROFILES", None)
+    return tuple(names) if names else FALLBACK_PROFILES
+
+
+def check_profile(profile: str) -> str:
+    valid = known_profiles()
+    if profile not in valid:
+        raise MbabenchError(f"unknown profile {profile!r}; valid: {', '.join(valid)}")
+    return profile
+
+
+def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str | None = None,
+              policies: str | None = None, seeds: str | None = None, profile: str = "smoke",
+              out: Path | str = Path("results")) -> Plan:
+    """Expand the CLI filters into a plan. Without --suite/--tasks, nothing is selected (no accidental 684 runs)."""
+    if suite is None and tasks is None:
+        raise MbabenchError("give --suite (metaworld, adroit, dexart or all) or --tasks")
+    chosen = select_tasks(suite=suite, group=group, tasks=tasks)
+    pols = parse_policies(policies)
+    seed_list = parse_seeds(seeds)
+    check_profile(profile)
+    runs = tuple(RunKey(t.id, p, profile, s) for t in chosen for p in pols for s in seed_list)
+    return Plan(runs=runs, tasks=tuple(chosen), out=Path(out))
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """Expected wall time of the runs still to do, and where the per-run figure came from."""
+
+    runs_todo: int
+    seconds_per_run: float | None
+    wall_seconds: float | None
+    basis: str  # human-readable: which finished runs the figure is measured on
+
+
+def _finished_wall_times(out: Path, profile: str) -> dict[tuple[str, str], list[float]]:
+    """(suite, policy) -> wall times of finished runs of `profile` found under `out`."""
+    times: dict[tuple[str, str], list[float]] = {}
+    if not out.is_dir():
+        return times
+    for path in out.glob(f"*/*/*/{profile}/seed*/result.json"):
+        try:
+            r = RunResult.read(path.parent)
+        except MbabenchError:
+            continue
+        times.setdefault((r.task.split("/")[0], r.policy), []).append(float(r.wall_time_s))
+    return times
+
+
+def estimate(plan: Plan, workers: int = 1) -> Estimate:
+    """Estimate the remaining wall time from finished runs of the same profile (same suite and policy first).
+
+    Run time depends on the machine far more than on anything in the profile, so the estimate is
+    measured, never guessed: with no finished run of this profile yet, it says so.
+    """
+    todo = plan.pending()
+    if not todo:
+        return Estimate(0, None, 0.0, "nothing left to run")
+    profile = todo[0].profile
+    times = _finished_wall_times(plan.out, profile)
+    every = [t for ts in times.values() for t in ts]
+    if not every:
+        return Estimate(len(todo), None, None, f"no finished '{profile}' run under {plan.out} to measure from")
+    total = 0.0
+    for key in todo:
+        own = times.get((key.task.split("/")[0], key.policy))
+        total += statistics.median(own) if own else statistics.median(every)
+    per_run = total / len(todo)
+    # Runs are independent and equally sized per worker slot: wall ~ total / workers, at least one run.
+    wall = max(total / max(1, workers), max(per_run, 0.0))
+    return Estimate(len(todo), per_run, wall, f"median of {len(every)} finished '{profile}' run(s) under {plan.out}")

@@ -1,0 +1,162 @@
+"""Per-run sweep state on disk: pending / running / done / failed, attempts, error, owner.
+
+The state lives in the run's own folder (`sweep_state.json`, written atomically), so it travels with
+the results and a cluster of machines sharing one results folder sees the same picture.
+
+Truth order, which makes a kill -9 at any moment harmless:
+  1. `result.json` exists            -> done (the trainer writes it last and atomically), whatever the state file says;
+  2. state "running" and its owner is alive -> running (another sweep or worker has it: leave it alone);
+  3. state "running" and its owner is gone   -> stale: resumable, counted as an interrupted attempt;
+  4. otherwise the recorded status (pending, or failed with its error text).
+Owner liveness: on the same host the pid is checked; across hosts (Ray), the owner's heartbeat must
+be younger than `STALE_AFTER_S`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import os
+import socket
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.io import read_json, write_json
+from mbabench.results import is_done
+
+STATE_FILE = "sweep_state.json"
+LOCK_FILE = ".sweep.lock"  # flock held while an executor checks and claims a run
+WORKER_LOG = "worker.log"  # the run's stdout/stderr when a sweep runs it
+STATUSES = ("pending", "running", "done", "failed")
+HEARTBEAT_S = 15.0
+STALE_AFTER_S = 120.0
+
+
+@dataclasses.dataclass
+class RunState:
+    status: str = "pending"
+    attempts: int = 0  # attempts started (an interrupted one counts)
+    error: str = ""  # last failure, one line
+    pid: int | None = None
+    host: str = ""
+    started_at: float | None = None
+    heartbeat: float | None = None
+    finished_at: float | None = None
+    stale: bool = False  # derived on load: was "running" but its owner is gone (not stored)
+
+
+def hostname() -> str:
+    return socket.gethostname()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # exists, owned by someone else
+    # A zombie (exited, not yet reaped by its parent) is gone for our purposes.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def owner_alive(state: RunState, now: float | None = None) -> bool:
+    if state.pid is not None and state.host == hostname():
+        return _pid_alive(state.pid)
+    now = time.time() if now is None else now
+    return state.heartbeat is not None and now - state.heartbeat < STALE_AFTER_S
+
+
+def read_state(folder: Path | str) -> RunState:
+    """The run's current state, with the truth order of the module docstring applied."""
+    folder = Path(folder)
+    path = folder / STATE_FILE
+    state = RunState()
+    if path.exists():
+        raw = read_json(path)
+        fields = {f.name for f in dataclasses.fields(RunState)} - {"stale"}
+        state = RunState(**{k: v for k, v in raw.items() if k in fields})
+        if state.status not in STATUSES:
+            raise MbabenchError(f"{path}: unknown status {state.status!r}")
+    if is_done(folder):
+        state.status = "done"
+    elif state.status == "running" and not owner_alive(state):
+        state.status, state.stale = "pending", True
+    elif state.status == "done":
+        # A state file says done but result.json is gone (deleted by hand): run it again.
+        state.status = "pending"
+    return state
+
+
+def write_state(folder: Path | str, state: RunState) -> None:
+    raw = dataclasses.asdict(state)
+    raw.pop("stale")
+    write_json(Path(folder) / STATE_FILE, raw)
+
+
+@contextmanager
+def claim_lock(folder: Path | str) -> Iterator[None]:
+    """Serialise "is anyone running this? then it is mine" between sweeps sharing a results folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK_FILE, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def mark_running(folder: Path | str, pid: int, host: str | None = None) -> RunState:
+    """Record a new attempt owned by `pid` on `host` (call just after the worker starts)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    state = read_state(folder)
+    now = time.time()
+    state = dataclasses.replace(state, status="running", attempts=state.attempts + 1, pid=pid,
+                                host=host or hostname(), started_at=now, heartbeat=now, finished_at=None, stale=False)
+    write_state(folder, state)
+    return state
+
+
+def heartbeat(folder: Path | str) -> None:
+    """Refresh the owner's heartbeat (cross-host liveness); a no-op once the run is no longer running."""
+    path = Path(folder) / STATE_FILE
+    if not path.exists():
+        return
+    raw = read_json(path)
+    if raw.get("status") == "running":
+        raw["heartbeat"] = time.time()
+        write_json(path, raw)
+
+
+def mark_finished(folder: Path | str, error: str | None) -> RunState:
+    """Record the end of an attempt: done when result.json exists, else failed with `error`."""
+    folder = Path(folder)
+    state = read_state(folder)
+    done = (folder / C.RUN_RESULT).exists()
+    state = dataclasses.replace(state, status="done" if done else "failed",
+                                error="" if done else (error or "the run ended without writing result.json"),
+                                finished_at=time.time(), pid=None, stale=False)
+    write_state(folder, state)
+    return state
+
+
+def last_error_line(log: Path | str, limit: int = 300) -> str:
+    """The last meaningful line of a worker log: the exception or `error:` message."""
+    try:
+        lines = [ln.strip() for ln in Path(log).read_text(errors="replace").splitlines() if ln.strip()]
+    except FileNotFoundError:
+        return ""
+    for ln in reversed(lines):
+        if ln.startswith("error:") or "Error" in ln.split(":")[0] or "Exception" in ln.split(":")[0]:
+            return ln[:limit]
+    return lines[-1][:limit] if lines else ""

@@ -1,0 +1,81 @@
+"""One sweep run in its own process: `python -m mbabench.sweep.worker '<json job>'`.
+
+The worker calls the trainer with `resume=True`, so a run interrupted at any point continues from
+its last checkpoint; a finished run returns at once. Exit codes: 0 done, 2 `MbabenchError` (one line
+on stderr, `error: ...`), 1 anything else (traceback on stderr). The executor records the outcome.
+
+`trainer` in the job names the function to call, "module:function" with `train_run`'s signature;
+it is `mbabench.train:train_run` except in the sweep's own tests, which substitute a small fake
+trainer that can be made to crash or hang on purpose (tests/sweep/fake_trainer.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import sys
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+from mbabench.errors import MbabenchError
+
+DEFAULT_TRAINER = "mbabench.train:train_run"
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """Everything a worker needs to run one plan entry (JSON-serialisable: it crosses processes and hosts)."""
+
+    task: str
+    policy: str
+    seed: int
+    profile: str
+    out: str
+    demos: str
+    device: str = "auto"
+    overrides: dict[str, Any] | None = None
+    trainer: str = DEFAULT_TRAINER
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Job":
+        return cls(**json.loads(text))
+
+
+def load_trainer(spec: str) -> Callable[..., Path]:
+    module, _, name = spec.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name or "train_run")
+    except (ImportError, AttributeError) as e:
+        raise MbabenchError(f"cannot load trainer {spec!r} ({type(e).__name__}: {e})") from None
+
+
+def run_job(job: Job) -> Path:
+    """Run (or resume) the job's training run in this process; returns the run folder."""
+    train = load_trainer(job.trainer)
+    return train(task=job.task, policy=job.policy, seed=job.seed, profile=job.profile, out=Path(job.out),
+                 demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        job = Job.from_json(argv[0])
+        folder = run_job(job)
+    except MbabenchError as e:
+        print(f"error: {e}", file=sys.stderr, flush=True)
+        return 2
+    except Exception:
+        traceback.print_exc()
+        sys.stderr.flush()
+        return 1
+    print(f"done: {folder}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
