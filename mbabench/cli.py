@@ -98,6 +98,120 @@ def train_expert_cmd(
 
 
 # ---------------------------------------------------------------- sweep and report
+@app.command("sweep")
+def sweep_cmd(
+    suite: Optional[str] = typer.Option(None, help="metaworld, adroit, dexart or all (comma-separated)"),
+    tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
+    group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
+    policies: str = typer.Option("all", help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all"),
+    seeds: str = typer.Option("0,1,2", help="comma-separated seeds or a range like 0-2 (the paper uses 0,1,2)"),
+    profile: str = typer.Option("smoke", help="paper, cpu or smoke"),
+    out: Path = typer.Option(Path("results"), help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/"),
+    demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
+    executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
+    workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
+    retries: int = typer.Option(1, help="extra attempts for a run that fails, per invocation"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda (passed to every run)"),
+    address: Optional[str] = typer.Option(None, help="ray executor: cluster address ('auto' = the running cluster)"),
+    cpus_per_run: float = typer.Option(1.0, help="ray executor: CPUs reserved per run"),
+    gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs)"),
+    no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
+) -> None:
+    """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
+    from mbabench.sweep import estimate, make_plan, missing_demos, run_sweep
+
+    plan = make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, profile=profile, out=out)
+    if dry_run:
+        _print_plan(plan, estimate(plan, workers=workers if executor == "local" else 1),
+                    missing_demos(plan, demos), demos, workers if executor == "local" else None)
+        return
+    outcome = run_sweep(plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
+                        retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
+                        gpus_per_run=gpus_per_run, console=console)
+    console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
+                  f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {out}")
+    for key, error in outcome.failed.items():
+        err_console.print(f"[red]failed[/] {key}: {error}  (log: {plan.folder(key) / 'worker.log'})", highlight=False)
+    if outcome.busy:
+        err_console.print(f"{len(outcome.busy)} run(s) are owned by another live sweep; run this command again later")
+    if not outcome.ok:
+        raise typer.Exit(1)
+
+
+def _print_plan(plan, est, missing, demos: Path, workers) -> None:
+    import collections
+
+    todo = set(plan.pending())
+    table = Table(title=f"{len(plan)} runs planned, {len(todo)} to do, under {plan.out}")
+    for col in ("task", "policies", "seeds", "to do"):
+        table.add_column(col)
+    by_task = collections.defaultdict(list)
+    for key in plan.runs:
+        by_task[key.task].append(key)
+    for task, keys in by_task.items():
+        table.add_row(task, ",".join(dict.fromkeys(k.policy for k in keys)),
+                      ",".join(str(s) for s in dict.fromkeys(k.seed for k in keys)), str(sum(k in todo for k in keys)))
+    console.print(table)
+    if est.wall_seconds is None:
+        console.print(f"time estimate: unknown ({est.basis}); run one task first to measure it", highlight=False)
+    else:
+        slots = f" on {workers} worker(s)" if workers else " (ray: divide by the runs the cluster holds at once)"
+        console.print(f"time estimate: {est.wall_seconds / 3600:.2f} h{slots}, "
+                      f"{(est.seconds_per_run or 0) / 60:.1f} min per run ({est.basis})", highlight=False)
+    if missing:
+        console.print(f"demos missing for {len(missing)} task(s): generated first, or run "
+                      f"`mbabench generate-demos --tasks {','.join(t.id for t in missing)} --out {demos}`", highlight=False)
+
+
+@app.command("report")
+def report_cmd(
+    results: Path = typer.Option(Path("results"), help="the sweep's --out folder"),
+    fmt: str = typer.Option("latex", "--format", help="latex, markdown or csv"),
+    out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report)"),
+    profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
+    paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),
+    no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),
+) -> None:
+    """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side."""
+    from mbabench import report
+
+    rep = report.build(None if paper_only else results, out, fmt=fmt, paper_only=paper_only, profile=profile,
+                       compare_paper=not no_paper)
+    if rep.aggregate is not None:
+        _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary))
+        if rep.missing:
+            console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
+    for path in rep.files:
+        console.print(f"wrote {path}", highlight=False)
+
+
+def _print_results(agg, paper) -> None:
+    from mbabench.report import METHODS
+
+    table = Table(title="top-5 success (%), mean ± std over seeds")
+    table.add_column("task / group")
+    shown = [p for p in METHODS if p in set(agg["policy"])]
+    for p in shown:
+        table.add_column(METHODS[p], justify="right")
+    ref = {(r["key"], r["policy"]): r for r in paper.to_dict("records")} if paper is not None else {}
+    rows = agg[(agg["level"] == "task") | (agg["n_tasks"] > 0)]
+    for key in dict.fromkeys(rows["key"]):
+        group = rows[rows["key"] == key].iloc[0]
+        label = key if group["level"] == "task" else f"{key} (mean of {group['n_tasks']}/{group['n_tasks_expected']} tasks)"
+        cells = []
+        for p in shown:
+            r = rows[(rows["key"] == key) & (rows["policy"] == p)]
+            if r.empty:
+                cells.append("—")
+                continue
+            r = r.iloc[0]
+            text = f"{r['mean']:.1f}" + ("" if r["std"] != r["std"] else f" ± {r['std']:.1f}") + f" (n={r['n_seeds']})"
+            if (key, p) in ref:
+                text += f" [paper {ref[key, p]['mean']:.1f}]"
+            cells.append(text)
+        table.add_row(label, *cells)
+    console.print(table)
 
 
 # ---------------------------------------------------------------- entry point

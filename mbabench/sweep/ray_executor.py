@@ -1,0 +1,122 @@
+"""The Ray executor: the same plan as Ray tasks, for users who outgrow one machine.
+
+Each Ray task claims its run folder (state.py), runs the worker in a child process exactly like the
+local executor does, heartbeats while it runs, and records done/failed; results land in the same
+folder layout, so `mbabench report` does not care which executor produced them. The results folder
+must be on storage every node sees (NFS, Lustre, ...). Ray is an optional extra: it is imported here
+only, and its absence is a one-line error.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+from mbabench.errors import MbabenchError
+from mbabench.results import RunKey
+from mbabench.sweep import state as S
+from mbabench.sweep.local import PACKAGE_ROOT, SweepOutcome, job_for
+from mbabench.sweep.plan import Plan
+from mbabench.sweep.worker import DEFAULT_TRAINER, Job
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise MbabenchError("the Ray executor needs Ray: pip install 'mbabench[ray]' (or use --executor local)") from None
+    return ray
+
+
+def run_attempt(job_json: str) -> tuple[str, str]:
+    """Body of one Ray task: claim the run, run one attempt in a child process, record it. -> (status, error)."""
+    job = Job.from_json(job_json)
+    folder = RunKey(job.task, job.policy, job.profile, job.seed).folder(job.out)
+    with S.claim_lock(folder):
+        st = S.read_state(folder)
+        if st.status in ("done", "running"):
+            return st.status, ""
+        S.mark_running(folder, os.getpid())
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
+    log = folder / S.WORKER_LOG
+    with open(log, "a") as f:
+        f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} (ray) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
+        f.flush()
+        proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep.worker", job_json], stdout=f,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        try:
+            while proc.poll() is None:
+                time.sleep(1.0)
+                S.heartbeat(folder)  # cross-host liveness for a sweep driver on another node
+        finally:
+            if proc.poll() is None:  # the task was cancelled: stop the run, it resumes later
+                proc.terminate()
+                proc.wait()
+    rc = proc.returncode
+    error = None if rc == 0 else (S.last_error_line(log) or f"worker exited with code {rc}")
+    st = S.mark_finished(folder, error)
+    return st.status, st.error
+
+
+def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", overrides: dict | None = None,
+            address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
+            trainer: str = DEFAULT_TRAINER, console: Console | None = None) -> SweepOutcome:
+    """Submit every pending run as a Ray task (num_gpus=1 each when the cluster has GPUs); retry failures."""
+    ray = _import_ray()
+    console = console or Console()
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    if gpus_per_run is None:
+        gpus_per_run = 1.0 if device != "cpu" and ray.cluster_resources().get("GPU", 0) > 0 else 0.0
+    task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(run_attempt)
+    console.print(f"ray: {ray.cluster_resources().get('CPU', 0):g} CPUs, {ray.cluster_resources().get('GPU', 0):g} GPUs; "
+                  f"{cpus_per_run:g} CPU + {gpus_per_run:g} GPU per run", highlight=False)
+
+    outcome = SweepOutcome()
+    attempts: dict = {}
+    inflight: dict = {}
+
+    def submit(key):
+        attempts[key] = attempts.get(key, 0) + 1
+        job = job_for(key, plan, demos, device, overrides, trainer)
+        inflight[task.remote(job.to_json())] = key
+
+    for key in plan.runs:
+        st = S.read_state(plan.folder(key))
+        if st.status == "done":
+            outcome.done.append(key)
+        else:
+            submit(key)
+    total = len(plan)
+    try:
+        while inflight:
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            key = inflight.pop(ready[0])
+            try:
+                status, error = ray.get(ready[0])
+            except Exception as e:  # the task itself died (node lost, worker OOM-killed)
+                S.mark_finished(plan.folder(key), f"ray task died: {type(e).__name__}")
+                status, error = "failed", f"ray task died: {type(e).__name__}"
+            if status == "done":
+                outcome.ran.append(key)
+                console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{total})", highlight=False)
+            elif status == "running":
+                outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
+                console.print(f"[yellow]busy[/]    {key}: owned by another live sweep", highlight=False)
+            elif attempts[key] <= retries:
+                console.print(f"[yellow]retry[/]   {key}: {error}", highlight=False)
+                submit(key)
+            else:
+                outcome.failed[key] = error
+                console.print(f"[red]failed[/]  {key}: {error}", highlight=False)
+    except BaseException:
+        for ref in inflight:
+            ray.cancel(ref, force=False)
+        raise
+    return outcome
