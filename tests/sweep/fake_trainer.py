@@ -51,3 +51,14 @@ def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path(
     RunResult(task, policy, profile, seed, top_k_mean(rates), rates[-1], rates[best], best, epochs, epochs,
               1.0, "test", 1).write(folder)
     return folder
+
+
+TRAINER = "fake_trainer:train_run"  # Job.trainer for worker processes
+
+
+def importable_in_workers(monkeypatch) -> None:
+    """Let worker processes import this module (they inherit PYTHONPATH)."""
+    import os
+
+    here = str(Path(__file__).resolve().parent)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])))

@@ -1,0 +1,102 @@
+"""The local executor on real worker processes running a fake trainer: retries, failures, resume after kill -9."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import fake_trainer
+import pytest
+from rich.console import Console
+
+from mbabench.sweep import state as S
+from mbabench.sweep.local import run_local
+from mbabench.sweep.plan import make_plan
+
+QUIET = Console(file=open(os.devnull, "w"))
+
+
+@pytest.fixture(autouse=True)
+def _workers_import_the_fake(monkeypatch):
+    fake_trainer.importable_in_workers(monkeypatch)
+
+
+def _run(plan, **kw):
+    kw.setdefault("retries", 0)
+    return run_local(plan, demos=Path("unused"), trainer=fake_trainer.TRAINER, console=QUIET, poll_s=0.05, **kw)
+
+
+def test_failures_are_retried_then_recorded_and_retried_next_invocation(tmp_path):
+    plan = make_plan(tasks="metaworld/reach,metaworld/push", policies="dp3", seeds="0", out=tmp_path)
+    reach, push = plan.runs
+    # push fails twice; with 1 retry the first invocation gives up on it, reach needs its retry.
+    overrides = {"fail_times": 1}
+    (plan.folder(push)).mkdir(parents=True)
+    (plan.folder(push) / "fake_attempts").write_text("-1")  # two failures to go for push
+    outcome = _run(plan, workers=2, retries=1, overrides=overrides)
+    assert outcome.ran == [reach] and list(outcome.failed) == [push]
+    assert outcome.failed[push] == "RuntimeError: injected failure on attempt 1"
+    st = S.read_state(plan.folder(push))
+    assert (st.status, st.attempts, st.error) == ("failed", 2, "RuntimeError: injected failure on attempt 1")
+    assert S.read_state(plan.folder(reach)).attempts == 2
+    assert "Traceback" in (plan.folder(push) / S.WORKER_LOG).read_text()
+    # The same command again: the failed run gets fresh attempts, the done one is left alone.
+    outcome = _run(plan, workers=2, retries=1, overrides=overrides)
+    assert outcome.ran == [push] and outcome.done == [reach] and outcome.ok
+    assert (plan.folder(reach) / "fake_attempts").read_text() == "2"  # not rerun
+    assert S.read_state(plan.folder(push)).attempts == 3
+
+
+def test_user_errors_are_recorded_as_their_one_line_message(tmp_path):
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path)
+    outcome = _run(plan, overrides={"user_error": "demo store data/metaworld/reach.zarr is missing"})
+    assert outcome.failed[plan.runs[0]] == "error: demo store data/metaworld/reach.zarr is missing"
+
+
+DRIVER = textwrap.dedent("""
+    import json, os, sys
+    from pathlib import Path
+    from rich.console import Console
+    from mbabench.sweep.local import run_local
+    from mbabench.sweep.plan import make_plan
+    out, overrides = sys.argv[1], json.loads(sys.argv[2])
+    plan = make_plan(tasks="metaworld/reach,metaworld/push", policies="dp3", seeds="0,1", out=out)
+    run_local(plan, demos=Path("unused"), workers=2, retries=0, trainer="fake_trainer:train_run",
+              overrides=overrides, console=Console(file=open(os.devnull, "w")), poll_s=0.05)
+""")
+
+
+def test_kill_9_mid_sweep_then_same_command_completes_each_run_once(tmp_path):
+    script = tmp_path / "driver.py"
+    script.write_text(DRIVER)
+    out = tmp_path / "results"
+    overrides = json.dumps({"epochs": 6, "sleep": 0.4})
+    driver = subprocess.Popen([sys.executable, str(script), str(out), overrides])
+    first = out / "metaworld" / "reach" / "dp3" / "smoke" / "seed0"
+    deadline = time.time() + 60
+    while not ((first / "fake_epochs").exists() and len((first / "fake_epochs").read_text().split()) >= 2):
+        assert time.time() < deadline and driver.poll() is None, "the sweep never got going"
+        time.sleep(0.05)
+    worker_pid = S.read_state(first).pid
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    # The workers die with the sweep (parent-death signal), leaving stale "running" states.
+    deadline = time.time() + 20
+    while S._pid_alive(worker_pid):
+        assert time.time() < deadline, "worker outlived the killed sweep"
+        time.sleep(0.05)
+    assert not (first / "result.json").exists()
+    assert S.read_state(first).stale
+    subprocess.run([sys.executable, str(script), str(out), overrides], check=True, timeout=120)
+    results = sorted(out.rglob("result.json"))
+    assert len(results) == 4  # exactly one result per run
+    epochs = [int(e) for e in (first / "fake_epochs").read_text().split()]
+    assert sorted(set(epochs)) == list(range(6))
+    # Resumed from its checkpoint, not restarted: epoch 0 trained once; at most the epoch in flight at
+    # the kill (logged, checkpoint not yet written) is trained twice.
+    assert epochs.count(0) == 1 and len(epochs) <= 7
+    assert S.read_state(first).attempts == 2

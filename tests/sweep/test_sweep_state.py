@@ -1,0 +1,55 @@
+"""The on-disk run state and its resume rules (result.json wins; dead owners are stale)."""
+
+import os
+import subprocess
+import sys
+import time
+
+from mbabench.results import RunResult
+from mbabench.sweep import state as S
+
+
+def _finish(folder):
+    RunResult("metaworld/reach", "dp3", "smoke", 0, .5, .5, .5, 0, 1, 1, 1.0, "t", 1).write(folder)
+
+
+def test_lifecycle_and_truth_order(tmp_path):
+    assert S.read_state(tmp_path).status == "pending"
+    S.mark_running(tmp_path, os.getpid())
+    st = S.read_state(tmp_path)
+    assert (st.status, st.attempts, st.host) == ("running", 1, S.hostname())
+    st = S.mark_finished(tmp_path, "RuntimeError: boom")
+    assert (st.status, st.error) == ("failed", "RuntimeError: boom")
+    S.mark_running(tmp_path, os.getpid())
+    _finish(tmp_path)
+    assert S.read_state(tmp_path).status == "done"  # result.json wins even while the state says running
+    assert S.mark_finished(tmp_path, None).status == "done"
+    (tmp_path / "result.json").unlink()
+    assert S.read_state(tmp_path).status == "pending"  # a deleted result is run again
+
+
+def test_running_state_of_a_dead_process_is_stale(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    S.mark_running(tmp_path, proc.pid)
+    st = S.read_state(tmp_path)
+    assert (st.status, st.stale, st.attempts) == ("pending", True, 1)
+    assert S.mark_running(tmp_path, os.getpid()).attempts == 2  # the resumed attempt is counted
+
+
+def test_other_hosts_are_judged_by_heartbeat(tmp_path):
+    st = S.RunState(status="running", attempts=1, pid=1, host="another-node", heartbeat=time.time())
+    S.write_state(tmp_path, st)
+    assert S.read_state(tmp_path).status == "running"
+    S.write_state(tmp_path, S.RunState(status="running", attempts=1, pid=1, host="another-node",
+                                       heartbeat=time.time() - 2 * S.STALE_AFTER_S))
+    assert S.read_state(tmp_path).stale
+
+
+def test_last_error_line_finds_the_exception(tmp_path):
+    log = tmp_path / "worker.log"
+    log.write_text("=== attempt 1 ===\nTraceback (most recent call last):\n  File x\nValueError: bad shape\n")
+    assert S.last_error_line(log) == "ValueError: bad shape"
+    log.write_text("epoch 1\nerror: demos missing for metaworld/reach\n")
+    assert S.last_error_line(log) == "error: demos missing for metaworld/reach"
+    assert S.last_error_line(tmp_path / "absent.log") == ""
