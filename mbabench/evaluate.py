@@ -1,0 +1,143 @@
+"""One evaluation protocol for every policy: DP3's multistep rollout, with the episodes run as a batch.
+
+DP3's `MultiStepWrapper` (docs/protocol.md §0, §6): the policy sees the last `n_obs_steps` = 2
+observations (at reset the first is repeated), predicts a chunk and the env executes
+`n_action_steps` = 8 of it; an episode ends at the env's end or after `spec.eval_steps` env steps.
+Success follows `spec.success`: `any_step` (MetaWorld) = success at any inspected step,
+`end_of_episode` (Adroit, DexArt) = the flag at the episode's end.
+
+Two protocols:
+* `mbabench` (default): episode k resets with seed `seed_base + k` and the policy's sampling noise
+  comes from a generator seeded with `seed_base`, so the same checkpoint always gets the same score;
+  every env step is inspected.
+* `dp3`: DP3's behaviour. Resets are unseeded (the suite draws from its global RNG, as DP3's
+  MetaWorld does), the policy noise comes from torch's global RNG, and only the last 2 steps of each
+  chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for
+  `end_of_episode` the score is the mean of the last 2 flags (0, 0.5 or 1), as DP3's Adroit runner.
+
+Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
+gymnasium vector env with one batched policy call per chunk (same episodes, far faster).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.profiles import EvalConfig
+from mbabench.tasks import TaskSpec
+
+
+def make_env(spec: TaskSpec, **kwargs):
+    """The suite's env (module-level so tests can substitute a toy env)."""
+    from mbabench.suites import make_env as suite_make_env
+
+    return suite_make_env(spec, **kwargs)
+
+
+@dataclasses.dataclass
+class EvalOutcome:
+    success_rate: float
+    mean_return: float
+    episodes: list[dict]  # {episode, seed, success, return, steps}
+    eval_time_s: float
+    protocol: str
+
+
+def episode_seeds(n: int, config: EvalConfig) -> list[int]:
+    """Reset seeds of the n evaluation episodes (-1 = unseeded, dp3 protocol)."""
+    if config.protocol == "dp3":
+        return [-1] * n
+    return [config.seed_base + k for k in range(n)]
+
+
+def policy_obs(stack: dict[str, np.ndarray], keys: tuple[str, ...], device: torch.device, use_pc_color: bool = False) -> dict[str, torch.Tensor]:
+    """Stacked env observations (B, To, ...) -> the policy's input, formatted as `DemoDataset` items."""
+    out = {}
+    for key in keys:
+        x = stack[key]
+        if key == C.POINT_CLOUD:
+            x = x[..., : (6 if use_pc_color else 3)].astype(np.float32)
+        elif key == C.IMAGE:
+            x = np.moveaxis(x, -1, -3).astype(np.float32) / 255.0
+        elif key == C.IMAGINED_ROBOT:
+            x = x[..., :3].astype(np.float32)
+        else:
+            x = x.astype(np.float32)
+        out[key] = torch.from_numpy(np.ascontiguousarray(x)).to(device)
+    return out
+
+
+def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
+    import gymnasium
+
+    kwargs = {"num_points": config.num_points, "protocol": config.protocol}
+    fns = [lambda: make_env(spec, **kwargs) for _ in range(n)]
+    if config.vector == "async":
+        return gymnasium.vector.AsyncVectorEnv(fns)
+    return gymnasium.vector.SyncVectorEnv(fns)
+
+
+@torch.no_grad()
+def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
+             use_pc_color: bool = False) -> EvalOutcome:
+    """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel."""
+    n = episodes or config.episodes
+    if n < 1:
+        raise MbabenchError(f"episodes must be >= 1, got {n}")
+    device = torch.device(device)
+    t0 = time.time()
+    max_steps = min(spec.eval_steps, config.max_steps or spec.eval_steps)
+    seeds = episode_seeds(n, config)
+    dp3 = config.protocol == "dp3"
+    generator = None if dp3 else torch.Generator(device=device).manual_seed(config.seed_base)
+    To, Ta = policy.n_obs_steps, policy.n_action_steps
+    env = _make_vector_env(spec, n, config)
+    try:
+        obs, _ = env.reset(seed=None if dp3 else seeds)
+        missing = [k for k in policy.obs_keys if k not in obs]
+        if missing:
+            raise MbabenchError(f"{spec.id}: the env observation lacks {', '.join(missing)} which the policy needs")
+        stack = {k: np.repeat(obs[k][:, None], To, axis=1) for k in policy.obs_keys}
+        active = np.ones(n, dtype=bool)
+        steps = np.zeros(n, dtype=np.int64)
+        returns = np.zeros(n)
+        success_any = np.zeros(n, dtype=bool)
+        last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
+        while active.any():
+            chunk = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)["action"]
+            chunk = chunk.detach().cpu().numpy().astype(np.float32)
+            flags: list[list[bool]] = [[] for _ in range(n)]
+            for j in range(Ta):
+                if not active.any():
+                    break
+                obs, reward, terminated, truncated, info = env.step(chunk[:, j])
+                ok = np.asarray(info.get("success", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
+                for i in np.flatnonzero(active):
+                    steps[i] += 1
+                    returns[i] += float(reward[i])
+                    flags[i].append(bool(ok[i]))
+                    for k in policy.obs_keys:
+                        stack[k][i, :-1] = stack[k][i, 1:]
+                        stack[k][i, -1] = obs[k][i]
+                    if terminated[i] or truncated[i] or steps[i] >= max_steps:
+                        active[i] = False
+            for i in range(n):
+                if flags[i]:
+                    inspected = flags[i][-2:] if dp3 else flags[i]
+                    success_any[i] |= any(inspected)
+                    last_flags[i] = inspected
+    finally:
+        env.close()
+    if spec.success == "any_step":
+        success = success_any.astype(np.float64)
+    else:  # end_of_episode
+        success = np.array([np.mean(f[-2:]) if dp3 else float(f[-1]) if f else 0.0 for f in last_flags])
+    rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
+            for k in range(n)]
+    return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol)

@@ -1,0 +1,118 @@
+"""Motion Before Action (MBA): an object-motion diffusion head cascaded before any host's action head.
+
+MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host `DiffusionPolicy`
+(DP or DP3), this wrapper adds
+
+* an **object head**: a diffusion head with the host's UNet and scheduler config, input 9-d
+  (translation + 6D rotation), horizon = the action horizon (T_m = T_a, as the official code), and
+  the host's stacked observation features as condition; trained with MSE on the ground-truth
+  `object_motion` of the window. All 9 dims are min-max normalized to [-1, 1] like DP3's other keys
+  (the official code leaves the 6D rotation raw; protocol.md §4 leaves this [open]; one limits
+  normalizer is the simpler, DP3-consistent choice);
+* a **fusion** of the motion into the action head's condition:
+  - `paper` (default): flatten (T, 9) -> MLP (T*9, 32, 32) -> concatenated to the observation
+    features, so the action UNet's condition is obs_feature_dim + 32. This is what the paper's
+    text specifies, and it keeps the host's observation condition intact (the host with MBA differs
+    from the host only by an added 32-d input);
+  - `official`: MLP over [obs features || flattened motion] -> obs_feature_dim -> obs_feature_dim
+    whose output *replaces* the condition, as the released real-robot code does (protocol.md §4).
+* **training as the official code**: the action head is conditioned on motion *sampled* from the
+  object head under `no_grad` (so training matches inference); `teacher_forcing=True` conditions on
+  the ground truth instead, skipping the sampling chain (cheaper; see the report for the measured cost).
+  Deviation: the official code steps two AdamW optimizers per batch (object loss, then action loss,
+  each over all parameters). We back-propagate the sum `loss_object + loss_action` through one
+  optimizer, so one training loop, LR schedule and checkpoint serve all four policies; the gradients
+  reaching each head are the same, only the shared encoder gets both in one step instead of two.
+* **inference**: a cascade with the observation encoded once: sample motion, then actions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torch import nn
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.policies.normalizer import LinearNormalizer
+from mbabench.policies.policy import DiffusionPolicy
+
+FUSIONS = ("paper", "official")
+MOTION_DIM = 9  # translation (3) + 6D rotation (first two rows of the rotation matrix)
+
+
+@dataclasses.dataclass(frozen=True)
+class MBAConfig:
+    fusion: str = "paper"
+    """`paper`: MLP(T*9, 32, 32) concatenated to the obs condition; `official`: MLP([obs || motion]) replacing it"""
+    motion_embed_dim: int = 32
+    """width of the paper fusion MLP (the paper's (T_m*9, 32, 32))"""
+    teacher_forcing: bool = False
+    """condition the action head on ground-truth motion in training instead of sampled motion"""
+
+    def __post_init__(self):
+        if self.fusion not in FUSIONS:
+            raise MbabenchError(f"mba.fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
+
+
+class MotionBeforeAction(nn.Module):
+    """Wraps a host `DiffusionPolicy`; same contract (see `mbabench.policies.policy`)."""
+
+    def __init__(self, host: DiffusionPolicy, config: MBAConfig = MBAConfig()):
+        super().__init__()
+        self.host, self.config = host, config
+        obs_dim = host.obs_feature_dim
+        flat = host.horizon * MOTION_DIM
+        self.object_head = host.make_head(MOTION_DIM, obs_dim)
+        self.motion_normalizer = LinearNormalizer({C.OBJECT_MOTION: MOTION_DIM})
+        if config.fusion == "paper":
+            e = config.motion_embed_dim
+            self.fusion = nn.Sequential(nn.Linear(flat, e), nn.ReLU(), nn.Linear(e, e))
+            # The action head now sees [obs features || motion embedding]: rebuild it one width wider.
+            host.action_head = host.make_head(host.action_dim, obs_dim + e)
+        else:
+            self.fusion = nn.Sequential(nn.Linear(obs_dim + flat, obs_dim), nn.ReLU(), nn.Linear(obs_dim, obs_dim))
+
+    # -- the policy contract, delegated to the host where nothing changes --
+    obs_keys = property(lambda self: self.host.obs_keys)
+    horizon = property(lambda self: self.host.horizon)
+    n_obs_steps = property(lambda self: self.host.n_obs_steps)
+    n_action_steps = property(lambda self: self.host.n_action_steps)
+
+    def fit_normalizer(self, arrays: dict) -> None:
+        self.host.fit_normalizer(arrays)
+        self.motion_normalizer.fit(arrays)
+
+    def action_condition(self, obs_feat: torch.Tensor, nmotion: torch.Tensor) -> torch.Tensor:
+        """obs_feat (B, Do), normalized motion (B, T, 9) -> the action head's condition."""
+        flat = nmotion.reshape(nmotion.shape[0], -1)
+        if self.config.fusion == "paper":
+            return torch.cat([obs_feat, self.fusion(flat)], dim=-1)
+        return self.fusion(torch.cat([obs_feat, flat], dim=-1))
+
+    def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        obs_feat = self.host.encode(batch)
+        gt_motion = self.motion_normalizer.normalize(C.OBJECT_MOTION, batch[C.OBJECT_MOTION])
+        loss_object = self.object_head.loss(gt_motion, obs_feat)
+        if self.config.teacher_forcing:
+            motion = gt_motion
+        else:
+            with torch.no_grad():  # as the official code: sample, no gradient through the chain
+                motion = self.object_head.sample(obs_feat.detach())
+        naction = self.host.normalizer.normalize(C.ACTION, batch[C.ACTION])
+        loss_action = self.host.action_head.loss(naction, self.action_condition(obs_feat, motion))
+        return {"loss": loss_action + loss_object, "loss_action": loss_action, "loss_object": loss_object}
+
+    @torch.no_grad()
+    def sample_actions(self, obs_feat: torch.Tensor, nmotion: torch.Tensor, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """The second stage alone: actions given features and (normalized) motion; (B, Ta, A) chunk in env units."""
+        return self.host.chunk(self.host.action_head.sample(self.action_condition(obs_feat, nmotion), generator))
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        obs_feat = self.host.encode(obs)  # encoded once, used by both stages
+        nmotion = self.object_head.sample(obs_feat, generator)
+        out = self.sample_actions(obs_feat, nmotion, generator)
+        out["object_motion"] = self.motion_normalizer.unnormalize(C.OBJECT_MOTION, nmotion)
+        return out

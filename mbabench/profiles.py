@@ -1,0 +1,212 @@
+"""Run profiles: `paper` (the full DP3 protocol), `cpu` (small, one MetaWorld run in <= 20 min on 2
+cores) and `smoke` (seconds, for tests), as typed dataclasses. Any field can be overridden with a
+dotted path (`--set training.num_epochs=3`, `--set dp3.unet.down_dims=64,128`); overrides are
+checked against field names and types. The resolved profile is written to every run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from typing import Any
+
+from mbabench.errors import MbabenchError
+from mbabench.policies.diffusion_head import SchedulerConfig
+from mbabench.policies.dp import DPConfig
+from mbabench.policies.dp3 import DP3Config, simple_dp3_unet
+from mbabench.policies.mba import MBAConfig
+from mbabench.policies.unet1d import UNetConfig
+
+PROTOCOLS = ("mbabench", "dp3")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingConfig:
+    """DP3's optimisation (docs/protocol.md §2)."""
+
+    num_epochs: int = 3000
+    batch_size: int = 128
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    eps: float = 1e-8
+    weight_decay: float = 1e-6
+    lr_warmup_steps: int = 500
+    """diffusers cosine schedule warmup, stepped every batch"""
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    ema_inv_gamma: float = 1.0
+    ema_update_after_step: int = 0
+    checkpoint_every: int = 200
+    """epochs between checkpoints (also written after every evaluation and at the end)"""
+    max_train_episodes: int | None = None
+    """DP3's downsampling of training episodes (DexArt: 90); None keeps all"""
+    num_workers: int = 0
+    """DataLoader workers (the demo store is in memory; 0 is fastest on a few cores)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    rollout_every: int = 200
+    """evaluate at the end of every epoch with epoch % rollout_every == 0 (DP3: 0, 200, ..., 2800)"""
+    episodes: int = 20
+    protocol: str = "mbabench"
+    """`mbabench`: fixed seeds, every step inspected; `dp3`: DP3's unseeded resets and deque quirk"""
+    max_steps: int | None = None
+    """cap on env steps per episode below the task's `eval_steps` (smoke tests); None = the task's"""
+    num_points: int | None = None
+    """points per evaluation cloud; None = the task registry's (MetaWorld DP3 evaluates on 512)"""
+    seed_base: int = 100_000
+    """evaluation episode k resets with seed seed_base + k (mbabench protocol); far from demo seeds"""
+    vector: str = "sync"
+    """gymnasium vector env: `sync` (one process) or `async` (one process per episode)"""
+
+    def __post_init__(self):
+        if self.protocol not in PROTOCOLS:
+            raise MbabenchError(f"eval.protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}")
+        if self.vector not in ("sync", "async"):
+            raise MbabenchError(f"eval.vector must be sync or async, got {self.vector!r}")
+        if self.episodes < 1 or self.rollout_every < 1:
+            raise MbabenchError("eval.episodes and eval.rollout_every must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class Profile:
+    name: str
+    training: TrainingConfig = TrainingConfig()
+    eval: EvalConfig = EvalConfig()
+    dp3: DP3Config = DP3Config()
+    dp: DPConfig = DPConfig()
+    mba: MBAConfig = MBAConfig()
+
+
+_SMALL_UNET = simple_dp3_unet()  # Simple-DP3's denoiser: 7.4M instead of 255M parameters
+
+PROFILES: dict[str, Profile] = {
+    # The full protocol: 3000 epochs, 15 evaluations of 20 episodes, the reference architectures.
+    "paper": Profile("paper"),
+    # One MetaWorld run in <= 20 min on 2 CPU cores: Simple-DP3-sized UNets, 61 epochs (~850 steps
+    # with 9 demos), evaluations at epochs 0, 30, 60 (the last = the final checkpoint), 10 episodes.
+    "cpu": Profile(
+        "cpu",
+        training=TrainingConfig(num_epochs=61, lr_warmup_steps=50, checkpoint_every=10),
+        eval=EvalConfig(rollout_every=30, episodes=10),
+        dp3=DP3Config(unet=_SMALL_UNET),
+        dp=DPConfig(image_size=64, crop_size=58, unet=_SMALL_UNET),
+    ),
+    # Seconds: tiny widths, 2 epochs, 2 episodes of 16 steps.
+    "smoke": Profile(
+        "smoke",
+        training=TrainingConfig(num_epochs=2, batch_size=16, lr_warmup_steps=2, checkpoint_every=1),
+        eval=EvalConfig(rollout_every=1, episodes=2, max_steps=16),
+        dp3=DP3Config(encoder_output_dim=16, state_mlp=(16, 16), unet=UNetConfig(down_dims=(16, 32), n_groups=4, step_embed_dim=16, blocks_per_level=1, mid_blocks=1),
+                      scheduler=SchedulerConfig(prediction_type="sample", num_inference_steps=3)),
+        dp=DPConfig(image_size=32, crop_size=28, unet=UNetConfig(down_dims=(16, 32), n_groups=4, step_embed_dim=16, blocks_per_level=1, mid_blocks=1),
+                    scheduler=SchedulerConfig(prediction_type="epsilon", num_inference_steps=3)),
+    ),
+}
+
+
+def _parse(value: Any, typ: Any, path: str) -> Any:
+    """Turn a CLI string (or a Python value) into `typ`, or raise naming the field."""
+    origin = typing.get_origin(typ)
+    args = typing.get_args(typ)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        inner = [a for a in args if a is not type(None)]
+        return _parse(value, inner[0], path)
+    try:
+        if typ is bool:
+            if isinstance(value, bool):
+                return value
+            if str(value).lower() in ("true", "1", "yes"):
+                return True
+            if str(value).lower() in ("false", "0", "no"):
+                return False
+            raise ValueError
+        if typ is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError
+            return int(str(value)) if isinstance(value, str) else int(value)
+        if typ is float:
+            return float(value)
+        if typ is str:
+            return str(value)
+        if origin is tuple:
+            items = value if isinstance(value, (list, tuple)) else [v for v in str(value).strip("()[] ").split(",") if v.strip()]
+            elem = args[0]
+            parsed = tuple(_parse(v.strip() if isinstance(v, str) else v, elem, path) for v in items)
+            if Ellipsis not in args and len(parsed) != len(args):
+                raise ValueError
+            return parsed
+    except (TypeError, ValueError):
+        pass
+    else:
+        raise MbabenchError(f"override {path}: unsupported field type {typ}")
+    raise MbabenchError(f"override {path}={value!r}: expected {getattr(typ, '__name__', typ)}")
+
+
+def _apply(obj: Any, parts: list[str], value: Any, path: str) -> Any:
+    hints = typing.get_type_hints(type(obj))
+    names = [f.name for f in dataclasses.fields(obj)]
+    if parts[0] not in names:
+        raise MbabenchError(f"override {path}: unknown field {parts[0]!r} (choose from {', '.join(names)})")
+    current = getattr(obj, parts[0])
+    if len(parts) == 1:
+        if dataclasses.is_dataclass(current):
+            raise MbabenchError(f"override {path}: is a section; set one of its fields ({', '.join(f.name for f in dataclasses.fields(current))})")
+        new = _parse(value, hints[parts[0]], path)
+    else:
+        if not dataclasses.is_dataclass(current):
+            raise MbabenchError(f"override {path}: {parts[0]} has no sub-fields")
+        new = _apply(current, parts[1:], value, path)
+    return dataclasses.replace(obj, **{parts[0]: new})
+
+
+def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profile:
+    """The named profile with dotted-path overrides applied (values may be CLI strings)."""
+    if name not in PROFILES:
+        raise MbabenchError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
+    profile = PROFILES[name]
+    for path, value in (overrides or {}).items():
+        if path == "name":
+            raise MbabenchError("override name: the profile name is fixed (it names the run folder)")
+        profile = _apply(profile, path.split("."), value, path)
+    return profile
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, str]:
+    """['training.num_epochs=3', ...] -> {'training.num_epochs': '3'}."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise MbabenchError(f"--set {item!r}: expected FIELD=VALUE, e.g. training.num_epochs=3")
+        key, value = item.split("=", 1)
+        out[key.strip()] = value.strip()
+    return out
+
+
+def profile_to_dict(profile: Profile) -> dict:
+    return dataclasses.asdict(profile)
+
+
+def profile_from_dict(raw: dict) -> Profile:
+    """Rebuild a profile from its config.json form (values re-checked through the override parser)."""
+    base = resolve_profile(raw["name"])
+    flat: dict[str, Any] = {}
+
+    def walk(d: dict, prefix: str) -> None:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                flat[f"{prefix}{k}"] = v
+
+    walk({k: v for k, v in raw.items() if k != "name"}, "")
+    return resolve_profile(base.name, flat)
+
+
+def profile_json(profile: Profile) -> str:
+    return json.dumps(profile_to_dict(profile), indent=2, sort_keys=True)

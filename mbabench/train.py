@@ -1,0 +1,249 @@
+"""One training loop for all four policies: DP3's protocol (docs/protocol.md §2), resumable.
+
+`train_run` builds the policy from a profile, fits its normalizer on the demo store, trains with
+AdamW + diffusers' cosine schedule (warmup) + an EMA of the weights, evaluates the EMA policy at
+the end of every epoch with `epoch % rollout_every == 0` (DP3: 0, 200, ..., 2800), logs every epoch
+and evaluation to the run folder's Parquet files, and writes `result.json` only when done.
+
+Checkpoints hold state dicts only (model, EMA, optimizer, LR scheduler, the torch / numpy / python
+/ dataloader RNG states) and are written atomically after every evaluation, every
+`checkpoint_every` epochs and at the end; a resumed run continues at the next epoch and produces
+exactly the losses the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import copy
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mbabench import constants as C
+from mbabench import results
+from mbabench.demos.dataset import DemoDataset
+from mbabench.demos.store import store_path
+from mbabench.errors import MbabenchError
+from mbabench.io import read_json, torch_load, torch_save, write_json
+from mbabench.policies import POLICIES, build_policy, uses_object_motion
+from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
+from mbabench.tasks import TaskSpec, get_task
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise MbabenchError(f"device {device!r} requested but CUDA is not available")
+    try:
+        return torch.device(device)
+    except RuntimeError:
+        raise MbabenchError(f"unknown device {device!r}; use auto, cpu or cuda[:k]") from None
+
+
+def seed_everything(seed: int) -> None:
+    """DP3 seeds torch, numpy and python `random` with `training.seed`."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rng_state(loader_gen: torch.Generator) -> dict:
+    """All RNG states as tensors / plain values (loadable with weights_only=True)."""
+    np_state = np.random.get_state()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
+                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+        "python": random.getstate(),
+        "loader": loader_gen.get_state(),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict, loader_gen: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    loader_gen.set_state(state["loader"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
+    path = store_path(demos, spec.id)
+    if not path.exists():
+        raise MbabenchError(f"no demos for {spec.id} at {path}; generate them with "
+                            f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
+    return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
+                       n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
+                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color)
+
+
+def make_ema(policy, profile: Profile):
+    from diffusers.training_utils import EMAModel
+
+    t = profile.training
+    return EMAModel(policy.parameters(), decay=t.ema_max_decay, min_decay=0.0, update_after_step=t.ema_update_after_step,
+                    use_ema_warmup=True, inv_gamma=t.ema_inv_gamma, power=t.ema_power)
+
+
+def load_ema_policy(folder: Path, device: torch.device):
+    """Rebuild a run's policy from config.json + checkpoint.pt with the EMA weights (for evaluation)."""
+    config = read_json(folder / C.RUN_CONFIG)
+    profile = profile_from_dict(config["profile"])
+    spec = get_task(config["task"])
+    policy = build_policy(config["policy"], spec.action_dim, spec.agent_pos_dim, profile)
+    ckpt = torch_load(folder / C.RUN_CHECKPOINT)
+    policy.load_state_dict(ckpt["model"])
+    ema = make_ema(policy, profile)
+    ema.load_state_dict(ckpt["ema"])
+    ema.copy_to(policy.parameters())
+    return policy.to(device).eval(), config, profile, spec, ckpt
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    torch_save(state, path)
+
+
+def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
+              overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True) -> Path:
+    """Train (or resume, or return if already done) one run; returns its folder."""
+    from mbabench.evaluate import evaluate
+
+    spec = get_task(task)
+    if policy not in POLICIES:
+        raise MbabenchError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
+    prof = resolve_profile(profile, overrides)
+    dev = resolve_device(device)
+    folder = results.run_dir(out, spec.id, policy, profile, seed)
+    ckpt_path = folder / C.RUN_CHECKPOINT
+    if resume and results.is_done(folder):
+        return folder
+    config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
+              "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
+    if resume and (folder / C.RUN_CONFIG).exists():
+        saved = read_json(folder / C.RUN_CONFIG)
+        if profile_from_dict(saved["profile"]) != prof:
+            raise MbabenchError(f"{folder}: the existing run used a different configuration; "
+                                "resume without overrides that change it, or pass --no-resume to start over")
+    if not resume:  # start over: the user asked to discard this run's progress
+        for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_RESULT):
+            (folder / name).unlink(missing_ok=True)
+
+    seed_everything(seed)
+    model = build_policy(policy, spec.action_dim, spec.agent_pos_dim, prof)
+    dataset = make_dataset(policy, spec, prof, Path(demos), model)
+    model.fit_normalizer(dataset.fit_arrays())
+    model.to(dev)
+    t = prof.training
+    loader_gen = torch.Generator().manual_seed(seed)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=t.batch_size, shuffle=True, generator=loader_gen,
+                                         num_workers=t.num_workers, pin_memory=dev.type == "cuda",
+                                         persistent_workers=t.num_workers > 0)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps, weight_decay=t.weight_decay)
+    from diffusers.optimization import get_scheduler
+
+    lr_scheduler = get_scheduler("cosine", optimizer, num_warmup_steps=t.lr_warmup_steps,
+                                 num_training_steps=len(loader) * t.num_epochs)
+    ema = make_ema(model, prof)
+    ema.to(dev)
+    start_epoch, step, wall = 0, 0, 0.0
+    evals_so_far: list[float] = []
+    if resume and ckpt_path.exists():
+        ckpt = torch_load(ckpt_path, map_location=str(dev))
+        model.load_state_dict(ckpt["model"])
+        ema.load_state_dict(ckpt["ema"])
+        ema.to(dev)
+        optimizer.load_state_dict(ckpt["optimizer"])
+        lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
+        set_rng_state(ckpt["rng"], loader_gen)
+        start_epoch, step, wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
+        _truncate_logs(folder, start_epoch)
+        evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
+    write_json(folder / C.RUN_CONFIG, config | {"num_parameters": sum(p.numel() for p in model.parameters())})
+    eval_policy = copy.deepcopy(model).eval()
+
+    def checkpoint(next_epoch: int) -> None:
+        _save_checkpoint(ckpt_path, {
+            "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
+            "lr_scheduler": lr_scheduler.state_dict(), "rng": rng_state(loader_gen),
+            "epoch": next_epoch, "step": step, "wall_time_s": wall})
+
+    bar = _progress(progress)
+    with bar:
+        task_id = bar.add_task(f"{spec.id} {policy} s{seed}", total=t.num_epochs, completed=start_epoch, loss=float("nan"))
+        for epoch in range(start_epoch, t.num_epochs):
+            t0 = time.time()
+            model.train()
+            sums = {"loss": 0.0, "loss_action": 0.0, "loss_object": 0.0}
+            n_batches = 0
+            for batch in loader:
+                batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+                losses = model.compute_loss(batch)
+                losses["loss"].backward()
+                optimizer.step()
+                optimizer.zero_grad(set_to_none=True)
+                lr_scheduler.step()
+                ema.step(model.parameters())
+                step += 1
+                n_batches += 1
+                for k in sums:
+                    sums[k] += float(losses[k].detach()) if k in losses else float("nan")
+                bar.update(task_id, loss=float(losses["loss"].detach()))
+            epoch_time = time.time() - t0
+            wall += epoch_time
+            means = {k: v / max(n_batches, 1) for k, v in sums.items()}
+            results.append_train_log(folder, [{"epoch": epoch, "step": step, **means, "lr": lr_scheduler.get_last_lr()[0],
+                                               "epoch_time_s": epoch_time, "wall_time_s": wall}])
+            evaluated = epoch % prof.eval.rollout_every == 0
+            if evaluated:
+                ema.copy_to(eval_policy.parameters())
+                eval_policy.eval()
+                outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color)
+                wall += outcome.eval_time_s
+                evals_so_far.append(outcome.success_rate)
+                results.append_episodes(folder, [{"epoch": epoch, **row} for row in outcome.episodes])
+                results.append_evals(folder, [{"epoch": epoch, "step": step, "success_rate": outcome.success_rate,
+                                               "n_episodes": len(outcome.episodes), "mean_return": outcome.mean_return,
+                                               "top5_so_far": results.top_k_mean(evals_so_far, 5),
+                                               "eval_time_s": outcome.eval_time_s, "protocol": outcome.protocol}])
+            if evaluated or (epoch + 1) % t.checkpoint_every == 0 or epoch + 1 == t.num_epochs:
+                checkpoint(epoch + 1)
+            bar.update(task_id, advance=1, description=f"{spec.id} {policy} s{seed} ep{epoch}"
+                       + (f" sr={evals_so_far[-1]:.2f}" if evaluated else ""))
+
+    evals = results.read_table(folder, C.RUN_EVALS)
+    if len(evals) == 0:
+        raise MbabenchError(f"{folder}: the run finished without any evaluation (eval.rollout_every > num_epochs?)")
+    best = int(evals["success_rate"].values.argmax())
+    results.RunResult(task=spec.id, policy=policy, profile=profile, seed=seed,
+                      top5_success=results.top_k_mean(evals["success_rate"], 5),
+                      final_success=float(evals["success_rate"].iloc[-1]), best_success=float(evals["success_rate"].max()),
+                      best_epoch=int(evals["epoch"].iloc[best]), n_evals=len(evals), epochs=t.num_epochs,
+                      wall_time_s=wall, code_version=results.code_version(),
+                      suite_version=C.SUITE_VERSION[spec.suite]).write(folder)
+    return folder
+
+
+def _truncate_logs(folder: Path, next_epoch: int) -> None:
+    """Drop log rows of epochs after the checkpoint (written before a crash), so a resume never duplicates rows."""
+    from mbabench.io import write_parquet
+
+    for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES):
+        df = results.read_table(folder, name)
+        if len(df) and (df["epoch"] >= next_epoch).any():
+            write_parquet(df[df["epoch"] < next_epoch], folder / name)
+
+
+def _progress(enabled: bool):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.4f}"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), disable=not enabled)
