@@ -3,7 +3,9 @@
 # Suite defaults hold everything that is the same for every task of a suite (DP3's configs are
 # identical across the 50 MetaWorld tasks apart from the name, docs/protocol.md §1.1); a task row
 # only carries what differs. `object` is the simulator body (MuJoCo) or link (SAPIEN) whose pose MBA
-# predicts, read from the simulator at each observation; `object_note` says why that body.
+# predicts, read from the simulator at each observation (MetaWorld: `geom:<name>` / `joint:<name>` name
+# the body owning that geom or joint, for unnamed bodies); `object_note` says why that body. Every MetaWorld body was
+# checked to move when the scripted expert solves the task (reach/reach-wall: nothing moves).
 
 suites:
   metaworld:
@@ -17,8 +19,13 @@ suites:
     image_size: 84               # RGB fed to DP (DP3 stored 128x128; see README deviations)
     depth_size: 128              # depth render that is back-projected into the point cloud
     num_points: 512              # one N for demos and eval (DP3: 1024 saved, 512 at eval)
-    crop_min: [-0.5, -1.5, -0.795]   # DP3 'default' bounds, in DP3's point-cloud frame
-    crop_max: [1.0, -0.4, 100.0]
+    # World-frame crop (metres). DP3 crops x(-0.5,1) y(-1.5,-0.4) z(-0.795,100) in a hand-rotated
+    # camera frame in which the table top lies at about -0.797: its bound removes the table plane
+    # (only roughly, as its rotation is ~2 deg off) and the floor. We keep the same intent exactly
+    # in the world frame: everything 2 mm above the table top (z = 0), inside a box around the
+    # table and robot, which also drops the floor (z = -0.91) and the far plane.
+    crop_min: [-1.0, -0.5, 0.002]
+    crop_max: [1.0, 1.5, 1.5]
     success: any_step
   adroit:
     expert: vrl3
@@ -71,8 +78,8 @@ tasks:
   - {id: metaworld/button-press-topdown, group: easy, env_id: button-press-topdown-v3, object: button, object_note: 'the button (slides when pressed)'}
   - {id: metaworld/button-press-topdown-wall, group: easy, env_id: button-press-topdown-wall-v3, object: button, object_note: 'the button (slides when pressed)'}
   - {id: metaworld/button-press-wall, group: easy, env_id: button-press-wall-v3, object: button, object_note: 'the button (slides when pressed)'}
-  - {id: metaworld/coffee-button, group: easy, env_id: coffee-button-v3, object: button, object_note: 'the machine button'}
-  - {id: metaworld/dial-turn, group: easy, env_id: dial-turn-v3, object: dial, object_note: 'the dial (rotates about its axis)'}
+  - {id: metaworld/coffee-button, group: easy, env_id: coffee-button-v3, object: cmbutton, object_note: 'the coffee-machine button (slides when pressed)'}
+  - {id: metaworld/dial-turn, group: easy, env_id: dial-turn-v3, object: 'joint:knob_Joint_1', object_note: 'the dial knob (its body is unnamed: the body of hinge knob_Joint_1; rotates in place, body `dial` is its static mount)'}
   - {id: metaworld/door-close, group: easy, env_id: door-close-v3, object: door_link, object_note: 'the door leaf (hinged)'}
   - {id: metaworld/door-lock, group: easy, env_id: door-lock-v3, object: lock_link, object_note: 'the lock lever'}
   - {id: metaworld/door-open, group: easy, env_id: door-open-v3, object: door_link, object_note: 'the door leaf (hinged)'}
@@ -87,14 +94,14 @@ tasks:
   - {id: metaworld/handle-pull-side, group: easy, env_id: handle-pull-side-v3, object: handle_link, object_note: 'the handle (slides up)'}
   - {id: metaworld/lever-pull, group: easy, env_id: lever-pull-v3, object: lever_link1, object_note: 'the lever arm (rotates)'}
   - {id: metaworld/peg-unplug-side, group: easy, env_id: peg-unplug-side-v3, object: plug1, object_note: 'the plug pulled out'}
-  - {id: metaworld/plate-slide, group: easy, env_id: plate-slide-v3, object: puck_link, object_note: 'the plate'}
-  - {id: metaworld/plate-slide-back, group: easy, env_id: plate-slide-back-v3, object: puck_link, object_note: 'the plate'}
-  - {id: metaworld/plate-slide-back-side, group: easy, env_id: plate-slide-back-side-v3, object: puck_link, object_note: 'the plate'}
-  - {id: metaworld/plate-slide-side, group: easy, env_id: plate-slide-side-v3, object: puck_link, object_note: 'the plate'}
-  - {id: metaworld/reach, group: easy, env_id: reach-v3, object: obj, object_note: 'the puck; it does not move in reach tasks, so the MBA target is constant'}
-  - {id: metaworld/reach-wall, group: easy, env_id: reach-wall-v3, object: obj, object_note: 'the puck; it does not move in reach tasks, so the MBA target is constant'}
-  - {id: metaworld/window-close, group: easy, env_id: window-close-v3, object: window, object_note: 'the sliding window pane'}
-  - {id: metaworld/window-open, group: easy, env_id: window-open-v3, object: window, object_note: 'the sliding window pane'}
+  - {id: metaworld/plate-slide, group: easy, env_id: plate-slide-v3, object: 'geom:puck', object_note: 'the plate (its body is unnamed: the body owning geom puck; slides, never rotates)'}
+  - {id: metaworld/plate-slide-back, group: easy, env_id: plate-slide-back-v3, object: 'geom:puck', object_note: 'the plate (its body is unnamed: the body owning geom puck; slides, never rotates)'}
+  - {id: metaworld/plate-slide-back-side, group: easy, env_id: plate-slide-back-side-v3, object: 'geom:puck', object_note: 'the plate (its body is unnamed: the body owning geom puck; slides, never rotates)'}
+  - {id: metaworld/plate-slide-side, group: easy, env_id: plate-slide-side-v3, object: 'geom:puck', object_note: 'the plate (its body is unnamed: the body owning geom puck; slides, never rotates)'}
+  - {id: metaworld/reach, group: easy, env_id: reach-v3, object: obj, object_note: 'the puck; nothing moves in reach tasks (the goal is a site), so the MBA target is constant'}
+  - {id: metaworld/reach-wall, group: easy, env_id: reach-wall-v3, object: obj, object_note: 'the puck; nothing moves in reach tasks (the goal is a site), so the MBA target is constant'}
+  - {id: metaworld/window-close, group: easy, env_id: window-close-v3, object: windowb_a, object_note: 'the sliding window pane (body `window` is the static frame)'}
+  - {id: metaworld/window-open, group: easy, env_id: window-open-v3, object: windowb_a, object_note: 'the sliding window pane (body `window` is the static frame)'}
   - {id: metaworld/basketball, group: medium, env_id: basketball-v3, object: bsktball, object_note: 'the ball'}
   - {id: metaworld/bin-picking, group: medium, env_id: bin-picking-v3, object: obj, object_note: 'the cube moved between bins'}
   - {id: metaworld/box-close, group: medium, env_id: box-close-v3, object: top_link, object_note: 'the lid placed on the box'}
