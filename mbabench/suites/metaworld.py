@@ -47,6 +47,12 @@ def keep_demo(step_infos: list[dict]) -> bool:
     return sum(bool(info.get("success", False)) for info in step_infos) >= 5
 
 
+def store_attrs(spec: TaskSpec) -> dict:
+    """Camera and frame settings recorded in every demo store (mbabench.demos.generate)."""
+    return {"camera_pos": list(CAMERA_POS), "camera_znear": ZNEAR, "camera_zfar": ZFAR, "point_cloud_frame": "world",
+            "image_orientation": "upright", "object_pose_frame": "world", "quaternion": "wxyz"}
+
+
 def _raw_env(env_id: str):
     """The bare SawyerXYZEnv, goal observable, with placements drawn from the env's own seeded RNG.
 

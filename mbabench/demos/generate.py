@@ -1,0 +1,287 @@
+"""Demo generation for any suite: expert rollouts -> DP3's demo filter -> one zarr per task.
+
+Generic over suites: it needs only `mbabench.suites.make_env`, `mbabench.experts.load_expert` and
+the suite module's `keep_demo(step_infos)` (DP3's per-suite filter). Each attempt's seed is derived
+from (base seed, task id, attempt index), so a task's demos never depend on which other tasks ran,
+in which order, or in which worker process.
+
+To save rendering, an attempt first runs without cameras; only if the filter would keep it is it
+replayed with cameras and recorded (MuJoCo is deterministic, so the replay is the same episode; the
+recorded replay's own infos decide in the end).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import time
+import zlib
+from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.demos.store import is_complete, store_path, write_store
+from mbabench.errors import MbabenchError
+from mbabench.tasks import TaskSpec
+
+MAX_ATTEMPTS_PER_DEMO = 20  # give up on a task after 20 x episodes attempts (a broken expert, not bad luck)
+RECORDED_KEYS = (C.POINT_CLOUD, C.IMAGE, C.DEPTH, C.AGENT_POS, C.FULL_STATE, C.OBJECT_POSE, C.IMAGINED_ROBOT)
+VERSIONED_PACKAGES = ("mbabench", "numpy", "mujoco", "metaworld", "gymnasium", "gymnasium-robotics", "sapien",
+                      "fpsample", "zarr", "torch")
+
+
+@dataclass
+class TaskReport:
+    """What generating one task did (a row of the summary table, and the store's attrs)."""
+
+    task: str
+    status: str  # generated | skipped
+    kept: int = 0
+    attempts: int = 0
+    successes: int = 0  # attempts with success on at least one step
+    first_success_steps: list[int] = field(default_factory=list)
+    steps: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.attempts if self.attempts else float("nan")
+
+    @property
+    def mean_first_success(self) -> float:
+        return float(np.mean(self.first_success_steps)) if self.first_success_steps else float("nan")
+
+
+def episode_seed(seed: int, task_id: str, attempt: int) -> int:
+    """A 31-bit seed that depends only on (base seed, task, attempt)."""
+    ss = np.random.SeedSequence([int(seed), zlib.crc32(task_id.encode()), int(attempt)])
+    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in VERSIONED_PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def _rollout(env, expert, seed: int, steps: int, record: bool) -> tuple[list[dict], dict[str, np.ndarray] | None]:
+    """One expert episode. Each recorded row is the observation the row's action was taken from."""
+    obs, _ = env.reset(seed=seed)
+    expert.reset()
+    infos: list[dict] = []
+    rows: dict[str, list] = {}
+    for _ in range(steps):
+        action = np.asarray(expert.act(obs), dtype=np.float32)
+        if record:
+            for key in RECORDED_KEYS:
+                if key in obs:
+                    rows.setdefault(C.ZARR_KEY[key], []).append(obs[key])
+            rows.setdefault(C.ZARR_KEY[C.ACTION], []).append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        infos.append(info)
+        if terminated or truncated:
+            break
+    episode = {k: np.stack(v) for k, v in rows.items()} if record else None
+    return infos, episode
+
+
+def _expert_checkpoint(spec: TaskSpec, expert: Path | None) -> Path | None:
+    """Scripted experts take none; learned ones live in `<expert root>/<suite>/<task>/`."""
+    from mbabench.experts import DEFAULT_EXPERT_DIR, expert_dir
+
+    if spec.expert == "scripted":
+        return None
+    return expert_dir(expert or DEFAULT_EXPERT_DIR, spec)
+
+
+def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path("data"), expert: Path | None = None,
+                  filter_demos: bool = True, progress: Callable[[str, int, int], None] | None = None) -> TaskReport:
+    """Generate and write the store of one task; `progress(task_id, kept, attempts)` after each attempt."""
+    from mbabench.experts import load_expert
+    from mbabench.suites import make_env
+
+    start = time.perf_counter()
+    suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
+    agent = load_expert(spec, _expert_checkpoint(spec, expert))
+    probe_env = make_env(spec, render=False)
+    env = make_env(spec, render=True)
+    report = TaskReport(task=spec.id, status="generated")
+    kept: list[dict[str, np.ndarray]] = []
+    kept_seeds: list[int] = []
+    max_attempts = MAX_ATTEMPTS_PER_DEMO * episodes
+    try:
+        while len(kept) < episodes:
+            if report.attempts >= max_attempts:
+                raise MbabenchError(
+                    f"{spec.id}: only {len(kept)} of {episodes} expert episodes passed the demo filter in "
+                    f"{report.attempts} attempts (expert success {report.successes}/{report.attempts})")
+            s = episode_seed(seed, spec.id, report.attempts)
+            report.attempts += 1
+            infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
+            flags = [bool(i.get("success", False)) for i in infos]
+            if any(flags):
+                report.successes += 1
+                report.first_success_steps.append(flags.index(True))
+            if not filter_demos or suite.keep_demo(infos):
+                infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
+                if not filter_demos or suite.keep_demo(infos):
+                    kept.append(episode)
+                    kept_seeds.append(s)
+            if progress:
+                progress(spec.id, len(kept), report.attempts)
+    finally:
+        env.close()
+        probe_env.close()
+    report.kept = len(kept)
+    report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in kept))
+    report.wall_s = time.perf_counter() - start
+    write_store(store_path(out, spec.id), kept, _store_attrs(spec, suite, seed, kept_seeds, report, filter_demos, env))
+    return report
+
+
+def _store_attrs(spec: TaskSpec, suite, seed: int, kept_seeds: list[int], report: TaskReport, filter_demos: bool, env) -> dict:
+    """Everything needed to tell whether two stores are comparable (style.md habit 8)."""
+    from mbabench.results import code_version
+
+    obs_space = getattr(env, "observation_space", None)
+    num_points = obs_space[C.POINT_CLOUD].shape[0] if obs_space is not None and C.POINT_CLOUD in obs_space.spaces else spec.num_points
+    attrs = {
+        "task": spec.id,
+        "env_id": spec.env_id,
+        "suite": spec.suite,
+        "suite_version": C.SUITE_VERSION[spec.suite],
+        "code_version": code_version(),
+        "seed": int(seed),
+        "episode_seeds": [int(s) for s in kept_seeds],
+        "expert": spec.expert,
+        "demo_filter": "keep_demo" if filter_demos else "none",
+        "object": spec.object,
+        "camera": spec.camera,
+        "image_size": spec.image_size,
+        "depth_size": spec.depth_size,
+        "num_points": int(num_points),
+        "crop_min": list(spec.crop_min),
+        "crop_max": list(spec.crop_max),
+        "episode_length": spec.episode_length,
+        "packages": package_versions(),
+        "expert_stats": {
+            "attempts": report.attempts,
+            "kept": len(kept_seeds),
+            "successes": report.successes,
+            "success_rate": report.success_rate,
+            "mean_first_success_step": report.mean_first_success,
+        },
+    }
+    if hasattr(suite, "store_attrs"):
+        attrs.update(suite.store_attrs(spec))
+    return attrs
+
+
+def _worker(args: tuple) -> TaskReport:
+    spec, episodes, seed, out, expert, filter_demos, queue = args
+    put = (lambda *a: queue.put(a)) if queue is not None else None
+    return generate_task(spec, episodes, seed, out, expert, filter_demos, progress=put)
+
+
+def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, out: Path | str = Path("data"),
+             workers: int = 1, expert: Path | str | None = None, filter_demos: bool = True, force: bool = False,
+             console=None):
+    """Generate the demo stores of `tasks`; returns a rich Table summarising what happened.
+
+    `episodes` defaults to each task's registry `num_demos`. Complete stores are skipped unless
+    `force`; a complete store made with other settings is an error rather than silently reused.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    out = Path(out)
+    expert = Path(expert) if expert is not None else None
+    if episodes is not None and episodes <= 0:
+        raise MbabenchError(f"--episodes must be positive, got {episodes}")
+    if workers <= 0:
+        raise MbabenchError(f"--workers must be positive, got {workers}")
+    reports: dict[str, TaskReport] = {}
+    todo: list[tuple[TaskSpec, int]] = []
+    for spec in tasks:
+        n = episodes or spec.num_demos
+        path = store_path(out, spec.id)
+        if not force and is_complete(path):
+            _check_reusable(path, spec, n, seed)
+            reports[spec.id] = TaskReport(task=spec.id, status="skipped")
+            continue
+        todo.append((spec, n))
+
+    columns = (TextColumn("{task.description:<34}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("attempts {task.fields[attempts]}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as bar:
+        bars = {spec.id: bar.add_task(spec.id, total=n, attempts=0) for spec, n in todo}
+
+        def update(task_id: str, kept: int, attempts: int) -> None:
+            bar.update(bars[task_id], completed=kept, attempts=attempts)
+
+        if workers == 1 or len(todo) <= 1:
+            for spec, n in todo:
+                reports[spec.id] = generate_task(spec, n, seed, out, expert, filter_demos, progress=update)
+        else:
+            reports.update(_run_parallel(todo, seed, out, expert, filter_demos, workers, update))
+    return summary_table(tasks, reports)
+
+
+def _run_parallel(todo, seed, out, expert, filter_demos, workers, update) -> dict[str, TaskReport]:
+    """Tasks in `workers` spawned processes (spawn, not fork: forked EGL/OpenGL contexts break)."""
+    import multiprocessing as mp
+    import queue as queue_mod
+
+    ctx = mp.get_context("spawn")
+    reports = {}
+    with ctx.Manager() as manager:
+        q = manager.Queue()
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            pending = {pool.submit(_worker, (spec, n, seed, out, expert, filter_demos, q)): spec for spec, n in todo}
+            while pending:
+                done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        update(*q.get_nowait())
+                    except queue_mod.Empty:
+                        break
+                for fut in done:
+                    spec = pending.pop(fut)
+                    reports[spec.id] = fut.result()  # re-raises a worker's MbabenchError here
+    return reports
+
+
+def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int) -> None:
+    import zarr
+
+    attrs = dict(zarr.open_group(str(path), mode="r").attrs)
+    have = (attrs.get("num_episodes"), attrs.get("seed"), attrs.get("suite_version"))
+    want = (episodes, seed, C.SUITE_VERSION[spec.suite])
+    if have != want:
+        raise MbabenchError(
+            f"{path} exists with episodes={have[0]}, seed={have[1]}, suite_version={have[2]} but "
+            f"episodes={want[0]}, seed={want[1]}, suite_version={want[2]} was asked; use --force to regenerate")
+
+
+def summary_table(tasks: list[TaskSpec], reports: dict[str, TaskReport]):
+    from rich.table import Table
+
+    table = Table(title="demo generation")
+    # "success": attempts with success on >= 1 step; "1st ok": mean step of the first success.
+    for col in ("task", "status", "kept/tries", "success", "1st ok", "steps", "wall s"):
+        table.add_column(col, justify="left" if col in ("task", "status") else "right")
+    for spec in tasks:
+        r = reports[spec.id]
+        if r.status == "skipped":
+            table.add_row(r.task, "skipped", "", "", "", "", "")
+            continue
+        table.add_row(r.task, r.status, f"{r.kept}/{r.attempts}",
+                      f"{100 * r.success_rate:.0f}%", f"{r.mean_first_success:.0f}", str(r.steps), f"{r.wall_s:.1f}")
+    return table
