@@ -33,7 +33,8 @@ def missing_demos(plan: Plan, demos: Path | str) -> list:
     return [t for t in plan.tasks if t.id in todo and not is_complete(store_path(demos, t.id))]
 
 
-def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: Console | None = None) -> None:
+def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: Console | None = None,
+                 workers: int = 1) -> None:
     """Generate the demos the plan needs, or (generate=False) name the exact command that would."""
     missing = missing_demos(plan, demos)
     if not missing:
@@ -44,8 +45,9 @@ def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: 
                             f"run `mbabench generate-demos --tasks {ids} --out {demos}` first")
     from mbabench.demos.generate import generate as generate_demos
 
-    (console or Console()).print(f"generating demos for {len(missing)} task(s): {ids}", highlight=False)
-    generate_demos(missing, out=Path(demos), console=console)
+    console = console or Console()
+    console.print(f"generating demos for {len(missing)} task(s): {ids}", highlight=False)
+    console.print(generate_demos(missing, out=Path(demos), workers=max(1, min(workers, len(missing))), console=console))
     still = missing_demos(plan, demos)
     if still:
         raise MbabenchError(f"demo generation left {len(still)} store(s) incomplete: {','.join(t.id for t in still)}")
@@ -63,7 +65,7 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
     if retries < 0:
         raise MbabenchError(f"--retries must be non-negative, got {retries}")
     console = console or Console()
-    ensure_demos(plan, demos, generate=generate, console=console)
+    ensure_demos(plan, demos, generate=generate, console=console, workers=workers)
     if executor == "ray":
         from mbabench.sweep.ray_executor import run_ray
 

@@ -1,6 +1,6 @@
 """The local executor: up to K worker processes on this machine, retries, a live progress view.
 
-Each run executes in its own process (`python -m mbabench.sweep.worker`), so a crash, an OOM kill or a
+Each run executes in its own process (`python -m mbabench.sweep <job>`), so a crash, an OOM kill or a
 CUDA error takes down one run, never the sweep. Workers die with the sweep (Linux parent-death
 signal): a killed sweep leaves "running" states whose owner is gone, which the next invocation of
 the same command resumes from their checkpoints (mbabench.sweep.state).
@@ -110,7 +110,7 @@ class LocalExecutor:
                 f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} at {time.strftime('%Y-%m-%d %H:%M:%S')}"
                         f"{' (resuming an interrupted attempt)' if st.stale else ''} ===\n")
                 f.flush()
-                proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep.worker", job.to_json()],
+                proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job.to_json()],
                                         stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                         preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
             S.mark_running(folder, proc.pid)

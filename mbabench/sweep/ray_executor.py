@@ -48,7 +48,7 @@ def run_attempt(job_json: str) -> tuple[str, str]:
     with open(log, "a") as f:
         f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} (ray) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
         f.flush()
-        proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep.worker", job_json], stdout=f,
+        proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=f,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         try:
             while proc.poll() is None:

@@ -1,4 +1,4 @@
-"""One sweep run in its own process: `python -m mbabench.sweep.worker '<json job>'`.
+"""One sweep run in its own process: `python -m mbabench.sweep '<json job>'` (mbabench/sweep/__main__.py).
 
 The worker calls the trainer with `resume=True`, so a run interrupted at any point continues from
 its last checkpoint; a finished run returns at once. Exit codes: 0 done, 2 `MbabenchError` (one line
@@ -75,7 +75,3 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"done: {folder}", flush=True)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
