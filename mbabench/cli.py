@@ -117,17 +117,21 @@ def sweep_cmd(
     gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs)"),
     no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override for every run, e.g. training.num_epochs=3 (repeatable)"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
+    from mbabench.profiles import parse_overrides
     from mbabench.sweep import estimate, make_plan, missing_demos, run_sweep
 
-    plan = make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, profile=profile, out=out)
+    overrides = parse_overrides(set_) or None
+    plan = make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, profile=profile, out=out,
+                     overrides=overrides)
     if dry_run:
         _print_plan(plan, estimate(plan, workers=workers if executor == "local" else 1),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
     outcome = run_sweep(plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
-                        retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
+                        retries=retries, device=device, overrides=overrides, address=address, cpus_per_run=cpus_per_run,
                         gpus_per_run=gpus_per_run, console=console)
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
                   f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {out}")

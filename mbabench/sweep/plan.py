@@ -77,27 +77,31 @@ def known_profiles() -> tuple[str, ...]:
         from mbabench import profiles
     except ImportError:
         return FALLBACK_PROFILES
-    names = getattr(profiles, "PROFILES", None)
-    return tuple(names) if names else FALLBACK_PROFILES
+    return tuple(profiles.PROFILES)
 
 
-def check_profile(profile: str) -> str:
+def check_profile(profile: str, overrides: dict | None = None) -> str:
+    """Fail before any run starts: unknown profile, or an override the profile cannot take."""
     valid = known_profiles()
     if profile not in valid:
         raise MbabenchError(f"unknown profile {profile!r}; valid: {', '.join(valid)}")
+    if overrides:
+        from mbabench.profiles import resolve_profile
+
+        resolve_profile(profile, overrides)
     return profile
 
 
 def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str | None = None,
               policies: str | None = None, seeds: str | None = None, profile: str = "smoke",
-              out: Path | str = Path("results")) -> Plan:
+              out: Path | str = Path("results"), overrides: dict | None = None) -> Plan:
     """Expand the CLI filters into a plan. Without --suite/--tasks, nothing is selected (no accidental 684 runs)."""
     if suite is None and tasks is None:
         raise MbabenchError("give --suite (metaworld, adroit, dexart or all) or --tasks")
     chosen = select_tasks(suite=suite, group=group, tasks=tasks)
     pols = parse_policies(policies)
     seed_list = parse_seeds(seeds)
-    check_profile(profile)
+    check_profile(profile, overrides)
     runs = tuple(RunKey(t.id, p, profile, s) for t in chosen for p in pols for s in seed_list)
     return Plan(runs=runs, tasks=tuple(chosen), out=Path(out))
 
