@@ -8,6 +8,7 @@ again (docs/style.md habit 11).
 from __future__ import annotations
 
 import dataclasses
+import math
 import statistics
 from pathlib import Path
 
@@ -149,6 +150,6 @@ def estimate(plan: Plan, workers: int = 1) -> Estimate:
         own = times.get((key.task.split("/")[0], key.policy))
         total += statistics.median(own) if own else statistics.median(every)
     per_run = total / len(todo)
-    # Runs are independent and equally sized per worker slot: wall ~ total / workers, at least one run.
-    wall = max(total / max(1, workers), max(per_run, 0.0))
+    # Runs are independent and similar in size: they go in waves of `workers` at a time.
+    wall = per_run * math.ceil(len(todo) / max(1, workers))
     return Estimate(len(todo), per_run, wall, f"median of {len(every)} finished '{profile}' run(s) under {plan.out}")

@@ -50,4 +50,5 @@ def test_estimate_is_measured_from_finished_runs(tmp_path):
     est = estimate(plan, workers=2)
     assert est.runs_todo == 2  # push/dp3 (100 s, same suite+policy) and push/dp3_mba (300 s)
     assert est.seconds_per_run == pytest.approx(200.0)
-    assert est.wall_seconds == pytest.approx(200.0)  # 400 s of runs on 2 workers
+    assert est.wall_seconds == pytest.approx(200.0)  # two runs side by side on 2 workers
+    assert estimate(plan, workers=1).wall_seconds == pytest.approx(400.0)

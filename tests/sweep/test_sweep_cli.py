@@ -1,0 +1,46 @@
+"""The sweep and report verbs: bad inputs are one line and exit code 2."""
+
+import sys
+
+import pytest
+
+from mbabench import cli
+
+
+def _main(monkeypatch, capsys, *args):
+    monkeypatch.setattr(sys, "argv", ["mbabench", *args])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    err = capsys.readouterr().err.strip()
+    return e.value.code, err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["sweep", "--suite", "metaworld", "--policies", "dp4", "--dry-run"], "unknown policy 'dp4'"),
+    (["sweep", "--policies", "dp3", "--dry-run"], "give --suite"),
+    (["sweep", "--tasks", "metaworld/reach", "--seeds", "x", "--dry-run"], "bad seed 'x'"),
+    (["sweep", "--tasks", "metaworld/reach", "--set", "training.nope=1", "--dry-run"], "unknown field 'nope'"),
+    (["sweep", "--tasks", "metaworld/reach", "--executor", "slurm"], "unknown executor 'slurm'"),
+    (["report", "--results", "/nonexistent/results"], "results folder not found"),
+    (["report", "--paper-only", "--format", "pdf"], "unknown format 'pdf'"),
+])
+def test_bad_inputs_are_one_line_and_exit_2(monkeypatch, capsys, tmp_path, args, message):
+    monkeypatch.chdir(tmp_path)
+    code, err = _main(monkeypatch, capsys, *args)
+    assert code == 2 and message in err and len(err.splitlines()) == 1, err
+
+
+def test_missing_demos_name_the_command(monkeypatch, capsys, tmp_path):
+    code, err = _main(monkeypatch, capsys, "sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds", "0",
+                      "--no-generate", "--demos", str(tmp_path / "data"), "--out", str(tmp_path / "results"))
+    assert code == 2
+    assert f"mbabench generate-demos --tasks metaworld/reach --out {tmp_path / 'data'}" in err.replace("\n", "")
+
+
+def test_dry_run_runs_nothing(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--suite", "metaworld", "--group", "very_hard", "--policies",
+                                      "dp3,dp3_mba", "--seeds", "0", "--dry-run", "--out", str(tmp_path / "r")])
+    cli.main()
+    out = capsys.readouterr().out
+    assert "10 runs planned, 10 to do" in out and "time estimate: unknown" in out
+    assert not (tmp_path / "r").exists()
