@@ -92,6 +92,8 @@ class LocalExecutor:
         self._last_beat = 0.0
         self._free_slots = list(range(self.workers))
         self._slot_of: dict[RunKey, int] = {}
+        self._queue: collections.deque[RunKey] = collections.deque()  # to start (in plan order)
+        self._waiting: list[RunKey] = []  # owned by another live sweep: watched until it lets go
 
     # ---------------------------------------------------------------- process management
     def _spawn(self, key: RunKey, slot: int) -> _Running | None:
@@ -160,14 +162,12 @@ class LocalExecutor:
 
     # ---------------------------------------------------------------- main loop
     def run(self) -> SweepOutcome:
-        self._queue: collections.deque[RunKey] = collections.deque()
-        self._waiting: list[RunKey] = []
         for key in self.plan.runs:
             st = S.read_state(self.plan.folder(key))
             if st.status == "done":
                 self.outcome.done.append(key)
             elif st.status == "running":
-                self._waiting.append(key)  # another live sweep has it; we watch until it lets go
+                self._waiting.append(key)
             else:
                 self._queue.append(key)
         try:

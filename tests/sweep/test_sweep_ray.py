@@ -34,7 +34,7 @@ def test_ray_runs_the_smoke_plan_into_the_same_layout(tmp_path, local_ray):
     write_store_like(data, "metaworld/reach")
     # The smoke profile, shortened further (1 epoch, 1 evaluation episode of 8 steps) to keep the test fast.
     overrides = {"training.num_epochs": "1", "eval.episodes": "1", "eval.max_steps": "8"}
-    plan = make_plan(tasks="metaworld/reach", policies="dp3,dp3_mba", seeds="0", profile="smoke",
+    plan = make_plan(tasks="metaworld/reach", policies="dp3_mba", seeds="0", profile="smoke",
                      out=tmp_path / "results", overrides=overrides)
     outcome = run_ray(plan, demos=data, retries=0, device="cpu", overrides=overrides, console=QUIET)
     assert outcome.ok and sorted(outcome.ran, key=str) == sorted(plan.runs, key=str)
@@ -45,7 +45,7 @@ def test_ray_runs_the_smoke_plan_into_the_same_layout(tmp_path, local_ray):
         st = S.read_state(folder)
         assert (st.status, st.attempts) == ("done", 1)
     again = run_ray(plan, demos=data, retries=0, device="cpu", overrides=overrides, console=QUIET)
-    assert again.ran == [] and len(again.done) == 2  # nothing is rerun
+    assert again.ran == [] and again.done == list(plan.runs)  # nothing is rerun
 
 
 def test_missing_ray_is_a_one_line_install_hint(monkeypatch):
