@@ -107,6 +107,9 @@ class LocalExecutor:
             env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
             if self.gpus:
                 env["CUDA_VISIBLE_DEVICES"] = str(slot % self.gpus)  # one GPU per concurrent run
+            # K workers share the cores: without a cap each torch would start one thread per core and
+            # they would thrash (Ray applies the same rule to its tasks). A user's own setting wins.
+            env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // self.workers)))
             job = job_for(key, self.plan, self.demos, self.device, self.overrides, self.trainer)
             with open(log, "a") as f:
                 f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} at {time.strftime('%Y-%m-%d %H:%M:%S')}"
