@@ -71,7 +71,11 @@ def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", 
     ray = _import_ray()
     console = console or Console()
     if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+            raise MbabenchError(f"cannot start or reach {where}: {str(e).splitlines()[0][:200]}") from None
     if gpus_per_run is None:
         gpus_per_run = 1.0 if device != "cpu" and ray.cluster_resources().get("GPU", 0) > 0 else 0.0
     task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(run_attempt)
