@@ -212,7 +212,7 @@ def _print_results(agg, paper) -> None:
             r = r.iloc[0]
             text = f"{r['mean']:.1f}" + ("" if r["std"] != r["std"] else f" ± {r['std']:.1f}") + f" (n={r['n_seeds']})"
             if (key, p) in ref:
-                text += f" [paper {ref[key, p]['mean']:.1f}]"
+                text += f" · paper {ref[key, p]['mean']:.1f}"
             cells.append(text)
         table.add_row(label, *cells)
     console.print(table)
