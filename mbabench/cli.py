@@ -135,8 +135,10 @@ def sweep_cmd(
                         gpus_per_run=gpus_per_run, console=console)
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
                   f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {out}")
+    from rich.markup import escape
+
     for key, error in outcome.failed.items():
-        err_console.print(f"[red]failed[/] {key}: {error}  (log: {plan.folder(key) / 'worker.log'})", highlight=False)
+        err_console.print(f"[red]failed[/] {key}: {escape(error)}  (log: {plan.folder(key) / 'worker.log'})", highlight=False)
     if outcome.busy:
         err_console.print(f"{len(outcome.busy)} run(s) are owned by another live sweep; run this command again later")
     if not outcome.ok:
@@ -223,7 +225,10 @@ def main() -> None:
     try:
         app(standalone_mode=False)
     except MbabenchError as e:
-        err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        from rich.markup import escape
+
+        # escape: a message like "pip install 'mbabench[ray]'" must not be read as rich markup.
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
         sys.exit(2)
     except typer.Exit as e:
         sys.exit(e.exit_code)

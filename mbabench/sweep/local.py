@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from rich.console import Console, Group
+from rich.markup import escape
 from rich.live import Live
 from rich.table import Table
 from rich.text import Text
@@ -131,11 +132,11 @@ class LocalExecutor:
             self.outcome.ran.append(run.key)
             self.console.print(f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)", highlight=False)
         elif self._attempts[run.key] <= self.retries:
-            self.console.print(f"[yellow]retry[/]   {label}: {st.error}", highlight=False)
+            self.console.print(f"[yellow]retry[/]   {label}: {escape(st.error)}", highlight=False)
             self._queue.append(run.key)
         else:
             self.outcome.failed[run.key] = st.error
-            self.console.print(f"[red]failed[/]  {label}: {st.error} (log: {run.log})", highlight=False)
+            self.console.print(f"[red]failed[/]  {label}: {escape(st.error)} (log: {run.log})", highlight=False)
 
     # ---------------------------------------------------------------- view
     def _eta(self) -> str:

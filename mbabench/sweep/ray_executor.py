@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from rich.console import Console
+from rich.markup import escape
 
 from mbabench.errors import MbabenchError
 from mbabench.results import RunKey
@@ -114,11 +115,11 @@ def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", 
                 outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
                 console.print(f"[yellow]busy[/]    {key}: owned by another live sweep", highlight=False)
             elif attempts[key] <= retries:
-                console.print(f"[yellow]retry[/]   {key}: {error}", highlight=False)
+                console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
                 submit(key)
             else:
                 outcome.failed[key] = error
-                console.print(f"[red]failed[/]  {key}: {error}", highlight=False)
+                console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
     except BaseException:
         for ref in inflight:
             ray.cancel(ref, force=False)
