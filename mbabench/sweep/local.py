@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 from rich.console import Console, Group
-from rich.markup import escape
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
