@@ -226,21 +226,25 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
         def update(task_id: str, kept: int, attempts: int) -> None:
             bar.update(bars[task_id], completed=kept, attempts=attempts)
 
+        def finished(r: TaskReport) -> None:
+            reports[r.task] = r
+            bar.console.print(f"{r.task}: kept {r.kept}/{r.attempts} attempts, expert success {100 * r.success_rate:.0f}%, "
+                            f"{r.steps} steps in {r.wall_s:.0f} s", highlight=False, soft_wrap=True)
+
         if workers == 1 or len(todo) <= 1:
             for spec, n in todo:
-                reports[spec.id] = generate_task(spec, n, seed, out, expert, filter_demos, progress=update)
+                finished(generate_task(spec, n, seed, out, expert, filter_demos, progress=update))
         else:
-            reports.update(_run_parallel(todo, seed, out, expert, filter_demos, workers, update))
+            _run_parallel(todo, seed, out, expert, filter_demos, workers, update, finished)
     return summary_table(tasks, reports)
 
 
-def _run_parallel(todo, seed, out, expert, filter_demos, workers, update) -> dict[str, TaskReport]:
+def _run_parallel(todo, seed, out, expert, filter_demos, workers, update, finished) -> None:
     """Tasks in `workers` spawned processes (spawn, not fork: forked EGL/OpenGL contexts break)."""
     import multiprocessing as mp
     import queue as queue_mod
 
     ctx = mp.get_context("spawn")
-    reports = {}
     with ctx.Manager() as manager:
         q = manager.Queue()
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
@@ -253,9 +257,8 @@ def _run_parallel(todo, seed, out, expert, filter_demos, workers, update) -> dic
                     except queue_mod.Empty:
                         break
                 for fut in done:
-                    spec = pending.pop(fut)
-                    reports[spec.id] = fut.result()  # re-raises a worker's MbabenchError here
-    return reports
+                    pending.pop(fut)
+                    finished(fut.result())  # re-raises a worker's MbabenchError here
 
 
 def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int) -> None:
