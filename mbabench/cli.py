@@ -71,6 +71,25 @@ def generate_demos_cmd(
     console.print(summary)
 
 
+@bench_app.command("demos")
+def bench_demos_cmd(
+    tasks: str = typer.Option("metaworld/drawer-open,metaworld/pick-place,metaworld/assembly", help="comma-separated MetaWorld task ids"),
+    steps: int = typer.Option(200, help="env steps timed per task and mode"),
+    baseline_steps: int = typer.Option(50, help="env steps timed for the (slow) default-render baseline"),
+) -> None:
+    """MetaWorld env steps/s on one core: no cameras, tuned rendering, MuJoCo's default rendering."""
+    from mbabench.bench.demos import bench_demos, bench_table, pin_one_core
+    from mbabench.tasks import select_tasks
+
+    chosen = select_tasks(tasks=tasks)
+    if any(t.suite != "metaworld" for t in chosen):
+        raise MbabenchError("bench demos measures MetaWorld tasks only")
+    if steps <= 0 or baseline_steps <= 0:
+        raise MbabenchError("--steps and --baseline-steps must be positive")
+    core = pin_one_core()
+    console.print(bench_table(bench_demos(chosen, steps=steps, baseline_steps=baseline_steps), core))
+
+
 # ---------------------------------------------------------------- experts (train-expert)
 @app.command("train-expert")
 def train_expert_cmd(
