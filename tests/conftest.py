@@ -1,0 +1,13 @@
+"""Test-wide settings: headless rendering, one torch thread (the CI machine has 2 cores)."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+_icd = os.path.expanduser("~/.cache/mbabench-vulkan/lvp_icd_local.json")
+if "VK_ICD_FILENAMES" not in os.environ and os.path.exists(_icd):
+    os.environ["VK_ICD_FILENAMES"] = _icd
+
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
