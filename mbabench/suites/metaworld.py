@@ -13,10 +13,15 @@ Observation (see `mbabench.suites.base` for the contract):
 
 Deviations from DP3 (docs/protocol.md §1.1), each explained where it happens:
   * the point cloud is back-projected with corner2's real pose into the world frame, and cropped by
-    world-frame bounds, instead of DP3's camera-frame cloud with a hand-tuned rotation;
+    world-frame bounds (tasks.yaml: everything 2 mm above the table top), instead of DP3's
+    camera-frame cloud with a hand-tuned rotation whose crop removes the table only roughly;
   * reset(seed=s) places objects from `s` only (DP3 draws placements from the global np.random);
+  * the first observation after reset is recomputed after mj_forward (MetaWorld's is stale for
+    tasks that move fixtures in reset_model);
   * one N for demos and evaluation (DP3 saved 1024 points, evaluated with 512);
-  * the RGB image is upright (DP3's `img` is corner2's raw, 180°-rotated frame).
+  * the RGB image is upright and 84x84, area-downsampled from the 128x128 render (DP3's `img` is
+    corner2's raw, 180°-rotated 128x128 frame);
+  * fewer than N cropped points are padded by repetition (DP3 pads zeros); it does not happen here.
 """
 
 from __future__ import annotations
@@ -213,7 +218,7 @@ class MetaWorldEnv(gym.Env):
                  image_size: int | None = None, render: bool = True, protocol: str = "mbabench"):
         if protocol not in PROTOCOLS:
             raise MbabenchError(f"unknown protocol {protocol!r} for MetaWorld; valid: {', '.join(PROTOCOLS)}")
-        self.spec_ = spec
+        self.task_spec = spec
         self.num_points = num_points or spec.num_points
         self.image_size = image_size or spec.image_size
         self.render_enabled = render
@@ -265,7 +270,7 @@ class MetaWorldEnv(gym.Env):
         state, reward, _, _, info = self._env.step(action)
         self._steps += 1
         info = {**info, "success": bool(info.get("success", 0.0))}
-        truncated = self._steps >= self.spec_.episode_length
+        truncated = self._steps >= self.task_spec.episode_length
         return self._observe(state), float(reward), False, truncated, info
 
     def close(self) -> None:
