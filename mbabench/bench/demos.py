@@ -23,7 +23,7 @@ DEFAULT_TASKS = ("metaworld/drawer-open", "metaworld/pick-place", "metaworld/ass
 @dataclass
 class BenchRow:
     task: str
-    mode: str  # state only | tuned render | default render
+    mode: str  # no render | tuned render | default render (the last two: point cloud + image)
     steps_per_s: float
 
     @property
@@ -108,16 +108,16 @@ def bench_demos(tasks: list[TaskSpec], steps: int = 200, seed: int = 0, baseline
     rows = []
     for spec in tasks:
         env = make_env(spec, render=False)
-        rows.append(BenchRow(spec.id, "state only", _time_steps(env, steps, seed)))
+        rows.append(BenchRow(spec.id, "no render", _time_steps(env, steps, seed)))
         env.close()
         env = make_env(spec, render=True)
         obs, _ = env.reset(seed=seed)
         assert C.POINT_CLOUD in obs and C.IMAGE in obs
-        rows.append(BenchRow(spec.id, "tuned render (pc + image)", _time_steps(env, steps, seed)))
+        rows.append(BenchRow(spec.id, "tuned render", _time_steps(env, steps, seed)))
         env.close()
         env = make_env(spec, render=False)
         observe, close = _default_render_observer(env, spec)
-        rows.append(BenchRow(spec.id, "default render (pc + image)", _time_steps(env, baseline_steps, seed, observe)))
+        rows.append(BenchRow(spec.id, "default render", _time_steps(env, baseline_steps, seed, observe)))
         close()
         env.close()
     return rows
@@ -126,8 +126,8 @@ def bench_demos(tasks: list[TaskSpec], steps: int = 200, seed: int = 0, baseline
 def bench_table(rows: list[BenchRow], core: int | None):
     from rich.table import Table
 
-    table = Table(title=f"MetaWorld env steps/s on one core (core {core}), random actions")
-    for col in ("task", "mode", "steps/s", "ms/step", "speed-up vs default"):
+    table = Table(title=f"MetaWorld env steps/s on one core (core {core}), random actions; render = point cloud + image")
+    for col in ("task", "mode", "steps/s", "ms/step", "vs default"):
         table.add_column(col, justify="left" if col in ("task", "mode") else "right")
     default = {r.task: r.steps_per_s for r in rows if r.mode.startswith("default")}
     for r in rows:
