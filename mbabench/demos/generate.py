@@ -5,9 +5,10 @@ the suite module's `keep_demo(step_infos)` (DP3's per-suite filter). Each attemp
 from (base seed, task id, attempt index), so a task's demos never depend on which other tasks ran,
 in which order, or in which worker process.
 
-To save rendering, an attempt first runs without cameras; only if the filter would keep it is it
+To save rendering, an attempt of an expert that acts on state only (`expert.needs_render` False:
+the scripted MetaWorld policies) first runs without cameras; only if the filter would keep it is it
 replayed with cameras and recorded (MuJoCo is deterministic, so the replay is the same episode; the
-recorded replay's own infos decide in the end).
+recorded replay's own infos decide in the end). Other experts are recorded directly.
 """
 
 from __future__ import annotations
@@ -111,7 +112,9 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     start = time.perf_counter()
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
     agent = load_expert(spec, _expert_checkpoint(spec, expert))
-    probe_env = make_env(spec, render=False)
+    # Probing without cameras only works for experts that act on state (scripted); learned experts
+    # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.
+    probe_env = make_env(spec, render=False) if not getattr(agent, "needs_render", True) else None
     env = make_env(spec, render=True)
     report = TaskReport(task=spec.id, status="generated")
     kept: list[dict[str, np.ndarray]] = []
@@ -125,21 +128,27 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
                     f"{report.attempts} attempts (expert success {report.successes}/{report.attempts})")
             s = episode_seed(seed, spec.id, report.attempts)
             report.attempts += 1
-            infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
+            episode = None
+            if probe_env is not None:
+                infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
+            else:
+                infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
             flags = [bool(i.get("success", False)) for i in infos]
             if any(flags):
                 report.successes += 1
                 report.first_success_steps.append(flags.index(True))
             if not filter_demos or suite.keep_demo(infos):
-                infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
-                if not filter_demos or suite.keep_demo(infos):
+                if episode is None:
+                    infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
+                if not filter_demos or suite.keep_demo(infos):  # the recorded episode decides
                     kept.append(episode)
                     kept_seeds.append(s)
             if progress:
                 progress(spec.id, len(kept), report.attempts)
     finally:
         env.close()
-        probe_env.close()
+        if probe_env is not None:
+            probe_env.close()
     report.kept = len(kept)
     report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in kept))
     report.wall_s = time.perf_counter() - start

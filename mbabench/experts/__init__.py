@@ -5,7 +5,9 @@ Each expert module exposes
                                                             exists, naming the command that trains one)
   `train(spec, out: Path, profile: str, budget: int | None, device: str, resume: bool) -> Path`
                                                            (experts that are learned; returns the checkpoint)
-where an `Expert` has `reset()` and `act(obs: dict) -> np.ndarray` (deterministic action for one env).
+where an `Expert` has `reset()` and `act(obs: dict) -> np.ndarray` (deterministic action for one env),
+and optionally `needs_render = False` when it acts on state only (demo generation then probes
+episodes without cameras and renders only the ones it keeps; the default is True).
 Modules are imported lazily so that MetaWorld users never import SAPIEN or SB3.
 """
 

@@ -17,6 +17,8 @@ from mbabench.tasks import TaskSpec
 class ScriptedExpert:
     """Wraps `ENV_POLICY_MAP[env_id]()`; stateless, so `reset` has nothing to clear."""
 
+    needs_render = False  # acts on full_state only: demo generation may probe episodes without cameras
+
     def __init__(self, env_id: str):
         from metaworld.policies import ENV_POLICY_MAP
 
