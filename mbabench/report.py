@@ -535,7 +535,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         files += [results / "summary.parquet", results / "aggregate.parquet"]
         ours, paper = agg, paper_aggregate(like=summary)
         prof = summary["profile"].iloc[0]
-        note = (f"Ours: profile '{prof}', {summary['seed'].nunique()} seed(s), code {summary['code_version'].iloc[0]}; "
+        note = (f"Ours: profile '{prof}', {summary['seed'].nunique()} seed(s), code {', '.join(sorted(summary['code_version'].unique()))}; "
                 f"{STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others, 'k/n tasks' = a group "
                 f"with missing tasks")
         if compare_paper:
