@@ -124,8 +124,7 @@ class LocalExecutor:
 
     def _reap(self, run: _Running, rc: int) -> None:
         folder = self.plan.folder(run.key)
-        error = None if rc == 0 else (S.last_error_line(run.log) or f"worker exited with code {rc}")
-        st = S.mark_finished(folder, error)
+        st = S.mark_finished(folder, S.attempt_error(rc, run.log))
         label = str(run.key)
         if st.status == "done":
             self._durations.append(time.time() - run.started)

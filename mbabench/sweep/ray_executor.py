@@ -59,9 +59,7 @@ def run_attempt(job_json: str) -> tuple[str, str]:
             if proc.poll() is None:  # the task was cancelled: stop the run, it resumes later
                 proc.terminate()
                 proc.wait()
-    rc = proc.returncode
-    error = None if rc == 0 else (S.last_error_line(log) or f"worker exited with code {rc}")
-    st = S.mark_finished(folder, error)
+    st = S.mark_finished(folder, S.attempt_error(proc.returncode, log))
     return st.status, st.error
 
 

@@ -150,6 +150,21 @@ def mark_finished(folder: Path | str, error: str | None) -> RunState:
     return state
 
 
+def attempt_error(returncode: int, log: Path | str) -> str | None:
+    """What went wrong in an attempt, in one line (None when it succeeded)."""
+    if returncode == 0:
+        return None
+    if returncode < 0:  # killed by a signal: the OOM killer, a scheduler, a user
+        import signal
+
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"worker killed by {name}"
+    return last_error_line(log) or f"worker exited with code {returncode}"
+
+
 def last_error_line(log: Path | str, limit: int = 300) -> str:
     """The last meaningful line of a worker log: the exception or `error:` message."""
     try:

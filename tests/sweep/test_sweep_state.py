@@ -53,3 +53,6 @@ def test_last_error_line_finds_the_exception(tmp_path):
     log.write_text("epoch 1\nerror: demos missing for metaworld/reach\n")
     assert S.last_error_line(log) == "error: demos missing for metaworld/reach"
     assert S.last_error_line(tmp_path / "absent.log") == ""
+    assert S.attempt_error(-9, log) == "worker killed by SIGKILL"
+    assert S.attempt_error(2, log) == "error: demos missing for metaworld/reach"
+    assert S.attempt_error(0, log) is None
