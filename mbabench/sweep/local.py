@@ -180,6 +180,8 @@ class LocalExecutor:
                     live.update(self._view())
                     time.sleep(self.poll_s)
                 live.update(self._view())
+            if not self.console.is_terminal:
+                self.console.line()  # a piped Live leaves its last frame without a newline
         except BaseException:
             self._stop_all()
             raise
