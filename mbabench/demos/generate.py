@@ -283,17 +283,19 @@ def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int) -> Non
 
 
 def summary_table(tasks: list[TaskSpec], reports: dict[str, TaskReport]):
+    """One row per task: kept/attempts (or 'skipped'), expert success, mean first-success step, steps, wall time."""
     from rich.table import Table
 
     table = Table(title="demo generation")
+    table.add_column("task", overflow="fold", min_width=20)
     # "success": attempts with success on >= 1 step; "1st ok": mean step of the first success.
-    for col in ("task", "status", "kept/tries", "success", "1st ok", "steps", "wall s"):
-        table.add_column(col, justify="left" if col in ("task", "status") else "right")
+    for col in ("kept/tries", "success", "1st ok", "steps", "wall s"):
+        table.add_column(col, justify="right", no_wrap=True)
     for spec in tasks:
         r = reports[spec.id]
         if r.status == "skipped":
-            table.add_row(r.task, "skipped", "", "", "", "", "")
+            table.add_row(r.task, "skipped", "", "", "", "")
             continue
-        table.add_row(r.task, r.status, f"{r.kept}/{r.attempts}",
-                      f"{100 * r.success_rate:.0f}%", f"{r.mean_first_success:.0f}", str(r.steps), f"{r.wall_s:.1f}")
+        table.add_row(r.task, f"{r.kept}/{r.attempts}", f"{100 * r.success_rate:.0f}%", f"{r.mean_first_success:.0f}",
+                      str(r.steps), f"{r.wall_s:.1f}")
     return table
