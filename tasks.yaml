@@ -44,14 +44,16 @@ suites:
 
 tasks:
   # ---- Adroit (gymnasium-robotics v1; DP3 used mj_envs v0, see README deviations) ----
+  # Adroit point clouds are in the MuJoCo world frame (DP3: a camera-derived frame, see suites/adroit.py);
+  # z > 0.005 drops the table top and the floor, keeping the hand and the objects, as DP3's crops do.
   - {id: adroit/hammer, group: adroit, env_id: AdroitHandHammer-v1, episode_length: 100, action_dim: 26, camera: top,
-     crop_min: [-10.0, -10.0, -0.099], crop_max: [10.0, 10.0, 100.0],
+     crop_min: [-10.0, -10.0, 0.005], crop_max: [10.0, 10.0, 100.0],
      object: Object, object_note: 'the hammer body (3 slide + 3 hinge joints); the nail is secondary'}
   - {id: adroit/door, group: adroit, env_id: AdroitHandDoor-v1, episode_length: 100, action_dim: 28, camera: top,
-     crop_min: [-10.0, -10.0, -0.499], crop_max: [10.0, 10.0, 100.0],
+     crop_min: [-10.0, -10.0, 0.005], crop_max: [10.0, 10.0, 100.0],
      object: latch, object_note: 'the latch/handle body: captures both the latch turn and the door swing'}
   - {id: adroit/pen, group: adroit, env_id: AdroitHandPen-v1, episode_length: 50, action_dim: 24, camera: vil_camera,
-     crop_min: [-10.0, -10.0, -0.79], crop_max: [10.0, 10.0, 100.0],
+     crop_min: [-10.0, -10.0, 0.005], crop_max: [10.0, 10.0, 100.0],
      object: Object, object_note: 'the pen body (free 6-DoF)'}
   # ---- DexArt (SAPIEN 3, procedurally built objects; see README deviations) ----
   - {id: dexart/laptop, group: dexart, env_id: dexart-laptop, episode_length: 250,
