@@ -81,6 +81,8 @@ def train_expert_cmd(
     out: Path = typer.Option(Path("data/experts"), help="folder for <suite>/<task>/ expert checkpoints"),
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
+    encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
+    demos: Optional[Path] = typer.Option(None, help="VRL3: DAPG-style demos (.npz) for the offline stage 2"),
 ) -> None:
     """Train the learned expert of an Adroit (VRL3) or DexArt (PPO) task."""
     from mbabench.experts import train_expert
@@ -90,7 +92,7 @@ def train_expert_cmd(
     if frames is not None and timesteps is not None:
         raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
-                        device=device, resume=resume)
+                        device=device, resume=resume, encoder_weights=encoder, demos=demos)
     console.print(f"expert checkpoint: {ckpt}")
 
 

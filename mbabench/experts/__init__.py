@@ -45,8 +45,12 @@ def load_expert(spec: TaskSpec, checkpoint: Path | str | None = None) -> Expert:
 
 
 def train_expert(spec: TaskSpec, out: Path | str = DEFAULT_EXPERT_DIR, profile: str = "cpu", budget: int | None = None,
-                 device: str = "auto", resume: bool = True) -> Path:
+                 device: str = "auto", resume: bool = True, **options) -> Path:
+    """Train a learned expert; `options` are expert-specific (VRL3: encoder_weights, demos, seed) and only
+    passed on when set, so every expert keeps the common signature."""
     module = _module(spec)
     if not hasattr(module, "train"):
         raise MbabenchError(f"{spec.id}: the {spec.expert} expert is scripted and needs no training")
-    return module.train(spec, out=expert_dir(out, spec), profile=profile, budget=budget, device=device, resume=resume)
+    options = {k: v for k, v in options.items() if v is not None}
+    return module.train(spec, out=expert_dir(out, spec), profile=profile, budget=budget, device=device, resume=resume,
+                        **options)

@@ -485,8 +485,11 @@ def load_demo_paths(path: Path, spec: TaskSpec) -> list[dict]:
         raise MbabenchError(f"{path}: not a readable .npz of demos ({e})") from None
     paths, k = [], 0
     while f"actions_{k}" in data:
-        paths.append({"actions": data[f"actions_{k}"],
-                      "init_state_dict": {"qpos": data[f"qpos_{k}"], "qvel": data[f"qvel_{k}"], extra: data[f"{extra}_{k}"]}})
+        try:
+            init = {key: np.asarray(data[f"{key}_{k}"], np.float64) for key in ("qpos", "qvel", extra)}
+        except KeyError as e:
+            raise MbabenchError(f"{path}: demo {k} lacks {e.args[0]}") from None
+        paths.append({"actions": np.asarray(data[f"actions_{k}"], np.float32), "init_state_dict": init})
         k += 1
     if not paths:
         raise MbabenchError(f"{path}: no demos (expected arrays actions_0, qpos_0, qvel_0, {extra}_0, ...)")
@@ -532,6 +535,16 @@ def _rng_state(rng: np.random.Generator) -> dict:
     return {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state}
 
 
+def _truncate_log(path: Path, frame: int) -> None:
+    import pandas as pd
+
+    from mbabench.io import write_parquet
+
+    if path.exists():
+        df = pd.read_parquet(path)
+        write_parquet(df[df["frame"] <= frame], path)
+
+
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
           resume: bool = True, encoder_weights: str | Path | None = None, demos: str | Path | None = None,
           seed: int = 1, console=None) -> Path:
@@ -561,8 +574,13 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
         counters = dict(ckpt["counters"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         rng.bit_generator.state = ckpt["rng"]["numpy"]
-    elif prof.encoder_weights:
-        agent.encoder.load_pretrained(Path(prof.encoder_weights))
+        _truncate_log(out / LOG, counters["frame"])  # rows written after that checkpoint will be redone
+    else:
+        (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
+        if prof.encoder_weights:
+            if not Path(prof.encoder_weights).is_file():
+                raise MbabenchError(f"encoder weights not found: {prof.encoder_weights}")
+            agent.encoder.load_pretrained(Path(prof.encoder_weights))
     write_json(out / PROFILE_FILE, {"task": spec.id, **dataclasses.asdict(prof)})
 
     def save() -> None:

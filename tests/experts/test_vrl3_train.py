@@ -1,0 +1,68 @@
+"""VRL3 training end to end on the smoke profile: stage 2 from demos, stage 3, log, checkpoint, resume, expert."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from mbabench.errors import MbabenchError  # noqa: E402
+from mbabench.experts import load_expert, train_expert  # noqa: E402
+from mbabench.experts.vrl3 import CHECKPOINT, LOG, load_demo_paths  # noqa: E402
+from mbabench.io import torch_load  # noqa: E402
+from mbabench.suites import make_env  # noqa: E402
+from mbabench.tasks import get_task  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+def _demo_file(tmp_path, spec):
+    """Two short DAPG-style demos recorded from reset states (the real ones are DAPG's human demos)."""
+    env = make_env(spec, render=False)
+    arrays, rng = {}, np.random.default_rng(0)
+    for k in range(2):
+        env.reset(seed=k)
+        state = env.get_env_state()
+        arrays |= {f"qpos_{k}": state["qpos"], f"qvel_{k}": state["qvel"], f"door_body_pos_{k}": state["door_body_pos"],
+                   f"actions_{k}": rng.uniform(-1, 1, (6, spec.action_dim))}
+    env.close()
+    path = tmp_path / "door_demos.npz"
+    np.savez(path, **arrays)
+    return path
+
+
+def test_smoke_training_with_demos_resumes_and_loads(tmp_path):
+    # 20-step episodes keep the test fast; everything else is the registry's door task
+    spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)
+    demos = _demo_file(tmp_path, spec)
+    assert len(load_demo_paths(demos, spec)) == 2
+    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", device="cpu", demos=demos)
+    assert ckpt.name == CHECKPOINT and ckpt.is_file()
+    log = pd.read_parquet(ckpt.parent / LOG)
+    assert {"stage2", "train", "eval"} <= set(log["kind"])
+    assert log.loc[log.kind == "train", "critic_loss"].notna().any()  # stage 3 updated the critic
+    assert torch_load(ckpt)["counters"]["frame"] == 400
+    # resume to a larger budget: continues from frame 400, stage 2 is not redone
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=600, device="cpu", demos=demos)
+    log2 = pd.read_parquet(ckpt.parent / LOG)
+    assert torch_load(ckpt)["counters"]["frame"] == 600 and (log2.kind == "stage2").sum() == 1
+    expert = load_expert(spec, tmp_path / "experts")
+    env = make_env(spec, point_cloud=False)
+    obs, _ = env.reset(seed=0)
+    a1, a2 = expert.act(obs), expert.act(obs)
+    assert a1.shape == (spec.action_dim,) and np.array_equal(a1, a2) and np.all(np.abs(a1) <= 1)
+    env.close()
+
+
+def test_bad_inputs(tmp_path):
+    spec = get_task("adroit/door")
+    with pytest.raises(MbabenchError, match="encoder weights not found"):
+        train_expert(spec, out=tmp_path, profile="smoke", device="cpu", encoder_weights=tmp_path / "none.pt")
+    with pytest.raises(MbabenchError, match="not a readable"):
+        load_demo_paths(tmp_path / "none.npz", spec)
+    with pytest.raises(MbabenchError, match="is a VRL3 checkpoint of|no VRL3 expert"):
+        load_expert(get_task("adroit/pen"), tmp_path)
