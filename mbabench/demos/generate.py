@@ -111,7 +111,8 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     start = time.perf_counter()
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
     agent = load_expert(spec, _expert_checkpoint(spec, expert))
-    probe_env = make_env(spec, render=False)
+    # Experts that act on pixels (VRL3) need the cameras, so they cannot use the camera-less probe.
+    probe_env = None if getattr(agent, "needs_images", False) else make_env(spec, render=False)
     env = make_env(spec, render=True)
     report = TaskReport(task=spec.id, status="generated")
     kept: list[dict[str, np.ndarray]] = []
@@ -125,13 +126,17 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
                     f"{report.attempts} attempts (expert success {report.successes}/{report.attempts})")
             s = episode_seed(seed, spec.id, report.attempts)
             report.attempts += 1
-            infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
+            if probe_env is not None:
+                infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
+            else:
+                infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
             flags = [bool(i.get("success", False)) for i in infos]
             if any(flags):
                 report.successes += 1
                 report.first_success_steps.append(flags.index(True))
             if not filter_demos or suite.keep_demo(infos):
-                infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
+                if probe_env is not None:
+                    infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
                 if not filter_demos or suite.keep_demo(infos):
                     kept.append(episode)
                     kept_seeds.append(s)
@@ -139,7 +144,8 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
                 progress(spec.id, len(kept), report.attempts)
     finally:
         env.close()
-        probe_env.close()
+        if probe_env is not None:
+            probe_env.close()
     report.kept = len(kept)
     report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in kept))
     report.wall_s = time.perf_counter() - start

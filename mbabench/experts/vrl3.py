@@ -689,6 +689,8 @@ def _checkpoint_path(spec: TaskSpec, checkpoint: Path | None) -> Path:
 class VRL3Expert:
     """A trained VRL3 agent as a demo expert: deterministic tanh-mean actions from image + hand joints."""
 
+    needs_images = True  # acts on the camera image: demo generation must render every attempt
+
     def __init__(self, agent: VRL3Agent):
         self.agent = agent
         self.agent.eval()
