@@ -30,6 +30,8 @@ def test_contract(task):
     np.testing.assert_allclose(cam.pos, expected)
     # the crop holds in the world frame, which is also the object-pose frame
     assert np.all(obs[C.POINT_CLOUD][:, 2] > spec.crop_min[2])
+    # the object sits inside its own cloud: FPS spacing is a few cm, a wrong frame would be off by far more
+    assert np.linalg.norm(obs[C.POINT_CLOUD][:, :3] - obs[C.OBJECT_POSE][:3], axis=1).min() < 0.1
     env.close()
 
 
