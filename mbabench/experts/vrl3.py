@@ -570,6 +570,10 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
         ckpt = torch_load(ckpt_path, map_location=dev)
         if ckpt["task"] != spec.id:
             raise MbabenchError(f"{ckpt_path} is a checkpoint of {ckpt['task']}, not {spec.id}")
+        old = ckpt["profile"].get("name")
+        if (ckpt["profile"].get("hidden_dim"), ckpt["profile"].get("feature_dim")) != (prof.hidden_dim, prof.feature_dim):
+            raise MbabenchError(f"{ckpt_path} was trained with the {old!r} profile's network sizes; "
+                                f"resume with --profile {old} or start over with --no-resume")
         agent.load_state(ckpt["agent"])
         counters = dict(ckpt["counters"])
         torch.set_rng_state(ckpt["rng"]["torch"])
