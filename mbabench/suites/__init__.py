@@ -11,6 +11,9 @@ _MODULES = {"metaworld": "mbabench.suites.metaworld", "adroit": "mbabench.suites
 
 def make_env(task: TaskSpec | str, seed: int | None = None, **kwargs):
     """Build the gymnasium env of any task (see `mbabench.suites.base` for the contract)."""
+    from mbabench.suites.base import load_torch_compiler_first
+
     spec = get_task(task) if isinstance(task, str) else task
+    load_torch_compiler_first()
     module = importlib.import_module(_MODULES[spec.suite])
     return module.make_env(spec, seed=seed, **kwargs)

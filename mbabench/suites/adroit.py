@@ -106,54 +106,78 @@ def _v0_env_class(spec: TaskSpec):
         if spec.name == "pen":
             mj_spec.geom("pen").rgba[3] = 1.0  # v0 draws the pen opaque
         model = mj_spec.compile()
-        # Rendering tuned for llvmpipe (docs/probe.md §2): no MSAA; shadows/reflections off per scene.
-        model.vis.quality.offsamples = 0
+        model.vis.quality.offsamples = 0  # no MSAA: ~10x cheaper on llvmpipe (docs/probe.md §2)
         return model, mujoco.MjData(model)
 
     return type(f"{base.__name__}V0Camera", (base,), {"_initialize_simulation": _initialize_simulation})
 
 
 class _Camera:
-    """RGB + metric depth from one camera, back-projected into the world frame."""
+    """One fixed camera rendered once per frame into RGB and metric depth, back-projected to the world frame.
+
+    Written on MuJoCo's GL context + MjrContext rather than `mujoco.Renderer`: one pass gives both
+    buffers, and `close()` frees the MjrContext with its own GL context current (`Renderer.close()`
+    destroys the GL context first, so its GL objects get freed in whichever context is current, i.e.
+    another env's, which crashed mixed MetaWorld/Adroit processes). Shadows, reflections and
+    multisampling are off: ~10x cheaper on llvmpipe (docs/probe.md §2).
+    """
 
     def __init__(self, model, name: str, size: int):
         import mujoco
 
+        from mbabench.suites.base import load_torch_compiler_first
+
+        load_torch_compiler_first()  # before Mesa's LLVM loads (see there)
         self._mj = mujoco
-        self.size = size
+        self.model, self.size = model, size
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
         if self.cam_id < 0:
             raise MbabenchError(f"camera {name!r} not in the model")
-        self.renderer = mujoco.Renderer(model, height=size, width=size)
+        if size > model.vis.global_.offwidth or size > model.vis.global_.offheight:
+            raise MbabenchError(f"render size {size} exceeds MuJoCo's offscreen buffer")
+        self.gl = mujoco.GLContext(size, size)
+        self.gl.make_current()
+        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
+        self.scene = mujoco.MjvScene(model, maxgeom=10_000)
+        self.option = mujoco.MjvOption()
+        self.cam = mujoco.MjvCamera()
+        self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.cam.fixedcamid = self.cam_id
+        self.rect = mujoco.MjrRect(0, 0, size, size)
+        self._rgb = np.empty((size, size, 3), dtype=np.uint8)
+        self._z = np.empty((size, size), dtype=np.float32)
+        extent = model.stat.extent
+        self.near, self.far = model.vis.map.znear * extent, model.vis.map.zfar * extent
         f = 0.5 * size / np.tan(np.deg2rad(model.cam_fovy[self.cam_id]) / 2)
         u = (np.arange(size) + 0.5 - size / 2) / f
-        # Camera frame: x right, y up, looking down -z; image row 0 is the top.
+        # Camera frame: x right, y up, looking down -z; rows top-down (we flip OpenGL's bottom-up rows).
         self._rays = np.stack(np.broadcast_arrays(u[None, :], -u[:, None], -np.ones((size, size))), axis=-1)
 
-    def _scene(self, data) -> None:
-        self.renderer.update_scene(data, camera=self.cam_id)
-        flags = self.renderer.scene.flags
-        flags[self._mj.mjtRndFlag.mjRND_SHADOW] = 0
-        flags[self._mj.mjtRndFlag.mjRND_REFLECTION] = 0
+    def render(self, data) -> tuple[np.ndarray, np.ndarray]:
+        """Upright RGB (H, W, 3) uint8 and metric depth (H, W) float32 of the current state."""
+        mj = self._mj
+        self.gl.make_current()
+        mj.mjv_updateScene(self.model, data, self.option, None, self.cam, mj.mjtCatBit.mjCAT_ALL.value, self.scene)
+        self.scene.flags[mj.mjtRndFlag.mjRND_SHADOW] = 0
+        self.scene.flags[mj.mjtRndFlag.mjRND_REFLECTION] = 0
+        mj.mjr_render(self.rect, self.scene, self.ctx)
+        mj.mjr_readPixels(self._rgb, self._z, self.rect, self.ctx)
+        z = self._z[::-1].astype(np.float64)
+        depth = self.near / (1.0 - z * (1.0 - self.near / self.far))  # OpenGL z-buffer -> metres
+        return self._rgb[::-1].copy(), depth.astype(np.float32)
 
-    def rgb(self, data) -> np.ndarray:
-        """(H, W, 3) uint8."""
-        self._scene(data)
-        return self.renderer.render().copy()
-
-    def depth_points(self, data) -> tuple[np.ndarray, np.ndarray]:
-        """Metric depth (H, W) float32 and world points (H, W, 3) float32 of the scene last set up."""
-        self.renderer.enable_depth_rendering()
-        try:
-            depth = self.renderer.render().copy()
-        finally:
-            self.renderer.disable_depth_rendering()
+    def world_points(self, data, depth: np.ndarray) -> np.ndarray:
+        """(H, W, 3) float32 world-frame points of a depth image from `render`."""
         cam = self._rays * depth[..., None]
-        world = cam @ data.cam_xmat[self.cam_id].reshape(3, 3).T + data.cam_xpos[self.cam_id]
-        return depth.astype(np.float32), world.astype(np.float32)
+        return (cam @ data.cam_xmat[self.cam_id].reshape(3, 3).T + data.cam_xpos[self.cam_id]).astype(np.float32)
 
     def close(self) -> None:
-        self.renderer.close()
+        if self.gl is not None:
+            self.gl.make_current()
+            self.ctx.free()
+            self.gl.free()
+            self.gl = None
 
 
 def crop_and_sample(points: np.ndarray, colors: np.ndarray, crop_min, crop_max, num_points: int) -> np.ndarray:
@@ -231,9 +255,9 @@ class AdroitEnv(gym.Env):
             C.FULL_STATE: self.sim._get_obs().astype(np.float32),
         }
         if self._camera is not None:
-            obs[C.IMAGE] = self._camera.rgb(d)
+            obs[C.IMAGE], depth = self._camera.render(d)
             if self.with_point_cloud:
-                depth, world = self._camera.depth_points(d)
+                world = self._camera.world_points(d, depth)
                 obs[C.DEPTH] = depth
                 obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
                                                      self.spec_.crop_min, self.spec_.crop_max, self.num_points)

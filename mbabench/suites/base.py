@@ -75,3 +75,18 @@ def check_env(env, spec: TaskSpec, seed: int = 0, steps: int = 3, **kwargs) -> N
         for k in oa:
             if not np.array_equal(oa[k], ob[k]):
                 raise MbabenchError(f"{spec.id}: {k} differs between two rollouts with seed {seed} at step {t}")
+
+
+def load_torch_compiler_first() -> None:
+    """Import torch's compiler stack (triton, which links its own LLVM) before a renderer loads Mesa's LLVM.
+
+    On CPU, MuJoCo (EGL llvmpipe) and SAPIEN (lavapipe) render through Mesa's LLVM; if triton is
+    loaded afterwards, its static initialisers segfault. Building any torch optimizer imports it, so
+    a process that renders first and trains or loads an expert later (generate-demos over several
+    suites, the test session) crashed. Call before creating a GL/Vulkan context; cheap after the first call.
+    """
+    try:
+        import torch._dynamo  # noqa: F401
+    except ImportError:  # torch without its compiler stack: nothing to order
+        pass
+

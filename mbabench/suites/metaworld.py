@@ -169,6 +169,7 @@ class _OffscreenCamera:
 
     def close(self) -> None:
         if self.gl is not None:
+            self.gl.make_current()  # free the GL objects in this context, not in another env's current one
             self.ctx.free()
             self.gl.free()
             self.gl = None
