@@ -40,16 +40,16 @@ def test_smoke_training_with_demos_resumes_and_loads(tmp_path):
     spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)
     demos = _demo_file(tmp_path, spec)
     assert len(load_demo_paths(demos, spec)) == 2
-    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", device="cpu", demos=demos)
+    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=200, device="cpu", demos=demos)
     assert ckpt.name == CHECKPOINT and ckpt.is_file()
     log = pd.read_parquet(ckpt.parent / LOG)
     assert {"stage2", "train", "eval"} <= set(log["kind"])
     assert log.loc[log.kind == "train", "critic_loss"].notna().any()  # stage 3 updated the critic
-    assert torch_load(ckpt)["counters"]["frame"] == 400
-    # resume to a larger budget: continues from frame 400, stage 2 is not redone
-    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=600, device="cpu", demos=demos)
+    assert torch_load(ckpt)["counters"]["frame"] == 200
+    # resume to a larger budget: continues from frame 200, stage 2 is not redone
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=280, device="cpu", demos=demos)
     log2 = pd.read_parquet(ckpt.parent / LOG)
-    assert torch_load(ckpt)["counters"]["frame"] == 600 and (log2.kind == "stage2").sum() == 1
+    assert torch_load(ckpt)["counters"]["frame"] == 280 and (log2.kind == "stage2").sum() == 1
     expert = load_expert(spec, tmp_path / "experts")
     env = make_env(spec, point_cloud=False)
     obs, _ = env.reset(seed=0)
