@@ -28,6 +28,7 @@ gymnasium-robotics **v1** ports and put the v0 semantics back where they differ
 * Pen demos: DP3 records pen demos for 100 policy steps, the second half at action repeat 1 after the
   v0 time limit (protocol.md §1.2). We record 50 steps at a constant repeat of 2, like evaluation.
 * Reset randomness: mj_envs seeds from OS entropy (irreproducible); we seed through gymnasium.
+  DP3's generator also builds a fresh env per demo; we reuse one env with seeded resets.
 * Simulator: mujoco 3.3 instead of MuJoCo 2.1; contact details can differ slightly.
 
 Scoring. `info["success"]` is the v0 goal flag after the policy step (its last raw sub-step).
@@ -36,7 +37,10 @@ evaluation (> 25 / > 25 / > 20 per episode) and DP3's demo filter (`keep_demo`, 
 `info["episode_score"]` is the score the episode gets if it ends now: under `protocol="dp3"` the mean of
 the last two policy-step flags (DP3's runner keeps the last 2 infos of its MultiStepWrapper, so an
 episode scores 0, 0.5 or 1, protocol.md §1.2); under the default `protocol="mbabench"` the plain flag
-at this step (end-of-episode success, 0 or 1). The evaluator reads it from the last step's info.
+at this step (end-of-episode success, 0 or 1). `mbabench.evaluate` computes the same from the
+per-step `success` flags. (Reading DP3's runner, each kept info carries the flag of its step's last
+raw sub-step; protocol.md's phrase "last 2 raw-step flags" could also mean the two sub-steps of the
+final policy step. The two readings differ only when the goal flips inside the final step.)
 """
 
 from __future__ import annotations
