@@ -1,0 +1,40 @@
+"""DexArt (laptop, faucet, toilet, bucket) on SAPIEN 3 with the Allegro hand and procedural objects.
+
+`make_env` and `keep_demo` are the suite contract of `mbabench.suites.base`. SAPIEN and mani_skill
+are imported only when an env is built.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from mbabench.tasks import TaskSpec
+
+
+def use_local_lavapipe() -> None:
+    """Point Vulkan at the lavapipe that scripts/install-vulkan.sh unpacks, if the user set nothing.
+
+    SAPIEN cannot render with Debian 12's own lavapipe (docs/probe.md §4). On NVIDIA machines, or
+    when VK_ICD_FILENAMES is already set, this does nothing.
+    """
+    if os.environ.get("VK_ICD_FILENAMES") or Path("/proc/driver/nvidia").exists():
+        return
+    icd = Path(os.environ.get("MBABENCH_VULKAN_DIR", Path.home() / ".cache" / "mbabench-vulkan")) / "lvp_icd_local.json"
+    if icd.exists():
+        os.environ["VK_ICD_FILENAMES"] = str(icd)
+
+
+def make_env(spec: TaskSpec, seed: int | None = None, *, num_points: int | None = None, image_size: int | None = None,
+             render: bool = True, protocol: str = "mbabench", split: str = "seen"):
+    """A DexArt env (see `mbabench.suites.dexart.env`); `render=False` needs no Vulkan at all."""
+    if render:
+        use_local_lavapipe()
+    from .env import DexArtEnv
+
+    return DexArtEnv(spec, seed, num_points=num_points, image_size=image_size, render=render, protocol=protocol, split=split)
+
+
+def keep_demo(step_infos: list[dict]) -> bool:
+    """DP3 keeps a DexArt episode when `is_eval_done` held at any step (docs/dexart.md §8.2)."""
+    return any(bool(info.get("success")) for info in step_infos)
