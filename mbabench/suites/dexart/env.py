@@ -319,6 +319,9 @@ class DexArtEnv(gym.Env):
         pos = np.asarray(s.robot_base) + np.asarray(inst.offset) + rng.random(3) * s.pos_noise
         yaw = s.yaw + rng.uniform(-1, 1) * s.yaw_noise
         self.object.set_root_pose(self._sapien.Pose(pos, _yaw_quat(yaw)))
+        if self.task == "bucket":
+            self.object.set_root_linear_velocity(np.zeros(3))
+            self.object.set_root_angular_velocity(np.zeros(3))
         if self.camera is not None:
             # DexArt's pc_noise camera jitter per reset: N(0, 0.015 m) position and N(0, 0.05 rad)
             # per euler angle, in the camera frame (docs/dexart.md §5.2).

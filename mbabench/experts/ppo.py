@@ -1,0 +1,279 @@
+"""The DexArt expert: stable-baselines3 PPO on the privileged state, trained per task.
+
+DexArt trains PPO with a small PointNet on the point cloud + imagined hand points + robot state,
+10 SubprocVecEnvs, 2000 steps each per iteration, minibatch 500, 10 epochs, lr 1e-4, γ 0.99,
+λ 0.95, clip 0.2 (docs/dexart.md §7). We keep SB3 and those hyperparameters (profile `paper`), with
+two changes, both because the expert only has to produce successful demonstrations, not be a
+vision policy itself:
+* the policy is an MLP on `full_state` (robot state + object pose, joint value, handle point and
+  contact flags) instead of the PointNet extractor: the same information the point cloud carries,
+  without rendering, so an env step costs ~2 ms instead of ~25 ms on a CPU;
+* DexArt's modified SB3 skips minibatches whose approx-KL exceeds a decaying threshold; stock SB3
+  has no such rule (its `target_kl` stops the epoch instead), so we train without it.
+The demos are still recorded with full observations (point clouds, images) by `generate-demos`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.io import append_parquet, atomic_path, read_json, write_json
+from mbabench.tasks import TaskSpec
+
+CHECKPOINT = "ppo.zip"
+META = "ppo.json"
+LOG = "train_log.parquet"
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOProfile:
+    """PPO settings; `paper` is DexArt's README command (docs/dexart.md §7.2)."""
+
+    total_timesteps: int  # env steps to train for (`--timesteps` overrides)
+    n_envs: int  # parallel envs (SubprocVecEnv when > 1)
+    n_steps: int  # rollout length per env per PPO iteration
+    batch_size: int  # minibatch size
+    n_epochs: int  # passes over each rollout
+    learning_rate: float  # constant (DexArt's adaptive-lr bounds are equal, so it never moves)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: tuple[int, ...] = (256, 256)  # pi and vf MLPs on the state (DexArt: 320-d features -> [64, 64])
+    checkpoint_every: int = 1  # PPO iterations between checkpoints
+    torch_threads: int = 1  # MLPs this small gain nothing from more threads
+
+
+PROFILES = {
+    # DexArt: --n 100 --workers 10 --iter 5000 --bs 500 --lr 1e-4 -> 10 envs x 2000 steps, 1e8 steps.
+    "paper": PPOProfile(total_timesteps=100_000_000, n_envs=10, n_steps=2000, batch_size=500, n_epochs=10, learning_rate=1e-4),
+    # Two-core machines: 2 envs, shorter rollouts, a larger learning rate to learn in hours, not days.
+    "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-4),
+    # Tests: a few hundred steps in one process.
+    "smoke": PPOProfile(total_timesteps=256, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, learning_rate=3e-4,
+                        net_arch=(32, 32)),
+}
+
+
+def get_profile(name: str) -> PPOProfile:
+    if name not in PROFILES:
+        raise MbabenchError(f"unknown PPO profile {name!r}; expected one of {', '.join(PROFILES)}")
+    return PROFILES[name]
+
+
+# ----------------------------------------------------------------------------- env plumbing
+def _state_env(task_id: str, seed: int, protocol: str = "mbabench"):
+    """One training env: no rendering, observation = `full_state` (a Box)."""
+    import gymnasium as gym
+
+    from mbabench.suites.dexart import make_env
+    from mbabench.tasks import get_task
+
+    class FullState(gym.ObservationWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.observation_space = env.observation_space[C.FULL_STATE]
+
+        def observation(self, obs):
+            return obs[C.FULL_STATE]
+
+    env = FullState(make_env(get_task(task_id), seed=seed, render=False, protocol=protocol))
+    env.reset(seed=seed)
+    return env
+
+
+def _vec_env(spec: TaskSpec, n_envs: int, seed: int):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    fns = [functools.partial(_state_env, spec.id, seed + i) for i in range(n_envs)]
+    vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs > 1 else DummyVecEnv(fns)
+    return VecMonitor(vec, info_keywords=("success",))
+
+
+def _resolve_device(device: str) -> str:
+    # SB3 runs MLP policies faster on the CPU than on a GPU (its own warning says so); `auto` => cpu.
+    return "cpu" if device == "auto" else device
+
+
+# ----------------------------------------------------------------------------- training
+def _save_atomic(model, path: Path) -> None:
+    import io
+
+    buffer = io.BytesIO()  # SB3 writes a zip into any file object; we then rename it into place
+    model.save(buffer)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buffer.getvalue())
+
+
+def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=None):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progressive(BaseCallback):
+        """Rich progress, a Parquet row per PPO iteration (return, success), atomic checkpoints."""
+
+        def __init__(self):
+            super().__init__()
+            self.returns, self.successes, self.iteration = [], [], 0
+            self.any_success = None
+            self.t0 = time.time()
+            self.progress = Progress(TextColumn(f"PPO {spec.id}"), BarColumn(), MofNCompleteColumn(),
+                                     TextColumn("{task.fields[stats]}"), TimeRemainingColumn(), console=console)
+            self.bar = None
+
+        def _on_training_start(self):
+            self.progress.start()
+            self.bar = self.progress.add_task("train", total=total, completed=self.num_timesteps, stats="")
+            self.any_success = np.zeros(self.training_env.num_envs, dtype=bool)
+            self.steps_at_start = self.num_timesteps
+
+        def _on_step(self) -> bool:
+            for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
+                self.any_success[i] |= bool(info.get("success", False))
+                if done:
+                    # DexArt's success: is_eval_done at any step of the episode (docs/dexart.md §7.3).
+                    self.returns.append(float(info["episode"]["r"]))
+                    self.successes.append(bool(self.any_success[i]))
+                    self.any_success[i] = False
+            self.progress.update(self.bar, completed=self.num_timesteps)
+            return True
+
+        def _on_rollout_end(self):
+            self.iteration = int(self.num_timesteps) // (prof.n_steps * prof.n_envs)
+            elapsed = time.time() - self.t0
+            row = {"timesteps": int(self.num_timesteps), "iteration": self.iteration, "episodes": len(self.returns),
+                   "mean_return": float(np.mean(self.returns)) if self.returns else float("nan"),
+                   "success_rate": float(np.mean(self.successes)) if self.successes else float("nan"),
+                   "fps": (self.num_timesteps - self.steps_at_start) / max(elapsed, 1e-6), "wall_s": elapsed}
+            append_parquet(out / LOG, [row])
+            self.progress.update(self.bar, stats=f"return {row['mean_return']:.2f}  success {row['success_rate']:.2f}")
+            self.returns, self.successes = [], []
+            if self.iteration % prof.checkpoint_every == 0:
+                _save_atomic(self.model, out / CHECKPOINT)
+                write_json(out / META, {"task": spec.id, "timesteps": int(self.num_timesteps),
+                                        "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof)})
+
+        def _on_training_end(self):
+            self.progress.stop()
+
+    return Progressive()
+
+
+def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
+          resume: bool = True, seed: int = 0, console=None) -> Path:
+    """Train (or continue) the PPO expert of a DexArt task; returns `<out>/ppo.zip`."""
+    import torch
+    from stable_baselines3 import PPO
+
+    if spec.suite != "dexart":
+        raise MbabenchError(f"{spec.id}: the PPO expert is for DexArt tasks")
+    prof = get_profile(profile)
+    total = int(budget) if budget is not None else prof.total_timesteps
+    if total <= 0:
+        raise MbabenchError(f"--timesteps must be positive, got {total}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / CHECKPOINT
+    torch.set_num_threads(prof.torch_threads)
+    env = _vec_env(spec, prof.n_envs, seed)
+    try:
+        if resume and ckpt.exists():
+            model = PPO.load(str(ckpt), env=env, device=_resolve_device(device))
+            done = int(model.num_timesteps)
+            if done >= total:
+                return ckpt
+        else:
+            if ckpt.exists():
+                ckpt.unlink()
+            (out / LOG).unlink(missing_ok=True)
+            model = PPO(
+                "MlpPolicy", env, learning_rate=prof.learning_rate, n_steps=prof.n_steps, batch_size=prof.batch_size,
+                n_epochs=prof.n_epochs, gamma=prof.gamma, gae_lambda=prof.gae_lambda, clip_range=prof.clip_range,
+                ent_coef=prof.ent_coef, vf_coef=prof.vf_coef, max_grad_norm=prof.max_grad_norm, seed=seed,
+                policy_kwargs={"net_arch": {"pi": list(prof.net_arch), "vf": list(prof.net_arch)},
+                               "activation_fn": torch.nn.ReLU},
+                device=_resolve_device(device), verbose=0)
+            done = 0
+        model.learn(total_timesteps=total - done, callback=_callback(out, spec, prof, total, console),
+                    reset_num_timesteps=False)
+        _save_atomic(model, ckpt)
+        write_json(out / META, {"task": spec.id, "timesteps": int(model.num_timesteps),
+                                "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof)})
+    finally:
+        env.close()
+    return ckpt
+
+
+# ----------------------------------------------------------------------------- loading
+def _find_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> Path:
+    from mbabench.experts import DEFAULT_EXPERT_DIR, expert_dir
+
+    candidates = []
+    if checkpoint is None:
+        candidates.append(expert_dir(DEFAULT_EXPERT_DIR, spec) / CHECKPOINT)
+    elif checkpoint.suffix == ".zip":
+        candidates.append(checkpoint)
+    else:  # a task folder, or the experts root that holds <suite>/<task>/
+        candidates += [checkpoint / CHECKPOINT, expert_dir(checkpoint, spec) / CHECKPOINT]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise MbabenchError(f"no PPO expert for {spec.id} at {candidates[-1]}; train one with "
+                        f"`mbabench train-expert --task {spec.id}` (or pass its folder with --expert)")
+
+
+class PPOExpert:
+    """Deterministic PPO actions (the Gaussian mean, as DP3's demo script uses) from `full_state`."""
+
+    def __init__(self, model, spec: TaskSpec):
+        self.model, self.spec = model, spec
+        want = model.observation_space.shape
+        self.state_dim = want[0] if want else None
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: dict) -> np.ndarray:
+        state = np.asarray(obs[C.FULL_STATE], dtype=np.float32)
+        if state.shape != (self.state_dim,):
+            raise MbabenchError(f"{self.spec.id}: the PPO expert expects a {self.state_dim}-d full_state, got {state.shape} "
+                                "(was it trained with another suite version?)")
+        action, _ = self.model.predict(state, deterministic=True)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> PPOExpert:
+    from stable_baselines3 import PPO
+
+    path = _find_checkpoint(spec, checkpoint)
+    meta_path = path.with_name(META)
+    if meta_path.exists():
+        meta = read_json(meta_path)
+        if meta.get("suite_version") != C.SUITE_VERSION["dexart"]:
+            raise MbabenchError(f"{path}: trained on DexArt suite version {meta.get('suite_version')}, this is "
+                                f"version {C.SUITE_VERSION['dexart']}; retrain with `mbabench train-expert --task {spec.id}`")
+    try:
+        model = PPO.load(str(path), device="cpu")
+    except Exception as e:
+        raise MbabenchError(f"{path}: not a loadable SB3 PPO checkpoint ({type(e).__name__})") from None
+    return PPOExpert(model, spec)
+
+
+def training_log(folder: Path | str):
+    """The Parquet log of a PPO run (timesteps, mean_return, success_rate per iteration)."""
+    import pandas as pd
+
+    path = Path(folder) / LOG
+    if not path.exists():
+        raise MbabenchError(f"no PPO training log at {path}")
+    return pd.read_parquet(path)

@@ -1,0 +1,177 @@
+"""DexArt suite: generated objects, success thresholds, observations (docs/dexart.md)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.suites.base import check_env, check_obs
+from mbabench.tasks import get_task
+
+sapien = pytest.importorskip("sapien")
+pytest.importorskip("mani_skill")
+
+from mbabench.suites.dexart import keep_demo, make_env  # noqa: E402
+from mbabench.suites.dexart import objects as O  # noqa: E402
+
+TASKS = ("laptop", "faucet", "toilet", "bucket")
+
+
+@pytest.fixture(scope="module")
+def laptop_render():
+    """One rendering laptop env for the whole module (the first lavapipe frame compiles shaders)."""
+    try:
+        env = make_env(get_task("dexart/laptop"), seed=0, render=True)
+    except MbabenchError as e:
+        pytest.skip(f"no Vulkan device for SAPIEN rendering (run scripts/install-vulkan.sh): {e}")
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_every_generated_urdf_loads_and_its_joint_moves_when_driven(task):
+    insts = O.procedural_instances(task, "seen") + O.procedural_instances(task, "unseen")
+    assert (len(O.procedural_instances(task, "seen")), len(O.procedural_instances(task, "unseen"))) == O.SPLIT_SIZES[task]
+    assert len({i.urdf for i in insts}) == len(insts), "instances must differ in their sizes"
+    for inst in insts:
+        scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+        scene.set_timestep(0.004)
+        loader = scene.create_urdf_loader()
+        loader.fix_root_link = True
+        text = re.sub(r"<visual>.*?</visual>", "", inst.urdf, flags=re.S)
+        from mbabench.suites.dexart.robot import _write_cached
+
+        art = loader.load(str(_write_cached(text, inst.name + "_novis")))
+        assert art is not None, inst.name
+        joints = {j.name: j for j in art.get_active_joints()}
+        assert list(joints) == [inst.joint], inst.name
+        lo, hi = art.get_qlimits()[0]
+        target = inst.left + 0.8 * (inst.middle - inst.left) if inst.middle != inst.left else hi * 0.8
+        start = inst.left
+        art.set_qpos(np.array([start], dtype=np.float32))
+        joints[inst.joint].set_drive_properties(5000.0, 200.0, 1e4)
+        joints[inst.joint].set_drive_target(float(target))
+        for _ in range(250):
+            scene.step()
+        q = float(art.get_qpos()[0])
+        assert abs(q - target) < 0.1 * abs(target - start), f"{inst.name}: joint at {q:.3f}, driven to {target:.3f}"
+
+
+def _force_firm_contact(env):
+    """Pretend the hand holds the moving part firmly (stage 3): success also needs that state."""
+    env.stage = 3
+
+
+@pytest.mark.parametrize("task,protocol,threshold", [
+    ("laptop", "mbabench", 0.95), ("laptop", "dp3", 0.8), ("toilet", "mbabench", 0.95), ("toilet", "dp3", 0.95),
+])
+def test_lid_success_fires_past_the_progress_threshold_and_not_before(task, protocol, threshold):
+    env = make_env(get_task(f"dexart/{task}"), seed=0, render=False, protocol=protocol)
+    env.reset(seed=0)
+    inst, margin = env.instance, env.setting.progress_margin
+    span = abs(inst.left - inst.middle) - margin
+    below = inst.middle - (1 - threshold + 0.02) * span
+    above = inst.middle - (1 - threshold - 0.02) * span
+    env.set_joint(above)
+    assert env.progress > threshold
+    assert not env._success(), "an open lid without a firm grasp (stage < 3) is no success"
+    env.set_joint(below)
+    _force_firm_contact(env)
+    assert not env._success()
+    env.set_joint(above)
+    _force_firm_contact(env)
+    assert env._success()
+
+
+@pytest.mark.parametrize("protocol,threshold", [("mbabench", 1.5), ("dp3", 1.2)])
+def test_faucet_success_needs_the_openness_threshold(protocol, threshold):
+    env = make_env(get_task("dexart/faucet"), seed=0, render=False, protocol=protocol)
+    env.reset(seed=0)
+    for sign in (1, -1):  # DexArt counts either turning direction
+        env.set_joint(sign * (threshold - 0.05))
+        _force_firm_contact(env)
+        assert not env._success()
+        env.set_joint(sign * (threshold + 0.05))
+        _force_firm_contact(env)
+        assert env._success()
+
+
+@pytest.mark.parametrize("protocol,lift_ok", [("mbabench", False), ("dp3", True)])
+def test_bucket_success_needs_an_upright_handle_and_a_lift(protocol, lift_ok):
+    env = make_env(get_task("dexart/bucket"), seed=0, render=False, protocol=protocol)
+    env.reset(seed=0)
+    assert not env._success()
+    env.set_joint(env.instance.middle)  # handle upright
+    assert not env._success(), "no lift yet"
+    pose = env.object.get_root_pose()
+    env.object.set_root_pose(sapien.Pose(pose.p + np.array([0, 0, 0.2]), pose.q))  # 0.2 m: above DP3's 0.15, below 0.25
+    env._update_cache()
+    assert env.lift == pytest.approx(0.2, abs=1e-3)
+    assert env._success() is lift_ok
+
+
+def test_object_pose_is_in_the_robot_frame_and_turns_as_the_lid_opens():
+    env = make_env(get_task("dexart/laptop"), seed=0, render=False)
+    obs, _ = env.reset(seed=0)
+    world = env.moving_link.entity_pose
+    np.testing.assert_allclose(obs[C.OBJECT_POSE][:3], np.asarray(world.p) - np.asarray(env.setting.robot_base), atol=1e-5)
+    q0 = obs[C.OBJECT_POSE][3:].copy()
+    env.set_joint(1.2)
+    q1 = env._object_pose()[3:]
+    angle = 2 * np.arccos(min(1.0, abs(float(np.dot(q0, q1)))))
+    assert angle == pytest.approx(1.0, abs=0.02)  # the lid turned from 0.2 to 1.2 rad about its hinge
+
+
+def test_state_only_env_has_no_camera_keys_and_runs_with_the_22d_action():
+    spec = get_task("dexart/bucket")
+    env = make_env(spec, seed=1, render=False)
+    check_env(env, spec, render=False)
+    obs, _ = env.reset(seed=1)
+    assert C.POINT_CLOUD not in obs and C.IMAGE not in obs
+    assert obs[C.AGENT_POS].shape == (33,)
+    before = env.palm_pos.copy()
+    a = np.zeros(22, dtype=np.float32)
+    a[2] = 1.0  # palm up at 1 m/s for 0.04 s
+    env.step(a)
+    assert env.palm_pos[2] - before[2] == pytest.approx(0.04, abs=0.01)
+
+
+def test_point_cloud_lies_in_the_crop_box_with_the_imagined_hand(laptop_render):
+    env, spec = laptop_render, get_task("dexart/laptop")
+    check_env(env, spec, steps=2)
+    obs, _ = env.reset(seed=3)
+    check_obs(obs, spec)
+    pc = obs[C.POINT_CLOUD]
+    lo, hi = np.asarray(spec.crop_min), np.asarray(spec.crop_max)
+    tol = 0.02 * np.maximum(np.abs(lo), np.abs(hi))  # multiplicative 0.5% noise after cropping
+    assert np.all(pc[:, :3] >= lo - tol) and np.all(pc[:, :3] <= hi + tol)
+    assert len(np.unique(pc[:, :3], axis=0)) > 500, "the laptop and hand should fill the cloud"
+    assert pc[:, 3:].max() > 1.0, "colours are 0-255"
+    hand = obs[C.IMAGINED_ROBOT]
+    assert hand.shape == (96, 7)
+    np.testing.assert_array_equal(hand[:, 3:], np.tile([0, 0, 1, 0], (96, 1)))
+    palm = np.asarray(env.palm_pos) - np.asarray(env.setting.robot_base)
+    assert np.all(np.linalg.norm(hand[:, :3] - palm, axis=1) < 0.3), "imagined points sit on the hand"
+    assert obs[C.IMAGE].shape == (84, 84, 3) and obs[C.IMAGE].std() > 5
+
+
+def test_keep_demo_is_success_at_any_step():
+    assert keep_demo([{"success": False}, {"success": True}, {"success": False}])
+    assert not keep_demo([{"success": False}] * 3)
+
+
+def test_bad_protocol_and_split_are_clear_errors():
+    with pytest.raises(MbabenchError, match="protocol"):
+        make_env(get_task("dexart/laptop"), render=False, protocol="nope")
+    with pytest.raises(MbabenchError, match="split"):
+        make_env(get_task("dexart/laptop"), render=False, split="train")
+
+
+def test_original_assets_path_names_the_missing_file(tmp_path, monkeypatch):
+    monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
+    with pytest.raises(MbabenchError, match="laptop_joint_annotation.json"):
+        O.instances("laptop")
