@@ -1,0 +1,58 @@
+"""The DexArt PPO expert: SB3 smoke training, resumable checkpoints, Parquet log, loading."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.tasks import get_task
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("sapien")
+pytest.importorskip("mani_skill")
+
+from mbabench.experts import ppo  # noqa: E402
+
+
+def test_smoke_training_writes_a_resumable_checkpoint_and_a_log(tmp_path):
+    spec = get_task("dexart/laptop")
+    ckpt = ppo.train(spec, tmp_path, profile="smoke", budget=256, resume=False)
+    assert ckpt == tmp_path / ppo.CHECKPOINT and ckpt.is_file()
+    log = ppo.training_log(tmp_path)
+    assert list(log.timesteps) == [128, 256]
+    assert {"mean_return", "success_rate", "episodes", "fps"} <= set(log.columns)
+    assert log.episodes.sum() == 1  # one 250-step laptop episode ended within 256 steps
+    assert np.isfinite(log.mean_return.dropna()).all()
+
+    ppo.train(spec, tmp_path, profile="smoke", budget=384, resume=True)  # continues, does not restart
+    log = ppo.training_log(tmp_path)
+    assert list(log.timesteps) == [128, 256, 384]
+
+    expert = ppo.load_expert(spec, tmp_path)
+    from mbabench.suites.dexart import make_env
+
+    env = make_env(spec, seed=0, render=False)
+    obs, _ = env.reset(seed=0)
+    a1, a2 = expert.act(obs), expert.act(obs)
+    assert a1.shape == (22,) and np.array_equal(a1, a2), "deterministic actions"
+    assert np.all(np.abs(a1) <= 1)
+    with pytest.raises(MbabenchError, match="full_state"):
+        expert.act({C.FULL_STATE: np.zeros(3, dtype=np.float32)})
+
+
+def test_missing_expert_names_the_training_command(tmp_path):
+    with pytest.raises(MbabenchError, match="mbabench train-expert --task dexart/faucet"):
+        ppo.load_expert(get_task("dexart/faucet"), tmp_path)
+
+
+def test_unknown_profile_is_a_clear_error(tmp_path):
+    with pytest.raises(MbabenchError, match="profile"):
+        ppo.train(get_task("dexart/laptop"), tmp_path, profile="huge")
+
+
+def test_paper_profile_matches_dexart_readme():
+    p = ppo.PROFILES["paper"]
+    assert (p.n_envs, p.n_steps, p.batch_size, p.n_epochs, p.learning_rate) == (10, 2000, 500, 10, 1e-4)
+    assert p.n_envs * p.n_steps == 20_000 and p.total_timesteps == 100_000_000
