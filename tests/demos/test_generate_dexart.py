@@ -1,0 +1,59 @@
+"""`mbabench generate-demos` on a DexArt task: a PPO expert's episode becomes a store the trainer reads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbabench import constants as C
+from mbabench.tasks import get_task
+
+pytest.importorskip("sapien")
+pytest.importorskip("mani_skill")
+pytest.importorskip("stable_baselines3")
+
+
+def test_generate_demos_cli_writes_a_dexart_store_the_dataset_accepts(tmp_path):
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+    from mbabench.demos.dataset import DemoDataset
+    from mbabench.demos.store import DemoStore, store_path
+    from mbabench.errors import MbabenchError
+    from mbabench.experts import expert_dir
+    from mbabench.experts import ppo
+    from mbabench.suites.dexart import make_env
+
+    spec = get_task("dexart/laptop")
+    try:
+        make_env(spec, render=True).close()
+    except MbabenchError as e:
+        pytest.skip(f"no Vulkan device for SAPIEN rendering: {e}")
+    experts = tmp_path / "experts"
+    ppo.train(spec, expert_dir(experts, spec), profile="smoke", budget=128, resume=False)
+
+    out = tmp_path / "data"
+    result = CliRunner().invoke(app, ["generate-demos", "--tasks", "dexart/laptop", "--episodes", "1", "--no-filter",
+                                      "--expert", str(experts), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    path = store_path(out, spec.id)
+    store = DemoStore(path)
+    assert store.num_episodes == 1
+    steps = store.num_steps
+    assert steps == spec.episode_length  # an untrained expert never succeeds, so the episode runs to the horizon
+    assert store.arrays["point_cloud"].shape == (steps, 1024, 6)
+    assert store.arrays["imagin_robot"].shape == (steps, 96, 7)
+    assert store.arrays["img"].shape == (steps, 84, 84, 3)
+    assert store.arrays["state"].shape == (steps, 32)
+    assert store.arrays["action"].shape == (steps, 22)
+    pose = store.arrays["object_pose"]
+    assert pose.shape == (steps, 7)
+    np.testing.assert_allclose(np.linalg.norm(pose[:, 3:], axis=1), 1.0, atol=1e-4)
+    assert store.attrs["suite_version"] == C.SUITE_VERSION["dexart"]
+
+    ds = DemoDataset(path, obs_keys=(C.POINT_CLOUD, C.AGENT_POS, C.IMAGINED_ROBOT), split="all", with_object_motion=True)
+    item = ds[0]
+    assert item[C.POINT_CLOUD].shape == (2, 1024, 3)
+    assert item[C.IMAGINED_ROBOT].shape == (2, 96, 3)
+    assert item[C.ACTION].shape == (16, 22)
+    assert item[C.OBJECT_MOTION].shape == (16, 9)
