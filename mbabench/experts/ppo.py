@@ -97,7 +97,7 @@ def _vec_env(spec: TaskSpec, n_envs: int, seed: int):
 
     fns = [functools.partial(_state_env, spec.id, seed + i) for i in range(n_envs)]
     vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs > 1 else DummyVecEnv(fns)
-    return VecMonitor(vec, info_keywords=("success",))
+    return VecMonitor(vec)
 
 
 def _resolve_device(device: str) -> str:

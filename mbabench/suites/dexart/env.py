@@ -411,7 +411,10 @@ class DexArtEnv(gym.Env):
         impulse_moving, impulse_body = np.zeros(5), np.zeros(5)
         arm = 0.0
         for c in self.scene.get_contacts():
-            n0, n1 = c.bodies[0].entity.name, c.bodies[1].entity.name
+            e0, e1 = c.bodies[0].entity, c.bodies[1].entity
+            if e0 is None or e1 is None:  # a stale contact of an object removed at an instance swap
+                continue
+            n0, n1 = e0.name, e1.name
             for mine, other in ((n0, n1), (n1, n0)):
                 if other not in self.object_links:
                     continue
