@@ -189,6 +189,9 @@ class DexArtEnv(gym.Env):
         # gravity off on the hand links has the same effect on a fixed-root chain and costs nothing.
         for link in robot.get_links():
             link.disable_gravity = True
+        for name in R.NO_SELF_COLLISION_LINKS:
+            for shape in self.links[name].get_collision_shapes():
+                shape.set_collision_groups(list(R.NO_SELF_COLLISION_GROUPS))
         joints = {j.name: j for j in robot.get_active_joints()}
         order = list(R.BASE_JOINTS) + list(R.FINGER_JOINTS)
         if [j.name for j in robot.get_active_joints()] != order:
@@ -336,7 +339,7 @@ class DexArtEnv(gym.Env):
         self.t = 0
         self.start_height = float(self.body_link.entity_pose.p[2])
         self.cartesian_error = 0.0
-        self.last_qvel = np.zeros(22)
+        self.palm_dz = 0.0
         self._update_cache()
         return self._observation(), self._info(False)
 
@@ -362,6 +365,7 @@ class DexArtEnv(gym.Env):
             self.scene.step()
         palm_after = np.array(self.palm.entity_pose.p, dtype=np.float64)
         self.cartesian_error = float(np.linalg.norm(palm_after - palm_before - v[:3] * CONTROL_DT))
+        self.palm_dz = float(palm_after[2] - palm_before[2])
         self.t += 1
         self._update_cache()
         reward = self._reward()
@@ -451,11 +455,10 @@ class DexArtEnv(gym.Env):
                 r += 0.2 * float(self.finger_contact[:4].sum() >= 3) - 0.1 * float(self.arm_contact > 0)
                 r += 0.5 * p + 0.2 * p * touched
                 if stage == 2:
-                    v = self.object.get_links()[0]
-                    r -= 0.01 * np.linalg.norm(self.body_link.get_linear_velocity()) + 0.01 * np.linalg.norm(self.body_link.get_angular_velocity())
-                    del v
+                    r -= 0.01 * float(np.linalg.norm(self.body_link.get_linear_velocity()))
+                    r -= 0.01 * float(np.linalg.norm(self.body_link.get_angular_velocity()))
                 elif self.lift < 0.3:
-                    r += 100.0 * float(self.palm_lin_vel[2] * CONTROL_DT) + 10.0 * self.lift / 0.3
+                    r += 100.0 * self.palm_dz + 10.0 * self.lift / 0.3
             return r - self._penalty()
         if stage == 1:
             r = -0.1 * min(self.dist, 0.5)

@@ -56,6 +56,10 @@ JOINT_VELOCITY_CLIP = np.pi
 # (docs/dexart.md §9.2 suggestion).
 BASE_TRANSLATION_RANGE = 0.5
 BASE_ROTATION_RANGE = np.pi
+# Self-collision stays on, except among these links, which DexArt puts in one ignore group (collision
+# group words (1, 1, 17, 0), docs/dexart.md §3.1): the proximal phalanges would otherwise touch the palm.
+NO_SELF_COLLISION_LINKS = ("link_1.0", "link_5.0", "link_9.0", "link_13.0", "base_link")
+NO_SELF_COLLISION_GROUPS = (1, 1, 17, 0)
 # Robot collision material (docs/dexart.md §3.1).
 ROBOT_FRICTION = (1.5, 1.0, 0.01)
 
