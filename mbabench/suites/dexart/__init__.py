@@ -38,3 +38,11 @@ def make_env(spec: TaskSpec, seed: int | None = None, *, num_points: int | None 
 def keep_demo(step_infos: list[dict]) -> bool:
     """DP3 keeps a DexArt episode when `is_eval_done` held at any step (docs/dexart.md §8.2)."""
     return any(bool(info.get("success")) for info in step_infos)
+
+
+def store_attrs(spec: TaskSpec) -> dict:
+    """Extra demo-store attributes: which object instances (procedural or original) the demos used."""
+    from . import objects
+
+    source = "partnet-mobility" if os.environ.get(objects.ASSETS_ENV) else "procedural"
+    return {"dexart_objects": source, "dexart_instances": [i.name for i in objects.instances(spec.name, "seen")]}
