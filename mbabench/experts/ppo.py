@@ -228,7 +228,7 @@ def _find_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> Path:
     for path in candidates:
         if path.is_file():
             return path
-    raise MbabenchError(f"no PPO expert for {spec.id} at {candidates[-1]}; train one with "
+    raise MbabenchError(f"no PPO expert for {spec.id} at {candidates[0]}; train one with "
                         f"`mbabench train-expert --task {spec.id}` (or pass its folder with --expert)")
 
 
