@@ -175,3 +175,18 @@ def test_original_assets_path_names_the_missing_file(tmp_path, monkeypatch):
     monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
     with pytest.raises(MbabenchError, match="laptop_joint_annotation.json"):
         O.instances("laptop")
+
+
+def test_rendering_does_not_change_the_physics(laptop_render):
+    """generate-demos probes episodes without cameras and replays the kept ones with cameras."""
+    blind = make_env(get_task("dexart/laptop"), render=False)
+    traces = []
+    for env in (blind, laptop_render):
+        obs, _ = env.reset(seed=123)
+        rng = np.random.default_rng(0)
+        trace = []
+        for _ in range(10):
+            obs, reward, *_ = env.step(rng.uniform(-1, 1, 22).astype(np.float32))
+            trace.append(np.concatenate([[reward], obs[C.FULL_STATE]]))
+        traces.append(np.stack(trace))
+    np.testing.assert_array_equal(traces[0], traces[1])
