@@ -190,3 +190,26 @@ def test_rendering_does_not_change_the_physics(laptop_render):
             trace.append(np.concatenate([[reward], obs[C.FULL_STATE]]))
         traces.append(np.stack(trace))
     np.testing.assert_array_equal(traces[0], traces[1])
+
+
+def test_original_assets_layout_loads_instead_of_the_generated_objects(tmp_path, monkeypatch):
+    """A stand-in for DexArt's assets/ folder (our own URDFs under PartNet ids) takes the assets path."""
+    seen = O.PARTNET_IDS["laptop"][0]
+    (tmp_path / "annotation").mkdir()
+    ann = {}
+    for pid, inst in zip(seen, O.procedural_instances("laptop") * 2):
+        folder = tmp_path / "sapien" / str(pid)
+        folder.mkdir(parents=True)
+        (folder / "mobility.urdf").write_text(inst.urdf)
+        ann[str(pid)] = {"left": 0.0, "middle": 1.5707963}
+    import json
+
+    (tmp_path / "annotation" / "laptop_joint_annotation.json").write_text(json.dumps(ann))
+    monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
+    env = make_env(get_task("dexart/laptop"), seed=0, render=False)
+    obs, info = env.reset(seed=0)
+    assert info["instance"] in {str(p) for p in seen}
+    assert env.moving_link.name == "lid" and env.progress == pytest.approx(0.0, abs=1e-3)
+    # The handle point comes from the lid's collision vertices at `middle`: the free edge's centre.
+    depth = O.procedural_instances("laptop")[seen.index(int(info["instance"])) % 11].handle_point[0]
+    assert env.handle_local[0] == pytest.approx(depth, abs=1e-3) and abs(env.handle_local[1]) < 1e-3

@@ -276,10 +276,14 @@ class DexArtEnv(gym.Env):
         verts = []
         pose = self.moving_link.entity_pose
         for shape in self.moving_link.get_collision_shapes():
-            if hasattr(shape, "get_vertices"):
+            if hasattr(shape, "get_vertices"):  # convex meshes (PartNet-Mobility)
                 v = shape.get_vertices() * shape.get_scale()
-                local = shape.get_local_pose().to_transformation_matrix()
-                verts.append(v @ local[:3, :3].T + local[:3, 3])
+            elif hasattr(shape, "get_half_size"):  # boxes
+                v = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * shape.get_half_size()
+            else:
+                continue
+            local = shape.get_local_pose().to_transformation_matrix()
+            verts.append(v @ local[:3, :3].T + local[:3, 3])
         if not verts:
             return np.zeros(3)
         v = np.concatenate(verts)
