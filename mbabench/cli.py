@@ -95,6 +95,78 @@ def train_expert_cmd(
 
 
 # ---------------------------------------------------------------- policies (train, eval)
+@app.command("train")
+def train_cmd(
+    task: str = typer.Option(..., help="task id, e.g. metaworld/hammer"),
+    policy: str = typer.Option(..., help="dp, dp_mba, dp3 or dp3_mba"),
+    seed: int = typer.Option(0, help="training seed (DP3: 0, 1, 2)"),
+    profile: str = typer.Option("cpu", help="paper (the full protocol), cpu or smoke"),
+    out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k>"),
+    demos: Path = typer.Option(Path("data"), help="demo folder holding <suite>/<task>.zarr"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="override a profile field, e.g. --set training.num_epochs=3 (repeatable)"),
+    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards it and starts over"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    progress: bool = typer.Option(True, help="show a progress bar"),
+) -> None:
+    """Train one policy on one task with DP3's protocol, evaluating as it goes."""
+    from mbabench.profiles import parse_overrides
+    from mbabench.results import RunResult
+    from mbabench.train import train_run
+
+    folder = train_run(task, policy, seed, profile=profile, out=out, demos=demos, overrides=parse_overrides(set_),
+                       resume=resume, device=device, progress=progress)
+    r = RunResult.read(folder)
+    console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
+                  f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
+
+
+@app.command("eval")
+def eval_cmd(
+    run: Path = typer.Option(..., help="a run folder (holding config.json and checkpoint.pt)"),
+    episodes: Optional[int] = typer.Option(None, help="episodes (default: the profile's eval.episodes)"),
+    protocol: Optional[str] = typer.Option(None, help="mbabench (fixed seeds) or dp3 (DP3's unseeded protocol)"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+) -> None:
+    """Evaluate a run's latest checkpoint (EMA weights) and print its success rate."""
+    from mbabench.evaluate import evaluate_run
+
+    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device)
+    table = Table(title=f"{run}: success {outcome.success_rate:.3f} ({outcome.protocol} protocol, {outcome.eval_time_s:.0f} s)")
+    for col in ("episode", "seed", "success", "return", "steps"):
+        table.add_column(col)
+    for e in outcome.episodes:
+        table.add_row(str(e["episode"]), str(e["seed"]), f"{e['success']:.2f}", f"{e['return']:.1f}", str(e["steps"]))
+    console.print(table)
+
+
+@bench_app.command("policy")
+def bench_policy_cmd(
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    config: str = typer.Option("cpu", help="architecture sizes of this profile: paper or cpu (or smoke)"),
+    task: str = typer.Option("metaworld/hammer", help="task whose observation/action shapes are used"),
+    batch: Optional[int] = typer.Option(None, help="training batch size (default: the profile's)"),
+    repeats: int = typer.Option(5, help="timed repetitions (median reported)"),
+    out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/policy_<config>_<device>.json)"),
+) -> None:
+    """Per-chunk inference latency, training step time and peak memory of dp, dp_mba, dp3, dp3_mba."""
+    from mbabench.bench.policy import bench_policy
+    from mbabench.io import write_json
+
+    res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats)
+    table = Table(title=f"bench policy ({config} config, {res['device_name']}, {res['torch_threads']} threads)")
+    for col in ("policy", "params", "denoise steps", "infer ms/chunk", f"train ms/step (B={res['rows'][0]['train_batch']})", "peak MB"):
+        table.add_column(col)
+    for r in res["rows"]:
+        table.add_row(r["policy"], f"{r['parameters'] / 1e6:.2f}M", str(r["denoising_steps"]), f"{r['infer_ms_per_chunk']:.1f}",
+                      f"{r['train_step_ms']:.0f}", f"{r['peak_memory_mb']:.0f}")
+    console.print(table)
+    for k, v in res["ratios"].items():
+        console.print(f"{k}: {v:.2f}x")
+    console.print(f"paper (DP, excluding the backbone): {res['paper']['dp_mba_ms']} / {res['paper']['dp_ms']} ms = {res['paper']['ratio']:.2f}x")
+    path = out or Path("runs/bench") / f"policy_{config}_{res['device'].replace(':', '')}.json"
+    write_json(path, res)
+    console.print(f"written: {path}")
+
 
 
 # ---------------------------------------------------------------- sweep and report

@@ -141,3 +141,19 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
             for k in range(n)]
     return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol)
+
+
+def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto") -> EvalOutcome:
+    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings."""
+    import dataclasses as dc
+    from pathlib import Path
+
+    from mbabench.train import load_ema_policy, resolve_device
+
+    folder = Path(folder)
+    if not (folder / C.RUN_CHECKPOINT).exists():
+        raise MbabenchError(f"{folder}: no {C.RUN_CHECKPOINT} (not a run folder, or training has not checkpointed yet)")
+    dev = resolve_device(device)
+    policy, _, profile, spec, _ = load_ema_policy(folder, dev)
+    config = profile.eval if protocol is None else dc.replace(profile.eval, protocol=protocol)
+    return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color)

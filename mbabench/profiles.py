@@ -14,7 +14,7 @@ from typing import Any
 from mbabench.errors import MbabenchError
 from mbabench.policies.diffusion_head import SchedulerConfig
 from mbabench.policies.dp import DPConfig
-from mbabench.policies.dp3 import DP3Config, simple_dp3_unet
+from mbabench.policies.dp3 import DP3Config
 from mbabench.policies.mba import MBAConfig
 from mbabench.policies.unet1d import UNetConfig
 
@@ -80,19 +80,24 @@ class Profile:
     mba: MBAConfig = MBAConfig()
 
 
-_SMALL_UNET = simple_dp3_unet()  # Simple-DP3's denoiser: 7.4M instead of 255M parameters
+# The cpu profile's denoiser: Simple-DP3's layout (one block per level, one mid block) at half
+# Simple-DP3's widths, 2.7M parameters with the DP3 encoder (Simple-DP3: 7.4M; DP3: 255M), because
+# a Simple-DP3 step at batch 128 takes ~2 s on one shared core (measured), far over a 20-min run.
+_CPU_UNET = UNetConfig(down_dims=(64, 128, 256), step_embed_dim=64, blocks_per_level=1, mid_blocks=1)
 
 PROFILES: dict[str, Profile] = {
     # The full protocol: 3000 epochs, 15 evaluations of 20 episodes, the reference architectures.
     "paper": Profile("paper"),
-    # One MetaWorld run in <= 20 min on 2 CPU cores: Simple-DP3-sized UNets, 61 epochs (~850 steps
-    # with 9 demos), evaluations at epochs 0, 30, 60 (the last = the final checkpoint), 10 episodes.
+    # One MetaWorld run in <= 20 min on 2 CPU cores: small UNets, batch 64, 21 epochs (~580 steps
+    # with 9 demos), evaluations of 10 episodes at epochs 0, 10, 20 (the last = the final checkpoint).
+    # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
+    # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
     "cpu": Profile(
         "cpu",
-        training=TrainingConfig(num_epochs=61, lr_warmup_steps=50, checkpoint_every=10),
-        eval=EvalConfig(rollout_every=30, episodes=10),
-        dp3=DP3Config(unet=_SMALL_UNET),
-        dp=DPConfig(image_size=64, crop_size=58, unet=_SMALL_UNET),
+        training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5),
+        eval=EvalConfig(rollout_every=10, episodes=10),
+        dp3=DP3Config(unet=_CPU_UNET),
+        dp=DPConfig(image_size=64, crop_size=58, unet=_CPU_UNET),
     ),
     # Seconds: tiny widths, 2 epochs, 2 episodes of 16 steps.
     "smoke": Profile(

@@ -1,0 +1,1 @@
+"""Speed and memory benchmarks (`mbabench bench ...`); each compares against a baseline in the same process."""
