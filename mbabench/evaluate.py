@@ -76,7 +76,9 @@ def policy_obs(stack: dict[str, np.ndarray], keys: tuple[str, ...], device: torc
 def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
     import gymnasium
 
-    kwargs = {"num_points": config.num_points, "protocol": config.protocol}
+    # The dp3 protocol lives in this loop (unseeded resets, the deque quirk); suite-side DP3 options,
+    # where a suite has any, are its own `protocol` argument, so the suites get their default here.
+    kwargs = {"num_points": config.num_points}
     fns = [lambda: make_env(spec, **kwargs) for _ in range(n)]
     if config.vector == "async":
         return gymnasium.vector.AsyncVectorEnv(fns)

@@ -1,0 +1,75 @@
+"""The evaluation protocol: batched episodes, fixed seeds, DP3's last-2-steps quirk."""
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+import mbabench.evaluate
+from mbabench.evaluate import evaluate
+from mbabench.profiles import EvalConfig
+from mbabench.tasks import get_task
+
+
+class FlagEnv(gymnasium.Env):
+    """Success flag only at env step 3 (inside the first 8-step chunk, not in its last 2 steps)."""
+
+    observation_space = gymnasium.spaces.Dict({"agent_pos": gymnasium.spaces.Box(-1, 1, (9,), np.float32)})
+    action_space = gymnasium.spaces.Box(-1, 1, (4,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return {"agent_pos": np.zeros(9, np.float32)}, {}
+
+    def step(self, action):
+        self.t += 1
+        return {"agent_pos": np.zeros(9, np.float32)}, 1.0, False, self.t >= 16, {"success": self.t == 3}
+
+
+class ZeroPolicy:
+    obs_keys, n_obs_steps, n_action_steps = ("agent_pos",), 2, 8
+    calls = 0
+
+    def predict_action(self, obs, generator=None):
+        ZeroPolicy.calls += 1
+        assert obs["agent_pos"].shape == (3, 2, 9)  # all episodes in one batched call
+        return {"action": torch.zeros(3, 8, 4)}
+
+
+def test_dp3_protocol_inspects_only_the_last_two_steps_of_a_chunk(monkeypatch):
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: FlagEnv())
+    spec = get_task("metaworld/drawer-open")
+    ZeroPolicy.calls = 0
+    ours = evaluate(ZeroPolicy(), spec, EvalConfig(episodes=3))
+    assert ours.success_rate == 1.0 and ZeroPolicy.calls == 2  # 16 steps = 2 chunks, one call each
+    assert [e["steps"] for e in ours.episodes] == [16, 16, 16] and ours.mean_return == 16.0
+    theirs = evaluate(ZeroPolicy(), spec, EvalConfig(episodes=3, protocol="dp3"))
+    assert theirs.success_rate == 0.0
+
+
+def _smoke_dp3():
+    from mbabench.policies import build_policy
+    from mbabench.profiles import resolve_profile
+
+    torch.manual_seed(0)
+    policy = build_policy("dp3", 4, 9, resolve_profile("smoke"))
+    lo_hi = lambda d: np.stack([-np.ones(d), np.ones(d)]).astype(np.float32)  # noqa: E731
+    policy.fit_normalizer({"action": lo_hi(4), "agent_pos": lo_hi(9), "point_cloud": lo_hi(3)})
+    return policy.eval()
+
+
+def test_fixed_seed_evaluation_is_reproducible_on_the_toy_env(toy_env):
+    spec = get_task("metaworld/drawer-open")
+    config = EvalConfig(episodes=2, max_steps=16)
+    a, b = (evaluate(_smoke_dp3(), spec, config) for _ in range(2))
+    assert a.episodes == b.episodes and [e["seed"] for e in a.episodes] == [100_000, 100_001]
+
+
+def test_fixed_seed_evaluation_is_reproducible_on_metaworld():
+    pytest.importorskip("metaworld")
+    spec = get_task("metaworld/drawer-open")
+    config = EvalConfig(episodes=2, max_steps=16)
+    a, b = (evaluate(_smoke_dp3(), spec, config) for _ in range(2))
+    assert a.episodes == b.episodes
+    assert a.episodes[0]["return"] != a.episodes[1]["return"]  # different seeds, different episodes

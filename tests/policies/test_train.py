@@ -1,0 +1,77 @@
+"""The trainer: resume reproduces the exact next losses, logs and result.json, clear errors."""
+
+import pandas as pd
+import pytest
+
+import mbabench.train
+from mbabench import constants as C
+from mbabench import results
+from mbabench.errors import MbabenchError
+from mbabench.train import train_run
+
+FAST = {"training.num_epochs": "3", "eval.rollout_every": "2", "eval.episodes": "1", "eval.max_steps": "8"}
+
+
+def test_resume_reproduces_the_exact_next_losses(toy_demos, toy_env, tmp_path, monkeypatch):
+    full = train_run("metaworld/drawer-open", "dp3_mba", 0, "smoke", out=tmp_path / "a", demos=toy_demos, overrides=FAST, progress=False)
+
+    saves = []
+    real_save = mbabench.train._save_checkpoint
+
+    def crash_after_second_save(path, state):
+        real_save(path, state)
+        saves.append(state["epoch"])
+        if len(saves) == 2:
+            raise KeyboardInterrupt  # killed right after the epoch-1 checkpoint
+
+    monkeypatch.setattr(mbabench.train, "_save_checkpoint", crash_after_second_save)
+    with pytest.raises(KeyboardInterrupt):
+        train_run("metaworld/drawer-open", "dp3_mba", 0, "smoke", out=tmp_path / "b", demos=toy_demos, overrides=FAST, progress=False)
+    monkeypatch.setattr(mbabench.train, "_save_checkpoint", real_save)
+    interrupted = results.run_dir(tmp_path / "b", "metaworld/drawer-open", "dp3_mba", "smoke", 0)
+    assert not results.is_done(interrupted)
+    resumed = train_run("metaworld/drawer-open", "dp3_mba", 0, "smoke", out=tmp_path / "b", demos=toy_demos, overrides=FAST, progress=False)
+
+    a = results.read_table(full, C.RUN_TRAIN_LOG)
+    b = results.read_table(resumed, C.RUN_TRAIN_LOG)
+    assert list(b["epoch"]) == [0, 1, 2]
+    for col in ("loss", "loss_action", "loss_object", "lr", "step"):
+        assert a[col].tolist() == b[col].tolist(), col
+    ea, eb = results.read_table(full, C.RUN_EVALS), results.read_table(resumed, C.RUN_EVALS)
+    assert ea["success_rate"].tolist() == eb["success_rate"].tolist() and ea["epoch"].tolist() == [0, 2]
+    r = results.RunResult.read(resumed)
+    assert r.n_evals == 2 and r.epochs == 3
+    assert r.top5_success == pytest.approx(ea["success_rate"].mean())
+
+
+def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_path):
+    folder = train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False)
+    assert folder == tmp_path / "metaworld" / "drawer-open" / "dp3" / "smoke" / "seed1"
+    for name in (C.RUN_CONFIG, C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_RESULT):
+        assert (folder / name).exists(), name
+    episodes = pd.read_parquet(folder / C.RUN_EPISODES)
+    assert len(episodes) == 2 and set(episodes["epoch"]) == {0, 2}
+    mtime = (folder / C.RUN_RESULT).stat().st_mtime
+    assert train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False) == folder
+    assert (folder / C.RUN_RESULT).stat().st_mtime == mtime
+    (folder / C.RUN_RESULT).unlink()  # an unfinished run: resuming it with another config is refused
+    with pytest.raises(MbabenchError, match="different configuration"):
+        train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos,
+                  overrides={**FAST, "training.lr": "0.1"}, progress=False)
+
+
+def test_missing_demos_names_the_generate_command(tmp_path):
+    with pytest.raises(MbabenchError, match="mbabench generate-demos --tasks metaworld/hammer"):
+        train_run("metaworld/hammer", "dp3", 0, "smoke", out=tmp_path / "runs", demos=tmp_path / "nodata", progress=False)
+
+
+def test_unknown_policy_and_bad_override(tmp_path):
+    with pytest.raises(MbabenchError, match="unknown policy"):
+        train_run("metaworld/hammer", "dp4", 0, "smoke", out=tmp_path, demos=tmp_path)
+    with pytest.raises(MbabenchError, match="unknown field"):
+        train_run("metaworld/hammer", "dp3", 0, "smoke", out=tmp_path, demos=tmp_path, overrides={"training.epochs": "3"})
+
+
+def test_top5_on_a_known_sequence():
+    rates = [0.1, 0.5, 0.3, 0.9, 0.2, 0.4, 0.8]
+    assert results.running_top_k(rates, 5) == pytest.approx([0.1, 0.3, 0.3, 0.45, 0.4, 0.46, 0.58])
