@@ -75,3 +75,17 @@ def test_unknown_policy_and_bad_override(tmp_path):
 def test_top5_on_a_known_sequence():
     rates = [0.1, 0.5, 0.3, 0.9, 0.2, 0.4, 0.8]
     assert results.running_top_k(rates, 5) == pytest.approx([0.1, 0.3, 0.3, 0.45, 0.4, 0.46, 0.58])
+
+
+def test_cli_train_without_demos_exits_2_with_one_line(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from mbabench import cli
+
+    monkeypatch.setattr(sys, "argv", ["mbabench", "train", "--task", "metaworld/hammer", "--policy", "dp3", "--profile", "smoke",
+                                      "--out", str(tmp_path / "runs"), "--demos", str(tmp_path / "none")])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "generate-demos --tasks metaworld/hammer" in err and "Traceback" not in err

@@ -1,0 +1,45 @@
+"""Profiles: typed overrides, round trip through config.json, one-line errors."""
+
+import json
+
+import pytest
+
+from mbabench.errors import MbabenchError
+from mbabench.profiles import PROFILES, parse_overrides, profile_from_dict, profile_json, resolve_profile
+
+
+def test_paper_profile_is_the_dp3_protocol():
+    p = PROFILES["paper"]
+    assert (p.training.num_epochs, p.training.batch_size, p.training.lr, p.training.betas) == (3000, 128, 1e-4, (0.95, 0.999))
+    assert (p.training.lr_warmup_steps, p.training.ema_power, p.training.ema_max_decay) == (500, 0.75, 0.9999)
+    assert (p.eval.rollout_every, p.eval.episodes) == (200, 20)
+    assert p.dp3.unet.down_dims == (512, 1024, 2048) and p.dp3.scheduler.prediction_type == "sample"
+    assert p.dp.scheduler.prediction_type == "epsilon" and p.mba.fusion == "paper"
+
+
+def test_overrides_are_typed_and_round_trip():
+    p = resolve_profile("cpu", parse_overrides(["training.num_epochs=3", "dp3.unet.down_dims=32,64", "mba.teacher_forcing=true",
+                                                "training.max_train_episodes=none", "eval.max_steps=40"]))
+    assert p.training.num_epochs == 3 and p.dp3.unet.down_dims == (32, 64) and p.mba.teacher_forcing is True
+    assert p.training.max_train_episodes is None and p.eval.max_steps == 40
+    assert profile_from_dict(json.loads(profile_json(p))) == p
+
+
+@pytest.mark.parametrize("override,match", [
+    ({"training.epochs": "3"}, "unknown field 'epochs'"),
+    ({"training.num_epochs": "three"}, "expected int"),
+    ({"training.betas": "0.9"}, "expected tuple"),
+    ({"mba.fusion": "late"}, "mba.fusion must be one of"),
+    ({"training": "3"}, "is a section"),
+    ({"dp3.unet.down_dims": "12,24"}, "multiple of n_groups"),
+])
+def test_bad_overrides_are_one_line_errors(override, match):
+    with pytest.raises(MbabenchError, match=match):
+        resolve_profile("cpu", override)
+
+
+def test_unknown_profile_and_malformed_set():
+    with pytest.raises(MbabenchError, match="unknown profile"):
+        resolve_profile("gpu")
+    with pytest.raises(MbabenchError, match="FIELD=VALUE"):
+        parse_overrides(["training.num_epochs"])
