@@ -109,7 +109,6 @@ def test_object_head_beats_a_constant_baseline():
 def test_cascade_order_and_motion_conditioning(fusion):
     policy = make("dp3_mba", **{"mba.fusion": fusion}).eval()
     calls = []
-    policy.object_head.register_forward_pre_hook(lambda *a: None)
     orig_obj, orig_act = policy.object_head.sample, policy.host.action_head.sample
     policy.object_head.sample = lambda *a, **k: (calls.append("object"), orig_obj(*a, **k))[1]
     policy.host.action_head.sample = lambda *a, **k: (calls.append("action"), orig_act(*a, **k))[1]
