@@ -12,8 +12,8 @@ Two protocols:
   every env step is inspected.
 * `dp3`: DP3's behaviour. Resets are unseeded (the suite draws from its global RNG, as DP3's
   MetaWorld does), the policy noise comes from torch's global RNG, and only the last 2 steps of each
-  chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for
-  `end_of_episode` the score is the mean of the last 2 flags (0, 0.5 or 1), as DP3's Adroit runner.
+  chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
+  the score is the mean of the last 2 flags (0, 0.5 or 1), as DP3's Adroit runner.
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
 gymnasium vector env with one batched policy call per chunk (same episodes, far faster).
@@ -139,7 +139,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     if spec.success == "any_step":
         success = success_any.astype(np.float64)
     else:  # end_of_episode
-        success = np.array([np.mean(f[-2:]) if dp3 else float(f[-1]) if f else 0.0 for f in last_flags])
+        # DP3's Adroit runner averages the last 2 returned flags (0 / 0.5 / 1); its DexArt runner
+        # reads is_eval_done after the last step, which is our rule for both suites.
+        two = dp3 and spec.suite == "adroit"
+        success = np.array([(np.mean(f[-2:]) if two else float(f[-1])) if f else 0.0 for f in last_flags])
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
             for k in range(n)]
     return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol)
