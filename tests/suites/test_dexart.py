@@ -114,6 +114,19 @@ def test_bucket_success_needs_an_upright_handle_and_a_lift(protocol, lift_ok):
     assert env._success() is lift_ok
 
 
+def test_a_bucket_knocked_on_its_side_is_not_lifted():
+    """PPO found that tipping the bucket raises its frame origin; the lift counts the lowest point."""
+    env = make_env(get_task("dexart/bucket"), seed=0, render=False)
+    env.reset(seed=0)
+    pose = env.object.get_root_pose()
+    radius = np.max(np.linalg.norm(env._body_vertices[:, :2], axis=1))
+    side = sapien.Pose(pose.p + np.array([0, 0, radius]), [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0])
+    env.object.set_root_pose(side)
+    env._update_cache()
+    assert float(env.body_link.entity_pose.p[2]) - pose.p[2] > 0.09  # its origin rose by a radius ...
+    assert env.lift < 0.02  # ... but it lies on the table
+
+
 def test_object_pose_is_in_the_robot_frame_and_turns_as_the_lid_opens():
     env = make_env(get_task("dexart/laptop"), seed=0, render=False)
     obs, _ = env.reset(seed=0)

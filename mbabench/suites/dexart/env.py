@@ -264,18 +264,15 @@ class DexArtEnv(gym.Env):
         self.object_links = set(links)
         self.moving_name = self.moving_link.name
         self.body_name = self.body_link.name
+        self._body_vertices = self._link_vertices(self.body_link)
         hp = np.asarray(inst.handle_point, dtype=np.float64)
         self.handle_local = hp if np.all(np.isfinite(hp)) else self._handle_from_vertices(joint, inst)
 
-    def _handle_from_vertices(self, joint, inst) -> np.ndarray:
-        """DexArt's handle point for original meshes: at `middle`, the x, z of the moving link's
-        highest collision vertex and the mean y of its vertices, in the link frame (§4.1, §4.4)."""
-        q = self.object.get_qpos()
-        q[self.joint_index] = inst.middle
-        self.object.set_qpos(q)
+    @staticmethod
+    def _link_vertices(link) -> np.ndarray:
+        """(V, 3) collision vertices of a link in its own frame (box corners, convex-mesh vertices)."""
         verts = []
-        pose = self.moving_link.entity_pose
-        for shape in self.moving_link.get_collision_shapes():
+        for shape in link.get_collision_shapes():
             if hasattr(shape, "get_vertices"):  # convex meshes (PartNet-Mobility)
                 v = shape.get_vertices() * shape.get_scale()
             elif hasattr(shape, "get_half_size"):  # boxes
@@ -284,12 +281,24 @@ class DexArtEnv(gym.Env):
                 continue
             local = shape.get_local_pose().to_transformation_matrix()
             verts.append(v @ local[:3, :3].T + local[:3, 3])
-        if not verts:
-            return np.zeros(3)
-        v = np.concatenate(verts)
+        return np.concatenate(verts) if verts else np.zeros((1, 3))
+
+    def _handle_from_vertices(self, joint, inst) -> np.ndarray:
+        """DexArt's handle point for original meshes: at `middle`, the x, z of the moving link's
+        highest collision vertex and the mean y of its vertices, in the link frame (§4.1, §4.4)."""
+        q = self.object.get_qpos()
+        q[self.joint_index] = inst.middle
+        self.object.set_qpos(q)
+        v = self._link_vertices(self.moving_link)
+        pose = self.moving_link.entity_pose
         world = v @ pose.to_transformation_matrix()[:3, :3].T + pose.p
         top = v[np.argmax(world[:, 2])]
         return np.array([top[0], v[:, 1].mean(), top[2]])
+
+    def _body_bottom(self) -> float:
+        """Height of the bucket body's lowest collision vertex."""
+        mat = self.body_link.entity_pose.to_transformation_matrix()
+        return float(np.min(self._body_vertices @ mat[2, :3] + mat[2, 3]))
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -341,7 +350,11 @@ class DexArtEnv(gym.Env):
             for _ in range(FRAME_SKIP * 5):
                 self.scene.step()
         self.t = 0
-        self.start_height = float(self.body_link.entity_pose.p[2])
+        # DexArt's Δh is the rise of the body link's origin. Our body frame sits at the bucket's
+        # bottom centre, so tipping the bucket over raised it by up to a radius and PPO learned to
+        # "succeed" by knocking the bucket on its side. We measure the rise of the body's lowest
+        # collision vertex instead, which only a real lift moves.
+        self.start_height = self._body_bottom()
         self.cartesian_error = 0.0
         self.palm_dz = 0.0
         self._update_cache()
@@ -400,7 +413,7 @@ class DexArtEnv(gym.Env):
         else:
             span = abs(inst.left - inst.middle) - s.progress_margin
             self.progress = 1.0 - abs(self.joint_q - inst.middle) / span
-        self.lift = max(float(self.body_link.entity_pose.p[2]) - self.start_height, 0.0)
+        self.lift = max(self._body_bottom() - self.start_height, 0.0)
         self._contacts()
         fingers = int(self.finger_contact[:4].sum())
         firm = fingers >= s.min_fingers and (self.finger_contact[4] or not s.palm_needed)
