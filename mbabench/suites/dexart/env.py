@@ -129,6 +129,7 @@ class DexArtEnv(gym.Env):
         self._build_robot()
         self._build_camera()
         self.object = None
+        self._contacts_stale = False
         self.instance: O.ObjectInstance | None = None
         self._cycle = -1
         self._rng = np.random.default_rng(seed)
@@ -225,6 +226,8 @@ class DexArtEnv(gym.Env):
     def _load_instance(self, inst: O.ObjectInstance):
         if self.object is not None:
             self.scene.remove_articulation(self.object)
+            # The scene's contact list still points at the removed links until the next step.
+            self._contacts_stale = True
         loader = self.scene.create_urdf_loader()
         loader.fix_root_link = self.task != "bucket"  # the bucket is a free body (docs/dexart.md §1)
         loader.scale = inst.scale
@@ -349,6 +352,7 @@ class DexArtEnv(gym.Env):
             # Let the free bucket settle (it spawns up to 5 cm high) before recording its height.
             for _ in range(FRAME_SKIP * 5):
                 self.scene.step()
+            self._contacts_stale = False
         self.t = 0
         # DexArt's Δh is the rise of the body link's origin. Our body frame sits at the bucket's
         # bottom centre, so tipping the bucket over raised it by up to a radius and PPO learned to
@@ -380,6 +384,7 @@ class DexArtEnv(gym.Env):
         palm_before = np.array(self.palm.entity_pose.p, dtype=np.float64)
         for _ in range(FRAME_SKIP):
             self.scene.step()
+        self._contacts_stale = False
         palm_after = np.array(self.palm.entity_pose.p, dtype=np.float64)
         self.cartesian_error = float(np.linalg.norm(palm_after - palm_before - v[:3] * CONTROL_DT))
         self.palm_dz = float(palm_after[2] - palm_before[2])
@@ -431,11 +436,8 @@ class DexArtEnv(gym.Env):
         moving, body = np.zeros(5), np.zeros(5)
         impulse_moving, impulse_body = np.zeros(5), np.zeros(5)
         arm = 0.0
-        for c in self.scene.get_contacts():
-            e0, e1 = c.bodies[0].entity, c.bodies[1].entity
-            if e0 is None or e1 is None:  # a stale contact of an object removed at an instance swap
-                continue
-            n0, n1 = e0.name, e1.name
+        for c in ([] if self._contacts_stale else self.scene.get_contacts()):
+            n0, n1 = c.bodies[0].entity.name, c.bodies[1].entity.name
             for mine, other in ((n0, n1), (n1, n0)):
                 if other not in self.object_links:
                     continue
