@@ -129,6 +129,7 @@ class DexArtEnv(gym.Env):
         self._build_robot()
         self._build_camera()
         self.object = None
+        self._contacts_stale = False
         self.instance: O.ObjectInstance | None = None
         self._cycle = -1
         self._rng = np.random.default_rng(seed)
@@ -225,6 +226,8 @@ class DexArtEnv(gym.Env):
     def _load_instance(self, inst: O.ObjectInstance):
         if self.object is not None:
             self.scene.remove_articulation(self.object)
+            # The scene's contact list still points at the removed links until the next step.
+            self._contacts_stale = True
         loader = self.scene.create_urdf_loader()
         loader.fix_root_link = self.task != "bucket"  # the bucket is a free body (docs/dexart.md §1)
         loader.scale = inst.scale
@@ -264,18 +267,15 @@ class DexArtEnv(gym.Env):
         self.object_links = set(links)
         self.moving_name = self.moving_link.name
         self.body_name = self.body_link.name
+        self._body_vertices = self._link_vertices(self.body_link)
         hp = np.asarray(inst.handle_point, dtype=np.float64)
         self.handle_local = hp if np.all(np.isfinite(hp)) else self._handle_from_vertices(joint, inst)
 
-    def _handle_from_vertices(self, joint, inst) -> np.ndarray:
-        """DexArt's handle point for original meshes: at `middle`, the x, z of the moving link's
-        highest collision vertex and the mean y of its vertices, in the link frame (§4.1, §4.4)."""
-        q = self.object.get_qpos()
-        q[self.joint_index] = inst.middle
-        self.object.set_qpos(q)
+    @staticmethod
+    def _link_vertices(link) -> np.ndarray:
+        """(V, 3) collision vertices of a link in its own frame (box corners, convex-mesh vertices)."""
         verts = []
-        pose = self.moving_link.entity_pose
-        for shape in self.moving_link.get_collision_shapes():
+        for shape in link.get_collision_shapes():
             if hasattr(shape, "get_vertices"):  # convex meshes (PartNet-Mobility)
                 v = shape.get_vertices() * shape.get_scale()
             elif hasattr(shape, "get_half_size"):  # boxes
@@ -284,12 +284,24 @@ class DexArtEnv(gym.Env):
                 continue
             local = shape.get_local_pose().to_transformation_matrix()
             verts.append(v @ local[:3, :3].T + local[:3, 3])
-        if not verts:
-            return np.zeros(3)
-        v = np.concatenate(verts)
+        return np.concatenate(verts) if verts else np.zeros((1, 3))
+
+    def _handle_from_vertices(self, joint, inst) -> np.ndarray:
+        """DexArt's handle point for original meshes: at `middle`, the x, z of the moving link's
+        highest collision vertex and the mean y of its vertices, in the link frame (§4.1, §4.4)."""
+        q = self.object.get_qpos()
+        q[self.joint_index] = inst.middle
+        self.object.set_qpos(q)
+        v = self._link_vertices(self.moving_link)
+        pose = self.moving_link.entity_pose
         world = v @ pose.to_transformation_matrix()[:3, :3].T + pose.p
         top = v[np.argmax(world[:, 2])]
         return np.array([top[0], v[:, 1].mean(), top[2]])
+
+    def _body_bottom(self) -> float:
+        """Height of the bucket body's lowest collision vertex."""
+        mat = self.body_link.entity_pose.to_transformation_matrix()
+        return float(np.min(self._body_vertices @ mat[2, :3] + mat[2, 3]))
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -340,8 +352,13 @@ class DexArtEnv(gym.Env):
             # Let the free bucket settle (it spawns up to 5 cm high) before recording its height.
             for _ in range(FRAME_SKIP * 5):
                 self.scene.step()
+            self._contacts_stale = False
         self.t = 0
-        self.start_height = float(self.body_link.entity_pose.p[2])
+        # DexArt's Δh is the rise of the body link's origin. Our body frame sits at the bucket's
+        # bottom centre, so tipping the bucket over raised it by up to a radius and PPO learned to
+        # "succeed" by knocking the bucket on its side. We measure the rise of the body's lowest
+        # collision vertex instead, which only a real lift moves.
+        self.start_height = self._body_bottom()
         self.cartesian_error = 0.0
         self.palm_dz = 0.0
         self._update_cache()
@@ -367,6 +384,7 @@ class DexArtEnv(gym.Env):
         palm_before = np.array(self.palm.entity_pose.p, dtype=np.float64)
         for _ in range(FRAME_SKIP):
             self.scene.step()
+        self._contacts_stale = False
         palm_after = np.array(self.palm.entity_pose.p, dtype=np.float64)
         self.cartesian_error = float(np.linalg.norm(palm_after - palm_before - v[:3] * CONTROL_DT))
         self.palm_dz = float(palm_after[2] - palm_before[2])
@@ -400,7 +418,7 @@ class DexArtEnv(gym.Env):
         else:
             span = abs(inst.left - inst.middle) - s.progress_margin
             self.progress = 1.0 - abs(self.joint_q - inst.middle) / span
-        self.lift = max(float(self.body_link.entity_pose.p[2]) - self.start_height, 0.0)
+        self.lift = max(self._body_bottom() - self.start_height, 0.0)
         self._contacts()
         fingers = int(self.finger_contact[:4].sum())
         firm = fingers >= s.min_fingers and (self.finger_contact[4] or not s.palm_needed)
@@ -418,11 +436,8 @@ class DexArtEnv(gym.Env):
         moving, body = np.zeros(5), np.zeros(5)
         impulse_moving, impulse_body = np.zeros(5), np.zeros(5)
         arm = 0.0
-        for c in self.scene.get_contacts():
-            e0, e1 = c.bodies[0].entity, c.bodies[1].entity
-            if e0 is None or e1 is None:  # a stale contact of an object removed at an instance swap
-                continue
-            n0, n1 = e0.name, e1.name
+        for c in ([] if self._contacts_stale else self.scene.get_contacts()):
+            n0, n1 = c.bodies[0].entity.name, c.bodies[1].entity.name
             for mine, other in ((n0, n1), (n1, n0)):
                 if other not in self.object_links:
                     continue
