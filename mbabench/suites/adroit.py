@@ -70,7 +70,7 @@ class _Task:
     env_class: str
     hand_qpos: slice  # the 24 hand joints inside the full qpos (VRL3's observation_sensor)
     reward_scale: float  # VRL3's reward rescale: 1 / max sparse reward per raw step
-    camera_pos: tuple[float, float, float]
+    camera_pos: tuple[float, float, float]  # v0's pose for `spec.camera` (the camera is added if v1 lacks it)
     camera_quat: tuple[float, float, float, float]  # wxyz
 
 
@@ -121,8 +121,8 @@ class _Camera:
 
     Written on MuJoCo's GL context + MjrContext rather than `mujoco.Renderer`: one pass gives both
     buffers, and `close()` frees the MjrContext with its own GL context current (`Renderer.close()`
-    destroys the GL context first, so its GL objects get freed in whichever context is current, i.e.
-    another env's, which crashed mixed MetaWorld/Adroit processes). Shadows, reflections and
+    destroys the GL context first, so its GL objects get freed in whichever context is current, which
+    can be another env's). Shadows, reflections and
     multisampling are off: ~10x cheaper on llvmpipe (docs/probe.md §2).
     """
 
