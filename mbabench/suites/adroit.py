@@ -212,7 +212,7 @@ class AdroitEnv(gym.Env):
                  render: bool = True, point_cloud: bool = True, protocol: str = "mbabench"):
         if protocol not in PROTOCOLS:
             raise MbabenchError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
-        self.spec_ = spec
+        self.task_spec = spec
         self.task = _task(spec)
         self.protocol = protocol
         self.num_points = num_points or spec.num_points
@@ -236,7 +236,7 @@ class AdroitEnv(gym.Env):
         inf = np.inf
         s = self.image_size
         space = {
-            C.AGENT_POS: gym.spaces.Box(-inf, inf, (self.spec_.agent_pos_dim,), np.float32),
+            C.AGENT_POS: gym.spaces.Box(-inf, inf, (self.task_spec.agent_pos_dim,), np.float32),
             C.OBJECT_POSE: gym.spaces.Box(-inf, inf, (7,), np.float32),
             C.FULL_STATE: gym.spaces.Box(-inf, inf, self.sim.observation_space.shape, np.float32),
         }
@@ -264,14 +264,14 @@ class AdroitEnv(gym.Env):
                 world = self._camera.world_points(d, depth)
                 obs[C.DEPTH] = depth
                 obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
-                                                     self.spec_.crop_min, self.spec_.crop_max, self.num_points)
+                                                     self.task_spec.crop_min, self.task_spec.crop_max, self.num_points)
         return obs
 
     # ------------------------------------------------------------------ v0 task semantics
     def _goal_and_reward(self) -> tuple[bool, float]:
         """v0's per-raw-step goal flag and sparse reward (docs/vrl3.md §2.3), from the simulator state."""
         d, sim = self.data, self.sim
-        name = self.spec_.name
+        name = self.task_spec.name
         if name == "hammer":
             dist = float(np.linalg.norm(d.site_xpos[sim.target_obj_site_id] - d.site_xpos[sim.goal_site_id]))
             return dist < 0.01, -10.0 * dist + 25.0 * (dist < 0.02) + 75.0 * (dist < 0.01)
@@ -287,7 +287,7 @@ class AdroitEnv(gym.Env):
         return cos > 0.95, 50.0 * (dist < 0.075 and cos > 0.95)
 
     def _pen_dropped(self) -> bool:
-        return self.spec_.name == "pen" and float(self.data.xpos[self.object_id][2]) < PEN_DROP_Z
+        return self.task_spec.name == "pen" and float(self.data.xpos[self.object_id][2]) < PEN_DROP_Z
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -299,10 +299,10 @@ class AdroitEnv(gym.Env):
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
-        if action.shape != (self.spec_.action_dim,):
-            raise MbabenchError(f"{self.spec_.id}: action of shape {action.shape}, expected ({self.spec_.action_dim},)")
+        if action.shape != (self.task_spec.action_dim,):
+            raise MbabenchError(f"{self.task_spec.id}: action of shape {action.shape}, expected ({self.task_spec.action_dim},)")
         reward, substeps, goal, terminated = 0.0, 0, False, False
-        for _ in range(self.spec_.action_repeat):
+        for _ in range(self.task_spec.action_repeat):
             self.sim.step(action)  # clips to [-1, 1] and maps to actuator ranges, frame_skip 5
             goal, r = self._goal_and_reward()
             reward += r * self.task.reward_scale
@@ -312,7 +312,7 @@ class AdroitEnv(gym.Env):
                 break
         self._steps += 1
         self._recent.append(goal)
-        truncated = not terminated and self._steps >= self.spec_.episode_length
+        truncated = not terminated and self._steps >= self.task_spec.episode_length
         score = float(np.mean(self._recent)) if self.protocol == "dp3" else float(goal)
         info = {"success": bool(goal), "goal_achieved_substeps": substeps, "episode_score": score}
         return self._obs(), float(reward), terminated, truncated, info
