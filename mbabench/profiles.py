@@ -153,33 +153,46 @@ def _parse(value: Any, typ: Any, path: str) -> Any:
     raise MbabenchError(f"override {path}={value!r}: expected {getattr(typ, '__name__', typ)}")
 
 
-def _apply(obj: Any, parts: list[str], value: Any, path: str) -> Any:
+def _apply(obj: Any, tree: dict, prefix: str) -> Any:
+    """Apply a nested {field: value-or-subtree} to a dataclass with one `replace` per dataclass, so
+    fields validated together (dp.image_size and dp.crop_size) can change together."""
     hints = typing.get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj)]
-    if parts[0] not in names:
-        raise MbabenchError(f"override {path}: unknown field {parts[0]!r} (choose from {', '.join(names)})")
-    current = getattr(obj, parts[0])
-    if len(parts) == 1:
-        if dataclasses.is_dataclass(current):
+    changes = {}
+    for name, sub in tree.items():
+        path = f"{prefix}{name}"
+        if name not in names:
+            raise MbabenchError(f"override {path}: unknown field {name!r} (choose from {', '.join(names)})")
+        current = getattr(obj, name)
+        if isinstance(sub, dict):
+            if not dataclasses.is_dataclass(current):
+                raise MbabenchError(f"override {path}: has no sub-fields")
+            changes[name] = _apply(current, sub, f"{path}.")
+        elif dataclasses.is_dataclass(current):
             raise MbabenchError(f"override {path}: is a section; set one of its fields ({', '.join(f.name for f in dataclasses.fields(current))})")
-        new = _parse(value, hints[parts[0]], path)
-    else:
-        if not dataclasses.is_dataclass(current):
-            raise MbabenchError(f"override {path}: {parts[0]} has no sub-fields")
-        new = _apply(current, parts[1:], value, path)
-    return dataclasses.replace(obj, **{parts[0]: new})
+        else:
+            changes[name] = _parse(sub, hints[name], path)
+    return dataclasses.replace(obj, **changes)
 
 
 def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profile:
     """The named profile with dotted-path overrides applied (values may be CLI strings)."""
     if name not in PROFILES:
         raise MbabenchError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
-    profile = PROFILES[name]
+    tree: dict = {}
     for path, value in (overrides or {}).items():
         if path == "name":
             raise MbabenchError("override name: the profile name is fixed (it names the run folder)")
-        profile = _apply(profile, path.split("."), value, path)
-    return profile
+        parts = path.split(".")
+        node = tree
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise MbabenchError(f"override {path}: conflicts with the override of {part}")
+        if isinstance(node.get(parts[-1]), dict):
+            raise MbabenchError(f"override {path}: conflicts with an override of one of its fields")
+        node[parts[-1]] = value
+    return _apply(PROFILES[name], tree, "")
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, str]:

@@ -43,3 +43,9 @@ def test_unknown_profile_and_malformed_set():
         resolve_profile("gpu")
     with pytest.raises(MbabenchError, match="FIELD=VALUE"):
         parse_overrides(["training.num_epochs"])
+
+
+def test_fields_validated_together_can_change_together_in_any_order():
+    a = resolve_profile("cpu", {"dp.image_size": "16", "dp.crop_size": "16"})
+    b = resolve_profile("cpu", {"dp.crop_size": "16", "dp.image_size": "16"})
+    assert a == b and (a.dp.image_size, a.dp.crop_size) == (16, 16)

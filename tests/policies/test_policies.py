@@ -64,7 +64,7 @@ def fixed_noise_loss(policy, batch):
 
 @pytest.mark.parametrize("pid", list(POLICIES))
 def test_overfits_a_fixed_batch(pid):
-    policy = make(pid, **{"dp.crop_size": "32"})  # no random crop: a truly fixed batch
+    policy = make(pid, **{"dp.crop_size": "16", "dp.image_size": "16"})  # no random crop: a truly fixed batch; small = fast
     batch = fixed_batch()
     before = fixed_noise_loss(policy, batch)
     opt = torch.optim.AdamW(policy.parameters(), lr=3e-3)
