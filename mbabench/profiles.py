@@ -88,8 +88,10 @@ _CPU_UNET = UNetConfig(down_dims=(64, 128, 256), step_embed_dim=64, blocks_per_l
 PROFILES: dict[str, Profile] = {
     # The full protocol: 3000 epochs, 15 evaluations of 20 episodes, the reference architectures.
     "paper": Profile("paper"),
-    # One MetaWorld run in <= 20 min on 2 CPU cores: small UNets, batch 64, 21 epochs (~580 steps
-    # with 9 demos), evaluations of 10 episodes at epochs 0, 10, 20 (the last = the final checkpoint).
+    # Sized for one MetaWorld run in <= 20 min on 2 free CPU cores: small UNets, batch 64, 21 epochs
+    # (~590 steps with 9 demos; dp3 ~1 s/step measured on one idle core), evaluations of 10 episodes
+    # at epochs 0, 10, 20 (the last = the final checkpoint). Not verified end to end: the first
+    # release's 2 cores were shared by 6 jobs (steps took 6-20x longer).
     # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
     "cpu": Profile(
@@ -153,33 +155,46 @@ def _parse(value: Any, typ: Any, path: str) -> Any:
     raise MbabenchError(f"override {path}={value!r}: expected {getattr(typ, '__name__', typ)}")
 
 
-def _apply(obj: Any, parts: list[str], value: Any, path: str) -> Any:
+def _apply(obj: Any, tree: dict, prefix: str) -> Any:
+    """Apply a nested {field: value-or-subtree} to a dataclass with one `replace` per dataclass, so
+    fields validated together (dp.image_size and dp.crop_size) can change together."""
     hints = typing.get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj)]
-    if parts[0] not in names:
-        raise MbabenchError(f"override {path}: unknown field {parts[0]!r} (choose from {', '.join(names)})")
-    current = getattr(obj, parts[0])
-    if len(parts) == 1:
-        if dataclasses.is_dataclass(current):
+    changes = {}
+    for name, sub in tree.items():
+        path = f"{prefix}{name}"
+        if name not in names:
+            raise MbabenchError(f"override {path}: unknown field {name!r} (choose from {', '.join(names)})")
+        current = getattr(obj, name)
+        if isinstance(sub, dict):
+            if not dataclasses.is_dataclass(current):
+                raise MbabenchError(f"override {path}: has no sub-fields")
+            changes[name] = _apply(current, sub, f"{path}.")
+        elif dataclasses.is_dataclass(current):
             raise MbabenchError(f"override {path}: is a section; set one of its fields ({', '.join(f.name for f in dataclasses.fields(current))})")
-        new = _parse(value, hints[parts[0]], path)
-    else:
-        if not dataclasses.is_dataclass(current):
-            raise MbabenchError(f"override {path}: {parts[0]} has no sub-fields")
-        new = _apply(current, parts[1:], value, path)
-    return dataclasses.replace(obj, **{parts[0]: new})
+        else:
+            changes[name] = _parse(sub, hints[name], path)
+    return dataclasses.replace(obj, **changes)
 
 
 def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profile:
     """The named profile with dotted-path overrides applied (values may be CLI strings)."""
     if name not in PROFILES:
         raise MbabenchError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
-    profile = PROFILES[name]
+    tree: dict = {}
     for path, value in (overrides or {}).items():
         if path == "name":
             raise MbabenchError("override name: the profile name is fixed (it names the run folder)")
-        profile = _apply(profile, path.split("."), value, path)
-    return profile
+        parts = path.split(".")
+        node = tree
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise MbabenchError(f"override {path}: conflicts with the override of {part}")
+        if isinstance(node.get(parts[-1]), dict):
+            raise MbabenchError(f"override {path}: conflicts with an override of one of its fields")
+        node[parts[-1]] = value
+    return _apply(PROFILES[name], tree, "")
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, str]:
