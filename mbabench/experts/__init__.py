@@ -38,6 +38,22 @@ def expert_dir(out: Path | str, spec: TaskSpec) -> Path:
     return Path(out) / spec.suite / spec.name
 
 
+def find_checkpoint(spec: TaskSpec, checkpoint: Path | None, filename: str, kind: str) -> Path:
+    """Resolve `--expert`: None (the default folder), a checkpoint file, a task folder, or the experts
+    root holding `<suite>/<task>/`. The error names the command that trains the missing expert."""
+    if checkpoint is None:
+        candidates = [expert_dir(DEFAULT_EXPERT_DIR, spec) / filename]
+    elif checkpoint.is_dir():
+        candidates = [checkpoint / filename, expert_dir(checkpoint, spec) / filename]
+    else:
+        candidates = [checkpoint]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise MbabenchError(f"no {kind} expert checkpoint for {spec.id} (looked in {', '.join(map(str, candidates))}); "
+                        f"train one with `mbabench train-expert --task {spec.id}` (or pass its folder with --expert)")
+
+
 def _module(spec: TaskSpec):
     return importlib.import_module(_MODULES[spec.expert])
 

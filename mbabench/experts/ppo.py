@@ -215,20 +215,9 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
 
 # ----------------------------------------------------------------------------- loading
 def _find_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> Path:
-    from mbabench.experts import DEFAULT_EXPERT_DIR, expert_dir
+    from mbabench.experts import find_checkpoint
 
-    candidates = []
-    if checkpoint is None:
-        candidates.append(expert_dir(DEFAULT_EXPERT_DIR, spec) / CHECKPOINT)
-    elif checkpoint.suffix == ".zip":
-        candidates.append(checkpoint)
-    else:  # a task folder, or the experts root that holds <suite>/<task>/
-        candidates += [checkpoint / CHECKPOINT, expert_dir(checkpoint, spec) / CHECKPOINT]
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise MbabenchError(f"no PPO expert for {spec.id} at {candidates[0]}; train one with "
-                        f"`mbabench train-expert --task {spec.id}` (or pass its folder with --expert)")
+    return find_checkpoint(spec, checkpoint, CHECKPOINT, "PPO")
 
 
 class PPOExpert:

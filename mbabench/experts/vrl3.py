@@ -674,20 +674,9 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
 
 # =====================================================================================  expert
 def _checkpoint_path(spec: TaskSpec, checkpoint: Path | None) -> Path:
-    from mbabench.experts import DEFAULT_EXPERT_DIR, expert_dir
+    from mbabench.experts import find_checkpoint
 
-    candidates = []
-    if checkpoint is None:
-        candidates.append(expert_dir(DEFAULT_EXPERT_DIR, spec) / CHECKPOINT)
-    elif checkpoint.is_dir():
-        candidates += [checkpoint / CHECKPOINT, expert_dir(checkpoint, spec) / CHECKPOINT]
-    else:
-        candidates.append(checkpoint)
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise MbabenchError(f"no VRL3 expert checkpoint for {spec.id} (looked in {', '.join(map(str, candidates))}); "
-                        f"train one with `mbabench train-expert --task {spec.id}`")
+    return find_checkpoint(spec, checkpoint, CHECKPOINT, "VRL3")
 
 
 class VRL3Expert:
