@@ -58,19 +58,9 @@ def episode_seeds(n: int, config: EvalConfig) -> list[int]:
 
 def policy_obs(stack: dict[str, np.ndarray], keys: tuple[str, ...], device: torch.device, use_pc_color: bool = False) -> dict[str, torch.Tensor]:
     """Stacked env observations (B, To, ...) -> the policy's input, formatted as `DemoDataset` items."""
-    out = {}
-    for key in keys:
-        x = stack[key]
-        if key == C.POINT_CLOUD:
-            x = x[..., : (6 if use_pc_color else 3)].astype(np.float32)
-        elif key == C.IMAGE:
-            x = np.moveaxis(x, -1, -3).astype(np.float32) / 255.0
-        elif key == C.IMAGINED_ROBOT:
-            x = x[..., :3].astype(np.float32)
-        else:
-            x = x.astype(np.float32)
-        out[key] = torch.from_numpy(np.ascontiguousarray(x)).to(device)
-    return out
+    from mbabench.demos.dataset import format_obs
+
+    return {key: torch.from_numpy(format_obs(key, stack[key], use_pc_color)).to(device) for key in keys}
 
 
 def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):

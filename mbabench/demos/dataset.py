@@ -58,6 +58,21 @@ def window_indices(episode_ends: np.ndarray, episodes: np.ndarray, horizon: int,
     return np.stack(rows).astype(np.int64)
 
 
+def format_obs(key: str, arr: np.ndarray, use_pc_color: bool = False) -> np.ndarray:
+    """One observation key as the policy reads it, for training windows and evaluation alike.
+
+    Point clouds keep xyz (or xyz+rgb), images go (..., H, W, 3) uint8 -> (..., 3, H, W) float in
+    [0, 1], imagined robot points keep xyz; everything is contiguous float32.
+    """
+    if key == C.POINT_CLOUD:
+        arr = arr[..., : (6 if use_pc_color else 3)]
+    elif key == C.IMAGE:
+        arr = np.moveaxis(arr, -1, -3).astype(np.float32) / 255.0
+    elif key == C.IMAGINED_ROBOT:
+        arr = arr[..., :3]
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
 class DemoDataset(torch.utils.data.Dataset):
     """Windows of one store as torch tensors.
 
@@ -147,16 +162,8 @@ class DemoDataset(torch.utils.data.Dataset):
         a = self.store.arrays
         item: dict[str, torch.Tensor] = {}
         for key in self.obs_keys:
-            arr = a[C.ZARR_KEY[key]][obs_idx]
-            if key == C.POINT_CLOUD:
-                arr = arr[..., : (6 if self.use_pc_color else 3)].astype(np.float32)
-            elif key == C.IMAGE:
-                arr = np.moveaxis(arr, -1, -3).astype(np.float32) / 255.0
-            elif key == C.IMAGINED_ROBOT:
-                arr = arr[..., :3].astype(np.float32)
-            else:
-                arr = arr.astype(np.float32)
-            item[key] = torch.from_numpy(np.ascontiguousarray(arr))
+            arr = format_obs(key, a[C.ZARR_KEY[key]][obs_idx], self.use_pc_color)
+            item[key] = torch.from_numpy(arr)
         item[C.ACTION] = torch.from_numpy(a["action"][idx].astype(np.float32))
         if self.with_object_motion:
             item[C.OBJECT_MOTION] = torch.from_numpy(self._motion9[idx])
