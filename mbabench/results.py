@@ -32,6 +32,7 @@ TRAIN_LOG_COLUMNS = {
 EVAL_COLUMNS = {
     "epoch": "int64", "step": "int64", "success_rate": "float64", "n_episodes": "int64",
     "mean_return": "float64", "top5_so_far": "float64", "eval_time_s": "float64", "protocol": "str",
+    "val_action_mse": "float64",
 }
 EPISODE_COLUMNS = {
     "epoch": "int64", "episode": "int64", "seed": "int64", "success": "float64",

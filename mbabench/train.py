@@ -76,14 +76,33 @@ def set_rng_state(state: dict, loader_gen: torch.Generator) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
+def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy, split: str = "train") -> DemoDataset:
     path = store_path(demos, spec.id)
     if not path.exists():
         raise MbabenchError(f"no demos for {spec.id} at {path}; generate them with "
                             f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
     return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
-                       n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
+                       n_action_steps=policy.n_action_steps, split=split, max_train_episodes=profile.training.max_train_episodes,
                        with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color)
+
+
+@torch.no_grad()
+def open_loop_action_mse(policy, dataset: DemoDataset, device: torch.device, max_windows: int = 64, seed: int = 0) -> float:
+    """MSE (env units) between the actions the policy samples and the demo's, over the whole horizon,
+    on up to `max_windows` evenly spaced windows of `dataset` (the held-out episode).
+
+    Diffusion Policy logs the same quantity on a training batch (`train_action_mse_error`); on the
+    held-out episode it tells a learning policy from a broken one long before rollouts succeed, at
+    the cost of one batched sampling call. NaN if the dataset has no windows.
+    """
+    if len(dataset) == 0:
+        return float("nan")
+    idx = np.unique(np.linspace(0, len(dataset) - 1, min(max_windows, len(dataset))).round().astype(int))
+    items = [dataset[int(i)] for i in idx]
+    batch = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
+    gen = torch.Generator(device=device).manual_seed(seed)
+    pred = policy.predict_action(batch, generator=gen)["action_pred"]
+    return float(torch.mean((pred - batch[C.ACTION]) ** 2))
 
 
 def make_ema(policy, profile: Profile):
@@ -141,6 +160,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     model = build_policy(policy, spec.action_dim, spec.agent_pos_dim, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)
     model.fit_normalizer(dataset.fit_arrays())
+    val_dataset = make_dataset(policy, spec, prof, Path(demos), model, split="val")
     model.to(dev)
     t = prof.training
     loader_gen = torch.Generator().manual_seed(seed)
@@ -207,13 +227,15 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                 ema.copy_to(eval_policy.parameters())
                 eval_policy.eval()
                 outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color)
+                val_mse = open_loop_action_mse(eval_policy, val_dataset, dev, seed=seed)
                 wall += outcome.eval_time_s
                 evals_so_far.append(outcome.success_rate)
                 results.append_episodes(folder, [{"epoch": epoch, **row} for row in outcome.episodes])
                 results.append_evals(folder, [{"epoch": epoch, "step": step, "success_rate": outcome.success_rate,
                                                "n_episodes": len(outcome.episodes), "mean_return": outcome.mean_return,
                                                "top5_so_far": results.top_k_mean(evals_so_far, 5),
-                                               "eval_time_s": outcome.eval_time_s, "protocol": outcome.protocol}])
+                                               "eval_time_s": outcome.eval_time_s, "protocol": outcome.protocol,
+                                               "val_action_mse": val_mse}])
             if evaluated or (epoch + 1) % t.checkpoint_every == 0 or epoch + 1 == t.num_epochs:
                 checkpoint(epoch + 1)
             bar.update(task_id, advance=1, description=f"{spec.id} {policy} s{seed} ep{epoch}"

@@ -25,7 +25,7 @@ def test_top5_on_a_known_sequence():
 
 
 def test_eval_log_appends_and_validates_columns(tmp_path):
-    row = dict(epoch=0, step=10, success_rate=0.5, n_episodes=2, mean_return=1.0, top5_so_far=0.5, eval_time_s=1.0, protocol="mbabench")
+    row = dict(epoch=0, step=10, success_rate=0.5, n_episodes=2, mean_return=1.0, top5_so_far=0.5, eval_time_s=1.0, protocol="mbabench", val_action_mse=0.01)
     append_evals(tmp_path, [row])
     append_evals(tmp_path, [{**row, "epoch": 1}])
     df = read_table(tmp_path, C.RUN_EVALS)

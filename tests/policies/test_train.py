@@ -49,6 +49,8 @@ def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_pat
     assert folder == tmp_path / "metaworld" / "drawer-open" / "dp3" / "smoke" / "seed1"
     for name in (C.RUN_CONFIG, C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_RESULT):
         assert (folder / name).exists(), name
+    evals = results.read_table(folder, C.RUN_EVALS)
+    assert evals["val_action_mse"].notna().all() and (evals["val_action_mse"] > 0).all()
     episodes = pd.read_parquet(folder / C.RUN_EPISODES)
     assert len(episodes) == 2 and set(episodes["epoch"]) == {0, 2}
     mtime = (folder / C.RUN_RESULT).stat().st_mtime
@@ -89,3 +91,21 @@ def test_cli_train_without_demos_exits_2_with_one_line(tmp_path, monkeypatch, ca
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "generate-demos --tasks metaworld/hammer" in err and "Traceback" not in err
+
+
+def test_open_loop_action_mse_compares_sampled_and_demo_actions_on_held_out_windows(toy_demos):
+    """A policy that returns the demo's actions plus 0.5 scores 0.25 exactly; the held-out split is used."""
+    import torch
+
+    from mbabench.demos.dataset import DemoDataset
+    from mbabench.demos.store import store_path
+    from mbabench.train import open_loop_action_mse
+
+    val = DemoDataset(store_path(toy_demos, "metaworld/drawer-open"), split="val")
+    assert 0 < len(val) < len(DemoDataset(store_path(toy_demos, "metaworld/drawer-open"), split="train"))
+
+    class Offset:
+        def predict_action(self, batch, generator=None):
+            return {"action_pred": batch[C.ACTION] + 0.5}
+
+    assert open_loop_action_mse(Offset(), val, torch.device("cpu")) == pytest.approx(0.25)

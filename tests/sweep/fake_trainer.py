@@ -43,7 +43,7 @@ def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path(
         time.sleep(float(o.get("sleep", 0.0)))
         append_evals(folder, [dict(epoch=epoch, step=epoch * 10, success_rate=rates[epoch], n_episodes=20,
                                    mean_return=0.0, top5_so_far=running_top_k(rates[: epoch + 1])[-1],
-                                   eval_time_s=0.0, protocol="fake")])
+                                   eval_time_s=0.0, protocol="fake", val_action_mse=float("nan"))])
         with open(folder / "fake_epochs", "a") as f:
             f.write(f"{epoch}\n")
         write_json(ckpt, {"epoch": epoch})
