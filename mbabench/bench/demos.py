@@ -68,6 +68,7 @@ def _default_render_observer(env, spec: TaskSpec):
     import mujoco
 
     from mbabench.suites import metaworld as mw
+    from mbabench.suites.mujoco_camera import crop_and_sample
 
     raw = env.unwrapped_metaworld
     model, data = raw.model, raw.data
@@ -91,7 +92,7 @@ def _default_render_observer(env, spec: TaskSpec):
         d = depth.render()
         points = (rays * d.reshape(-1, 1)) @ data.cam_xmat[cam].reshape(3, 3).T + data.cam_xpos[cam]
         colors = np.zeros_like(points)  # a default pipeline needs a third (RGB 128) pass for colours; not counted
-        mw.sample_points(points, colors, lo, hi, spec.num_points)
+        crop_and_sample(points, colors, lo, hi, spec.num_points)
         return image
 
     def close():

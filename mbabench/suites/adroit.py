@@ -55,6 +55,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
+from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 
 PROTOCOLS = ("mbabench", "dp3")
 # DP3's demo filter: keep an episode whose goal was achieved on at least this many raw sub-steps.
@@ -116,93 +117,6 @@ def _v0_env_class(spec: TaskSpec):
     return type(f"{base.__name__}V0Camera", (base,), {"_initialize_simulation": _initialize_simulation})
 
 
-class _Camera:
-    """One fixed camera rendered once per frame into RGB and metric depth, back-projected to the world frame.
-
-    Written on MuJoCo's GL context + MjrContext rather than `mujoco.Renderer`: one pass gives both
-    buffers, and `close()` frees the MjrContext with its own GL context current (`Renderer.close()`
-    destroys the GL context first, so its GL objects get freed in whichever context is current, which
-    can be another env's). Shadows, reflections and
-    multisampling are off: ~10x cheaper on llvmpipe (docs/probe.md §2).
-    """
-
-    def __init__(self, model, name: str, size: int):
-        import mujoco
-
-        from mbabench.suites.base import load_torch_compiler_first
-
-        load_torch_compiler_first()  # before Mesa's LLVM loads (see there)
-        self._mj = mujoco
-        self.model, self.size = model, size
-        self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
-        if self.cam_id < 0:
-            raise MbabenchError(f"camera {name!r} not in the model")
-        if size > model.vis.global_.offwidth or size > model.vis.global_.offheight:
-            raise MbabenchError(f"render size {size} exceeds MuJoCo's offscreen buffer")
-        self.gl = mujoco.GLContext(size, size)
-        self.gl.make_current()
-        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
-        self.scene = mujoco.MjvScene(model, maxgeom=10_000)
-        self.option = mujoco.MjvOption()
-        self.cam = mujoco.MjvCamera()
-        self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self.cam.fixedcamid = self.cam_id
-        self.rect = mujoco.MjrRect(0, 0, size, size)
-        self._rgb = np.empty((size, size, 3), dtype=np.uint8)
-        self._z = np.empty((size, size), dtype=np.float32)
-        extent = model.stat.extent
-        self.near, self.far = model.vis.map.znear * extent, model.vis.map.zfar * extent
-        f = 0.5 * size / np.tan(np.deg2rad(model.cam_fovy[self.cam_id]) / 2)
-        u = (np.arange(size) + 0.5 - size / 2) / f
-        # Camera frame: x right, y up, looking down -z; rows top-down (we flip OpenGL's bottom-up rows).
-        self._rays = np.stack(np.broadcast_arrays(u[None, :], -u[:, None], -np.ones((size, size))), axis=-1)
-
-    def render(self, data) -> tuple[np.ndarray, np.ndarray]:
-        """Upright RGB (H, W, 3) uint8 and metric depth (H, W) float32 of the current state."""
-        mj = self._mj
-        self.gl.make_current()
-        mj.mjv_updateScene(self.model, data, self.option, None, self.cam, mj.mjtCatBit.mjCAT_ALL.value, self.scene)
-        self.scene.flags[mj.mjtRndFlag.mjRND_SHADOW] = 0
-        self.scene.flags[mj.mjtRndFlag.mjRND_REFLECTION] = 0
-        mj.mjr_render(self.rect, self.scene, self.ctx)
-        mj.mjr_readPixels(self._rgb, self._z, self.rect, self.ctx)
-        z = self._z[::-1].astype(np.float64)
-        depth = self.near / (1.0 - z * (1.0 - self.near / self.far))  # OpenGL z-buffer -> metres
-        return self._rgb[::-1].copy(), depth.astype(np.float32)
-
-    def world_points(self, data, depth: np.ndarray) -> np.ndarray:
-        """(H, W, 3) float32 world-frame points of a depth image from `render`."""
-        cam = self._rays * depth[..., None]
-        return (cam @ data.cam_xmat[self.cam_id].reshape(3, 3).T + data.cam_xpos[self.cam_id]).astype(np.float32)
-
-    def close(self) -> None:
-        if self.gl is not None:
-            self.gl.make_current()
-            self.ctx.free()
-            self.gl.free()
-            self.gl = None
-
-
-def crop_and_sample(points: np.ndarray, colors: np.ndarray, crop_min, crop_max, num_points: int) -> np.ndarray:
-    """(M,3) xyz + (M,3) rgb -> (num_points, 6) float32: crop to the box, farthest-point sample (fpsample).
-
-    FPS starts at index 0 so a given frame always gives the same cloud. If the crop keeps fewer than
-    `num_points` points, points are repeated (DP3 would fail there; only possible for a degenerate view).
-    """
-    import fpsample
-
-    keep = np.all((points > np.asarray(crop_min)) & (points < np.asarray(crop_max)), axis=1)
-    xyz, rgb = points[keep], colors[keep]
-    if len(xyz) == 0:
-        raise MbabenchError("point-cloud crop removed every point; check crop_min/crop_max in tasks.yaml")
-    if len(xyz) > num_points:
-        idx = fpsample.bucket_fps_kdline_sampling(xyz, num_points, h=5, start_idx=0)
-    else:
-        idx = np.resize(np.arange(len(xyz)), num_points)
-    return np.concatenate([xyz[idx], rgb[idx]], axis=1).astype(np.float32)
-
-
 class AdroitEnv(gym.Env):
     """One Adroit task with DP3's observation dict, action repeat and v0 success (see the module docstring)."""
 
@@ -222,7 +136,7 @@ class AdroitEnv(gym.Env):
         self.sim = _v0_env_class(spec)(reward_type="sparse")
         self.model, self.data = self.sim.model, self.sim.data
         self.object_id = self.model.body(spec.object).id
-        self._camera = _Camera(self.model, spec.camera, self.image_size) if render else None
+        self._camera = OffscreenCamera(self.model, spec.camera, self.image_size) if render else None
         if self.with_point_cloud and spec.depth_size != self.image_size:
             # One render pass gives colours and depth; DP3's Adroit uses 84x84 for both.
             raise MbabenchError(f"{spec.id}: depth_size {spec.depth_size} must equal image_size {self.image_size}")
@@ -259,10 +173,13 @@ class AdroitEnv(gym.Env):
             C.FULL_STATE: self.sim._get_obs().astype(np.float32),
         }
         if self._camera is not None:
-            obs[C.IMAGE], depth = self._camera.render(d)
+            cam = self._camera
+            cam.render(d)
+            obs[C.IMAGE] = cam.rgb[::-1].copy()  # OpenGL's bottom-up rows -> upright
             if self.with_point_cloud:
-                world = self._camera.world_points(d, depth)
-                obs[C.DEPTH] = depth
+                depth = cam.depth()
+                world = cam.world_points(d, depth).reshape(cam.size, cam.size, 3)[::-1]  # rows top-down like the image
+                obs[C.DEPTH] = depth[::-1].copy()
                 obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
                                                      self.task_spec.crop_min, self.task_spec.crop_max, self.num_points)
         return obs

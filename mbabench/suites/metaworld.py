@@ -40,10 +40,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: offscree
 import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 
+from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample  # noqa: E402
+
 # DP3 moves corner2 closer to the table and sets the clip planes (docs/protocol.md §1.1).
 CAMERA_POS = (0.6, 0.295, 0.8)
 ZNEAR, ZFAR = 0.1, 1.5  # fractions of model.stat.extent, as MuJoCo defines them
-FPS_TREE_HEIGHT = 3  # fpsample's KD-tree height; 3 is fastest for the ~3-5k points left after cropping
 PROTOCOLS = ("mbabench",)
 
 
@@ -98,86 +99,18 @@ def object_body_id(model, spec: TaskSpec) -> int:
     raise MbabenchError(f"{spec.id}: tasks.yaml `object` {spec.object!r}: use a body name, geom:<name> or joint:<name>")
 
 
-class _OffscreenCamera:
-    """One fixed camera rendered once per frame into RGB and linear depth (one GL pass for both).
+def downsample(rgb: np.ndarray, size: int) -> np.ndarray:
+    """The 128x128 render area-downsampled to the `size` x `size` image DP sees.
 
-    MuJoCo's `mujoco.Renderer` renders depth and RGB in two passes; reading both buffers of one
-    pass halves the cost (depth is then read without MuJoCo's segmentation-mode trick, which only
-    matters near the far plane, where every point is cropped anyway). Shadows, reflections and multisampling are off: on CPU (llvmpipe) they
-    cost ~10x and add nothing the policies need (docs/probe.md §2).
+    DP (image policy) sees 84x84 while the point cloud needs 128x128 depth. Downsampling the one
+    128x128 render instead of rendering a second 84x84 pass costs 0.15 ms instead of ~7 ms and is
+    anti-aliased (DP3 stored 128x128 `img`; its DP baseline resized to 84).
     """
+    if rgb.shape[0] == size:
+        return rgb
+    import cv2
 
-    def __init__(self, model, camera: str, size: int, image_size: int):
-        self.model = model
-        self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-        if self.cam_id < 0:
-            raise MbabenchError(f"MetaWorld model has no camera {camera!r}")
-        model.vis.quality.offsamples = 0
-        model.vis.map.znear, model.vis.map.zfar = ZNEAR, ZFAR
-        self.size, self.image_size = size, image_size
-        if size > model.vis.global_.offwidth or size > model.vis.global_.offheight:
-            raise MbabenchError(f"render size {size} exceeds MuJoCo's offscreen buffer")
-        self.gl = mujoco.GLContext(size, size)
-        self.gl.make_current()
-        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
-        self.ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR  # reversed Z: precise at range
-        self.scene = mujoco.MjvScene(model, maxgeom=10_000)
-        self.option = mujoco.MjvOption()
-        self.cam = mujoco.MjvCamera()
-        self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self.cam.fixedcamid = self.cam_id
-        self.rgb = np.empty((size, size, 3), dtype=np.uint8)
-        self.zbuf = np.empty((size, size), dtype=np.float32)
-        self.rect = mujoco.MjrRect(0, 0, size, size)
-        extent = model.stat.extent
-        self.near, self.far = ZNEAR * extent, ZFAR * extent
-        # Unit-depth ray of every pixel in the camera frame (x right, y up, looking along -z).
-        # readPixels returns rows bottom-up (OpenGL), so row r sits at height (r + 0.5 - size/2).
-        f = 0.5 * size / np.tan(np.deg2rad(model.cam_fovy[self.cam_id]) / 2)
-        uv = (np.arange(size) + 0.5 - size / 2) / f
-        u, v = np.meshgrid(uv, uv)  # u: column (x), v: row (y), both bottom-up
-        self.rays = np.stack([u, v, -np.ones_like(u)], axis=-1).reshape(-1, 3)
-
-    def render(self, data) -> None:
-        """Render the current state into `self.rgb` and `self.zbuf` (rows bottom-up, as OpenGL reads them)."""
-        self.gl.make_current()
-        mujoco.mjv_updateScene(self.model, data, self.option, None, self.cam, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)
-        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        mujoco.mjr_render(self.rect, self.scene, self.ctx)
-        mujoco.mjr_readPixels(self.rgb, self.zbuf, self.rect, self.ctx)
-
-    def image(self) -> np.ndarray:
-        """(image_size, image_size, 3) uint8 RGB, rows bottom-up.
-
-        DP (image policy) sees 84x84 while the point cloud needs 128x128 depth. We area-downsample
-        the one 128x128 render instead of rendering a second 84x84 pass: it costs 0.15 ms instead
-        of ~7 ms and is anti-aliased (DP3 stored 128x128 `img`; its DP baseline resized to 84).
-        """
-        if self.image_size == self.size:
-            return self.rgb
-        import cv2
-
-        return cv2.resize(self.rgb, (self.image_size, self.image_size), interpolation=cv2.INTER_AREA)
-
-    def depth(self) -> np.ndarray:
-        """(size, size) float32 metric depth along the optical axis, rows bottom-up."""
-        z = self.zbuf.astype(np.float64)
-        # Undo the reversed-Z perspective projection: z=1 at the near plane, z=0 at the far plane.
-        return (self.near * self.far / (z * (self.far - self.near) + self.near)).astype(np.float32)
-
-    def world_points(self, data, depth: np.ndarray) -> np.ndarray:
-        """(size*size, 3) world-frame points of `depth` (bottom-up rows), using the camera's actual pose."""
-        cam = self.rays * depth.reshape(-1, 1)
-        return cam @ data.cam_xmat[self.cam_id].reshape(3, 3).T + data.cam_xpos[self.cam_id]
-
-    def close(self) -> None:
-        if self.gl is not None:
-            self.gl.make_current()  # free the GL objects in this context, not in another env's current one
-            self.ctx.free()
-            self.gl.free()
-            self.gl = None
+    return cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
 
 
 def upright(img: np.ndarray) -> np.ndarray:
@@ -187,27 +120,6 @@ def upright(img: np.ndarray) -> np.ndarray:
     scene (another flip of both axes, docs/probe.md §2), so upright = a horizontal flip.
     """
     return np.ascontiguousarray(img[:, ::-1])
-
-
-def sample_points(points: np.ndarray, colors: np.ndarray, lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
-    """Crop to the box [lo, hi] and farthest-point-sample n points: (P,3),(P,3) -> (n, 6) float32.
-
-    FPS runs on xyz only from index 0, deterministic as in DP3 (pytorch3d, random_start_point=False).
-    DP3 zero-pads when fewer than n points survive the crop; we repeat sampled points instead, so no
-    fake point appears at the origin (max-pooling encoders see the same set). It never happens with
-    the default camera and crop.
-    """
-    import fpsample
-
-    keep = np.all((points > lo) & (points < hi), axis=1)
-    pts, rgb = points[keep], colors[keep]
-    if len(pts) == 0:
-        raise MbabenchError("point cloud is empty after cropping; check crop_min/crop_max in tasks.yaml")
-    if len(pts) > n:
-        idx = fpsample.bucket_fps_kdline_sampling(pts, n, h=FPS_TREE_HEIGHT, start_idx=0)
-    else:
-        idx = np.resize(np.arange(len(pts)), n)
-    return np.concatenate([pts[idx], rgb[idx]], axis=1).astype(np.float32)
 
 
 class MetaWorldEnv(gym.Env):
@@ -230,7 +142,7 @@ class MetaWorldEnv(gym.Env):
         self._crop_hi = np.asarray(spec.crop_max, dtype=np.float64)
         self._camera = None
         if render:
-            self._camera = _OffscreenCamera(model, spec.camera, spec.depth_size, self.image_size)
+            self._camera = OffscreenCamera(model, spec.camera, spec.depth_size, znear=ZNEAR, zfar=ZFAR)
             model.cam_pos[self._camera.cam_id] = CAMERA_POS
             mujoco.mj_forward(model, data)  # MuJoCo 3 keeps data.cam_xpos stale until the next forward
         self._seed = seed
@@ -303,10 +215,10 @@ class MetaWorldEnv(gym.Env):
             cam.render(data)
             depth = cam.depth()
             points = cam.world_points(data, depth)
-            obs[C.POINT_CLOUD] = sample_points(points, cam.rgb.reshape(-1, 3), self._crop_lo, self._crop_hi, self.num_points)
+            obs[C.POINT_CLOUD] = crop_and_sample(points, cam.rgb.reshape(-1, 3), self._crop_lo, self._crop_hi, self.num_points)
             # Images are stored top-down and upright; the cloud was built from the raw buffers.
             obs[C.DEPTH] = upright(depth)
-            obs[C.IMAGE] = upright(cam.image())
+            obs[C.IMAGE] = upright(downsample(cam.rgb, self.image_size))
         return obs
 
     @property

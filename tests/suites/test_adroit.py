@@ -10,7 +10,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from mbabench import constants as C  # noqa: E402
 from mbabench.errors import MbabenchError  # noqa: E402
 from mbabench.suites import make_env  # noqa: E402
-from mbabench.suites.adroit import crop_and_sample, keep_demo  # noqa: E402
+from mbabench.suites.adroit import keep_demo  # noqa: E402
+from mbabench.suites.mujoco_camera import crop_and_sample  # noqa: E402
 from mbabench.suites.base import check_env  # noqa: E402
 from mbabench.tasks import get_task  # noqa: E402
 
