@@ -94,12 +94,18 @@ PROFILES: dict[str, Profile] = {
     # release's 2 cores were shared by 6 jobs (steps took 6-20x longer).
     # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
+    # DP predicts the clean `sample` here, not `epsilon` as in the paper profile: measured on
+    # drawer-open (batch 32, 400 steps, 64/58 images), epsilon-DP's sampled actions were no closer to
+    # the held-out demo than predicting zeros (val_action_mse 0.354 vs 0.346) and it never succeeded,
+    # while sample-DP reached val_action_mse 0.025 and 6/10 successes. Epsilon prediction needs far
+    # more steps than a cpu run has (on a toy regression too: 0.15 vs 0.09 after 1500 steps).
     "cpu": Profile(
         "cpu",
         training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5),
         eval=EvalConfig(rollout_every=10, episodes=10),
         dp3=DP3Config(unet=_CPU_UNET),
-        dp=DPConfig(image_size=64, crop_size=58, unet=_CPU_UNET),
+        dp=DPConfig(image_size=64, crop_size=58, unet=_CPU_UNET,
+                    scheduler=SchedulerConfig(prediction_type="sample", num_inference_steps=10)),
     ),
     # Seconds: tiny widths, 2 epochs, 2 episodes of 16 steps.
     "smoke": Profile(
