@@ -42,8 +42,10 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
             "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 FORMATS = ("latex", "markdown", "csv")
-STD_NOTE = ("± is the sample std over seeds (ddof=1) for a task, and the mean over tasks of the per-task std "
+TASK_STD_NOTE = "± is the sample std over seeds (ddof=1)"
+STD_NOTE = (f"{TASK_STD_NOTE} for a task, and the mean over tasks of the per-task std "
             "for a group; group values are means over tasks of the per-task means")
+PAPER_TASK_NOTE = "The paper's per-task means ± std over 3 seeds"
 PAPER_STD_NOTE = ("Group values are means over tasks of the paper's per-task means; ± is the mean over tasks of "
                   "the per-task std, which reproduces the paper's Table 1 except DP3+MBA MetaWorld Easy and Medium, "
                   "DP+MBA MetaWorld Easy and the two +MBA averages, where the PDF differs from its own per-task numbers")
@@ -521,7 +523,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     files: list[Path] = []
     summary = agg = None
     if paper_only:
-        ours, note, paper = None, PAPER_STD_NOTE, paper_aggregate()
+        ours, note, task_note, paper = None, PAPER_STD_NOTE, PAPER_TASK_NOTE, paper_aggregate()
         out = Path(out) if out is not None else Path("results/report")
     else:
         if results is None:
@@ -535,14 +537,17 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         files += [results / "summary.parquet", results / "aggregate.parquet"]
         ours, paper = agg, paper_aggregate(like=summary)
         prof = summary["profile"].iloc[0]
-        note = (f"Ours: profile '{prof}', {summary['seed'].nunique()} seed(s), code {', '.join(sorted(summary['code_version'].unique()))}; "
-                f"{STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others, 'k/n tasks' = a group "
-                f"with missing tasks")
+        ours_note = (f"Ours: profile '{prof}', {summary['seed'].nunique()} seed(s), "
+                     f"code {', '.join(sorted(summary['code_version'].unique()))}")
+        note = (f"{ours_note}; {STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others, "
+                "'k/n tasks' = a group with missing tasks")
+        task_note = f"{ours_note}; {TASK_STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others"
         if compare_paper:
             note += "; paper = MBA's published per-task numbers, aggregated the same way over the same tasks"
+            task_note += "; paper = MBA's published per-task numbers"
     paper_idx = _index(paper) if (paper_only or compare_paper) else None
     ours_idx = _index(ours) if ours is not None else None
-    tables = [table1(ours_idx, paper_idx, note), table2(ours_idx, paper_idx, note), appendix(ours_idx, paper_idx, note)]
+    tables = [table1(ours_idx, paper_idx, note), table2(ours_idx, paper_idx, task_note), appendix(ours_idx, paper_idx, note)]
     keys = {"table1": [*GROUPS, ALL], "table2": list(SHOWCASE),
             "appendix": [k for g in GROUPS for k in (*group_members(g), g)]}
     out.mkdir(parents=True, exist_ok=True)

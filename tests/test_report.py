@@ -117,6 +117,8 @@ def test_latex_tables_are_structurally_valid_and_complete(results, tmp_path, pap
     for title in report.GROUPS.values():
         assert title in appendix and title in (out / "table1.tex").read_text()
     assert sum(1 for r in _latex_rows(appendix) if not r.startswith(r"\multicolumn")) == 57 + 6  # tasks + group means
+    captions = {t.name: t.caption for t in rep.tables}
+    assert "group" in captions["table1"].lower() and "group" not in captions["table2"].lower()  # Table 2 has no groups
 
 
 def test_missing_runs_are_marked_never_silently_averaged(results, tmp_path):
