@@ -53,8 +53,11 @@ PALM_VELOCITY_LIMIT = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
 IK_DAMPING = 0.05
 JOINT_VELOCITY_CLIP = np.pi
 # The floating base may wander this far from its start (m / rad), keeping the hand in the workspace
-# (docs/dexart.md §9.2 suggestion).
-BASE_TRANSLATION_RANGE = 0.5
+# (docs/dexart.md §9.2). Its suggested ±0.5 m was too little: an upright laptop lid (hinge up to
+# 0.28 m in front of the robot with the position noise) lies ~0.65 m from the palm's start and an
+# upright toilet lid up to ~0.9 m, so the hand stopped at its prismatic limit short of the lid and the
+# tasks could not be completed (found with the scripted expert, mbabench.experts.dexart_scripted).
+BASE_TRANSLATION_RANGE = 1.0
 BASE_ROTATION_RANGE = np.pi
 # Self-collision stays on, except among these links, which DexArt puts in one ignore group (collision
 # group words (1, 1, 17, 0), docs/dexart.md §3.1): the proximal phalanges would otherwise touch the palm.

@@ -1,0 +1,272 @@
+"""A privileged scripted expert for the four procedural DexArt tasks.
+
+Why it exists: DexArt's demos come from PPO checkpoints that are not public (docs/dexart.md §7), and a
+PPO expert retrained on our rebuild did not succeed within the budget a CPU machine allows. A
+hand-written controller on the privileged `full_state` proves that each task is solvable with the
+env's thresholds and reward untouched, and it records demos when no PPO checkpoint exists. It is a
+**deviation** from DexArt/DP3, whose demos are PPO rollouts: scripted demos are smoother and more
+uniform than RL ones.
+
+It acts on `obs["full_state"]` only (no rendering needed, so demo generation can probe episodes
+without cameras) and uses what that state carries: the palm pose (virtual-joint values), the moving
+link's pose (the bucket: the body's), the joint value and the handle point. It also uses how our
+generators build each object (`mbabench.suites.dexart.objects`): the moving link's frame sits on
+the joint axis with a known axis direction. With DexArt's original assets (MBABENCH_DEXART_ASSETS)
+that knowledge does not hold, so the expert refuses them.
+
+Each episode is a short sequence of phases, each a palm pose target in the moving link's frame and
+a finger posture; the palm is driven there with a proportional law on the 6-d palm velocity action:
+* laptop, toilet: the back of the hand goes under the lid near its free edge, fingers along the hinge
+  axis (so the forearm stays horizontal and clear of the object), fingers bent back against the lid;
+  then the hand turns with the lid about the hinge, a little ahead of it, up to the upright lid.
+* faucet: the palm presses on the lever from above with the fingers curled over its far side; then
+  the hand turns about the faucet's vertical axis, pushing the lever with the fingers.
+* bucket: the hand hooks the folded handle's bar from outside (fingers down, then curled under it),
+  turns with the handle about its pivot until it stands upright, then lifts straight up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.tasks import TaskSpec
+
+# Standard Allegro right-hand limits in the env's finger order (joint_0,4,8,12, 1,5,9,13, 2,6,10,14,
+# 3,7,11,15; mbabench.suites.dexart.robot.FINGER_JOINTS), docs/dexart.md §3.4.
+_LIMITS = {0: (-0.47, 0.47), 1: (-0.196, 1.61), 2: (-0.174, 1.709), 3: (-0.227, 1.618),
+           12: (0.263, 1.396), 13: (-0.105, 1.163), 14: (-0.189, 1.644), 15: (-0.162, 1.719)}
+_ORDER = (0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15)
+_KIND = {0: 0, 4: 0, 8: 0, 1: 1, 5: 1, 9: 1, 2: 2, 6: 2, 10: 2, 3: 3, 7: 3, 11: 3, 12: 12, 13: 13, 14: 14, 15: 15}
+FINGER_LO = np.array([_LIMITS[_KIND[j]][0] for j in _ORDER])
+FINGER_HI = np.array([_LIMITS[_KIND[j]][1] for j in _ORDER])
+# The hand's rest orientation on the floating base (robot.hand_urdf mount rpy (0, pi/2, 0)).
+MOUNT = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+LIN_GAIN, ANG_GAIN = 10.0, 6.0  # palm velocity per unit pose error (1/s); actions saturate at ±1
+
+
+def _posture(index: float, middle: float, ring: float, thumb: tuple[float, float, float, float]) -> np.ndarray:
+    """Finger joint angles (rad): one flexion angle per finger for its three flexion joints."""
+    q = np.zeros(16)
+    for k, f in enumerate((index, middle, ring)):  # abduction 0, flexion on joints 1-3 of the finger
+        q[4 + k] = q[8 + k] = q[12 + k] = f
+    q[3], q[7], q[11], q[15] = thumb
+    return np.clip(q, FINGER_LO, FINGER_HI)
+
+
+OPEN = FINGER_LO.copy()  # every joint at its lower limit: fingers bent slightly back, thumb spread
+BACK = FINGER_LO.copy()
+FLAT = _posture(0.0, 0.0, 0.0, (0.3, 0.0, 0.0, 0.0))
+CURL = _posture(1.3, 1.3, 1.3, (1.2, 0.6, 0.6, 0.6))
+PRESS = _posture(0.3, 0.3, 0.3, (0.263, 0.0, 0.0, 0.0))  # slight flexion: fingertips press what the palm touches
+HOOK = _posture(1.5, 1.5, 1.5, (0.3, 0.0, 0.0, 0.0))
+
+
+def finger_action(q: np.ndarray) -> np.ndarray:
+    """Absolute finger targets (rad) -> a[6:22] (the env maps [-1, 1] linearly onto the limits)."""
+    return np.clip(2.0 * (q - FINGER_LO) / (FINGER_HI - FINGER_LO) - 1.0, -1.0, 1.0)
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _quat_to_mat(q) -> np.ndarray:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _axis_angle(axis, angle) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def _rotvec(mat) -> np.ndarray:
+    """Rotation vector of a rotation matrix (axis · angle)."""
+    cos = np.clip((np.trace(mat) - 1) / 2, -1.0, 1.0)
+    angle = np.arccos(cos)
+    if angle < 1e-6:
+        return np.zeros(3)
+    v = np.array([mat[2, 1] - mat[1, 2], mat[0, 2] - mat[2, 0], mat[1, 0] - mat[0, 1]])
+    if np.pi - angle < 1e-3:  # near pi the antisymmetric part vanishes; use the diagonal
+        axis = np.sqrt(np.clip((np.diag(mat) + 1) / 2, 0, None))
+        i = int(np.argmax(axis))
+        axis[np.arange(3) != i] *= np.sign(mat[i, np.arange(3) != i] + mat[np.arange(3) != i, i])
+        return axis / np.linalg.norm(axis) * angle
+    return v / (2 * np.sin(angle)) * angle
+
+
+def hand_frame(fingers, palm_normal) -> np.ndarray:
+    """Rotation whose hand z axis points along `fingers` and hand x axis (the palm's front: fingers
+    curl toward it) along `palm_normal` (orthogonalised)."""
+    z = np.asarray(fingers, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    x = np.asarray(palm_normal, dtype=np.float64)
+    x = x - x.dot(z) * z
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+@dataclasses.dataclass
+class State:
+    """The parts of DexArt's `full_state` (env._full_state) the controller reads, robot-base frame."""
+
+    palm: np.ndarray  # palm position
+    palm_rot: np.ndarray  # palm (base_link) rotation
+    link_pos: np.ndarray  # moving link (bucket: body) position ...
+    link_rot: np.ndarray  # ... and rotation
+    q: float  # moving joint value
+    handle: np.ndarray  # the task's handle point
+    progress: float
+    lift: float
+
+    @classmethod
+    def parse(cls, full: np.ndarray, agent_pos_dim: int, robot_base: np.ndarray) -> "State":
+        a = agent_pos_dim
+        qpos = full[:22].astype(np.float64)
+        return cls(palm=full[28:31].astype(np.float64) - robot_base,
+                   palm_rot=_rx(qpos[3]) @ _ry(qpos[4]) @ _rz(qpos[5]) @ MOUNT,
+                   link_pos=full[a:a + 3].astype(np.float64), link_rot=_quat_to_mat(full[a + 3:a + 7].astype(np.float64)),
+                   q=float(full[a + 7]), handle=full[a + 9:a + 12].astype(np.float64),
+                   progress=float(full[a + 15]), lift=float(full[a + 16]))
+
+
+# Lid tasks, in the lid link's frame (objects._laptop, objects._toilet): the hinge axis (a positive
+# angle opens), the direction from the hinge to the free edge, and the lid's outer normal when closed.
+LIDS = {"laptop": (np.array([0.0, 1.0, 0.0]), np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+        "toilet": (np.array([-1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]))}
+ROBOT_BASE = {"laptop": (-0.5, 0.0, 0.0), "faucet": (-0.5, 0.0, 0.0), "toilet": (-0.5, 0.0, 0.4), "bucket": (-0.5, 0.0, 0.3)}
+
+
+class DexArtScriptedExpert:
+    """Phase machine; `act(obs)` returns the 22-d action. Deterministic given the observations."""
+
+    needs_render = False  # acts on full_state only
+
+    # Tuning, in metres / radians (chosen by hand on the seen instances, then frozen).
+    LID_INSET = 0.06  # palm centre this far in from the lid's free edge
+    LID_PRESS = 0.006  # back of the hand this far into the lid's underside (pressing keeps contact)
+    PALM_BACK = 0.0297  # base_link's back face: 0.0297 m behind the palm origin along -x (Allegro URDF)
+    PALM_FRONT = 0.0117  # and its front face 0.0117 m along +x
+    LEAD = 0.15  # the hand turns this far ahead of the joint (rad), so it keeps pushing
+
+    def __init__(self, spec: TaskSpec):
+        self.spec = spec
+        self.task = spec.name
+        self.base = np.asarray(ROBOT_BASE[self.task])
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase = 0
+        self.phase_steps = 0
+        self.sign = None
+        self.goal_q = None
+        self.t = 0
+
+    # ------------------------------------------------------------------ control
+    def _servo(self, s: State, pos, rot, fingers, max_lin=1.0) -> np.ndarray:
+        a = np.zeros(22)
+        v = LIN_GAIN * (np.asarray(pos) - s.palm)
+        n = np.linalg.norm(v)
+        if n > max_lin:
+            v *= max_lin / n
+        a[:3] = v
+        a[3:6] = np.clip(ANG_GAIN * _rotvec(rot @ s.palm_rot.T), -1.0, 1.0)
+        a[6:] = finger_action(fingers)
+        return a
+
+    @staticmethod
+    def _err(s: State, pos, rot) -> tuple[float, float]:
+        return float(np.linalg.norm(np.asarray(pos) - s.palm)), float(np.linalg.norm(_rotvec(rot @ s.palm_rot.T)))
+
+    def _next(self):
+        self.phase += 1
+        self.phase_steps = 0
+
+    def act(self, obs: dict) -> np.ndarray:
+        if C.FULL_STATE not in obs:
+            raise MbabenchError(f"{self.spec.id}: the scripted expert needs obs[{C.FULL_STATE!r}]")
+        s = State.parse(np.asarray(obs[C.FULL_STATE]), self.spec.agent_pos_dim, self.base)
+        action = getattr(self, "_" + ("lid" if self.task in LIDS else self.task))(s)
+        self.phase_steps += 1
+        self.t += 1
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    # ------------------------------------------------------------------ laptop, toilet
+    def _lid(self, s: State) -> np.ndarray:
+        axis, out, normal = LIDS[self.task]
+        R = s.link_rot
+        local_handle = R.T @ (s.handle - s.link_pos)
+        length = float(local_handle @ out)  # hinge to free edge
+        # Fingers along the hinge axis (so the forearm stays horizontal beside the lid as the hand
+        # turns), pointing the way that puts the thumb (hand +y, spread at its lower limits and
+        # standing out past the palm) beyond the free edge, off the lid.
+        fingers = np.sign(np.cross(axis, normal) @ out) * axis
+        palm_local = out * (length - self.LID_INSET) - normal * (self.PALM_FRONT - self.LID_PRESS) - fingers * 0.02
+        rot_local = hand_frame(fingers, normal)  # the palm's front (+x) against the underside
+
+        def world(q_ahead: float, offset=np.zeros(3)):
+            turn = _axis_angle(axis, q_ahead)
+            return s.link_pos + R @ (turn @ (palm_local + offset)), R @ turn @ rot_local
+
+        if self.phase == 0:  # turn the hand on the way, from well in front of the free edge
+            pos, rot = world(0.0, out * 0.2 - normal * 0.05)
+            if self._err(s, pos, rot)[1] < 0.15 or self.phase_steps > 90:
+                self._next()
+            return self._servo(s, pos, rot, OPEN)
+        if self.phase == 1:  # in front of the free edge, a little below the lid's plane
+            pos, rot = world(0.0, out * 0.15 - normal * 0.015)
+            if self._err(s, pos, rot)[0] < 0.015 or self.phase_steps > 40:
+                self._next()
+            return self._servo(s, pos, rot, OPEN)
+        if self.phase == 2:  # slide under the lid, fingers bent back away from it
+            pos, rot = world(0.0, -normal * 0.01)
+            if self._err(s, pos, rot)[0] < 0.01 or self.phase_steps > 30:
+                self._next()
+            return self._servo(s, pos, rot, OPEN, max_lin=0.5)
+        # Ease off near upright: past it gravity swings the lid open away from the hand, so aim a
+        # little short, where gravity holds the lid against the palm. Past the goal the target is
+        # the goal pose itself (a negative lead), so the hand stops pushing.
+        goal = np.pi / 2 - 0.04
+        pos, rot = world(float(np.clip(0.5 * (goal - s.q), 0.0, self.LEAD)))
+        return self._servo(s, pos, rot, PRESS, max_lin=0.3 if s.q < 1.0 else 0.12)
+
+    # ------------------------------------------------------------------ faucet, bucket: later
+    def _faucet(self, s: State) -> np.ndarray:
+        raise MbabenchError("not yet")
+
+    def _bucket(self, s: State) -> np.ndarray:
+        raise MbabenchError("not yet")
+
+
+def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> DexArtScriptedExpert:
+    from mbabench.suites.dexart import objects
+
+    if spec.suite != "dexart":
+        raise MbabenchError(f"{spec.id}: the DexArt scripted expert is for DexArt tasks")
+    if checkpoint is not None:
+        raise MbabenchError(f"{spec.id}: the scripted expert takes no checkpoint (got {checkpoint})")
+    if os.environ.get(objects.ASSETS_ENV):
+        raise MbabenchError(f"{spec.id}: the scripted DexArt expert knows the procedural objects only; unset "
+                            f"{objects.ASSETS_ENV} or use the PPO expert")
+    return DexArtScriptedExpert(spec)
