@@ -56,6 +56,8 @@ def generate_demos_cmd(
     out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
     workers: int = typer.Option(1, help="tasks generated in parallel processes"),
     expert: Optional[Path] = typer.Option(None, help="expert checkpoint folder (learned experts; default data/experts)"),
+    dexart_expert: str = typer.Option("auto", help="DexArt: ppo, scripted (privileged controller), or auto (PPO if a "
+                                                   "checkpoint exists, else scripted)"),
     no_filter: bool = typer.Option(False, "--no-filter", help="keep every episode (skip the DP3 success filter; for tests)"),
     force: bool = typer.Option(False, help="regenerate stores that are already complete"),
 ) -> None:
@@ -67,7 +69,7 @@ def generate_demos_cmd(
         raise MbabenchError("give --suite or --tasks (e.g. --suite metaworld)")
     chosen = select_tasks(suite=suite, group=group, tasks=tasks)
     summary = generate(chosen, episodes=episodes, seed=seed, out=out, workers=workers, expert=expert,
-                       filter_demos=not no_filter, force=force, console=console)
+                       filter_demos=not no_filter, force=force, console=console, dexart_expert=dexart_expert)
     console.print(summary)
 
 

@@ -30,6 +30,9 @@ from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
 
 MAX_ATTEMPTS_PER_DEMO = 20  # give up on a task after 20 x episodes attempts (a broken expert, not bad luck)
+# A suite module may lower it (`MAX_ATTEMPTS_PER_DEMO` there): 20 x 100 DexArt episodes of 250 steps
+# would run for hours before a failing expert is reported.
+DEXART_EXPERTS = ("auto", "ppo", "scripted")
 RECORDED_KEYS = (C.POINT_CLOUD, C.IMAGE, C.DEPTH, C.AGENT_POS, C.FULL_STATE, C.OBJECT_POSE, C.IMAGINED_ROBOT)
 VERSIONED_PACKAGES = ("mbabench", "numpy", "mujoco", "metaworld", "gymnasium", "gymnasium-robotics", "sapien",
                       "fpsample", "zarr", "torch")
@@ -47,6 +50,7 @@ class TaskReport:
     first_success_steps: list[int] = field(default_factory=list)
     steps: int = 0
     wall_s: float = 0.0
+    expert: str = ""  # the expert that ran (the registry's, or DexArt's scripted one)
 
     @property
     def success_rate(self) -> float:
@@ -103,23 +107,44 @@ def _expert_checkpoint(spec: TaskSpec, expert: Path | None) -> Path | None:
     return expert_dir(expert or DEFAULT_EXPERT_DIR, spec)
 
 
-def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path("data"), expert: Path | None = None,
-                  filter_demos: bool = True, progress: Callable[[str, int, int], None] | None = None) -> TaskReport:
-    """Generate and write the store of one task; `progress(task_id, kept, attempts)` after each attempt."""
+def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
+    """(agent, name). DexArt may use its scripted expert instead of PPO: when asked, or with
+    `auto` when no PPO checkpoint exists (there are no public DexArt PPO checkpoints)."""
     from mbabench.experts import load_expert
+
+    if dexart_expert not in DEXART_EXPERTS:
+        raise MbabenchError(f"unknown --dexart-expert {dexart_expert!r}; expected one of {', '.join(DEXART_EXPERTS)}")
+    if spec.suite == "dexart" and dexart_expert != "ppo":
+        from mbabench.experts import dexart_scripted, find_checkpoint, ppo
+
+        use_scripted = dexart_expert == "scripted"
+        if dexart_expert == "auto":
+            try:
+                find_checkpoint(spec, _expert_checkpoint(spec, expert), ppo.CHECKPOINT, "PPO")
+            except MbabenchError:
+                use_scripted = True
+        if use_scripted:
+            return dexart_scripted.load_expert(spec), "dexart_scripted"
+    return load_expert(spec, _expert_checkpoint(spec, expert)), spec.expert
+
+
+def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path("data"), expert: Path | None = None,
+                  filter_demos: bool = True, progress: Callable[[str, int, int], None] | None = None,
+                  dexart_expert: str = "auto") -> TaskReport:
+    """Generate and write the store of one task; `progress(task_id, kept, attempts)` after each attempt."""
     from mbabench.suites import make_env
 
     start = time.perf_counter()
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
-    agent = load_expert(spec, _expert_checkpoint(spec, expert))
+    agent, agent_name = _load_agent(spec, expert, dexart_expert)
     # Probing without cameras only works for experts that act on state (scripted); learned experts
     # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.
     probe_env = make_env(spec, render=False) if not getattr(agent, "needs_render", True) else None
     env = make_env(spec, render=True)
-    report = TaskReport(task=spec.id, status="generated")
+    report = TaskReport(task=spec.id, status="generated", expert=agent_name)
     kept: list[dict[str, np.ndarray]] = []
     kept_seeds: list[int] = []
-    max_attempts = MAX_ATTEMPTS_PER_DEMO * episodes
+    max_attempts = getattr(suite, "MAX_ATTEMPTS_PER_DEMO", MAX_ATTEMPTS_PER_DEMO) * episodes
     try:
         while len(kept) < episodes:
             if report.attempts >= max_attempts:
@@ -170,7 +195,7 @@ def _store_attrs(spec: TaskSpec, suite, seed: int, kept_seeds: list[int], report
         "code_version": code_version(),
         "seed": int(seed),
         "episode_seeds": [int(s) for s in kept_seeds],
-        "expert": spec.expert,
+        "expert": report.expert or spec.expert,
         "demo_filter": "keep_demo" if filter_demos else "none",
         "object": spec.object,
         "camera": spec.camera,
@@ -195,18 +220,19 @@ def _store_attrs(spec: TaskSpec, suite, seed: int, kept_seeds: list[int], report
 
 
 def _worker(args: tuple) -> TaskReport:
-    spec, episodes, seed, out, expert, filter_demos, queue = args
+    spec, episodes, seed, out, expert, filter_demos, dexart_expert, queue = args
     put = (lambda *a: queue.put(a)) if queue is not None else None
-    return generate_task(spec, episodes, seed, out, expert, filter_demos, progress=put)
+    return generate_task(spec, episodes, seed, out, expert, filter_demos, progress=put, dexart_expert=dexart_expert)
 
 
 def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, out: Path | str = Path("data"),
              workers: int = 1, expert: Path | str | None = None, filter_demos: bool = True, force: bool = False,
-             console=None):
+             console=None, dexart_expert: str = "auto"):
     """Generate the demo stores of `tasks`; returns a rich Table summarising what happened.
 
     `episodes` defaults to each task's registry `num_demos`. Complete stores are skipped unless
     `force`; a complete store made with other settings is an error rather than silently reused.
+    `dexart_expert`: auto (PPO where a checkpoint exists, else the scripted expert), ppo or scripted.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -216,6 +242,8 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
         raise MbabenchError(f"--episodes must be positive, got {episodes}")
     if workers <= 0:
         raise MbabenchError(f"--workers must be positive, got {workers}")
+    if dexart_expert not in DEXART_EXPERTS:
+        raise MbabenchError(f"unknown --dexart-expert {dexart_expert!r}; expected one of {', '.join(DEXART_EXPERTS)}")
     reports: dict[str, TaskReport] = {}
     todo: list[tuple[TaskSpec, int]] = []
     for spec in tasks:
@@ -237,18 +265,18 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
 
         def finished(r: TaskReport) -> None:
             reports[r.task] = r
-            bar.console.print(f"{r.task}: kept {r.kept}/{r.attempts} attempts, expert success {100 * r.success_rate:.0f}%, "
+            bar.console.print(f"{r.task}: kept {r.kept}/{r.attempts} attempts, {r.expert} expert success {100 * r.success_rate:.0f}%, "
                             f"{r.steps} steps in {r.wall_s:.0f} s", highlight=False, soft_wrap=True)
 
         if workers == 1 or len(todo) <= 1:
             for spec, n in todo:
-                finished(generate_task(spec, n, seed, out, expert, filter_demos, progress=update))
+                finished(generate_task(spec, n, seed, out, expert, filter_demos, progress=update, dexart_expert=dexart_expert))
         else:
-            _run_parallel(todo, seed, out, expert, filter_demos, workers, update, finished)
+            _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, workers, update, finished)
     return summary_table(tasks, reports)
 
 
-def _run_parallel(todo, seed, out, expert, filter_demos, workers, update, finished) -> None:
+def _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, workers, update, finished) -> None:
     """Tasks in `workers` spawned processes (spawn, not fork: forked EGL/OpenGL contexts break)."""
     import multiprocessing as mp
     import queue as queue_mod
@@ -257,7 +285,7 @@ def _run_parallel(todo, seed, out, expert, filter_demos, workers, update, finish
     with ctx.Manager() as manager:
         q = manager.Queue()
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            pending = {pool.submit(_worker, (spec, n, seed, out, expert, filter_demos, q)): spec for spec, n in todo}
+            pending = {pool.submit(_worker, (spec, n, seed, out, expert, filter_demos, dexart_expert, q)): spec for spec, n in todo}
             while pending:
                 done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while True:

@@ -251,9 +251,55 @@ class DexArtScriptedExpert:
         pos, rot = world(float(np.clip(0.5 * (goal - s.q), 0.0, self.LEAD)))
         return self._servo(s, pos, rot, PRESS, max_lin=0.3 if s.q < 1.0 else 0.12)
 
-    # ------------------------------------------------------------------ faucet, bucket: later
+    # ------------------------------------------------------------------ faucet
+    FAUCET_GRASP = 0.05  # grasp the lever this far from the pivot (every lever is >= 0.06 m long)
+    FAUCET_TOP = 0.025  # the thickest lever's top above its frame (objects._faucet: 0.015-0.025 m)
+    FAUCET_PRESS = 0.006
+
     def _faucet(self, s: State) -> np.ndarray:
-        raise MbabenchError("not yet")
+        R = s.link_rot
+        z, y = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+        if self.sign is None:
+            # Fingers across the lever, the forearm toward the robot (world -x); the hand turns the
+            # lever the way that pushes it with the curled fingers (lever velocity along -fingers).
+            self.sign = 1.0 if (R @ y)[0] >= 0 else -1.0
+        fingers = self.sign * y
+        lever = np.array([-self.FAUCET_GRASP, 0.0, self.FAUCET_TOP])
+        palm_local = lever + fingers * 0.014 + z * (self.PALM_FRONT - self.FAUCET_PRESS)
+        rot_local = hand_frame(fingers, -z)  # palm down on the lever
+
+        def world(ahead: float, offset=np.zeros(3)):
+            turn = _axis_angle(z, self.sign * ahead)
+            return s.link_pos + R @ (turn @ (palm_local + offset)), R @ turn @ rot_local
+
+        if self.phase == 0:  # above the lever, turning the hand on the way
+            pos, rot = world(0.0, z * 0.08)
+            if self._err(s, pos, rot)[1] < 0.1 and self._err(s, pos, rot)[0] < 0.02 or self.phase_steps > 90:
+                self._next()
+            return self._servo(s, pos, rot, OPEN)
+        if self.phase == 1:  # down onto the lever
+            pos, rot = world(0.0)
+            if self._err(s, pos, rot)[0] < 0.008 or self.phase_steps > 30:
+                self._next()
+            return self._servo(s, pos, rot, OPEN, max_lin=0.4)
+        if self.phase == 2:  # curl the fingers over the lever's far side
+            pos, rot = world(0.0)
+            if self.phase_steps > 8:
+                self._next()
+            return self._servo(s, pos, rot, self._faucet_curl())
+        goal = 1.65  # |q| past DexArt's 1.5 rad, short of the 1.9 rad joint limit
+        # A bigger lead than the lids': the lever is short, so 0.15 rad would barely close the gap
+        # between the curled fingers and the lever.
+        pos, rot = world(float(np.clip(goal - self.sign * s.q, 0.0, 0.5)))
+        return self._servo(s, pos, rot, self._faucet_curl(), max_lin=0.3)
+
+    def _faucet_curl(self) -> np.ndarray:
+        """CURL, except the finger that lands over the pivot (index for sign -1, ring for +1) stays
+        open: curled, it jams against the faucet's column and blocks the turn."""
+        q = CURL.copy()
+        inner = 2 if self.sign > 0 else 0  # finger columns: 0 index, 1 middle, 2 ring
+        q[[4 + inner, 8 + inner, 12 + inner]] = FINGER_LO[[4 + inner, 8 + inner, 12 + inner]]
+        return q
 
     def _bucket(self, s: State) -> np.ndarray:
         raise MbabenchError("not yet")

@@ -223,6 +223,10 @@ def _find_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> Path:
 class PPOExpert:
     """Deterministic PPO actions (the Gaussian mean, as DP3's demo script uses) from `full_state`."""
 
+    # Acts on full_state only, so demo generation probes episodes without cameras and renders just
+    # the kept ones (the physics does not depend on rendering; tests/suites/test_dexart.py checks it).
+    needs_render = False
+
     def __init__(self, model, spec: TaskSpec):
         self.model, self.spec = model, spec
         want = model.observation_space.shape

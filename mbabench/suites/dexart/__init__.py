@@ -11,6 +11,10 @@ from pathlib import Path
 
 from mbabench.tasks import TaskSpec
 
+# Demo generation gives up after this many attempts per demo (mbabench.demos.generate's default is
+# 20): DexArt episodes are 250 steps, and a 20% expert still passes at 5.
+MAX_ATTEMPTS_PER_DEMO = 5
+
 
 def use_local_lavapipe() -> None:
     """Point Vulkan at the lavapipe that scripts/install-vulkan.sh unpacks, if the user set nothing.
