@@ -21,8 +21,8 @@ a finger posture; the palm is driven there with a proportional law on the 6-d pa
   then the hand turns with the lid about the hinge, a little ahead of it, up to the upright lid.
 * faucet: the palm presses on the lever from above with the fingers curled over its far side; then
   the hand turns about the faucet's vertical axis, pushing the lever with the fingers.
-* bucket: the hand hooks the folded handle's bar from outside (fingers down, then curled under it),
-  turns with the handle about its pivot until it stands upright, then lifts straight up.
+* bucket: **not implemented yet** (plan: hook the folded handle's bar from outside, fingers down
+  then curled under it, turn with the handle about its pivot until upright, then lift straight up).
 """
 
 from __future__ import annotations
@@ -290,8 +290,15 @@ class DexArtScriptedExpert:
         goal = 1.65  # |q| past DexArt's 1.5 rad, short of the 1.9 rad joint limit
         # A bigger lead than the lids': the lever is short, so 0.15 rad would barely close the gap
         # between the curled fingers and the lever.
-        pos, rot = world(float(np.clip(goal - self.sign * s.q, 0.0, 0.5)))
-        return self._servo(s, pos, rot, self._faucet_curl(), max_lin=0.3)
+        if self.phase == 3:
+            pos, rot = world(float(np.clip(goal - self.sign * s.q, 0.0, 0.5)))
+            if self.sign * s.q > goal - 0.1:
+                self._next()
+            return self._servo(s, pos, rot, self._faucet_curl(), max_lin=0.3)
+        # Turned far enough: squeeze (every finger curled, the palm pressed on) so that the palm and
+        # two fingers touch the lever at once, DexArt's "firm contact".
+        pos, rot = world(0.0, -z * 0.004)
+        return self._servo(s, pos, rot, HOOK, max_lin=0.3)
 
     def _faucet_curl(self) -> np.ndarray:
         """CURL, except the finger that lands over the pivot (index for sign -1, ring for +1) stays
@@ -302,7 +309,10 @@ class DexArtScriptedExpert:
         return q
 
     def _bucket(self, s: State) -> np.ndarray:
-        raise MbabenchError("not yet")
+        # Not written yet (the hook-and-lift plan is in the module docstring); say so plainly
+        # rather than produce failing demos.
+        raise MbabenchError(f"{self.spec.id}: the scripted DexArt expert does not do the bucket yet; use the PPO "
+                            "expert (--dexart-expert ppo)")
 
 
 def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> DexArtScriptedExpert:

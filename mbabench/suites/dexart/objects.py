@@ -105,6 +105,14 @@ def _laptop(rng: np.random.Generator, name: str) -> ObjectInstance:
         densities={"base": 500.0, "lid": 500.0}, joint_friction=5.0)
 
 
+# Deviation: DexArt sets joint friction 5 on every faucet joint (docs/dexart.md §1). In SAPIEN 3
+# (PhysX 5) that coefficient scales with the joint's reaction force, so a finger pushing our short
+# (0.06-0.12 m), heavy (density 7800, ~0.7 kg) lever presses the joint harder than it turns it: the
+# lever locked (10 N·m applied for 1 s turned it 3e-4 rad; the scripted expert and PPO never moved
+# it). At 0.1, 0.5 N·m turns it ~0.27 rad in 1 s and it stays where it is left.
+FAUCET_JOINT_FRICTION = 0.1
+
+
 def _faucet(rng: np.random.Generator, name: str) -> ObjectInstance:
     # docs/dexart.md §9.3: base disc r 0.03-0.05, column 0.10-0.25 m, spout 0.10-0.20 m; lever
     # 0.06-0.12 m long, 0.015-0.025 m thick, on top of the column, vertical axis, |q| > 1.5 reachable.
@@ -127,7 +135,7 @@ def _faucet(rng: np.random.Generator, name: str) -> ObjectInstance:
     return ObjectInstance(
         task="faucet", name=name, urdf=_robot(name, parts), urdf_path=None, joint="switch", moving_link="handle",
         body_link="body", left=0.0, middle=0.0, handle_point=(0.0, 0.0, 0.0), offset=(0.5, 0.0, 0.0),
-        densities={"body": 7800.0, "handle": 7800.0}, joint_friction=5.0)
+        densities={"body": 7800.0, "handle": 7800.0}, joint_friction=FAUCET_JOINT_FRICTION)
 
 
 def _toilet(rng: np.random.Generator, name: str) -> ObjectInstance:
