@@ -64,7 +64,7 @@ OPEN = FINGER_LO.copy()  # every joint at its lower limit: fingers bent slightly
 BACK = FINGER_LO.copy()
 FLAT = _posture(0.0, 0.0, 0.0, (0.3, 0.0, 0.0, 0.0))
 CURL = _posture(1.3, 1.3, 1.3, (1.2, 0.6, 0.6, 0.6))
-PRESS = _posture(0.3, 0.3, 0.3, (0.263, 0.0, 0.0, 0.0))  # slight flexion: fingertips press what the palm touches
+PRESS = _posture(0.5, 0.5, 0.5, (0.263, 0.0, 0.0, 0.0))  # slight flexion: fingertips press what the palm touches
 HOOK = _posture(1.5, 1.5, 1.5, (0.3, 0.0, 0.0, 0.0))
 
 
@@ -222,18 +222,21 @@ class DexArtScriptedExpert:
         # turns), pointing the way that puts the thumb (hand +y, spread at its lower limits and
         # standing out past the palm) beyond the free edge, off the lid.
         fingers = np.sign(np.cross(axis, normal) @ out) * axis
-        palm_local = out * (length - self.LID_INSET) - normal * (self.PALM_FRONT - self.LID_PRESS) - fingers * 0.02
+        # Palm 5 cm off the lid's centre line toward the forearm: the fingertips then end inside the
+        # lid (it is 0.20-0.25 m wide) and the forearm clears its side.
+        palm_local = out * (length - self.LID_INSET) - normal * (self.PALM_FRONT - self.LID_PRESS) - fingers * 0.05
         rot_local = hand_frame(fingers, normal)  # the palm's front (+x) against the underside
 
         def world(q_ahead: float, offset=np.zeros(3)):
             turn = _axis_angle(axis, q_ahead)
             return s.link_pos + R @ (turn @ (palm_local + offset)), R @ turn @ rot_local
 
-        if self.phase == 0:  # turn the hand on the way, from well in front of the free edge
-            pos, rot = world(0.0, out * 0.2 - normal * 0.05)
+        if self.phase == 0:  # turn the hand on the way to a point well in front of and above the free edge
+            pos, rot = world(0.0, out * 0.25)
+            pos = pos + np.array([0.0, 0.0, 0.08])
             if self._err(s, pos, rot)[1] < 0.15 or self.phase_steps > 90:
                 self._next()
-            return self._servo(s, pos, rot, OPEN)
+            return self._servo(s, pos, rot, OPEN, max_lin=0.4)
         if self.phase == 1:  # in front of the free edge, a little below the lid's plane
             pos, rot = world(0.0, out * 0.15 - normal * 0.015)
             if self._err(s, pos, rot)[0] < 0.015 or self.phase_steps > 40:
@@ -248,7 +251,7 @@ class DexArtScriptedExpert:
         # little short, where gravity holds the lid against the palm. Past the goal the target is
         # the goal pose itself (a negative lead), so the hand stops pushing.
         goal = np.pi / 2 - 0.04
-        pos, rot = world(float(np.clip(0.5 * (goal - s.q), 0.0, self.LEAD)))
+        pos, rot = world(float(np.clip(0.5 * (goal - s.q), -0.3, self.LEAD)))
         return self._servo(s, pos, rot, PRESS, max_lin=0.3 if s.q < 1.0 else 0.12)
 
     # ------------------------------------------------------------------ faucet
