@@ -247,10 +247,10 @@ class DexArtScriptedExpert:
             if self._err(s, pos, rot)[0] < 0.01 or self.phase_steps > 30:
                 self._next()
             return self._servo(s, pos, rot, OPEN, max_lin=0.5)
-        # Ease off near upright: past it gravity swings the lid open away from the hand, so aim a
-        # little short, where gravity holds the lid against the palm. Past the goal the target is
-        # the goal pose itself (a negative lead), so the hand stops pushing.
-        goal = np.pi / 2 - 0.04
+        # Ease off near upright and aim a little short of it (DexArt's progress falls again past
+        # `middle`). The joint friction holds the lid wherever the hand leaves it, so past the goal
+        # the target is the goal pose itself (a negative lead) and the hand stops pushing.
+        goal = np.pi / 2 - 0.015
         pos, rot = world(float(np.clip(0.5 * (goal - s.q), -0.3, self.LEAD)))
         return self._servo(s, pos, rot, PRESS, max_lin=0.3 if s.q < 1.0 else 0.12)
 

@@ -10,6 +10,11 @@ vision policy itself:
   without rendering, so an env step costs ~2 ms instead of ~25 ms on a CPU;
 * DexArt's modified SB3 skips minibatches whose approx-KL exceeds a decaying threshold; stock SB3
   has no such rule (its `target_kl` stops the epoch instead), so we train without it.
+The `cpu` profile adds a third (`normalize`): SB3's VecNormalize on observations and rewards. DexArt
+normalises nothing; but our full_state mixes metres, radians, velocities and 0/1 flags, and the lid
+tasks pay a one-step success bonus of (250 − t)·1.2·p ≈ 100–300 against per-step rewards of ~0.1,
+which without reward scaling swamps the value function at the first success. The statistics are
+saved next to the checkpoint (`ppo_normalize.npz`, plain arrays) and applied when the expert acts.
 The demos are still recorded with full observations (point clouds, images) by `generate-demos`.
 """
 
@@ -29,6 +34,7 @@ from mbabench.tasks import TaskSpec
 
 CHECKPOINT = "ppo.zip"
 META = "ppo.json"
+NORMALIZE = "ppo_normalize.npz"  # VecNormalize statistics (profiles with normalize=True)
 LOG = "train_log.parquet"
 
 
@@ -51,13 +57,15 @@ class PPOProfile:
     net_arch: tuple[int, ...] = (256, 256)  # pi and vf MLPs on the state (DexArt: 320-d features -> [64, 64])
     checkpoint_every: int = 1  # PPO iterations between checkpoints
     torch_threads: int = 1  # MLPs this small gain nothing from more threads
+    normalize: bool = False  # SB3 VecNormalize on observations and rewards (a deviation; module docstring)
 
 
 PROFILES = {
     # DexArt: --n 100 --workers 10 --iter 5000 --bs 500 --lr 1e-4 -> 10 envs x 2000 steps, 1e8 steps.
     "paper": PPOProfile(total_timesteps=100_000_000, n_envs=10, n_steps=2000, batch_size=500, n_epochs=10, learning_rate=1e-4),
     # Two-core machines: 2 envs, shorter rollouts, a larger learning rate to learn in hours, not days.
-    "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-4),
+    "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-4,
+                      normalize=True),
     # Tests: a few hundred steps in one process.
     "smoke": PPOProfile(total_timesteps=256, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, learning_rate=3e-4,
                         net_arch=(32, 32)),
@@ -114,6 +122,40 @@ def _save_atomic(model, path: Path) -> None:
         tmp.write_bytes(buffer.getvalue())
 
 
+def _save_normalize(env, path: Path) -> None:
+    """VecNormalize statistics as plain arrays (no pickle), written atomically."""
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, obs_mean=env.obs_rms.mean, obs_var=env.obs_rms.var, obs_count=env.obs_rms.count,
+                     ret_mean=env.ret_rms.mean, ret_var=env.ret_rms.var, ret_count=env.ret_rms.count,
+                     clip_obs=env.clip_obs, epsilon=env.epsilon)
+
+
+def _load_normalize(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError, KeyError) as e:
+        raise MbabenchError(f"{path}: not a readable VecNormalize statistics file ({type(e).__name__})") from None
+
+
+def _restore_normalize(env, stats: dict) -> None:
+    env.obs_rms.mean, env.obs_rms.var, env.obs_rms.count = stats["obs_mean"], stats["obs_var"], float(stats["obs_count"])
+    env.ret_rms.mean, env.ret_rms.var, env.ret_rms.count = stats["ret_mean"], stats["ret_var"], float(stats["ret_count"])
+
+
+def _checkpoint(model, env, out: Path, spec: TaskSpec, prof: PPOProfile) -> None:
+    """Checkpoint, normalisation statistics (if any), then the metadata that names both."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    _save_atomic(model, out / CHECKPOINT)
+    if isinstance(env, VecNormalize):
+        _save_normalize(env, out / NORMALIZE)
+    write_json(out / META, {"task": spec.id, "timesteps": int(model.num_timesteps),
+                            "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof),
+                            "normalize": isinstance(env, VecNormalize)})
+
+
 def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=None):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     from stable_baselines3.common.callbacks import BaseCallback
@@ -158,9 +200,7 @@ def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=N
             self.progress.update(self.bar, stats=f"return {row['mean_return']:.2f}  success {row['success_rate']:.2f}")
             self.returns, self.successes = [], []
             if self.iteration % prof.checkpoint_every == 0:
-                _save_atomic(self.model, out / CHECKPOINT)
-                write_json(out / META, {"task": spec.id, "timesteps": int(self.num_timesteps),
-                                        "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof)})
+                _checkpoint(self.model, self.model.get_env(), out, spec, prof)
 
         def _on_training_end(self):
             self.progress.stop()
@@ -185,6 +225,12 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     ckpt = out / CHECKPOINT
     torch.set_num_threads(prof.torch_threads)
     env = _vec_env(spec, prof.n_envs, seed)
+    if prof.normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        env = VecNormalize(env, norm_obs=True, norm_reward=True, gamma=prof.gamma)
+        if resume and ckpt.exists() and (out / NORMALIZE).exists():
+            _restore_normalize(env, _load_normalize(out / NORMALIZE))
     try:
         if resume and ckpt.exists():
             model = PPO.load(str(ckpt), env=env, device=_resolve_device(device))
@@ -195,6 +241,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
             if ckpt.exists():
                 ckpt.unlink()
             (out / LOG).unlink(missing_ok=True)
+            (out / NORMALIZE).unlink(missing_ok=True)
             model = PPO(
                 "MlpPolicy", env, learning_rate=prof.learning_rate, n_steps=prof.n_steps, batch_size=prof.batch_size,
                 n_epochs=prof.n_epochs, gamma=prof.gamma, gae_lambda=prof.gae_lambda, clip_range=prof.clip_range,
@@ -205,9 +252,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
             done = 0
         model.learn(total_timesteps=total - done, callback=_callback(out, spec, prof, total, console),
                     reset_num_timesteps=False)
-        _save_atomic(model, ckpt)
-        write_json(out / META, {"task": spec.id, "timesteps": int(model.num_timesteps),
-                                "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof)})
+        _checkpoint(model, env, out, spec, prof)
     finally:
         env.close()
     return ckpt
@@ -227,8 +272,8 @@ class PPOExpert:
     # the kept ones (the physics does not depend on rendering; tests/suites/test_dexart.py checks it).
     needs_render = False
 
-    def __init__(self, model, spec: TaskSpec):
-        self.model, self.spec = model, spec
+    def __init__(self, model, spec: TaskSpec, normalize: dict | None = None):
+        self.model, self.spec, self.normalize = model, spec, normalize
         want = model.observation_space.shape
         self.state_dim = want[0] if want else None
 
@@ -240,6 +285,10 @@ class PPOExpert:
         if state.shape != (self.state_dim,):
             raise MbabenchError(f"{self.spec.id}: the PPO expert expects a {self.state_dim}-d full_state, got {state.shape} "
                                 "(was it trained with another suite version?)")
+        if self.normalize is not None:  # VecNormalize.normalize_obs, from the saved statistics
+            n = self.normalize
+            state = np.clip((state - n["obs_mean"]) / np.sqrt(n["obs_var"] + n["epsilon"]), -n["clip_obs"], n["clip_obs"])
+            state = state.astype(np.float32)
         action, _ = self.model.predict(state, deterministic=True)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
@@ -249,8 +298,13 @@ def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> PPOExpert:
 
     path = _find_checkpoint(spec, checkpoint)
     meta_path = path.with_name(META)
+    normalize = None
     if meta_path.exists():
         meta = read_json(meta_path)
+        if meta.get("normalize"):
+            if not path.with_name(NORMALIZE).exists():
+                raise MbabenchError(f"{path}: trained with VecNormalize but {path.with_name(NORMALIZE)} is missing")
+            normalize = _load_normalize(path.with_name(NORMALIZE))
         if meta.get("suite_version") != C.SUITE_VERSION["dexart"]:
             raise MbabenchError(f"{path}: trained on DexArt suite version {meta.get('suite_version')}, this is "
                                 f"version {C.SUITE_VERSION['dexart']}; retrain with `mbabench train-expert --task {spec.id}`")
@@ -258,7 +312,7 @@ def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> PPOExpert:
         model = PPO.load(str(path), device="cpu")
     except Exception as e:
         raise MbabenchError(f"{path}: not a loadable SB3 PPO checkpoint ({type(e).__name__})") from None
-    return PPOExpert(model, spec)
+    return PPOExpert(model, spec, normalize)
 
 
 def training_log(folder: Path | str):

@@ -57,3 +57,41 @@ def test_generate_demos_cli_writes_a_dexart_store_the_dataset_accepts(tmp_path):
     assert item[C.IMAGINED_ROBOT].shape == (2, 96, 3)
     assert item[C.ACTION].shape == (16, 22)
     assert item[C.OBJECT_MOTION].shape == (16, 9)
+
+
+def test_generate_demos_with_the_scripted_expert_keeps_a_successful_episode(tmp_path):
+    """`--dexart-expert scripted`: no checkpoint needed; the kept episode succeeded and says which expert made it."""
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+    from mbabench.demos.store import DemoStore, store_path
+    from mbabench.errors import MbabenchError
+    from mbabench.suites.dexart import make_env
+
+    spec = get_task("dexart/toilet")
+    try:
+        make_env(spec, render=True).close()
+    except MbabenchError as e:
+        pytest.skip(f"no Vulkan device for SAPIEN rendering: {e}")
+    out = tmp_path / "data"
+    result = CliRunner().invoke(app, ["generate-demos", "--tasks", "dexart/toilet", "--episodes", "1",
+                                      "--dexart-expert", "scripted", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    store = DemoStore(store_path(out, spec.id))
+    assert store.num_episodes == 1
+    assert store.num_steps < spec.episode_length  # a lid episode ends at its success
+    assert store.attrs["expert"] == "dexart_scripted"
+    assert store.arrays["point_cloud"].shape == (store.num_steps, 1024, 6)
+
+
+def test_unknown_dexart_expert_is_a_clear_error(tmp_path):
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+
+    from mbabench.errors import MbabenchError
+
+    result = CliRunner().invoke(app, ["generate-demos", "--tasks", "dexart/toilet", "--episodes", "1",
+                                      "--dexart-expert", "rl", "--out", str(tmp_path)])
+    assert isinstance(result.exception, MbabenchError) and "--dexart-expert" in str(result.exception)
+    assert not (tmp_path / "dexart").exists()

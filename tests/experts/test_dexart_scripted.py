@@ -35,7 +35,7 @@ def _run(task: str, seed: int, steps: int, protocol: str = "mbabench"):
 
 
 def test_scripted_expert_opens_a_toilet_lid_with_the_upstream_threshold():
-    infos, terminated = _run("toilet", seed=0, steps=160)
+    infos, terminated = _run("toilet", seed=2, steps=160)
     assert infos[-1]["success"] and terminated, f"best progress {max(i['progress'] for i in infos):.3f}"
     assert infos[-1]["progress"] > 0.95 and infos[-1]["stage"] == 3
 

@@ -56,3 +56,31 @@ def test_paper_profile_matches_dexart_readme():
     p = ppo.PROFILES["paper"]
     assert (p.n_envs, p.n_steps, p.batch_size, p.n_epochs, p.learning_rate) == (10, 2000, 500, 10, 1e-4)
     assert p.n_envs * p.n_steps == 20_000 and p.total_timesteps == 100_000_000
+
+
+def test_vecnormalize_statistics_are_saved_and_applied_when_acting(tmp_path, monkeypatch):
+    import dataclasses
+
+    monkeypatch.setitem(ppo.PROFILES, "smoke", dataclasses.replace(ppo.PROFILES["smoke"], normalize=True))
+    spec = get_task("dexart/laptop")
+    ppo.train(spec, tmp_path, profile="smoke", budget=128, resume=False)
+    stats = np.load(tmp_path / ppo.NORMALIZE, allow_pickle=False)
+    assert stats["obs_mean"].shape == (74,) and float(stats["obs_count"]) > 100
+    assert np.any(stats["obs_mean"] != 0), "statistics must have been updated from the rollouts"
+
+    expert = ppo.load_expert(spec, tmp_path)
+    from mbabench.suites.dexart import make_env
+
+    obs, _ = make_env(spec, seed=0, render=False).reset(seed=0)
+    state = obs[C.FULL_STATE]
+    normed = np.clip((state - stats["obs_mean"]) / np.sqrt(stats["obs_var"] + stats["epsilon"]), -10, 10)
+    want, _ = expert.model.predict(normed.astype(np.float32), deterministic=True)
+    np.testing.assert_allclose(expert.act(obs), np.clip(want, -1, 1), atol=1e-6)
+
+    (tmp_path / ppo.NORMALIZE).unlink()
+    with pytest.raises(MbabenchError, match="VecNormalize"):
+        ppo.load_expert(spec, tmp_path)
+
+
+def test_cpu_profile_normalizes_and_paper_profile_does_not():
+    assert ppo.PROFILES["cpu"].normalize and not ppo.PROFILES["paper"].normalize
