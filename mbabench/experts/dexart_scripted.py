@@ -248,8 +248,10 @@ class DexArtScriptedExpert:
                 self._next()
             return self._servo(s, pos, rot, OPEN, max_lin=0.5)
         # Ease off near upright and aim a little short of it (DexArt's progress falls again past
-        # `middle`). The joint friction holds the lid wherever the hand leaves it, so past the goal
-        # the target is the goal pose itself (a negative lead) and the hand stops pushing.
+        # `middle`). The joint friction holds the lid wherever the hand leaves it. Past the goal the
+        # lead turns negative but stays half the overshoot, so the hand keeps touching the lid
+        # (which creeps on slowly) instead of leaving it: palm and fingers must touch for success.
+        # (Tried: stopping at the goal pose loses the contact; pressing at the lid runs away.)
         goal = np.pi / 2 - 0.015
         pos, rot = world(float(np.clip(0.5 * (goal - s.q), -0.3, self.LEAD)))
         return self._servo(s, pos, rot, PRESS, max_lin=0.3 if s.q < 1.0 else 0.12)
