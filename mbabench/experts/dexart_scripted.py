@@ -65,6 +65,7 @@ BACK = FINGER_LO.copy()
 FLAT = _posture(0.0, 0.0, 0.0, (0.3, 0.0, 0.0, 0.0))
 CURL = _posture(1.3, 1.3, 1.3, (1.2, 0.6, 0.6, 0.6))
 PRESS = _posture(0.5, 0.5, 0.5, (0.263, 0.0, 0.0, 0.0))  # slight flexion: fingertips press what the palm touches
+SQUEEZE = _posture(0.9, 0.9, 0.9, (0.263, 0.0, 0.0, 0.0))
 HOOK = _posture(1.5, 1.5, 1.5, (0.3, 0.0, 0.0, 0.0))
 
 
@@ -254,7 +255,9 @@ class DexArtScriptedExpert:
         # (Tried: stopping at the goal pose loses the contact; pressing at the lid runs away.)
         goal = np.pi / 2 - 0.015
         pos, rot = world(float(np.clip(0.5 * (goal - s.q), -0.3, self.LEAD)))
-        return self._servo(s, pos, rot, PRESS, max_lin=0.3 if s.q < 1.0 else 0.12)
+        # In the success band, curl the fingers further so that they press on the lid too.
+        fingers = SQUEEZE if s.progress > 0.9 else PRESS
+        return self._servo(s, pos, rot, fingers, max_lin=0.3 if s.q < 1.0 else 0.12)
 
     # ------------------------------------------------------------------ faucet
     FAUCET_GRASP = 0.05  # grasp the lever this far from the pivot (every lever is >= 0.06 m long)
