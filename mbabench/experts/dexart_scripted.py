@@ -16,11 +16,13 @@ that knowledge does not hold, so the expert refuses them.
 
 Each episode is a short sequence of phases, each a palm pose target in the moving link's frame and
 a finger posture; the palm is driven there with a proportional law on the 6-d palm velocity action:
-* laptop, toilet: the back of the hand goes under the lid near its free edge, fingers along the hinge
-  axis (so the forearm stays horizontal and clear of the object), fingers bent back against the lid;
-  then the hand turns with the lid about the hinge, a little ahead of it, up to the upright lid.
+* laptop, toilet: palm up, the hand slides under the lid near its free edge with its fingers along
+  the hinge axis (so the forearm stays horizontal beside the lid as the hand turns, and the spread
+  thumb stays off the lid), palm and slightly curled fingers pressed on the lid's underside; then the
+  hand turns with the lid about the hinge, a little ahead of it, slowing down near upright.
 * faucet: the palm presses on the lever from above with the fingers curled over its far side; then
-  the hand turns about the faucet's vertical axis, pushing the lever with the fingers.
+  the hand turns about the faucet's vertical axis, pushing the lever with the fingers, and squeezes
+  (all fingers curled) once the lever has turned far enough, so that palm and fingers touch it.
 * bucket: **not implemented yet** (plan: hook the folded handle's bar from outside, fingers down
   then curled under it, turn with the handle about its pivot until upright, then lift straight up).
 """
@@ -61,8 +63,6 @@ def _posture(index: float, middle: float, ring: float, thumb: tuple[float, float
 
 
 OPEN = FINGER_LO.copy()  # every joint at its lower limit: fingers bent slightly back, thumb spread
-BACK = FINGER_LO.copy()
-FLAT = _posture(0.0, 0.0, 0.0, (0.3, 0.0, 0.0, 0.0))
 CURL = _posture(1.3, 1.3, 1.3, (1.2, 0.6, 0.6, 0.6))
 PRESS = _posture(0.5, 0.5, 0.5, (0.263, 0.0, 0.0, 0.0))  # slight flexion: fingertips press what the palm touches
 SQUEEZE = _posture(0.9, 0.9, 0.9, (0.263, 0.0, 0.0, 0.0))
@@ -167,8 +167,7 @@ class DexArtScriptedExpert:
     # Tuning, in metres / radians (chosen by hand on the seen instances, then frozen).
     LID_INSET = 0.06  # palm centre this far in from the lid's free edge
     LID_PRESS = 0.006  # back of the hand this far into the lid's underside (pressing keeps contact)
-    PALM_BACK = 0.0297  # base_link's back face: 0.0297 m behind the palm origin along -x (Allegro URDF)
-    PALM_FRONT = 0.0117  # and its front face 0.0117 m along +x
+    PALM_FRONT = 0.0117  # base_link's front face lies 0.0117 m along the hand's +x (Allegro URDF)
     LEAD = 0.15  # the hand turns this far ahead of the joint (rad), so it keeps pushing
 
     def __init__(self, spec: TaskSpec):
@@ -180,9 +179,7 @@ class DexArtScriptedExpert:
     def reset(self) -> None:
         self.phase = 0
         self.phase_steps = 0
-        self.sign = None
-        self.goal_q = None
-        self.t = 0
+        self.sign = None  # faucet: which way the lever turns (fixed at the first step)
 
     # ------------------------------------------------------------------ control
     def _servo(self, s: State, pos, rot, fingers, max_lin=1.0) -> np.ndarray:
@@ -210,7 +207,6 @@ class DexArtScriptedExpert:
         s = State.parse(np.asarray(obs[C.FULL_STATE]), self.spec.agent_pos_dim, self.base)
         action = getattr(self, "_" + ("lid" if self.task in LIDS else self.task))(s)
         self.phase_steps += 1
-        self.t += 1
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------ laptop, toilet
