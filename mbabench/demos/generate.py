@@ -250,7 +250,7 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
         n = episodes or spec.num_demos
         path = store_path(out, spec.id)
         if not force and is_complete(path):
-            _check_reusable(path, spec, n, seed)
+            _check_reusable(path, spec, n, seed, dexart_expert)
             reports[spec.id] = TaskReport(task=spec.id, status="skipped")
             continue
         todo.append((spec, n))
@@ -298,10 +298,15 @@ def _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, workers,
                     finished(fut.result())  # re-raises a worker's MbabenchError here
 
 
-def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int) -> None:
+def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int, dexart_expert: str = "auto") -> None:
     import zarr
 
     attrs = dict(zarr.open_group(str(path), mode="r").attrs)
+    if spec.suite == "dexart" and dexart_expert != "auto":
+        asked = "dexart_scripted" if dexart_expert == "scripted" else spec.expert
+        if attrs.get("expert") != asked:
+            raise MbabenchError(f"{path} exists with demos of expert {attrs.get('expert')!r} but --dexart-expert "
+                                f"{dexart_expert} was asked; use --force to regenerate")
     have = (attrs.get("num_episodes"), attrs.get("seed"), attrs.get("suite_version"))
     want = (episodes, seed, C.SUITE_VERSION[spec.suite])
     if have != want:

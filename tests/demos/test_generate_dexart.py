@@ -83,6 +83,13 @@ def test_generate_demos_with_the_scripted_expert_keeps_a_successful_episode(tmp_
     assert store.attrs["expert"] == "dexart_scripted"
     assert store.arrays["point_cloud"].shape == (store.num_steps, 1024, 6)
 
+    # The complete store is reused for the same expert, and asking for another expert is refused, not silently served.
+    again = ["generate-demos", "--tasks", "dexart/toilet", "--episodes", "1", "--out", str(out), "--dexart-expert"]
+    assert CliRunner().invoke(app, again + ["scripted"]).exit_code == 0
+    other = CliRunner().invoke(app, again + ["ppo"])
+    assert isinstance(other.exception, MbabenchError) and "dexart_scripted" in str(other.exception)
+    assert DemoStore(store_path(out, spec.id)).num_steps == store.num_steps
+
 
 def test_unknown_dexart_expert_is_a_clear_error(tmp_path):
     from typer.testing import CliRunner
