@@ -88,10 +88,9 @@ _CPU_UNET = UNetConfig(down_dims=(64, 128, 256), step_embed_dim=64, blocks_per_l
 PROFILES: dict[str, Profile] = {
     # The full protocol: 3000 epochs, 15 evaluations of 20 episodes, the reference architectures.
     "paper": Profile("paper"),
-    # Sized for one MetaWorld run in <= 20 min on 2 free CPU cores: small UNets, batch 64, 21 epochs
-    # (~590 steps with 9 demos; dp3 ~1 s/step measured on one idle core), evaluations of 10 episodes
-    # at epochs 0, 10, 20 (the last = the final checkpoint). Not verified end to end: the first
-    # release's 2 cores were shared by 6 jobs (steps took 6-20x longer).
+    # Sized for CPUs: small UNets, batch 64, 21 epochs (~590 steps with 9 demos), evaluations of 10
+    # episodes at epochs 0, 10, 20 (the last = the final checkpoint). Measured whole runs on one core
+    # (hammer): dp3 11 min (0.84 s/step), dp3_mba 20 min, dp 39 min (3.7 s/step, ResNet-18 bound).
     # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
     # DP predicts the clean `sample` here, not `epsilon` as in the paper profile: measured on
