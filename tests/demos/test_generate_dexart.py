@@ -13,22 +13,29 @@ pytest.importorskip("mani_skill")
 pytest.importorskip("stable_baselines3")
 
 
+def _rendering_task(task_id: str):
+    """The task's spec, or skip where SAPIEN cannot render (no Vulkan device)."""
+    from mbabench.errors import MbabenchError
+    from mbabench.suites.dexart import make_env
+
+    spec = get_task(task_id)
+    try:
+        make_env(spec, render=True).close()
+    except MbabenchError as e:
+        pytest.skip(f"no Vulkan device for SAPIEN rendering: {e}")
+    return spec
+
+
 def test_generate_demos_cli_writes_a_dexart_store_the_dataset_accepts(tmp_path):
     from typer.testing import CliRunner
 
     from mbabench.cli import app
     from mbabench.demos.dataset import DemoDataset
     from mbabench.demos.store import DemoStore, store_path
-    from mbabench.errors import MbabenchError
     from mbabench.experts import expert_dir
     from mbabench.experts import ppo
-    from mbabench.suites.dexart import make_env
 
-    spec = get_task("dexart/laptop")
-    try:
-        make_env(spec, render=True).close()
-    except MbabenchError as e:
-        pytest.skip(f"no Vulkan device for SAPIEN rendering: {e}")
+    spec = _rendering_task("dexart/laptop")
     experts = tmp_path / "experts"
     ppo.train(spec, expert_dir(experts, spec), profile="smoke", budget=128, resume=False)
 
@@ -66,13 +73,8 @@ def test_generate_demos_with_the_scripted_expert_keeps_a_successful_episode(tmp_
     from mbabench.cli import app
     from mbabench.demos.store import DemoStore, store_path
     from mbabench.errors import MbabenchError
-    from mbabench.suites.dexart import make_env
 
-    spec = get_task("dexart/toilet")
-    try:
-        make_env(spec, render=True).close()
-    except MbabenchError as e:
-        pytest.skip(f"no Vulkan device for SAPIEN rendering: {e}")
+    spec = _rendering_task("dexart/toilet")
     out = tmp_path / "data"
     result = CliRunner().invoke(app, ["generate-demos", "--tasks", "dexart/toilet", "--episodes", "1",
                                       "--dexart-expert", "scripted", "--out", str(out)])
