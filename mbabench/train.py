@@ -76,13 +76,13 @@ def set_rng_state(state: dict, loader_gen: torch.Generator) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy, split: str = "train") -> DemoDataset:
+def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
     path = store_path(demos, spec.id)
     if not path.exists():
         raise MbabenchError(f"no demos for {spec.id} at {path}; generate them with "
                             f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
     return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
-                       n_action_steps=policy.n_action_steps, split=split, max_train_episodes=profile.training.max_train_episodes,
+                       n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
                        with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color)
 
 
@@ -160,7 +160,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     model = build_policy(policy, spec.action_dim, spec.agent_pos_dim, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)
     model.fit_normalizer(dataset.fit_arrays())
-    val_dataset = make_dataset(policy, spec, prof, Path(demos), model, split="val")
+    val_dataset = dataset.split_view("val")
     model.to(dev)
     t = prof.training
     loader_gen = torch.Generator().manual_seed(seed)

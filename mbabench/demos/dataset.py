@@ -10,6 +10,8 @@ policy never encodes the rest); actions and the object motion span the whole win
 
 from __future__ import annotations
 
+import copy
+
 from pathlib import Path
 
 import numpy as np
@@ -115,18 +117,33 @@ class DemoDataset(torch.utils.data.Dataset):
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
         self.with_object_motion = with_object_motion
         self.use_pc_color = use_pc_color
-        n = self.store.num_episodes
-        val = val_episode_mask(n, val_ratio)
-        train = downsample_mask(~val, max_train_episodes)
-        chosen = {"train": train, "val": val, "all": np.ones(n, dtype=bool)}[split]
-        self.episodes = np.flatnonzero(chosen)
-        self.indices = window_indices(self.store.episode_ends, self.episodes, horizon, n_obs_steps - 1, n_action_steps - 1)
+        self.val_ratio, self.max_train_episodes = val_ratio, max_train_episodes
+        self._select(split)
         self._check_shapes()
         if with_object_motion:
             pose = self.store.arrays[C.ZARR_KEY[C.OBJECT_POSE]].astype(np.float32)
             if pose.ndim != 2 or pose.shape[1] != 7:
                 raise MbabenchError(f"{path}: data/object_pose must be (T, 7) xyz+wxyz, got {pose.shape}")
             self._motion9 = pose7_to_pose9(pose).astype(np.float32)
+
+    def _select(self, split: str) -> None:
+        """Set the episodes and windows of `split` (DP3's seeded split of this store)."""
+        n = self.store.num_episodes
+        val = val_episode_mask(n, self.val_ratio)
+        train = downsample_mask(~val, self.max_train_episodes)
+        chosen = {"train": train, "val": val, "all": np.ones(n, dtype=bool)}[split]
+        self.split = split
+        self.episodes = np.flatnonzero(chosen)
+        self.indices = window_indices(self.store.episode_ends, self.episodes, self.horizon, self.n_obs_steps - 1,
+                                      self.n_action_steps - 1)
+
+    def split_view(self, split: str) -> "DemoDataset":
+        """The same store under another split, without reading it again (the trainer's held-out episode)."""
+        if split not in ("train", "val", "all"):
+            raise MbabenchError(f"split must be train, val or all, got {split!r}")
+        view = copy.copy(self)
+        view._select(split)
+        return view
 
     def _check_shapes(self) -> None:
         a = self.store.arrays

@@ -32,7 +32,9 @@ from mbabench.tasks import TaskSpec
 MAX_ATTEMPTS_PER_DEMO = 20  # give up on a task after 20 x episodes attempts (a broken expert, not bad luck)
 # A suite module may lower it (`MAX_ATTEMPTS_PER_DEMO` there): 20 x 100 DexArt episodes of 250 steps
 # would run for hours before a failing expert is reported.
+
 DEXART_EXPERTS = ("auto", "ppo", "scripted")
+DEXART_SCRIPTED = "dexart_scripted"  # the `expert` attribute of stores made by the scripted DexArt expert
 RECORDED_KEYS = (C.POINT_CLOUD, C.IMAGE, C.DEPTH, C.AGENT_POS, C.FULL_STATE, C.OBJECT_POSE, C.IMAGINED_ROBOT)
 VERSIONED_PACKAGES = ("mbabench", "numpy", "mujoco", "metaworld", "gymnasium", "gymnasium-robotics", "sapien",
                       "fpsample", "zarr", "torch")
@@ -112,8 +114,6 @@ def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
     `auto` when no PPO checkpoint exists (there are no public DexArt PPO checkpoints)."""
     from mbabench.experts import load_expert
 
-    if dexart_expert not in DEXART_EXPERTS:
-        raise MbabenchError(f"unknown --dexart-expert {dexart_expert!r}; expected one of {', '.join(DEXART_EXPERTS)}")
     if spec.suite == "dexart" and dexart_expert != "ppo":
         from mbabench.experts import dexart_scripted, find_checkpoint, ppo
 
@@ -124,7 +124,7 @@ def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
             except MbabenchError:
                 use_scripted = True
         if use_scripted:
-            return dexart_scripted.load_expert(spec), "dexart_scripted"
+            return dexart_scripted.load_expert(spec), DEXART_SCRIPTED
     return load_expert(spec, _expert_checkpoint(spec, expert)), spec.expert
 
 
@@ -303,7 +303,7 @@ def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int, dexart
 
     attrs = dict(zarr.open_group(str(path), mode="r").attrs)
     if spec.suite == "dexart" and dexart_expert != "auto":
-        asked = "dexart_scripted" if dexart_expert == "scripted" else spec.expert
+        asked = DEXART_SCRIPTED if dexart_expert == "scripted" else spec.expert
         if attrs.get("expert") != asked:
             raise MbabenchError(f"{path} exists with demos of expert {attrs.get('expert')!r} but --dexart-expert "
                                 f"{dexart_expert} was asked; use --force to regenerate")

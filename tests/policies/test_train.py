@@ -102,7 +102,10 @@ def test_open_loop_action_mse_compares_sampled_and_demo_actions_on_held_out_wind
     from mbabench.train import open_loop_action_mse
 
     val = DemoDataset(store_path(toy_demos, "metaworld/drawer-open"), split="val")
-    assert 0 < len(val) < len(DemoDataset(store_path(toy_demos, "metaworld/drawer-open"), split="train"))
+    train = DemoDataset(store_path(toy_demos, "metaworld/drawer-open"), split="train")
+    assert 0 < len(val) < len(train)
+    view = train.split_view("val")  # what the trainer uses: the same split without re-reading the store
+    assert view.store is train.store and (view.indices == val.indices).all() and len(train) > len(view)
 
     class Offset:
         def predict_action(self, batch, generator=None):
