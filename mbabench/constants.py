@@ -33,7 +33,7 @@ ZARR_KEY = {
 
 # Version of each suite's observation semantics. Bump when camera, crop, pose frame or body choice
 # changes, so that old demos and results are never silently mixed with new ones (style.md habit 8).
-SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 2}  # dexart 2: floating base range 0.5 -> 1.0 m
+SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 3}  # dexart 2: floating base range 0.5 -> 1.0 m; 3: forearm along the arm
 
 # Run folder contents (mbabench.results owns their schemas).
 RUN_CONFIG = "config.json"

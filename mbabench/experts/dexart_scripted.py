@@ -23,8 +23,11 @@ a finger posture; the palm is driven there with a proportional law on the 6-d pa
 * faucet: the palm presses on the lever from above with the fingers curled over its far side; then
   the hand turns about the faucet's vertical axis, pushing the lever with the fingers, and squeezes
   (all fingers curled) once the lever has turned far enough, so that palm and fingers touch it.
-* bucket: **not implemented yet** (plan: hook the folded handle's bar from outside, fingers down
-  then curled under it, turn with the handle about its pivot until upright, then lift straight up).
+* bucket: the hand, pitched fingers-down so that its forearm clears the robot's pedestal, slides its
+  fingertips under the folded handle (which lies toward the robot) and pushes it round over the top;
+  the handle falls onto the far side. The hand then comes down on it from above, palm on the bar,
+  hooks its fingers round and under it, raises it part of the way round, and lifts straight up: the
+  bucket swings under the bar, which brings the handle upright relative to the bucket.
 """
 
 from __future__ import annotations
@@ -140,6 +143,7 @@ class State:
     handle: np.ndarray  # the task's handle point
     progress: float
     lift: float
+    tips: np.ndarray  # (4, 3) fingertips: thumb, index, middle, ring
 
     @classmethod
     def parse(cls, full: np.ndarray, agent_pos_dim: int, robot_base: np.ndarray) -> "State":
@@ -149,7 +153,9 @@ class State:
                    palm_rot=_rx(qpos[3]) @ _ry(qpos[4]) @ _rz(qpos[5]) @ MOUNT,
                    link_pos=full[a:a + 3].astype(np.float64), link_rot=_quat_to_mat(full[a + 3:a + 7].astype(np.float64)),
                    q=float(full[a + 7]), handle=full[a + 9:a + 12].astype(np.float64),
-                   progress=float(full[a + 15]), lift=float(full[a + 16]))
+                   progress=float(full[a + 15]), lift=float(full[a + 16]),
+                   # env._full_state stores fingertips relative to the handle point
+                   tips=full[a + 27:a + 39].astype(np.float64).reshape(4, 3) + full[a + 9:a + 12].astype(np.float64))
 
 
 # Lid tasks, in the lid link's frame (objects._laptop, objects._toilet): the hinge axis (a positive
@@ -180,6 +186,8 @@ class DexArtScriptedExpert:
         self.phase = 0
         self.phase_steps = 0
         self.sign = None  # faucet: which way the lever turns (fixed at the first step)
+        self.bucket_geometry = None  # bucket: (handle radius, pivot height), read at the first step
+        self.lift_from = None  # bucket: palm position where the straight lift starts
 
     # ------------------------------------------------------------------ control
     def _servo(self, s: State, pos, rot, fingers, max_lin=1.0) -> np.ndarray:
@@ -312,11 +320,85 @@ class DexArtScriptedExpert:
         q[[4 + inner, 8 + inner, 12 + inner]] = FINGER_LO[[4 + inner, 8 + inner, 12 + inner]]
         return q
 
+    # ------------------------------------------------------------------ bucket
+    PUSH_PITCH = 0.9  # fingers tipped this far below the horizon (rad) to push: the forearm clears the pedestal
+    HOOK_PITCH = 0.35  # ... and this far to hook the handle from above
+    BUCKET_LEAD = 0.3  # the hand's target runs this far (rad) ahead of the handle round its pivot
+    TIP_BELOW = 0.02  # fingertips this far behind the bar (along its travel) while pushing it
+    TIP_OUT = 0.006  # ... and this far outside it when they slide in under it
+    BAR_IN_HAND = np.array([0.022, 0.0, -0.005])  # where the hooked bar sits (hand frame: palm front x, fingers z)
+    HOOK_FLEX = (1.1, 1.7, 1.6)  # flexion of the three finger joints that wrap the bar
+    RAISE_UNTIL = -1.2  # raise the hooked handle round its pivot until q passes this, then lift straight up
+
     def _bucket(self, s: State) -> np.ndarray:
-        # Not written yet (the hook-and-lift plan is in the module docstring); say so plainly
-        # rather than produce failing demos.
-        raise MbabenchError(f"{self.spec.id}: the scripted DexArt expert does not do the bucket yet; use the PPO "
-                            "expert (--dexart-expert ppo)")
+        # objects._bucket: the body frame sits at the bucket's bottom centre; the handle turns about the
+        # body's y axis through a pivot at (0, 0, height); at q = +pi/2 it lies folded toward the robot
+        # (the body is yawed by pi), at -pi/2 on the far side. The handle point is the top of its arc.
+        Rb = s.link_rot
+        if self.bucket_geometry is None:  # the handle rests folded at the first step (sin q ~ 1)
+            local = Rb.T @ (s.handle - s.link_pos)
+            radius = float(local[0] / np.sin(s.q))
+            self.bucket_geometry = (radius, float(local[2] - radius * np.cos(s.q)))
+        radius, height = self.bucket_geometry
+        pivot = s.link_pos + Rb @ np.array([0.0, 0.0, height])
+
+        def bar(q, r=radius):  # the handle point when the handle is at angle q
+            return pivot + Rb @ np.array([r * np.sin(q), 0.0, r * np.cos(q)])
+
+        def travel(q):  # the bar's direction of motion as q falls
+            return Rb @ np.array([-np.cos(q), 0.0, np.sin(q)])
+
+        fingertips = s.tips[1:].mean(axis=0)  # index, middle, ring
+
+        def tips_to(target, rot, fingers, max_lin=1.0):  # servo the fingertips (the palm keeps its offset)
+            return self._servo(s, s.palm + (target - fingertips), rot, fingers, max_lin)
+
+        rot = _ry(self.PUSH_PITCH) @ MOUNT
+        if self.phase == 0:  # fingertips outside and below the folded bar, pitching on the way down
+            target = bar(np.pi / 2, radius + 0.06) + np.array([0.0, 0.0, -self.TIP_BELOW - 0.02])
+            err = self._err(s, s.palm + target - fingertips, rot)
+            if err[1] > 0.3:  # keep the height until the forearm has tipped up over the pedestal
+                target[2] = max(target[2], fingertips[2])
+            if err[0] < 0.02 and err[1] < 0.1 or self.phase_steps > 40:
+                self._next()
+            return tips_to(target, rot, OPEN)
+        if self.phase == 1:  # fingertips in under the bar
+            target = bar(np.pi / 2, radius + self.TIP_OUT) + np.array([0.0, 0.0, -self.TIP_BELOW])
+            if np.linalg.norm(target - fingertips) < 0.008 or self.phase_steps > 15:
+                self._next()
+            return tips_to(target, rot, OPEN, max_lin=0.5)
+        if self.phase == 2:  # push it round and over the top; it falls onto the far side
+            q = min(s.q, np.pi / 2) - self.BUCKET_LEAD
+            if s.q < -0.5 or self.phase_steps > 50:
+                self._next()
+            return tips_to(bar(q) - self.TIP_BELOW * travel(q), rot, OPEN, max_lin=0.6)
+        rot = _ry(self.HOOK_PITCH) @ MOUNT
+        in_hand = rot @ self.BAR_IN_HAND
+        hook = _posture(0.0, 0.0, 0.0, (0.263, 0.0, 0.0, 0.0))
+        for finger in range(3):  # index, middle, ring: their joints 1-3
+            hook[[4 + finger, 8 + finger, 12 + finger]] = self.HOOK_FLEX
+        hook = np.clip(hook, FINGER_LO, FINGER_HI)
+        if self.phase == 3:  # above the fallen bar
+            target = bar(-np.pi / 2) - in_hand + np.array([0.0, 0.0, 0.08])
+            if self._err(s, target, rot)[0] < 0.02 and s.q < -1.4 or self.phase_steps > 30:
+                self._next()
+            return self._servo(s, target, rot, OPEN)
+        if self.phase == 4:  # palm down onto it, fingers reaching past it
+            target = bar(-np.pi / 2) - in_hand
+            if self._err(s, target, rot)[0] < 0.006 or self.phase_steps > 12:
+                self._next()
+            return self._servo(s, target, rot, OPEN, max_lin=0.5)
+        if self.phase == 5:  # fingers round and under it
+            if self.phase_steps > 6:
+                self._next()
+            return self._servo(s, bar(-np.pi / 2) - in_hand, rot, hook)
+        if self.phase == 6:  # raise it part of the way round its pivot
+            if s.q > self.RAISE_UNTIL:
+                self._next()
+                self.lift_from = s.palm.copy()
+            return self._servo(s, bar(min(s.q + self.BUCKET_LEAD, 0.0)) - in_hand, rot, hook, max_lin=0.6)
+        # Lift straight up. Pulling on round the arc instead drags the bucket across the table.
+        return self._servo(s, self.lift_from + np.array([0.0, 0.0, 0.4]), rot, hook)
 
 
 def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> DexArtScriptedExpert:

@@ -40,6 +40,14 @@ def test_scripted_expert_opens_a_toilet_lid_with_the_upstream_threshold():
     assert infos[-1]["progress"] > 0.95 and infos[-1]["stage"] == 3
 
 
+def test_scripted_expert_lifts_a_bucket_by_its_handle_with_the_upstream_thresholds():
+    infos, _ = _run("bucket", seed=0, steps=100)
+    best = max(infos, key=lambda i: min(i["progress"] / 0.7, i["lift"] / 0.25))
+    assert any(i["success"] for i in infos), f"best progress {best['progress']:.3f}, lift {best['lift']:.3f}"
+    lifted = [i for i in infos if i["success"]]
+    assert all(i["progress"] > 0.7 and i["lift"] > 0.25 for i in lifted)
+
+
 def test_a_hand_that_does_nothing_does_not_succeed():
     """The same 160 steps with zero palm velocity and open fingers: the lid stays shut (the test above
     is not passing because of the env alone)."""

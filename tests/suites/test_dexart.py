@@ -127,6 +127,33 @@ def test_a_bucket_knocked_on_its_side_is_not_lifted():
     assert env.lift < 0.02  # ... but it lies on the table
 
 
+def test_a_finger_fits_between_the_folded_bucket_handle_and_the_wall():
+    """Hooking the folded handle needs room for a ~2 cm finger beside the ~2 cm bar (suite version 3)."""
+    env = make_env(get_task("dexart/bucket"), seed=0, render=False)
+    env.reset(seed=0)
+    assert env.joint_q == pytest.approx(np.pi / 2, abs=0.05)  # folded, resting on its joint limit
+    bucket = env.body_link.entity_pose.to_transformation_matrix()
+    handle = bucket[:3, :3].T @ (np.asarray(env.handle_pos) - bucket[:3, 3])  # body frame: folded along +x
+    v = env._body_vertices
+    wall = np.max(np.abs(v[(np.abs(v[:, 1]) < 0.05) & (v[:, 2] > 0.05), 0]))  # the wall's outside, beside it
+    seg_half = 0.012  # the thickest handle segment's half width (objects._bucket)
+    gap = abs(handle[0]) - seg_half - wall
+    assert gap > 0.02, f"only {gap:.3f} m between the folded handle and the wall"
+
+
+def test_the_forearm_lies_behind_the_wrist_along_the_hand():
+    """The forearm stand-in extends back from the wrist along the hand's axis (suite version 3 fixed
+    it lying across the wrist, which made it a post along the palm normal)."""
+    env = make_env(get_task("dexart/laptop"), seed=0, render=False)
+    env.reset(seed=0)
+    forearm = env.links["forearm"]
+    shape = forearm.get_collision_shapes()[0]
+    world = forearm.entity_pose.to_transformation_matrix() @ shape.get_local_pose().to_transformation_matrix()
+    fingers = env.palm_rot[:, 2]  # the hand's z axis points along the fingers
+    assert abs(world[:3, 0] @ fingers) > 0.999  # SAPIEN capsules lie along their local x
+    assert (world[:3, 3] - env.palm_pos) @ fingers == pytest.approx(-0.26, abs=1e-3)
+
+
 def test_object_pose_is_in_the_robot_frame_and_turns_as_the_lid_opens():
     env = make_env(get_task("dexart/laptop"), seed=0, render=False)
     obs, _ = env.reset(seed=0)

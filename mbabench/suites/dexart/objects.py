@@ -161,6 +161,13 @@ def _toilet(rng: np.random.Generator, name: str) -> ObjectInstance:
         densities={"body": 50.0, "lid": 50.0}, joint_friction=5.0)
 
 
+# A folded handle lies in the rim's plane, concentric with the wall. Suite version <= 2 had 0.016 m
+# from the handle's centre line to the wall, which left 6 mm beside a 1 cm bar: no finger fits
+# between them to hook the folded handle. 0.036 m leaves room for a finger (docs/dexart.md §9.3
+# says "radius ≈ bucket radius"; real bucket handles pivot on lugs outside the rim).
+HANDLE_CLEARANCE = 0.036
+
+
 def _bucket(rng: np.random.Generator, name: str) -> ObjectInstance:
     # docs/dexart.md §9.3: open cylinder r 0.10-0.15, h 0.15-0.25 from a bottom disc and 12-16 wall
     # boxes; a semicircular handle of the bucket's radius from 10 segments, revolute about the axis
@@ -174,10 +181,13 @@ def _bucket(rng: np.random.Generator, name: str) -> ObjectInstance:
     for k in range(n_wall):
         phi = 2 * np.pi * k / n_wall
         body.append(_box((r * np.cos(phi), r * np.sin(phi), height / 2), (wall, chord, height), colour, rpy=(0, 0, phi)))
-    for s in (-1, 1):  # pivot lugs on the +-y sides
-        body.append(_box((0, s * (r + 0.01), height - 0.01), (0.02, 0.02, 0.02), colour))
+    # The handle's arc clears the wall by HANDLE_CLEARANCE (centre line to wall); the pivot lugs on the
+    # +-y sides reach out to it.
+    arc_r = r + wall / 2 + HANDLE_CLEARANCE
+    for s in (-1, 1):
+        body.append(_box((0, s * (r + arc_r) / 2, height - 0.01), (arc_r - r + 0.01, 0.02, 0.02), colour))
     # Handle frame on the lug axis (y); upright (q = 0) it is an arc over the top in the y-z plane.
-    n_seg, arc_r = 10, r + 0.02
+    n_seg = 10
     handle = []
     for k in range(n_seg):
         a0, a1 = np.pi * k / n_seg, np.pi * (k + 1) / n_seg
@@ -194,7 +204,7 @@ def _bucket(rng: np.random.Generator, name: str) -> ObjectInstance:
     # Shell volume ≈ bottom + walls; pick the density that makes the body weigh ~0.7 kg and the
     # handle ~0.1 kg (DexArt's 7800 applied to PartNet convex pieces of unknown volume; a solid steel
     # shell of these sizes would be several kg, beyond the 10 N finger drives, docs/dexart.md §9.3).
-    body_volume = (1.6 * r) ** 2 * 0.01 + n_wall * wall * chord * height + 2 * 0.02**3
+    body_volume = (1.6 * r) ** 2 * 0.01 + n_wall * wall * chord * height + 2 * (arc_r - r + 0.01) * 0.02**2
     handle_volume = n_seg * (2 * seg_r) ** 2 * (np.pi * arc_r / n_seg + seg_r)
     # left: folded down toward +x in the bucket frame, i.e. toward the robot once DexArt's 180° yaw
     # is applied; 0.2 rad short of the limit, as DexArt's laptop starts 0.2 rad off the closed pose.

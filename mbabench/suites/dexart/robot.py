@@ -126,12 +126,17 @@ def hand_urdf(start_xyz: np.ndarray, mount_rpy: tuple[float, float, float], visu
                      f'<origin xyz="{origin}" rpy="0 0 0"/><axis xyz="{axis}"/>'
                      f'<limit lower="{-lim}" upper="{lim}" effort="1000" velocity="10"/></joint>')
         parent = child
-    # The forearm: a capsule (radius 0.04, 0.25 m) behind the wrist along the hand's -z, standing in
-    # for DexArt's xArm links (docs/dexart.md §9.2). SAPIEN capsules lie along their local x axis.
+    # The forearm: a capsule (radius 0.03, 0.25 m) behind the wrist along the hand's -z, on the palm's
+    # mid-plane (x = -0.009, the palm box's centre), standing in for DexArt's xArm links (docs/dexart.md
+    # §9.2 suggests radius 0.04). Radius 0.03 keeps it within 1 cm of the palm's front face: a thicker
+    # arm centred on the hand axis stood 2.8 cm proud of it and jammed under a pressed toilet lid.
+    # No rotation: SAPIEN's URDF loader already turns a URDF capsule (along z, URDF's convention) onto
+    # its native x-axis capsule. Rotating it here as well (suite version <= 2) laid the forearm across
+    # the wrist, a post along the palm normal.
     rpy = " ".join(f"{v:.6f}" for v in mount_rpy)
     links.append('<link name="forearm">' + _inertial(0.2, 1e-3)
-                 + '<collision><origin xyz="0 0 -0.26" rpy="0 1.5707963 0"/><geometry><capsule radius="0.04" length="0.25"/></geometry></collision>'
-                 + ('<visual><origin xyz="0 0 -0.26" rpy="0 1.5707963 0"/><geometry><capsule radius="0.04" length="0.25"/></geometry></visual>' if visuals else "")
+                 + '<collision><origin xyz="-0.009 0 -0.26" rpy="0 0 0"/><geometry><capsule radius="0.03" length="0.25"/></geometry></collision>'
+                 + ('<visual><origin xyz="-0.009 0 -0.26" rpy="0 0 0"/><geometry><capsule radius="0.03" length="0.25"/></geometry></visual>' if visuals else "")
                  + "</link>")
     links.append(f'<joint name="forearm_mount" type="fixed"><parent link="{parent}"/><child link="forearm"/>'
                  f'<origin xyz="0 0 0" rpy="{rpy}"/></joint>')
