@@ -104,6 +104,8 @@ def train_expert_cmd(
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
     demos: Optional[Path] = typer.Option(None, help="VRL3: DAPG-style demos (.npz) for the offline stage 2"),
+    warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
+                                             "(default: the profile's; 0 = from scratch, as DexArt)"),
 ) -> None:
     """Train the learned expert of an Adroit (VRL3) or DexArt (PPO) task."""
     from mbabench.experts import train_expert
@@ -112,8 +114,10 @@ def train_expert_cmd(
     spec = get_task(task)
     if frames is not None and timesteps is not None:
         raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
+    if warm_start is not None and spec.suite != "dexart":
+        raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
-                        device=device, resume=resume, encoder_weights=encoder, demos=demos)
+                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start)
     console.print(f"expert checkpoint: {ckpt}")
 
 

@@ -58,6 +58,10 @@ class PPOProfile:
     checkpoint_every: int = 1  # PPO iterations between checkpoints
     torch_threads: int = 1  # MLPs this small gain nothing from more threads
     normalize: bool = False  # SB3 VecNormalize on observations and rewards (a deviation; module docstring)
+    # Behaviour-clone this many successful scripted-expert episodes into the fresh policy before PPO
+    # (a deviation, `ppo_warmstart`); 0 trains from scratch as DexArt does.
+    warm_start_episodes: int = 0
+    warm_start_log_std: float = -1.5  # the actor's log-std after cloning: PPO's exploration noise
 
 
 PROFILES = {
@@ -65,7 +69,7 @@ PROFILES = {
     "paper": PPOProfile(total_timesteps=100_000_000, n_envs=10, n_steps=2000, batch_size=500, n_epochs=10, learning_rate=1e-4),
     # Two-core machines: 2 envs, shorter rollouts, a larger learning rate to learn in hours, not days.
     "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-4,
-                      normalize=True),
+                      normalize=True, warm_start_episodes=50),
     # Tests: a few hundred steps in one process.
     "smoke": PPOProfile(total_timesteps=256, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, learning_rate=3e-4,
                         net_arch=(32, 32)),
@@ -144,16 +148,18 @@ def _restore_normalize(env, stats: dict) -> None:
     env.ret_rms.mean, env.ret_rms.var, env.ret_rms.count = stats["ret_mean"], stats["ret_var"], float(stats["ret_count"])
 
 
-def _checkpoint(model, env, out: Path, spec: TaskSpec, prof: PPOProfile) -> None:
+def _checkpoint(model, env, out: Path, spec: TaskSpec, prof: PPOProfile, warm_start: dict | None = None) -> None:
     """Checkpoint, normalisation statistics (if any), then the metadata that names both."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     _save_atomic(model, out / CHECKPOINT)
     if isinstance(env, VecNormalize):
         _save_normalize(env, out / NORMALIZE)
+    if warm_start is None and (out / META).exists():  # keep the warm-start record across checkpoints
+        warm_start = read_json(out / META).get("warm_start")
     write_json(out / META, {"task": spec.id, "timesteps": int(model.num_timesteps),
                             "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof),
-                            "normalize": isinstance(env, VecNormalize)})
+                            "normalize": isinstance(env, VecNormalize), "warm_start": warm_start})
 
 
 def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=None):
@@ -209,14 +215,21 @@ def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=N
 
 
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
-          resume: bool = True, seed: int = 0, console=None) -> Path:
-    """Train (or continue) the PPO expert of a DexArt task; returns `<out>/ppo.zip`."""
+          resume: bool = True, seed: int = 0, console=None, warm_start: int | None = None) -> Path:
+    """Train (or continue) the PPO expert of a DexArt task; returns `<out>/ppo.zip`.
+
+    `warm_start` overrides the profile's number of scripted episodes to clone first (0: none).
+    """
     import torch
     from stable_baselines3 import PPO
 
     if spec.suite != "dexart":
         raise MbabenchError(f"{spec.id}: the PPO expert is for DexArt tasks")
     prof = get_profile(profile)
+    if warm_start is not None:
+        if warm_start < 0:
+            raise MbabenchError(f"--warm-start must be >= 0, got {warm_start}")
+        prof = dataclasses.replace(prof, warm_start_episodes=int(warm_start))
     total = int(budget) if budget is not None else prof.total_timesteps
     if total <= 0:
         raise MbabenchError(f"--timesteps must be positive, got {total}")
@@ -250,12 +263,33 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                                "activation_fn": torch.nn.ReLU},
                 device=_resolve_device(device), verbose=0)
             done = 0
+            if prof.warm_start_episodes > 0:
+                _warm_start(model, env, spec, prof, seed, out, console)
         model.learn(total_timesteps=total - done, callback=_callback(out, spec, prof, total, console),
                     reset_num_timesteps=False)
         _checkpoint(model, env, out, spec, prof)
     finally:
         env.close()
     return ckpt
+
+
+def _warm_start(model, env, spec: TaskSpec, prof: PPOProfile, seed: int, out: Path, console=None) -> None:
+    """Clone the scripted expert into the fresh model (and VecNormalize), then checkpoint it."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from mbabench.experts import ppo_warmstart
+
+    t0 = time.time()
+    data = ppo_warmstart.collect(spec, prof.warm_start_episodes, seed)
+    venv = env if isinstance(env, VecNormalize) else None
+    if venv is not None:
+        ppo_warmstart.fit_normalizer(venv, data, prof.gamma)
+    stats = ppo_warmstart.clone(model, data, venv, log_std=prof.warm_start_log_std, seed=seed)
+    stats["wall_s"] = time.time() - t0
+    if console is not None:
+        console.print(f"{spec.id}: warm start from {stats['episodes']} scripted episodes ({stats['attempts']} tried, "
+                      f"{stats['samples']} steps): action MSE {stats['action_mse']:.4f}, {stats['wall_s']:.0f} s")
+    _checkpoint(model, env, out, spec, prof, warm_start=stats)
 
 
 # ----------------------------------------------------------------------------- loading

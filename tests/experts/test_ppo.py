@@ -84,3 +84,53 @@ def test_vecnormalize_statistics_are_saved_and_applied_when_acting(tmp_path, mon
 
 def test_cpu_profile_normalizes_and_paper_profile_does_not():
     assert ppo.PROFILES["cpu"].normalize and not ppo.PROFILES["paper"].normalize
+
+
+def test_discounted_returns_restart_at_each_episode():
+    from mbabench.experts import ppo_warmstart
+
+    rewards = np.array([1.0, 1.0, 1.0, 2.0, 2.0])
+    starts = np.array([True, False, False, True, False])
+    np.testing.assert_allclose(ppo_warmstart.discounted_returns(rewards, starts, 0.5),
+                               [1.75, 1.5, 1.0, 3.0, 2.0])
+
+
+def test_warm_start_clones_the_scripted_expert_into_the_actor(tmp_path):
+    """One scripted faucet episode, cloned: the actor's mean tracks the scripted actions far better than
+    at initialisation, the log-std is reset for exploration, and the checkpoint records the warm start."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from mbabench.experts import ppo_warmstart
+
+    spec = get_task("dexart/faucet")
+    data = ppo_warmstart.collect(spec, episodes=1, seed=0)
+    assert data.kept == 1 and data.episode_starts.sum() == 1 and data.episode_starts[0]
+    assert data.obs.shape == (len(data.actions), spec.agent_pos_dim + 42) and data.actions.shape[1] == 22
+
+    env = ppo._vec_env(spec, 1, 0)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [64, 64]}, device="cpu", seed=0)
+    obs_t = torch.as_tensor(data.obs)
+
+    def action_mse():
+        with torch.no_grad():
+            mean = model.policy.get_distribution(obs_t).distribution.mean.clamp(-1, 1)
+        return float(torch.mean((mean - torch.as_tensor(data.actions)) ** 2))
+
+    before = action_mse()
+    stats = ppo_warmstart.clone(model, data, epochs=60, batch_size=64, log_std=-1.2)
+    env.close()
+    assert stats["action_mse"] == pytest.approx(action_mse(), rel=1e-4)
+    assert stats["action_mse"] < 0.2 * before
+    assert torch.allclose(model.policy.log_std, torch.full_like(model.policy.log_std, -1.2))
+
+    ppo.train(spec, tmp_path, profile="smoke", budget=128, resume=False, warm_start=1)
+    from mbabench.io import read_json
+
+    meta = read_json(tmp_path / ppo.META)
+    assert meta["warm_start"]["episodes"] == 1 and meta["profile"]["warm_start_episodes"] == 1
+
+
+def test_negative_warm_start_is_a_clear_error(tmp_path):
+    with pytest.raises(MbabenchError, match="warm-start"):
+        ppo.train(get_task("dexart/faucet"), tmp_path, profile="smoke", warm_start=-1)

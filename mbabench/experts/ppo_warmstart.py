@@ -1,0 +1,134 @@
+"""Warm-start the DexArt PPO expert from the scripted expert: behaviour cloning plus a fitted critic.
+
+Why: PPO from scratch on our rebuild learned to lift a laptop lid in 300k steps but never made the
+palm-and-two-fingers contact that success needs (DexArt trains for up to 1e8 steps, docs/dexart.md
+§7). The privileged scripted expert (`dexart_scripted`) succeeds on 77-87% of episodes. Cloning its
+successful episodes into PPO's Gaussian actor, and regressing the critic on their discounted
+returns, gives PPO a starting policy that already succeeds; PPO then fine-tunes it on the env's own
+reward. This is a **deviation** from DexArt (PPO from scratch), on by profile
+(`PPOProfile.warm_start_episodes`, 0 in `paper`), and recorded in the checkpoint's metadata.
+
+The actor is fitted by maximum likelihood of the scripted actions (SB3's `evaluate_actions`), after
+which its state-independent log-std is reset to `warm_start_log_std`: cloning a deterministic
+controller drives the std towards zero, which would leave PPO nothing to explore with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.tasks import TaskSpec
+
+
+@dataclasses.dataclass
+class Rollouts:
+    """Flat arrays over the kept (successful) episodes, in time order."""
+
+    obs: np.ndarray  # (N, state_dim) raw full_state
+    actions: np.ndarray  # (N, 22)
+    rewards: np.ndarray  # (N,)
+    episode_starts: np.ndarray  # (N,) bool
+    attempts: int
+    kept: int
+
+
+def collect(spec: TaskSpec, episodes: int, seed: int, protocol: str = "mbabench") -> Rollouts:
+    """Roll out the scripted expert on the state-only env until `episodes` successes (or 3x attempts)."""
+    from mbabench.experts import dexart_scripted
+    from mbabench.experts.ppo import _state_env
+
+    env = _state_env(spec.id, seed, protocol)
+    expert = dexart_scripted.load_expert(spec)
+    obs_l, act_l, rew_l, start_l = [], [], [], []
+    attempts = kept = 0
+    try:
+        while kept < episodes and attempts < 3 * episodes:
+            # Seeds far from the demo seeds (generate-demos) and from PPO's own env seeds.
+            obs, _ = env.reset(seed=10_000_000 + seed * 100_000 + attempts)
+            attempts += 1
+            expert.reset()
+            ep_obs, ep_act, ep_rew, success = [], [], [], False
+            for _ in range(spec.episode_length):
+                action = expert.act({C.FULL_STATE: obs})
+                ep_obs.append(obs)
+                ep_act.append(action)
+                obs, reward, terminated, truncated, info = env.step(action)
+                ep_rew.append(reward)
+                success |= bool(info.get("success", False))
+                if terminated or truncated:
+                    break
+            if success:
+                kept += 1
+                obs_l += ep_obs
+                act_l += ep_act
+                rew_l += ep_rew
+                start_l += [True] + [False] * (len(ep_obs) - 1)
+    finally:
+        env.close()
+    if kept == 0:
+        raise MbabenchError(f"{spec.id}: the scripted expert succeeded in none of {attempts} warm-start episodes")
+    return Rollouts(np.asarray(obs_l, np.float32), np.asarray(act_l, np.float32), np.asarray(rew_l, np.float32),
+                    np.asarray(start_l), attempts, kept)
+
+
+def discounted_returns(rewards: np.ndarray, episode_starts: np.ndarray, gamma: float) -> np.ndarray:
+    """Monte-Carlo returns within each episode (no bootstrap past its last step)."""
+    out = np.zeros_like(rewards, dtype=np.float64)
+    running = 0.0
+    for i in range(len(rewards) - 1, -1, -1):
+        if i + 1 == len(rewards) or episode_starts[i + 1]:
+            running = 0.0
+        running = rewards[i] + gamma * running
+        out[i] = running
+    return out
+
+
+def fit_normalizer(venv, data: Rollouts, gamma: float) -> None:
+    """Seed VecNormalize's running statistics with the scripted rollouts, as if PPO had seen them."""
+    venv.obs_rms.update(data.obs.astype(np.float64))
+    # VecNormalize scales rewards by the std of its running discounted return (ret = ret * γ + r).
+    running, rets = 0.0, []
+    for r, start in zip(data.rewards, data.episode_starts):
+        running = r + gamma * (0.0 if start else running)
+        rets.append(running)
+    venv.ret_rms.update(np.asarray(rets, np.float64))
+
+
+def clone(model, data: Rollouts, venv=None, epochs: int = 30, batch_size: int = 256, lr: float = 1e-3,
+          log_std: float = -1.5, seed: int = 0) -> dict:
+    """Fit the actor (NLL of the scripted actions) and the critic (MSE to MC returns) in place."""
+    import torch
+
+    obs, rewards = data.obs, data.rewards
+    if venv is not None:  # what the policy will see and be rewarded with under VecNormalize
+        obs = venv.normalize_obs(obs)
+        rewards = venv.normalize_reward(rewards)
+    returns = discounted_returns(rewards, data.episode_starts, model.gamma)
+    policy = model.policy
+    device = policy.device
+    obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
+    act_t = torch.as_tensor(data.actions, dtype=torch.float32, device=device)
+    ret_t = torch.as_tensor(returns, dtype=torch.float32, device=device)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    policy.set_training_mode(True)
+    n = len(obs_t)
+    for _ in range(epochs):
+        for idx in torch.randperm(n, generator=gen).split(batch_size):
+            values, log_prob, _ = policy.evaluate_actions(obs_t[idx], act_t[idx])
+            loss = -log_prob.mean() + torch.nn.functional.mse_loss(values.flatten(), ret_t[idx])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    policy.set_training_mode(False)
+    with torch.no_grad():
+        mean = policy.get_distribution(obs_t).distribution.mean
+        action_mse = float(torch.mean((mean.clamp(-1, 1) - act_t) ** 2))
+        value_mse = float(torch.mean((policy.predict_values(obs_t).flatten() - ret_t) ** 2))
+        policy.log_std.fill_(log_std)
+    return {"episodes": data.kept, "attempts": data.attempts, "samples": n, "action_mse": action_mse,
+            "value_mse": value_mse, "log_std": log_std}
