@@ -303,7 +303,8 @@ def _print_results(agg, paper) -> None:
     rows = agg[(agg["level"] == "task") | (agg["n_tasks"] > 0)]
     for key in dict.fromkeys(rows["key"]):
         group = rows[rows["key"] == key].iloc[0]
-        label = key if group["level"] == "task" else f"{key} (mean of {group['n_tasks']}/{group['n_tasks_expected']} tasks)"
+        is_group = group["level"] != "task"
+        label = f"{key} (mean over tasks)" if is_group else key
         cells = []
         for p in shown:
             r = rows[(rows["key"] == key) & (rows["policy"] == p)]
@@ -312,6 +313,8 @@ def _print_results(agg, paper) -> None:
                 continue
             r = r.iloc[0]
             text = f"{r['mean']:.1f}" + ("" if r["std"] != r["std"] else f" ± {r['std']:.1f}") + f" (n={r['n_seeds']})"
+            if is_group:  # each policy may have finished a different number of the group's tasks
+                text += f" [{r['n_tasks']}/{r['n_tasks_expected']} tasks]"
             if (key, p) in ref:
                 text += f" · paper {ref[key, p]['mean']:.1f}"
             cells.append(text)

@@ -153,3 +153,20 @@ def test_profiles_are_never_mixed(results):
     assert len(report.summarize(results, profile="cpu")) == 1
     with pytest.raises(MbabenchError, match="no finished 'paper' run"):
         report.summarize(results, profile="paper")
+
+
+def test_console_table_gives_each_policy_its_own_task_count(tmp_path):
+    """Policies can have finished different numbers of a group's tasks; the printed group row must not
+    label all of them with one count."""
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+
+    out = tmp_path / "results"
+    _run(out, "metaworld/disassemble", "dp3", 0, [0.5])
+    _run(out, "metaworld/shelf-place", "dp3", 0, [0.5])
+    _run(out, "metaworld/disassemble", "dp", 0, [0.5])
+    res = CliRunner().invoke(app, ["report", "--results", str(out), "--format", "markdown"], env={"COLUMNS": "250"})
+    assert res.exit_code == 0, res.output
+    row = next(line for line in res.output.splitlines() if line.startswith("│ all"))
+    assert "[2/57 tasks]" in row and "[1/57 tasks]" in row
