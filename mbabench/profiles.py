@@ -43,6 +43,9 @@ class TrainingConfig:
     """DP3's downsampling of training episodes (DexArt: 90); None keeps all"""
     num_workers: int = 0
     """DataLoader workers (the demo store is in memory; 0 is fastest on a few cores)"""
+    max_steps_per_epoch: int | None = None
+    """cap on batches per epoch (Diffusion Policy's debug `max_train_steps`), so that `smoke` stays
+    seconds long on a full 100-demo store; None = one full pass, DP3's epoch"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +112,7 @@ PROFILES: dict[str, Profile] = {
     # Seconds: tiny widths, 2 epochs, 2 episodes of 16 steps.
     "smoke": Profile(
         "smoke",
-        training=TrainingConfig(num_epochs=2, batch_size=16, lr_warmup_steps=2, checkpoint_every=1),
+        training=TrainingConfig(num_epochs=2, batch_size=16, lr_warmup_steps=2, checkpoint_every=1, max_steps_per_epoch=8),
         eval=EvalConfig(rollout_every=1, episodes=2, max_steps=16),
         dp3=DP3Config(encoder_output_dim=16, state_mlp=(16, 16), unet=UNetConfig(down_dims=(16, 32), n_groups=4, step_embed_dim=16, blocks_per_level=1, mid_blocks=1),
                       scheduler=SchedulerConfig(prediction_type="sample", num_inference_steps=3)),

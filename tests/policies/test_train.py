@@ -112,3 +112,14 @@ def test_open_loop_action_mse_compares_sampled_and_demo_actions_on_held_out_wind
             return {"action_pred": batch[C.ACTION] + 0.5}
 
     assert open_loop_action_mse(Offset(), val, torch.device("cpu")) == pytest.approx(0.25)
+
+
+def test_max_steps_per_epoch_caps_the_batches_of_every_epoch(toy_demos, toy_env, tmp_path):
+    """`smoke` caps its epochs so that a full 100-demo store trains in seconds, not a full pass."""
+    from mbabench.profiles import resolve_profile
+
+    assert resolve_profile("smoke").training.max_steps_per_epoch == 8
+    assert resolve_profile("paper").training.max_steps_per_epoch is None
+    folder = train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path, demos=toy_demos,
+                       overrides={**FAST, "training.max_steps_per_epoch": "2"}, progress=False)
+    assert results.read_table(folder, C.RUN_TRAIN_LOG)["step"].tolist() == [2, 4, 6]
