@@ -61,14 +61,16 @@ class PPOProfile:
     # Behaviour-clone this many successful scripted-expert episodes into the fresh policy before PPO
     # (a deviation, `ppo_warmstart`); 0 trains from scratch as DexArt does.
     warm_start_episodes: int = 0
-    warm_start_log_std: float = -1.5  # the actor's log-std after cloning: PPO's exploration noise
+    warm_start_log_std: float = -2.5  # the actor's log-std after cloning: PPO's exploration noise
+    warm_start_epochs: int = 100  # passes of behaviour cloning over the scripted steps
 
 
 PROFILES = {
     # DexArt: --n 100 --workers 10 --iter 5000 --bs 500 --lr 1e-4 -> 10 envs x 2000 steps, 1e8 steps.
     "paper": PPOProfile(total_timesteps=100_000_000, n_envs=10, n_steps=2000, batch_size=500, n_epochs=10, learning_rate=1e-4),
-    # Two-core machines: 2 envs, shorter rollouts, a larger learning rate to learn in hours, not days.
-    "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-4,
+    # Two-core machines: 2 envs, shorter rollouts, and a warm start from the scripted expert, which PPO
+    # then fine-tunes at a small learning rate (at 3e-4 its first update undid the cloned policy).
+    "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-5,
                       normalize=True, warm_start_episodes=50),
     # Tests: a few hundred steps in one process.
     "smoke": PPOProfile(total_timesteps=256, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, learning_rate=3e-4,
@@ -244,6 +246,8 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
         env = VecNormalize(env, norm_obs=True, norm_reward=True, gamma=prof.gamma)
         if resume and ckpt.exists() and (out / NORMALIZE).exists():
             _restore_normalize(env, _load_normalize(out / NORMALIZE))
+            if (out / META).exists() and read_json(out / META).get("warm_start"):
+                env.training = False  # statistics stay those the warm start fitted (see _warm_start)
     try:
         if resume and ckpt.exists():
             model = PPO.load(str(ckpt), env=env, device=_resolve_device(device))
@@ -284,7 +288,10 @@ def _warm_start(model, env, spec: TaskSpec, prof: PPOProfile, seed: int, out: Pa
     venv = env if isinstance(env, VecNormalize) else None
     if venv is not None:
         ppo_warmstart.fit_normalizer(venv, data, prof.gamma)
-    stats = ppo_warmstart.clone(model, data, venv, log_std=prof.warm_start_log_std, seed=seed)
+        # Freeze them: the cloned actor only works on inputs normalised as it was trained, and PPO's
+        # first rollouts (a few thousand steps) would otherwise move the running mean and variance.
+        venv.training = False
+    stats = ppo_warmstart.clone(model, data, venv, epochs=prof.warm_start_epochs, log_std=prof.warm_start_log_std, seed=seed)
     stats["wall_s"] = time.time() - t0
     if console is not None:
         console.print(f"{spec.id}: warm start from {stats['episodes']} scripted episodes ({stats['attempts']} tried, "

@@ -134,3 +134,24 @@ def test_warm_start_clones_the_scripted_expert_into_the_actor(tmp_path):
 def test_negative_warm_start_is_a_clear_error(tmp_path):
     with pytest.raises(MbabenchError, match="warm-start"):
         ppo.train(get_task("dexart/faucet"), tmp_path, profile="smoke", warm_start=-1)
+
+
+def test_warm_start_freezes_the_normalisation_it_fitted(tmp_path, monkeypatch):
+    """PPO's own rollouts must not move VecNormalize's statistics away from those the cloned actor was
+    trained on (they did, and one PPO iteration took the faucet expert from 10/20 to 0/20)."""
+    import dataclasses
+
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    from mbabench.experts import ppo_warmstart
+
+    spec = get_task("dexart/faucet")
+    prof = dataclasses.replace(ppo.get_profile("smoke"), normalize=True, warm_start_episodes=1, warm_start_epochs=2)
+    monkeypatch.setitem(ppo.PROFILES, "smoke_normalized", prof)
+    ppo.train(spec, tmp_path, profile="smoke_normalized", budget=256, resume=False)
+    saved = ppo._load_normalize(tmp_path / ppo.NORMALIZE)
+
+    expected = RunningMeanStd(shape=saved["obs_mean"].shape)  # VecNormalize's prior, then the scripted steps
+    expected.update(ppo_warmstart.collect(spec, 1, seed=0).obs.astype(np.float64))
+    np.testing.assert_allclose(saved["obs_mean"], expected.mean, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(saved["obs_var"], expected.var, rtol=1e-6, atol=1e-8)
