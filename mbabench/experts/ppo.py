@@ -15,7 +15,10 @@ normalises nothing; but our full_state mixes metres, radians, velocities and 0/1
 tasks pay a one-step success bonus of (250 − t)·1.2·p ≈ 100–300 against per-step rewards of ~0.1,
 which without reward scaling swamps the value function at the first success. The statistics are
 saved next to the checkpoint (`ppo_normalize.npz`, plain arrays) and applied when the expert acts.
-The demos are still recorded with full observations (point clouds, images) by `generate-demos`.
+The `cpu` profile also warm-starts PPO from the scripted expert (`ppo_warmstart`: behaviour cloning,
+then VecNormalize frozen and a small learning rate), because from scratch it found no success in
+300k steps. The demos are still recorded with full observations (point clouds, images) by
+`generate-demos`.
 """
 
 from __future__ import annotations

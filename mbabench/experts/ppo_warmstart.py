@@ -10,7 +10,13 @@ reward. This is a **deviation** from DexArt (PPO from scratch), on by profile
 
 The actor is fitted by maximum likelihood of the scripted actions (SB3's `evaluate_actions`), after
 which its state-independent log-std is reset to `warm_start_log_std`: cloning a deterministic
-controller drives the std towards zero, which would leave PPO nothing to explore with.
+controller drives the std towards zero, which would leave PPO nothing to explore with. The caller
+(`ppo._warm_start`) then freezes VecNormalize's statistics: PPO's first rollouts moved them and the
+cloned faucet policy fell from 10/20 to 0/20 successes in one iteration.
+
+Measured (20 deterministic episodes after the warm start and one PPO iteration, `cpu` profile):
+faucet 10/20, laptop, toilet and bucket 0/20. The clones fit the scripted actions closely (MSE
+0.001-0.004) but drift off its states in closed loop; DAgger-style relabelling is the next step.
 """
 
 from __future__ import annotations
