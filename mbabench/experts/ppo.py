@@ -66,6 +66,8 @@ class PPOProfile:
     warm_start_episodes: int = 0
     warm_start_log_std: float = -2.5  # the actor's log-std after cloning: PPO's exploration noise
     warm_start_epochs: int = 100  # passes of behaviour cloning over the scripted steps
+    warm_start_dagger_rounds: int = 0  # then rounds of DAgger relabelling by the scripted expert ...
+    warm_start_dagger_episodes: int = 20  # ... of this many episodes each
 
 
 PROFILES = {
@@ -74,7 +76,7 @@ PROFILES = {
     # Two-core machines: 2 envs, shorter rollouts, and a warm start from the scripted expert, which PPO
     # then fine-tunes at a small learning rate (at 3e-4 its first update undid the cloned policy).
     "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-5,
-                      normalize=True, warm_start_episodes=50),
+                      normalize=True, warm_start_episodes=50, warm_start_dagger_rounds=3),
     # Tests: a few hundred steps in one process.
     "smoke": PPOProfile(total_timesteps=256, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, learning_rate=3e-4,
                         net_arch=(32, 32)),
@@ -295,6 +297,10 @@ def _warm_start(model, env, spec: TaskSpec, prof: PPOProfile, seed: int, out: Pa
         # first rollouts (a few thousand steps) would otherwise move the running mean and variance.
         venv.training = False
     stats = ppo_warmstart.clone(model, data, venv, epochs=prof.warm_start_epochs, log_std=prof.warm_start_log_std, seed=seed)
+    if prof.warm_start_dagger_rounds > 0:
+        stats["dagger"] = ppo_warmstart.relabel(model, data, spec, venv, rounds=prof.warm_start_dagger_rounds,
+                                                episodes=prof.warm_start_dagger_episodes,
+                                                log_std=prof.warm_start_log_std, seed=seed)
     stats["wall_s"] = time.time() - t0
     if console is not None:
         console.print(f"{spec.id}: warm start from {stats['episodes']} scripted episodes ({stats['attempts']} tried, "

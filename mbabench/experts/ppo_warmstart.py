@@ -104,29 +104,25 @@ def fit_normalizer(venv, data: Rollouts, gamma: float) -> None:
     venv.ret_rms.update(np.asarray(rets, np.float64))
 
 
-def clone(model, data: Rollouts, venv=None, epochs: int = 30, batch_size: int = 256, lr: float = 1e-3,
-          log_std: float = -1.5, seed: int = 0) -> dict:
-    """Fit the actor (NLL of the scripted actions) and the critic (MSE to MC returns) in place."""
+def _fit(model, obs: np.ndarray, actions: np.ndarray, returns: np.ndarray | None, epochs: int, batch_size: int,
+         lr: float, seed: int) -> tuple[float, float]:
+    """Maximum likelihood of `actions` (and, given `returns`, MSE of the critic); (action MSE, value MSE)."""
     import torch
 
-    obs, rewards = data.obs, data.rewards
-    if venv is not None:  # what the policy will see and be rewarded with under VecNormalize
-        obs = venv.normalize_obs(obs)
-        rewards = venv.normalize_reward(rewards)
-    returns = discounted_returns(rewards, data.episode_starts, model.gamma)
     policy = model.policy
     device = policy.device
     obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
-    act_t = torch.as_tensor(data.actions, dtype=torch.float32, device=device)
-    ret_t = torch.as_tensor(returns, dtype=torch.float32, device=device)
+    act_t = torch.as_tensor(actions, dtype=torch.float32, device=device)
+    ret_t = None if returns is None else torch.as_tensor(returns, dtype=torch.float32, device=device)
     optimizer = torch.optim.Adam(policy.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
     policy.set_training_mode(True)
-    n = len(obs_t)
     for _ in range(epochs):
-        for idx in torch.randperm(n, generator=gen).split(batch_size):
+        for idx in torch.randperm(len(obs_t), generator=gen).split(batch_size):
             values, log_prob, _ = policy.evaluate_actions(obs_t[idx], act_t[idx])
-            loss = -log_prob.mean() + torch.nn.functional.mse_loss(values.flatten(), ret_t[idx])
+            loss = -log_prob.mean()
+            if ret_t is not None:
+                loss = loss + torch.nn.functional.mse_loss(values.flatten(), ret_t[idx])
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -134,7 +130,81 @@ def clone(model, data: Rollouts, venv=None, epochs: int = 30, batch_size: int = 
     with torch.no_grad():
         mean = policy.get_distribution(obs_t).distribution.mean
         action_mse = float(torch.mean((mean.clamp(-1, 1) - act_t) ** 2))
-        value_mse = float(torch.mean((policy.predict_values(obs_t).flatten() - ret_t) ** 2))
-        policy.log_std.fill_(log_std)
-    return {"episodes": data.kept, "attempts": data.attempts, "samples": n, "action_mse": action_mse,
+        value_mse = float("nan") if ret_t is None else float(torch.mean((policy.predict_values(obs_t).flatten() - ret_t) ** 2))
+    return action_mse, value_mse
+
+
+def clone(model, data: Rollouts, venv=None, epochs: int = 30, batch_size: int = 256, lr: float = 1e-3,
+          log_std: float = -1.5, seed: int = 0) -> dict:
+    """Fit the actor (NLL of the scripted actions) and the critic (MSE to MC returns) in place."""
+    obs, rewards = data.obs, data.rewards
+    if venv is not None:  # what the policy will see and be rewarded with under VecNormalize
+        obs = venv.normalize_obs(obs)
+        rewards = venv.normalize_reward(rewards)
+    returns = discounted_returns(rewards, data.episode_starts, model.gamma)
+    action_mse, value_mse = _fit(model, obs, data.actions, returns, epochs, batch_size, lr, seed)
+    _set_log_std(model, log_std)
+    return {"episodes": data.kept, "attempts": data.attempts, "samples": len(obs), "action_mse": action_mse,
             "value_mse": value_mse, "log_std": log_std}
+
+
+def _set_log_std(model, value: float) -> None:
+    import torch
+
+    with torch.no_grad():
+        model.policy.log_std.fill_(value)
+
+
+def relabel(model, data: Rollouts, spec: TaskSpec, venv=None, rounds: int = 3, episodes: int = 20, epochs: int = 30,
+            batch_size: int = 256, lr: float = 1e-3, log_std: float = -1.5, seed: int = 0) -> list[dict]:
+    """DAgger (Ross et al., 2011) with the scripted expert as the teacher, after `clone`.
+
+    Round k rolls out a mixture (the scripted action with probability 0.5**k, else the clone's
+    deterministic one) while the scripted expert runs in its shadow on the same states and labels
+    every step with its own action; the actor is then refitted on all labels so far. The cloned
+    actor alone drifts off the scripted expert's states in closed loop (toilet: 0/20), and these
+    labels teach it the way back. The critic keeps its fit to the scripted returns.
+    """
+    from mbabench.experts import dexart_scripted
+    from mbabench.experts.ppo import _state_env
+
+    def normalize(obs):
+        return venv.normalize_obs(obs) if venv is not None else obs
+
+    env = _state_env(spec.id, seed)
+    expert = dexart_scripted.load_expert(spec)
+    rng = np.random.default_rng(seed)
+    all_obs, all_act = [data.obs], [data.actions]
+    stats = []
+    try:
+        for k in range(1, rounds + 1):
+            beta = 0.5**k
+            new_obs, new_act, successes = [], [], 0
+            for ep in range(episodes):
+                obs, _ = env.reset(seed=20_000_000 + seed * 100_000 + 1000 * k + ep)
+                expert.reset()
+                success = False
+                for _ in range(spec.episode_length):
+                    label = expert.act({C.FULL_STATE: obs})
+                    new_obs.append(obs)
+                    new_act.append(label)
+                    if rng.random() < beta:
+                        action = label
+                    else:
+                        action = model.predict(normalize(obs[None].astype(np.float32)), deterministic=True)[0][0]
+                    obs, _, terminated, truncated, info = env.step(np.clip(action, -1.0, 1.0))
+                    success |= bool(info.get("success", False))
+                    if terminated or truncated:
+                        break
+                successes += success
+            all_obs.append(np.asarray(new_obs, np.float32))
+            all_act.append(np.asarray(new_act, np.float32))
+            obs_cat = np.concatenate(all_obs)
+            action_mse, _ = _fit(model, normalize(obs_cat), np.concatenate(all_act), None, epochs, batch_size, lr,
+                                 seed + k)
+            stats.append({"round": k, "beta": beta, "samples": len(obs_cat), "action_mse": action_mse,
+                          "mixture_success": successes / episodes})
+    finally:
+        env.close()
+    _set_log_std(model, log_std)
+    return stats

@@ -155,3 +155,22 @@ def test_warm_start_freezes_the_normalisation_it_fitted(tmp_path, monkeypatch):
     expected.update(ppo_warmstart.collect(spec, 1, seed=0).obs.astype(np.float64))
     np.testing.assert_allclose(saved["obs_mean"], expected.mean, rtol=1e-6, atol=1e-8)
     np.testing.assert_allclose(saved["obs_var"], expected.var, rtol=1e-6, atol=1e-8)
+
+
+def test_dagger_round_adds_the_scripted_labels_of_the_clones_own_states():
+    import torch
+    from stable_baselines3 import PPO
+
+    from mbabench.experts import ppo_warmstart
+
+    spec = get_task("dexart/faucet")
+    data = ppo_warmstart.collect(spec, episodes=1, seed=0)
+    env = ppo._vec_env(spec, 1, 0)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [32, 32]}, device="cpu", seed=0)
+    ppo_warmstart.clone(model, data, epochs=5, log_std=-2.0)
+    stats = ppo_warmstart.relabel(model, data, spec, rounds=1, episodes=1, epochs=2, log_std=-2.0)
+    env.close()
+    assert [s["round"] for s in stats] == [1] and stats[0]["beta"] == 0.5
+    assert len(data.obs) < stats[0]["samples"] <= len(data.obs) + spec.episode_length
+    assert np.isfinite(stats[0]["action_mse"]) and 0.0 <= stats[0]["mixture_success"] <= 1.0
+    assert torch.allclose(model.policy.log_std, torch.full_like(model.policy.log_std, -2.0))
