@@ -14,9 +14,11 @@ controller drives the std towards zero, which would leave PPO nothing to explore
 (`ppo._warm_start`) then freezes VecNormalize's statistics: PPO's first rollouts moved them and the
 cloned faucet policy fell from 10/20 to 0/20 successes in one iteration.
 
-Measured (20 deterministic episodes after the warm start and one PPO iteration, `cpu` profile):
-faucet 10/20, laptop, toilet and bucket 0/20. The clones fit the scripted actions closely (MSE
-0.001-0.004) but drift off its states in closed loop; DAgger-style relabelling is the next step.
+Cloning alone fits the scripted actions closely (MSE 0.001-0.004) but drifts off its states in
+closed loop, so `relabel` then runs DAgger rounds with the scripted expert as the teacher.
+Measured (`cpu` profile, 20 deterministic episodes after the warm start and one PPO iteration):
+cloning alone faucet 10/20, laptop / toilet / bucket 0/20; with 3 DAgger rounds laptop 2/20,
+faucet 15/20, toilet 6/20, bucket 1/20.
 """
 
 from __future__ import annotations
