@@ -131,10 +131,6 @@ def _save_checkpoint(path: Path, state: dict) -> None:
     torch_save(state, path)
 
 
-def _steps_per_epoch(n_batches: int, t) -> int:
-    return n_batches if t.max_steps_per_epoch is None else min(n_batches, t.max_steps_per_epoch)
-
-
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
               overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True) -> Path:
     """Train (or resume, or return if already done) one run; returns its folder."""
@@ -174,8 +170,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps, weight_decay=t.weight_decay)
     from diffusers.optimization import get_scheduler
 
+    steps_per_epoch = len(loader) if t.max_steps_per_epoch is None else min(len(loader), t.max_steps_per_epoch)
     lr_scheduler = get_scheduler("cosine", optimizer, num_warmup_steps=t.lr_warmup_steps,
-                                 num_training_steps=_steps_per_epoch(len(loader), t) * t.num_epochs)
+                                 num_training_steps=steps_per_epoch * t.num_epochs)
     ema = make_ema(model, prof)
     ema.to(dev)
     start_epoch, step, wall = 0, 0, 0.0
@@ -209,7 +206,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             sums = {"loss": 0.0, "loss_action": 0.0, "loss_object": 0.0}
             n_batches = 0
             for batch in loader:
-                if n_batches == _steps_per_epoch(len(loader), t):
+                if n_batches == steps_per_epoch:
                     break
                 batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
                 losses = model.compute_loss(batch)

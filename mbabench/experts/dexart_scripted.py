@@ -56,11 +56,12 @@ MOUNT = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 LIN_GAIN, ANG_GAIN = 10.0, 6.0  # palm velocity per unit pose error (1/s); actions saturate at ±1
 
 
-def _posture(index: float, middle: float, ring: float, thumb: tuple[float, float, float, float]) -> np.ndarray:
-    """Finger joint angles (rad): one flexion angle per finger for its three flexion joints."""
+def _posture(index, middle, ring, thumb: tuple[float, float, float, float]) -> np.ndarray:
+    """Finger joint angles (rad): per finger one flexion angle for its three flexion joints, or a
+    (joint 1, joint 2, joint 3) triple."""
     q = np.zeros(16)
     for k, f in enumerate((index, middle, ring)):  # abduction 0, flexion on joints 1-3 of the finger
-        q[4 + k] = q[8 + k] = q[12 + k] = f
+        q[[4 + k, 8 + k, 12 + k]] = f
     q[3], q[7], q[11], q[15] = thumb
     return np.clip(q, FINGER_LO, FINGER_HI)
 
@@ -70,6 +71,8 @@ CURL = _posture(1.3, 1.3, 1.3, (1.2, 0.6, 0.6, 0.6))
 PRESS = _posture(0.5, 0.5, 0.5, (0.263, 0.0, 0.0, 0.0))  # slight flexion: fingertips press what the palm touches
 SQUEEZE = _posture(0.9, 0.9, 0.9, (0.263, 0.0, 0.0, 0.0))
 HOOK = _posture(1.5, 1.5, 1.5, (0.3, 0.0, 0.0, 0.0))
+BUCKET_FLEX = (1.1, 1.7, 1.6)  # bucket: joints 1-3 of each finger wrap the handle's bar
+BUCKET_HOOK = _posture(BUCKET_FLEX, BUCKET_FLEX, BUCKET_FLEX, (0.263, 0.0, 0.0, 0.0))
 
 
 def finger_action(q: np.ndarray) -> np.ndarray:
@@ -327,7 +330,6 @@ class DexArtScriptedExpert:
     TIP_BELOW = 0.02  # fingertips this far behind the bar (along its travel) while pushing it
     TIP_OUT = 0.006  # ... and this far outside it when they slide in under it
     BAR_IN_HAND = np.array([0.022, 0.0, -0.005])  # where the hooked bar sits (hand frame: palm front x, fingers z)
-    HOOK_FLEX = (1.1, 1.7, 1.6)  # flexion of the three finger joints that wrap the bar
     RAISE_UNTIL = -1.2  # raise the hooked handle round its pivot until q passes this, then lift straight up
 
     def _bucket(self, s: State) -> np.ndarray:
@@ -374,10 +376,7 @@ class DexArtScriptedExpert:
             return tips_to(bar(q) - self.TIP_BELOW * travel(q), rot, OPEN, max_lin=0.6)
         rot = _ry(self.HOOK_PITCH) @ MOUNT
         in_hand = rot @ self.BAR_IN_HAND
-        hook = _posture(0.0, 0.0, 0.0, (0.263, 0.0, 0.0, 0.0))
-        for finger in range(3):  # index, middle, ring: their joints 1-3
-            hook[[4 + finger, 8 + finger, 12 + finger]] = self.HOOK_FLEX
-        hook = np.clip(hook, FINGER_LO, FINGER_HI)
+        hook = BUCKET_HOOK
         if self.phase == 3:  # above the fallen bar
             target = bar(-np.pi / 2) - in_hand + np.array([0.0, 0.0, 0.08])
             if self._err(s, target, rot)[0] < 0.02 and s.q < -1.4 or self.phase_steps > 30:

@@ -44,6 +44,28 @@ class Rollouts:
     kept: int
 
 
+def _episode(env, expert, spec: TaskSpec, seed: int, choose=None):
+    """One episode on the state-only env with the scripted expert labelling every state.
+
+    `choose(obs, label)` picks the action to execute (default: the label, i.e. the expert drives).
+    Returns the states, the expert's labels, the rewards, and whether success fired at any step.
+    """
+    obs, _ = env.reset(seed=seed)
+    expert.reset()
+    states, labels, rewards, success = [], [], [], False
+    for _ in range(spec.episode_length):
+        label = expert.act({C.FULL_STATE: obs})
+        states.append(obs)
+        labels.append(label)
+        action = label if choose is None else np.clip(choose(obs, label), -1.0, 1.0)
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(reward)
+        success |= bool(info.get("success", False))
+        if terminated or truncated:
+            break
+    return states, labels, rewards, success
+
+
 def collect(spec: TaskSpec, episodes: int, seed: int, protocol: str = "mbabench") -> Rollouts:
     """Roll out the scripted expert on the state-only env until `episodes` successes (or 3x attempts)."""
     from mbabench.experts import dexart_scripted
@@ -56,19 +78,8 @@ def collect(spec: TaskSpec, episodes: int, seed: int, protocol: str = "mbabench"
     try:
         while kept < episodes and attempts < 3 * episodes:
             # Seeds far from the demo seeds (generate-demos) and from PPO's own env seeds.
-            obs, _ = env.reset(seed=10_000_000 + seed * 100_000 + attempts)
+            ep_obs, ep_act, ep_rew, success = _episode(env, expert, spec, 10_000_000 + seed * 100_000 + attempts)
             attempts += 1
-            expert.reset()
-            ep_obs, ep_act, ep_rew, success = [], [], [], False
-            for _ in range(spec.episode_length):
-                action = expert.act({C.FULL_STATE: obs})
-                ep_obs.append(obs)
-                ep_act.append(action)
-                obs, reward, terminated, truncated, info = env.step(action)
-                ep_rew.append(reward)
-                success |= bool(info.get("success", False))
-                if terminated or truncated:
-                    break
             if success:
                 kept += 1
                 obs_l += ep_obs
@@ -181,23 +192,18 @@ def relabel(model, data: Rollouts, spec: TaskSpec, venv=None, rounds: int = 3, e
     try:
         for k in range(1, rounds + 1):
             beta = 0.5**k
+
+            def choose(obs, label):  # the scripted action with probability beta, else the clone's
+                if rng.random() < beta:
+                    return label
+                return model.predict(normalize(obs[None].astype(np.float32)), deterministic=True)[0][0]
+
             new_obs, new_act, successes = [], [], 0
             for ep in range(episodes):
-                obs, _ = env.reset(seed=20_000_000 + seed * 100_000 + 1000 * k + ep)
-                expert.reset()
-                success = False
-                for _ in range(spec.episode_length):
-                    label = expert.act({C.FULL_STATE: obs})
-                    new_obs.append(obs)
-                    new_act.append(label)
-                    if rng.random() < beta:
-                        action = label
-                    else:
-                        action = model.predict(normalize(obs[None].astype(np.float32)), deterministic=True)[0][0]
-                    obs, _, terminated, truncated, info = env.step(np.clip(action, -1.0, 1.0))
-                    success |= bool(info.get("success", False))
-                    if terminated or truncated:
-                        break
+                states, labels, _, success = _episode(env, expert, spec, 20_000_000 + seed * 100_000 + 1000 * k + ep,
+                                                      choose)
+                new_obs += states
+                new_act += labels
                 successes += success
             all_obs.append(np.asarray(new_obs, np.float32))
             all_act.append(np.asarray(new_act, np.float32))
