@@ -1,0 +1,164 @@
+"""Run folders -> the summary (one row per run) and the aggregate (per task and per group x policy).
+
+  per run      top-5 = mean of the 5 best evaluation success rates (DP3's final `SR_test_L5`,
+               protocol.md §6), final = the last evaluation, best epoch = the first epoch reaching the max;
+  per task     mean and std over seeds, n seeds, a 95% t-interval;
+  per group    mean over the group's tasks of the per-task means (protocol.md §9 derives the paper's
+               Table 1 this way, and so does "Average (57)": a mean over all 57 tasks, not over groups);
+               ± is the mean over tasks of the per-task std, the convention that reproduces the paper's
+               Table 1 from its per-task numbers; the group's 95% CI is a t-interval over seeds of the
+               per-seed group means (seed k's group score = mean over tasks of seed k's top-5).
+Std over seeds is the sample std (ddof=1); DP3 and the paper do not say which (protocol.md §6, §10.4).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.report.stats import mean_std_ci
+from mbabench.results import RunResult, read_table, top_k_mean
+from mbabench.tasks import all_tasks
+
+METHODS = {"dp3": "DP3", "dp3_mba": "DP3+MBA", "dp": "DP", "dp_mba": "DP+MBA"}  # the paper's column order
+PAIRS = (("dp3", "dp3_mba"), ("dp", "dp_mba"))  # base, +MBA: the better one is set in bold
+GROUPS = {"adroit": "Adroit", "dexart": "DexArt", "easy": "MetaWorld Easy", "medium": "MetaWorld Medium",
+          "hard": "MetaWorld Hard", "very_hard": "MetaWorld Very Hard"}
+ALL = "all"  # the "Average (57)" column
+SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "metaworld/bin-picking",
+            "metaworld/box-close", "metaworld/hammer", "metaworld/peg-insert-side", "metaworld/disassemble",
+            "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
+SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
+SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "best_pct",
+                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version")
+
+
+
+# ---------------------------------------------------------------- loading
+def paper_results():
+    """The paper's per-task numbers (percent), shipped with the package: task id, policy, mean, std."""
+    import pandas as pd
+
+    with importlib.resources.files("mbabench").joinpath("data/sim_results.csv").open() as f:
+        raw = pd.read_csv(f)
+    return pd.DataFrame({"task": raw["suite"] + "/" + raw["task"], "group": raw["group"], "policy": raw["method"],
+                         "mean": raw["mean"].astype(float), "std": raw["std"].astype(float)})
+
+
+def summarize_run(folder: Path) -> dict:
+    """One summary row from a finished run folder; metrics recomputed from its evaluation rows."""
+    result = RunResult.read(folder)
+    evals = read_table(folder, C.RUN_EVALS)
+    if len(evals):
+        evals = evals.sort_values("epoch", kind="stable")
+        rates = evals["success_rate"].to_numpy(dtype=float)
+        top5, final = top_k_mean(rates, 5), float(rates[-1])
+        best_i = int(np.argmax(rates))  # first occurrence of the max
+        best, best_epoch, n_evals = float(rates[best_i]), int(evals["epoch"].iloc[best_i]), len(rates)
+    else:  # a run without its log (copied result.json only): trust the result file
+        top5, final, best = result.top5_success, result.final_success, result.best_success
+        best_epoch, n_evals = result.best_epoch, result.n_evals
+    suite = result.task.split("/")[0]
+    group = _task_groups().get(result.task, suite)
+    return dict(task=result.task, suite=suite, group=group, policy=result.policy, profile=result.profile,
+                seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, best_pct=100 * best,
+                best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
+                wall_time_s=float(result.wall_time_s), code_version=result.code_version,
+                suite_version=int(result.suite_version))
+
+
+def _task_groups() -> dict[str, str]:
+    return {t.id: t.group for t in all_tasks()}
+
+
+def run_folders(results: Path) -> list[Path]:
+    return sorted(p.parent for p in Path(results).rglob(C.RUN_RESULT))
+
+
+def summarize(results: Path | str, profile: str | None = None):
+    """summary DataFrame: one row per finished (task, policy, profile, seed) under `results`."""
+    import pandas as pd
+
+    results = Path(results)
+    if not results.is_dir():
+        raise MbabenchError(f"results folder not found: {results}")
+    rows = [summarize_run(f) for f in run_folders(results)]
+    if not rows:
+        raise MbabenchError(f"no finished run (result.json) under {results}")
+    df = pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS))
+    profiles = sorted(df["profile"].unique())
+    if profile is not None:
+        df = df[df["profile"] == profile]
+        if df.empty:
+            raise MbabenchError(f"no finished '{profile}' run under {results}; found profile(s) {', '.join(profiles)}")
+    elif len(profiles) > 1:
+        raise MbabenchError(f"{results} holds runs of several profiles ({', '.join(profiles)}): pick one with --profile")
+    return df.sort_values(["task", "policy", "seed"]).reset_index(drop=True)
+
+
+def group_members(group: str) -> list[str]:
+    tasks = all_tasks()
+    return [t.id for t in tasks] if group == ALL else [t.id for t in tasks if t.group == group]
+
+
+AGGREGATE_COLUMNS = ("level", "key", "policy", "mean", "std", "n_seeds", "n_seeds_expected", "ci95_low",
+                     "ci95_high", "n_tasks", "n_tasks_expected")
+
+
+def aggregate(summary):
+    """Per task x policy and per group x policy statistics of the top-5 success (see the module docstring)."""
+    import pandas as pd
+
+    expected_seeds = sorted(summary["seed"].unique())
+    rows = []
+    per_task = {}
+    for (task, policy), g in summary.groupby(["task", "policy"], sort=True):
+        mean, std, n, lo, hi = mean_std_ci(g["top5_pct"])
+        per_task[task, policy] = (mean, std, dict(zip(g["seed"], g["top5_pct"])))
+        rows.append(dict(level="task", key=task, policy=policy, mean=mean, std=std, n_seeds=n,
+                         n_seeds_expected=len(expected_seeds), ci95_low=lo, ci95_high=hi, n_tasks=1, n_tasks_expected=1))
+    for group in (*GROUPS, ALL):
+        members = group_members(group)
+        for policy in METHODS:
+            have = [per_task[t, policy] for t in members if (t, policy) in per_task]
+            if not have:
+                continue
+            means = [m for m, _, _ in have]
+            stds = [s for _, s, _ in have if not math.isnan(s)]
+            # The CI treats seeds as replicates: only seeds every present task has count.
+            common = set.intersection(*(set(d) for _, _, d in have))
+            seed_means = [np.mean([d[s] for _, _, d in have]) for s in sorted(common)]
+            _, _, _, lo, hi = mean_std_ci(seed_means)
+            rows.append(dict(level="group", key=group, policy=policy, mean=float(np.mean(means)),
+                             std=float(np.mean(stds)) if len(stds) == len(have) else math.nan,
+                             n_seeds=min(len(d) for _, _, d in have), n_seeds_expected=len(expected_seeds),
+                             ci95_low=lo, ci95_high=hi, n_tasks=len(have), n_tasks_expected=len(members)))
+    return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
+
+
+def paper_aggregate(like=None):
+    """The paper's numbers in the aggregate layout (groups derived as for ours; the paper used 3 seeds).
+
+    With `like` (our summary), a group of which we have only some tasks is averaged over those same
+    tasks in the paper too, so that "ours - paper" compares like with like (the n-tasks marker shows it).
+    """
+    import pandas as pd
+
+    paper = paper_results()
+    ours_tasks = {p: set(g["task"]) for p, g in like.groupby("policy")} if like is not None else {}
+    rows = [dict(level="task", key=r.task, policy=r.policy, mean=r.mean, std=r.std, n_seeds=3, n_seeds_expected=3,
+                 ci95_low=math.nan, ci95_high=math.nan, n_tasks=1, n_tasks_expected=1) for r in paper.itertuples()]
+    for group in (*GROUPS, ALL):
+        members = set(group_members(group))
+        for policy in METHODS:
+            subset = members & ours_tasks.get(policy, set())
+            g = paper[(paper["policy"] == policy) & paper["task"].isin(subset or members)]
+            rows.append(dict(level="group", key=group, policy=policy, mean=float(g["mean"].mean()),
+                             std=float(g["std"].mean()), n_seeds=3, n_seeds_expected=3, ci95_low=math.nan,
+                             ci95_high=math.nan, n_tasks=len(g), n_tasks_expected=len(members)))
+    return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))

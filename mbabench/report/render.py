@@ -1,0 +1,103 @@
+"""Renderers of a Table: LaTeX (booktabs), Markdown, and the tidy CSV of a table's numbers."""
+
+from __future__ import annotations
+
+import math
+
+from mbabench.report.aggregation import METHODS
+from mbabench.report.tables import Cell, Table, by_key, format_number
+
+
+def _tex_escape(s: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
+                 ("±", r"$\pm$"), ("Δ", r"$\Delta$"), ("−", "$-$"), ("—", "---")):
+        s = s.replace(a, b)
+    return s
+
+
+def _cell_tex(c: Cell) -> str:
+    if c.label is not None:
+        return _tex_escape(c.label)
+    if c.missing:
+        return "---"
+    body = format_number(c.mean, c.decimals, c.signed)
+    if c.std is not None:
+        body += r"\pm" + format_number(c.std, c.decimals)
+    body = f"\\mathbf{{{body}}}" if c.bold else body
+    note = f"^{{\\text{{{_tex_escape(c.note)}}}}}" if c.note else ""
+    return f"${body}{note}$"
+
+
+def to_latex(t: Table) -> str:
+    """A booktabs table (needs \\usepackage{booktabs, amsmath}); bold = the better of each base/+MBA pair."""
+    n = t.n_cols
+    lines = [r"\begin{table*}[t]", r"\centering", r"\scriptsize" if n > 9 else r"\small",
+             rf"\begin{{tabular}}{{l{'c' * (n - 1)}}}", r"\toprule"]
+    for i, hrow in enumerate(t.header):
+        cells = [_tex_escape(text) if span == 1 else rf"\multicolumn{{{span}}}{{c}}{{{_tex_escape(text)}}}"
+                 for text, span in hrow]
+        lines.append(" & ".join(cells) + r" \\")
+        if i < len(t.rules_under):
+            lines.append("".join(rf"\cmidrule(lr){{{a}-{b}}}" for a, b in t.rules_under[i]))
+    lines.append(r"\midrule")
+    for row in t.rows:
+        if row == "rule":
+            lines.append(r"\midrule")
+        elif isinstance(row, tuple):
+            lines.append(rf"\multicolumn{{{n}}}{{l}}{{\textit{{{_tex_escape(row[1])}}}}} \\")
+        else:
+            lines.append(" & ".join(_cell_tex(c) for c in row) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{_tex_escape(t.caption)}}}",
+              rf"\label{{tab:mbabench-{t.name}}}", r"\end{table*}"]
+    return "\n".join(lines) + "\n"
+
+
+def _cell_md(c: Cell) -> str:
+    if c.label is not None:
+        return c.label
+    if c.missing:
+        return "—"
+    body = format_number(c.mean, c.decimals, c.signed)
+    if c.std is not None:
+        body += " ± " + format_number(c.std, c.decimals)
+    body = f"**{body}**" if c.bold else body
+    return f"{body} ({c.note})" if c.note else body
+
+
+def to_markdown(t: Table) -> str:
+    # Markdown has no column spans: a spanning header is prefixed to the names below it.
+    names = [text for text, _ in t.header[-1]]
+    if len(t.header) > 1:
+        top = [text for text, span in t.header[0] for _ in range(span)]
+        names = [f"{a} {b}".strip() if a else b for a, b in zip(top, names)]
+    lines = [f"**{t.name}.** {t.caption}", "", "| " + " | ".join(names) + " |",
+             "|" + "|".join([":--"] + ["--:"] * (len(names) - 1)) + "|"]
+    for row in t.rows:
+        if row == "rule":
+            continue
+        if isinstance(row, tuple):
+            lines.append("| " + " | ".join([f"*{row[1]}*"] + [""] * (len(names) - 1)) + " |")
+        else:
+            lines.append("| " + " | ".join(_cell_md(c) for c in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(ours, paper, keys: list[str]) -> str:
+    """Tidy numbers of one table: key, policy, ours (mean, std, n seeds, CI), paper (mean, std), delta."""
+    import pandas as pd
+
+    out = []
+    o, p = by_key(ours), by_key(paper)
+    for key in keys:
+        for policy in METHODS:
+            a, b = o.get((key, policy)), p.get((key, policy))
+            row = {"key": key, "policy": policy}
+            if ours is not None:
+                row.update({f"ours_{k}": (a[k] if a is not None else math.nan) for k in
+                            ("mean", "std", "n_seeds", "n_seeds_expected", "ci95_low", "ci95_high", "n_tasks", "n_tasks_expected")})
+            if paper is not None:
+                row.update(paper_mean=b["mean"] if b is not None else math.nan, paper_std=b["std"] if b is not None else math.nan)
+            if ours is not None and paper is not None:
+                row["delta"] = row["ours_mean"] - row["paper_mean"]
+            out.append(row)
+    return pd.DataFrame(out).to_csv(index=False, float_format="%.4g")

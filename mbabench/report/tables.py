@@ -1,0 +1,181 @@
+"""The table model: Table 1 (groups), Table 2 (showcased tasks) and the 57-task appendix as cells.
+
+A renderer (mbabench.report.render) turns a Table into text; nothing here knows LaTeX or Markdown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from decimal import ROUND_HALF_UP, Decimal
+
+from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, group_members
+from mbabench.tasks import all_tasks
+
+TASK_STD_NOTE = "± is the sample std over seeds (ddof=1)"
+STD_NOTE = (f"{TASK_STD_NOTE} for a task, and the mean over tasks of the per-task std "
+            "for a group; group values are means over tasks of the per-task means")
+PAPER_TASK_NOTE = "The paper's per-task means ± std over 3 seeds"
+PAPER_STD_NOTE = ("Group values are means over tasks of the paper's per-task means; ± is the mean over tasks of "
+                  "the per-task std, which reproduces the paper's Table 1 except DP3+MBA MetaWorld Easy and Medium, "
+                  "DP+MBA MetaWorld Easy and the two +MBA averages, where the PDF differs from its own per-task numbers")
+
+
+@dataclasses.dataclass
+class Cell:
+    """One table cell: a number (mean ± std, or a signed delta), a label, or missing ("—")."""
+
+    mean: float | None = None
+    std: float | None = None
+    decimals: int = 1
+    bold: bool = False
+    note: str = ""  # "n=2" (fewer seeds than the others), "3/5 tasks" (a group with missing tasks)
+    signed: bool = False  # a delta: always show the sign
+    label: str | None = None
+
+    @property
+    def missing(self) -> bool:
+        return self.label is None and (self.mean is None or math.isnan(self.mean))
+
+
+def format_number(x: float, decimals: int, signed: bool = False) -> str:
+    """Half-up rounding, as the paper rounds (52.25 -> 52.3), not Python's round-half-even."""
+    q = Decimal(repr(float(x))).quantize(Decimal(1).scaleb(-decimals), rounding=ROUND_HALF_UP)
+    if q == 0:
+        q = abs(q)
+    return f"{q:+}" if signed else f"{q}"
+
+
+@dataclasses.dataclass
+class Table:
+    name: str  # file stem: table1, table2, appendix
+    caption: str
+    header: list[list[tuple[str, int]]]  # header rows of (text, column span)
+    rows: list  # list[Cell] rows, "rule" (a midrule) or ("section", text)
+    rules_under: list[list[tuple[int, int]]] = dataclasses.field(default_factory=list)  # cmidrule spans per header row
+
+    @property
+    def n_cols(self) -> int:
+        return sum(span for _, span in self.header[-1])
+
+
+def _value_cell(agg: dict, key: str, policy: str, decimals: int) -> Cell:
+    r = agg.get((key, policy))
+    if r is None or math.isnan(r["mean"]):
+        return Cell()
+    notes = []
+    if r["n_tasks"] < r["n_tasks_expected"]:
+        notes.append(f"{r['n_tasks']}/{r['n_tasks_expected']} tasks")
+    if r["n_seeds"] < r["n_seeds_expected"]:
+        notes.append(f"n={r['n_seeds']}")
+    return Cell(mean=r["mean"], std=None if math.isnan(r["std"]) else r["std"], decimals=decimals, note=", ".join(notes))
+
+
+def _delta_cell(ours: Cell, paper: Cell) -> Cell:
+    if ours.missing or paper.missing:
+        return Cell()
+    return Cell(mean=ours.mean - paper.mean, decimals=1, signed=True)
+
+
+def _bold_pairs(cells: dict[str, Cell]) -> None:
+    """Bold the better of each (base, +MBA) pair; both on a tie; none if either is missing."""
+    for base, mba in PAIRS:
+        a, b = cells.get(base), cells.get(mba)
+        if a is None or b is None or a.missing or b.missing:
+            continue
+        ra, rb = format_number(a.mean, a.decimals), format_number(b.mean, b.decimals)
+        a.bold, b.bold = Decimal(ra) >= Decimal(rb), Decimal(rb) >= Decimal(ra)
+
+
+def by_key(agg_df) -> dict:
+    return {(r["key"], r["policy"]): r for r in agg_df.to_dict("records")} if agg_df is not None else {}
+
+
+def _method_row_tables(name: str, caption: str, header, rules, columns: list[str], ours, paper,
+                       decimals_ours: int, decimals_paper: int) -> Table:
+    """Methods as rows, `columns` (groups or tasks) as columns; with both sources: ours / paper / Δ rows."""
+    rows: list = []
+    for pair_i, pair in enumerate(PAIRS):
+        if pair_i:
+            rows.append("rule")
+        blocks = {}
+        for src, agg, dec in (("ours", ours, decimals_ours), ("paper", paper, decimals_paper)):
+            if agg is None:
+                continue
+            cells = {p: [_value_cell(agg, c, p, dec) for c in columns] for p in pair}
+            for j in range(len(columns)):
+                _bold_pairs({p: cells[p][j] for p in pair})
+            blocks[src] = cells
+        for p in pair:
+            if "ours" in blocks and "paper" in blocks:
+                rows.append([Cell(label=METHODS[p])] + blocks["ours"][p])
+                rows.append([Cell(label=f"{METHODS[p]} (paper)")] + blocks["paper"][p])
+                rows.append([Cell(label="Δ ours − paper")] +
+                            [_delta_cell(o, q) for o, q in zip(blocks["ours"][p], blocks["paper"][p])])
+            else:
+                (src,) = blocks
+                rows.append([Cell(label=METHODS[p] + (" (paper)" if src == "paper" else ""))] + blocks[src][p])
+    return Table(name, caption, header, rows, rules)
+
+
+def table1(ours, paper, note: str) -> Table:
+    cols = [*GROUPS, ALL]
+    counts = {g: len(group_members(g)) for g in cols}
+    header = [[("Method", 1)] + [(f"{GROUPS.get(g, 'Average')} ({counts[g]})", 1) for g in cols]]
+    caption = f"Success rates (%, mean ± std over seeds) of policies with and without MBA across {counts[ALL]} simulation tasks. {note}."
+    return _method_row_tables("table1", caption, header, [], cols, ours, paper, 1, 1)
+
+
+def table2(ours, paper, note: str) -> Table:
+    suites = [s for s in SUITE_NAMES if any(t.startswith(s + "/") for t in SHOWCASE)]
+    spans, start, rules = [("", 1)], 2, []
+    for s in suites:
+        n = sum(t.startswith(s + "/") for t in SHOWCASE)
+        spans.append((SUITE_NAMES[s], n))
+        rules.append((start, start + n - 1))
+        start += n
+    header = [spans, [("Method", 1)] + [(task_title(t), 1) for t in SHOWCASE]]
+    caption = f"Task-level success rates (%) on {len(SHOWCASE)} showcased tasks, with and without MBA. {note}."
+    return _method_row_tables("table2", caption, header, [rules], list(SHOWCASE), ours, paper, 1, 0)
+
+
+def task_title(task_id: str) -> str:
+    return task_id.split("/", 1)[1].replace("-", " ").title()
+
+
+def appendix(ours, paper, note: str) -> Table:
+    """Tasks as rows grouped by suite/difficulty; columns DP3, DP3+MBA, DP, DP+MBA (x ours, paper, Δ)."""
+    both = ours is not None and paper is not None
+    sub = ["ours", "paper", "Δ"] if both else None
+    if both:
+        header = [[("", 1)] + [(m, 3) for m in METHODS.values()], [("Task", 1)] + [(s, 1) for _ in METHODS for s in sub]]
+        rules = [[(2 + 3 * i, 4 + 3 * i) for i in range(len(METHODS))]]
+    else:
+        header, rules = [[("Task", 1)] + [(m, 1) for m in METHODS.values()]], []
+    rows: list = []
+    tasks = all_tasks()
+    for group, title in GROUPS.items():
+        members = [t.id for t in tasks if t.group == group]
+        rows.append(("section", f"{title} ({len(members)})"))
+        for key in [*members, group]:
+            label = Cell(label=f"mean ({title})" if key == group else task_title(key))
+            per_src = {}
+            for src, agg in (("ours", ours), ("paper", paper)):
+                if agg is None:
+                    continue
+                dec = 0 if src == "paper" and key != group else 1
+                cells = {p: _value_cell(agg, key, p, dec) for p in METHODS}
+                _bold_pairs(cells)
+                per_src[src] = cells
+            row = [label]
+            for p in METHODS:
+                if both:
+                    row += [per_src["ours"][p], per_src["paper"][p], _delta_cell(per_src["ours"][p], per_src["paper"][p])]
+                else:
+                    row.append(next(iter(per_src.values()))[p])
+            rows.append(row)
+            if key == group:
+                rows.append("rule")
+    rows.pop()  # no rule after the last group
+    caption = f"Per-task success rates (%) on all {len(tasks)} tasks, with each group's mean. {note}."
+    return Table("appendix", caption, header, rows, rules)

@@ -1,0 +1,72 @@
+"""The report's tables: contents and structure of the LaTeX, Markdown and CSV renderings."""
+
+import re
+
+import pandas as pd
+import pytest
+
+from mbabench import report
+from mbabench.tasks import all_tasks
+
+
+def _latex_rows(tex: str) -> list[str]:
+    body = tex.split(r"\midrule", 1)[1].split(r"\bottomrule")[0]
+    rows = [r.replace(r"\midrule", "").strip() for r in body.split(r"\\")]
+    return [r for r in rows if r]
+
+
+def _width(row: str) -> int:
+    row = row.replace(r"\midrule", "").strip()
+    width = 0
+    for cell in row.split("&"):
+        m = re.match(r"\s*\\multicolumn\{(\d+)\}", cell)
+        width += int(m.group(1)) if m else 1
+    return width
+
+
+@pytest.mark.parametrize("paper_only", [False, True])
+def test_latex_tables_are_structurally_valid_and_complete(results, tmp_path, paper_only):
+    out = tmp_path / "report"
+    rep = report.build(None if paper_only else results, out, fmt="latex", paper_only=paper_only)
+    for t in rep.tables:
+        tex = (out / f"{t.name}.tex").read_text()
+        for env in ("table*", "tabular"):
+            assert tex.count(rf"\begin{{{env}}}") == tex.count(rf"\end{{{env}}}") == 1
+        assert tex.count("{") == tex.count("}")
+        assert tex.count("$") % 2 == 0
+        spec = re.search(r"\\begin\{tabular\}\{([lc]+)\}", tex).group(1)
+        assert all(_width(r) == len(spec) for r in _latex_rows(tex)), t.name
+        assert t.n_cols == len(spec)
+    appendix = (out / "appendix.tex").read_text()
+    for task in all_tasks():
+        assert report.task_title(task.id) in appendix
+    for title in report.GROUPS.values():
+        assert title in appendix and title in (out / "table1.tex").read_text()
+    assert sum(1 for r in _latex_rows(appendix) if not r.startswith(r"\multicolumn")) == 57 + 6  # tasks + group means
+    captions = {t.name: t.caption for t in rep.tables}
+    assert "group" in captions["table1"].lower() and "group" not in captions["table2"].lower()  # Table 2 has no groups
+
+
+def test_missing_runs_are_marked_never_silently_averaged(results, tmp_path):
+    report.build(results, tmp_path / "r", fmt="markdown")
+    appendix = (tmp_path / "r" / "appendix.md").read_text()
+    shelf = next(line for line in appendix.splitlines() if line.startswith("| Shelf Place |"))
+    assert "50.0 ± 14.1 (n=2)" in shelf
+    assert "| 17 ± 10 |" in shelf  # the paper's DP3 shelf-place, side by side
+    hammer = next(line for line in appendix.splitlines() if line.startswith("| Hammer |"))  # Adroit hammer: no run
+    assert hammer.split("|")[2].strip() == "—"
+    table1 = (tmp_path / "r" / "table1.md").read_text()
+    assert "54.0 ± 11.1 (2/5 tasks, n=2)" in table1
+    # The paper's very-hard DP3 mean over the same two tasks (69 and 17), and the delta to ours.
+    assert "| 43.0 ± 7.0 (2/5 tasks) |" in table1 and "| +11.0 |" in table1
+    assert (results / "summary.parquet").exists() and (results / "aggregate.parquet").exists()
+    assert (tmp_path / "r" / "learning_curves.png").stat().st_size > 0
+    assert (tmp_path / "r" / "learning_curves.pdf").exists()
+
+
+def test_csv_tables_hold_the_numbers(results, tmp_path):
+    report.build(results, tmp_path / "c", fmt="csv", figures=False)
+    t2 = pd.read_csv(tmp_path / "c" / "table2.csv")
+    assert len(t2) == 11 * 4 and set(t2.key) == set(report.SHOWCASE)
+    row = t2[(t2.key == "metaworld/disassemble") & (t2.policy == "dp3")].iloc[0]
+    assert (row.ours_mean, row.ours_std, row.paper_mean, row.delta) == (58, 8, 69, -11)
