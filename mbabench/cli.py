@@ -287,8 +287,26 @@ def report_cmd(
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary))
         if rep.missing:
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
+    if rep.paired_summary is not None:
+        _print_paired(rep.paired_summary)
     for path in rep.files:
         console.print(f"wrote {path}", highlight=False)
+
+
+def _print_paired(rows) -> None:
+    from mbabench.report.paired import SAME_TASKS, pair_name
+
+    table = Table(title="+MBA − base over tasks (points): mean Δ [95% bootstrap CI], wins / ties / losses, Wilcoxon")
+    for col in ("pair", "source", "tasks", "mean Δ [95% CI]", "W/T/L (Δ≠0)", "W/T/L (|Δ|≤tie)", "Wilcoxon p (n)"):
+        table.add_column(col, justify="left" if col in ("pair", "source") else "right")
+    for r in rows.to_dict("records"):
+        source = r["source"] + (" (our tasks)" if r["scope"] == SAME_TASKS else "")
+        table.add_row(pair_name(r["base"], r["mba"]), source, str(r["n_tasks"]),
+                      f"{r['delta_mean']:+.1f} [{r['ci95_low']:+.1f}, {r['ci95_high']:+.1f}]",
+                      f"{r['wins']}/{r['ties']}/{r['losses']}",
+                      f"{r['wins_tol']}/{r['ties_tol']}/{r['losses_tol']} (tie ≤ {r['tie_points']:g})",
+                      "—" if r["wilcoxon_p"] != r["wilcoxon_p"] else f"{r['wilcoxon_p']:.2g} (n={r['wilcoxon_n']})")
+    console.print(table)
 
 
 def _print_results(agg, paper) -> None:

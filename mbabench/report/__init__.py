@@ -1,8 +1,11 @@
-"""The report: run folders -> summary and aggregate Parquet -> the paper's tables and learning curves.
+"""The report: run folders -> summary and aggregate Parquet -> the paper's tables, the paired
+statistics of MBA against its base policy, a forest plot and learning curves.
 
 The package, along its seams: `aggregation` (run folders -> summary -> per task / group statistics, and
-the paper's numbers in the same layout), `stats` (the statistics themselves), `tables` (the table model:
-cells, Table 1, Table 2, the appendix), `render` (LaTeX, Markdown, CSV), `figures` (learning curves),
+the paper's numbers in the same layout), `stats` (the statistics themselves: intervals, bootstrap,
+wins / ties / losses, signed-rank test), `paired` (MBA against its base policy per (task, seed), per task
+and over tasks, ours and the paper's), `tables` (the table model: cells, Table 1, Table 2, the appendix,
+the statistics tables), `render` (LaTeX, Markdown, CSV), `figures` (learning curves, the forest plot),
 and `build` (here), which ties them together for `mbabench report`.
 
 Everything is computed from the results schema (mbabench.results) only; the statistics are stated in
@@ -22,17 +25,21 @@ from mbabench.io import write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
                                          SUMMARY_COLUMNS, aggregate, group_members, paper_aggregate, paper_results,
                                          run_folders, summarize, summarize_run)
-from mbabench.report.figures import learning_curves
+from mbabench.report.figures import forest_plot, learning_curves
+from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas
 from mbabench.report.render import to_csv, to_latex, to_markdown
-from mbabench.report.stats import mean_std_ci
+from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell, Table, appendix,
-                                    by_key, format_number, table1, table2, task_title)
+                                    by_key, format_number, paired_table, stats_table, table1, table2, task_title)
 
 FORMATS = ("latex", "markdown", "csv")
+_EXT = {"latex": "tex", "markdown": "md", "csv": "csv"}
 __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", "SHOWCASE", "SUITE_NAMES",
-           "SUMMARY_COLUMNS", "Cell", "Report", "Table", "aggregate", "appendix", "build", "by_key", "format_number",
-           "group_members", "learning_curves", "mean_std_ci", "paper_aggregate", "paper_results", "run_folders",
-           "summarize", "summarize_run", "table1", "table2", "task_title", "to_csv", "to_latex", "to_markdown"]
+           "SUMMARY_COLUMNS", "TIE_POINTS", "Cell", "Report", "Table", "aggregate", "appendix", "bootstrap_ci",
+           "build", "by_key", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
+           "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
+           "paper_results", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run", "table1",
+           "table2", "task_title", "to_csv", "to_latex", "to_markdown", "wins_ties_losses"]
 
 
 @dataclasses.dataclass
@@ -42,17 +49,24 @@ class Report:
     aggregate: object | None
     tables: list[Table]
     missing: int  # (task, policy, seed) combinations of the observed grid with no finished run
+    paired: object | None = None  # per-task paired Δ (mbabench.report.paired), ours and the paper's
+    paired_summary: object | None = None  # the same over tasks: mean Δ, CI, W/T/L, Wilcoxon
 
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
-          figures: bool = True) -> Report:
-    """Write summary/aggregate Parquet (into `results`), the three tables in `fmt` and the learning curves (into `out`)."""
+          figures: bool = True, tie: float = TIE_POINTS) -> Report:
+    """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
+    tables (`stats`: over tasks, `paired`: per task) in `fmt`, the forest plot and the learning curves (into `out`).
+    With `paper_only`, the same from the paper's per-task numbers alone, the Parquet into `out`."""
+    import pandas as pd
+
     if fmt not in FORMATS:
         raise MbabenchError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
     files: list[Path] = []
     summary = agg = None
     if paper_only:
+        ours_note = None
         ours, note, task_note, paper = None, PAPER_STD_NOTE, PAPER_TASK_NOTE, paper_aggregate()
         out = Path(out) if out is not None else Path("results/report")
     else:
@@ -91,10 +105,41 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             text = to_csv(ours, paper if (paper_only or compare_paper) else None, keys[t.name])
         write_text(path, text)
         files.append(path)
+    # Paired statistics: ours (when both policies of a pair ran on a task) next to the paper's.
+    if paper_only:
+        deltas = paper_deltas(tie)
+        stats_rows = paired_summary(deltas, tie)
+        stats_note, parquet_dir = "The paper's per-task numbers", out
+    else:
+        ours_deltas = paired_deltas(summary, tie)
+        deltas = ours_deltas
+        if compare_paper and len(ours_deltas):  # the paper's numbers for the pairs we ran
+            theirs = paper_deltas(tie)
+            theirs = theirs[theirs["base"].isin(set(ours_deltas["base"]))]
+            deltas = pd.concat([ours_deltas, theirs], ignore_index=True)
+        stats_rows = paired_summary(deltas, tie, same_tasks_as=ours_deltas)
+        stats_note, parquet_dir = ours_note + ("; paper = MBA's published per-task numbers" if compare_paper else ""), results
+    if len(stats_rows):
+        records = stats_rows.to_dict("records")
+        for name, df in (("paired", deltas), ("paired_summary", stats_rows)):
+            write_parquet(df, parquet_dir / f"{name}.parquet")
+            files.append(parquet_dir / f"{name}.parquet")
+        for t in (stats_table(records, tie, stats_note), paired_table(deltas, stats_note)):
+            tables.append(t)
+            if fmt == "csv":
+                path, text = out / f"{t.name}.csv", (stats_rows if t.name == "stats" else deltas).to_csv(
+                    index=False, float_format="%.6g")
+            else:
+                path, text = out / f"{t.name}.{_EXT[fmt]}", (to_latex if fmt == "latex" else to_markdown)(t)
+            write_text(path, text)
+            files.append(path)
+        if figures:
+            files += forest_plot(deltas, records, out / "forest", tie)
     missing = 0
     if summary is not None:
         grid = summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()
         missing = grid - len(summary)
         if figures:
             files += learning_curves(results, summary, out / "learning_curves")
-    return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing)
+    return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
+                  paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None)

@@ -2,12 +2,14 @@
 
   per run      top-5 = mean of the 5 best evaluation success rates (DP3's final `SR_test_L5`,
                protocol.md §6), final = the last evaluation, best epoch = the first epoch reaching the max;
-  per task     mean and std over seeds, n seeds, a 95% t-interval;
+  per task     mean and std over seeds, n seeds, a 95% t-interval and a 95% percentile-bootstrap interval
+               over seeds (boot95_*; every resample enumerated for n ≤ 6 seeds, see stats.bootstrap_ci);
   per group    mean over the group's tasks of the per-task means (protocol.md §9 derives the paper's
                Table 1 this way, and so does "Average (57)": a mean over all 57 tasks, not over groups);
                ± is the mean over tasks of the per-task std, the convention that reproduces the paper's
                Table 1 from its per-task numbers; the group's 95% CI is a t-interval over seeds of the
-               per-seed group means (seed k's group score = mean over tasks of seed k's top-5).
+               per-seed group means (seed k's group score = mean over tasks of seed k's top-5), and the
+               bootstrap interval over the same per-seed group means.
 Std over seeds is the sample std (ddof=1); DP3 and the paper do not say which (protocol.md §6, §10.4).
 """
 
@@ -21,7 +23,7 @@ import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.report.stats import mean_std_ci
+from mbabench.report.stats import bootstrap_ci, mean_std_ci
 from mbabench.results import RunResult, read_table, top_k_mean
 from mbabench.tasks import all_tasks
 
@@ -107,7 +109,7 @@ def group_members(group: str) -> list[str]:
 
 
 AGGREGATE_COLUMNS = ("level", "key", "policy", "mean", "std", "n_seeds", "n_seeds_expected", "ci95_low",
-                     "ci95_high", "n_tasks", "n_tasks_expected")
+                     "ci95_high", "n_tasks", "n_tasks_expected", "boot95_low", "boot95_high")
 
 
 def aggregate(summary):
@@ -119,9 +121,11 @@ def aggregate(summary):
     per_task = {}
     for (task, policy), g in summary.groupby(["task", "policy"], sort=True):
         mean, std, n, lo, hi = mean_std_ci(g["top5_pct"])
+        blo, bhi = bootstrap_ci(g["top5_pct"])
         per_task[task, policy] = (mean, std, dict(zip(g["seed"], g["top5_pct"])))
         rows.append(dict(level="task", key=task, policy=policy, mean=mean, std=std, n_seeds=n,
-                         n_seeds_expected=len(expected_seeds), ci95_low=lo, ci95_high=hi, n_tasks=1, n_tasks_expected=1))
+                         n_seeds_expected=len(expected_seeds), ci95_low=lo, ci95_high=hi, n_tasks=1, n_tasks_expected=1,
+                         boot95_low=blo, boot95_high=bhi))
     for group in (*GROUPS, ALL):
         members = group_members(group)
         for policy in METHODS:
@@ -134,10 +138,12 @@ def aggregate(summary):
             common = set.intersection(*(set(d) for _, _, d in have))
             seed_means = [np.mean([d[s] for _, _, d in have]) for s in sorted(common)]
             _, _, _, lo, hi = mean_std_ci(seed_means)
+            blo, bhi = bootstrap_ci(seed_means)
             rows.append(dict(level="group", key=group, policy=policy, mean=float(np.mean(means)),
                              std=float(np.mean(stds)) if len(stds) == len(have) else math.nan,
                              n_seeds=min(len(d) for _, _, d in have), n_seeds_expected=len(expected_seeds),
-                             ci95_low=lo, ci95_high=hi, n_tasks=len(have), n_tasks_expected=len(members)))
+                             ci95_low=lo, ci95_high=hi, n_tasks=len(have), n_tasks_expected=len(members),
+                             boot95_low=blo, boot95_high=bhi))
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
 
 
@@ -152,7 +158,8 @@ def paper_aggregate(like=None):
     paper = paper_results()
     ours_tasks = {p: set(g["task"]) for p, g in like.groupby("policy")} if like is not None else {}
     rows = [dict(level="task", key=r.task, policy=r.policy, mean=r.mean, std=r.std, n_seeds=3, n_seeds_expected=3,
-                 ci95_low=math.nan, ci95_high=math.nan, n_tasks=1, n_tasks_expected=1) for r in paper.itertuples()]
+                 ci95_low=math.nan, ci95_high=math.nan, n_tasks=1, n_tasks_expected=1, boot95_low=math.nan,
+                 boot95_high=math.nan) for r in paper.itertuples()]
     for group in (*GROUPS, ALL):
         members = set(group_members(group))
         for policy in METHODS:
@@ -160,5 +167,6 @@ def paper_aggregate(like=None):
             g = paper[(paper["policy"] == policy) & paper["task"].isin(subset or members)]
             rows.append(dict(level="group", key=group, policy=policy, mean=float(g["mean"].mean()),
                              std=float(g["std"].mean()), n_seeds=3, n_seeds_expected=3, ci95_low=math.nan,
-                             ci95_high=math.nan, n_tasks=len(g), n_tasks_expected=len(members)))
+                             ci95_high=math.nan, n_tasks=len(g), n_tasks_expected=len(members), boot95_low=math.nan,
+                             boot95_high=math.nan))
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))

@@ -1,11 +1,11 @@
-"""Figures of the report: learning curves (PNG and PDF)."""
+"""Figures of the report (PNG and PDF): learning curves, and the forest plot of paired differences."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from mbabench import constants as C
-from mbabench.report.aggregation import GROUPS, METHODS
+from mbabench.report.aggregation import GROUPS, METHODS, PAIRS
 from mbabench.results import read_table
 
 
@@ -47,13 +47,76 @@ def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
     axes[0][0].set_ylabel("success rate (%)")
     axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
+    return _save(fig, out_stem)
+
+
+def _save(fig, out_stem: Path) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    from mbabench.io import atomic_path
+
     paths = []
     for ext in ("png", "pdf"):
         path = out_stem.with_suffix(f".{ext}")
-        from mbabench.io import atomic_path
-
         with atomic_path(path, suffix=f".{ext}") as tmp:
             fig.savefig(tmp, dpi=150, format=ext)
         paths.append(path)
     plt.close(fig)
     return paths
+
+
+def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
+    """Per-task paired Δ (+MBA − base, points) with 95% CIs, ours next to the paper's, one panel per pair;
+    the last row of each panel is the mean over tasks with its CI over tasks. Band: the |Δ| ≤ tie zone."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mbabench.report.paired import ALL_TASKS, SAME_TASKS, pair_name
+    from mbabench.report.tables import task_title
+    from mbabench.tasks import all_tasks
+
+    pairs = [p for p in PAIRS if ((deltas["base"] == p[0]) & (deltas["mba"] == p[1])).any()]
+    if not pairs:
+        return []
+    has_ours = (deltas["source"] == "ours").any()
+    order = {t.id: i for i, t in enumerate(all_tasks())}
+    style = {"ours": dict(color="tab:red", marker="o", label="ours"),
+             "paper": dict(color="0.35", marker="D", mfc="none", label="paper")}
+    n_rows = max(len(set(deltas[(deltas["base"] == b) & (deltas["source"] == ("ours" if has_ours else "paper"))]["task"]))
+                 for b, _ in pairs) + 1
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4.2 * len(pairs), 0.9 + 0.2 * n_rows), squeeze=False)
+    for ax, (base, mba) in zip(axes[0], pairs):
+        d = deltas[(deltas["base"] == base) & (deltas["mba"] == mba)]
+        tasks = sorted(set(d[d["source"] == ("ours" if has_ours else "paper")]["task"]), key=order.get)
+        y = {t: len(tasks) - i for i, t in enumerate(tasks)}
+        ax.axvspan(-tie, tie, color="0.92", zorder=0)
+        ax.axvline(0, color="0.5", linewidth=0.8, zorder=1)
+        for k, source in enumerate(("ours", "paper")):
+            off = (0.15 if k == 0 else -0.15) if has_ours else 0.0
+            rows = d[(d["source"] == source) & d["task"].isin(tasks)]
+            if rows.empty:
+                continue
+            ys = [y[t] + off for t in rows["task"]]
+            xerr = [(rows["delta"] - rows["ci95_low"]).fillna(0).to_numpy(), (rows["ci95_high"] - rows["delta"]).fillna(0).to_numpy()]
+            ax.errorbar(rows["delta"], ys, xerr=xerr, linestyle="none", markersize=3.5, capsize=0, elinewidth=1,
+                        **style[source])
+            scope = SAME_TASKS if (source == "paper" and has_ours) else ALL_TASKS
+            s = [r for r in summary_rows if (r["source"], r["base"], r["mba"], r["scope"]) == (source, base, mba, scope)]
+            if s:
+                r = s[0]
+                ax.errorbar([r["delta_mean"]], [off], xerr=[[r["delta_mean"] - r["ci95_low"]], [r["ci95_high"] - r["delta_mean"]]],
+                            linestyle="none", markersize=5, capsize=2, elinewidth=1.5,
+                            **{**style[source], "label": None})
+        labels = [task_title(t) if t.startswith("metaworld/") else f"{t.split('/')[0].title()} {task_title(t)}" for t in tasks]
+        ax.set_yticks([0] + [y[t] for t in tasks], [f"mean ({len(tasks)} tasks)"] + labels, fontsize=6)
+        ax.axhline(0.5, color="0.7", linewidth=0.6)
+        ax.set_ylim(-0.8, len(tasks) + 0.8)
+        ax.set_xlabel("Δ top-5 success (points)", fontsize=8)
+        ax.set_title(pair_name(base, mba), fontsize=9)
+        ax.tick_params(axis="x", labelsize=7)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return _save(fig, out_stem)

@@ -10,7 +10,8 @@ from mbabench.report.tables import Cell, Table, by_key, format_number
 
 def _tex_escape(s: str) -> str:
     for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
-                 ("±", r"$\pm$"), ("Δ", r"$\Delta$"), ("−", "$-$"), ("—", "---")):
+                 ("±", r"$\pm$"), ("Δ", r"$\Delta$"), ("−", "$-$"), ("—", "---"),
+                 ("|", r"\textbar{}"), ("≠", r"$\neq$"), ("≤", r"$\le$"), ("→", r"$\rightarrow$")):
         s = s.replace(a, b)
     return s
 
@@ -64,11 +65,15 @@ def _cell_md(c: Cell) -> str:
     return f"{body} ({c.note})" if c.note else body
 
 
+def _md_escape(s: str) -> str:
+    return s.replace("|", r"\|")  # a pipe inside a cell would end it
+
+
 def to_markdown(t: Table) -> str:
     # Markdown has no column spans: a spanning header is prefixed to the names below it.
-    names = [text for text, _ in t.header[-1]]
+    names = [_md_escape(text) for text, _ in t.header[-1]]
     if len(t.header) > 1:
-        top = [text for text, span in t.header[0] for _ in range(span)]
+        top = [_md_escape(text) for text, span in t.header[0] for _ in range(span)]
         names = [f"{a} {b}".strip() if a else b for a, b in zip(top, names)]
     lines = [f"**{t.name}.** {t.caption}", "", "| " + " | ".join(names) + " |",
              "|" + "|".join([":--"] + ["--:"] * (len(names) - 1)) + "|"]
@@ -78,7 +83,7 @@ def to_markdown(t: Table) -> str:
         if isinstance(row, tuple):
             lines.append("| " + " | ".join([f"*{row[1]}*"] + [""] * (len(names) - 1)) + " |")
         else:
-            lines.append("| " + " | ".join(_cell_md(c) for c in row) + " |")
+            lines.append("| " + " | ".join(_md_escape(_cell_md(c)) for c in row) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -94,7 +99,8 @@ def to_csv(ours, paper, keys: list[str]) -> str:
             row = {"key": key, "policy": policy}
             if ours is not None:
                 row.update({f"ours_{k}": (a[k] if a is not None else math.nan) for k in
-                            ("mean", "std", "n_seeds", "n_seeds_expected", "ci95_low", "ci95_high", "n_tasks", "n_tasks_expected")})
+                            ("mean", "std", "n_seeds", "n_seeds_expected", "ci95_low", "ci95_high", "n_tasks", "n_tasks_expected",
+                             "boot95_low", "boot95_high")})
             if paper is not None:
                 row.update(paper_mean=b["mean"] if b is not None else math.nan, paper_std=b["std"] if b is not None else math.nan)
             if ours is not None and paper is not None:

@@ -179,3 +179,83 @@ def appendix(ours, paper, note: str) -> Table:
     rows.pop()  # no rule after the last group
     caption = f"Per-task success rates (%) on all {len(tasks)} tasks, with each group's mean. {note}."
     return Table("appendix", caption, header, rows, rules)
+
+
+# ---------------------------------------------------------------- statistics tables (mbabench.report.paired)
+PAIRED_NOTE = ("Δ = top-5 success of +MBA minus that of its base policy, in points. Ours: per task the mean over seeds "
+               "of the paired Δ (same task, seed and evaluation seeds), 95% CI by percentile bootstrap over seeds "
+               "(all resamples enumerated); paper: the difference of its published per-task means (3 seeds; "
+               "it gives no per-seed numbers, so no CI)")
+SUMMARY_NOTE = ("Over tasks: the mean of the per-task Δ with a 95% percentile-bootstrap CI over tasks "
+                "(10,000 resamples, fixed seed); W / T / L = tasks where +MBA wins / ties / loses, counting "
+                "every difference (tie: Δ = 0) and with ties at |Δ| ≤ {tie:g} points; Wilcoxon signed-rank "
+                "test (two-sided, scipy) on the per-task Δ, zero differences dropped, n = the non-zero ones")
+
+
+def _delta_text(d: float, low: float = math.nan, high: float = math.nan) -> str:
+    if math.isnan(d):
+        return "—"
+    text = format_number(d, 1, signed=True)
+    if not (math.isnan(low) or math.isnan(high)):
+        text += f" [{format_number(low, 1, signed=True)}, {format_number(high, 1, signed=True)}]"
+    return text
+
+
+def _p_text(p: float, n: int) -> str:
+    return "—" if math.isnan(p) else f"{p:.2g} (n={n})"
+
+
+def stats_table(summary_rows, tie: float, note: str) -> Table:
+    """One row per (pair, source, scope): tasks, mean Δ [CI], W/T/L under both tie rules, Wilcoxon p (n)."""
+    from mbabench.report.paired import SAME_TASKS, pair_name
+
+    header = [[("Pair", 1), ("Source", 1), ("Tasks", 1), ("mean Δ [95% CI]", 1), ("W / T / L (Δ ≠ 0)", 1),
+               (f"W / T / L (|Δ| ≤ {tie:g})", 1), ("Wilcoxon p (n)", 1)]]
+    rows: list = []
+    for i, (base, mba) in enumerate(PAIRS):
+        block = [r for r in summary_rows if (r["base"], r["mba"]) == (base, mba)]
+        if not block:
+            continue
+        if rows:
+            rows.append("rule")
+        for r in block:
+            source = "ours" if r["source"] == "ours" else ("paper, our tasks" if r["scope"] == SAME_TASKS else "paper")
+            rows.append([Cell(label=pair_name(base, mba)), Cell(label=source), Cell(label=str(r["n_tasks"])),
+                         Cell(label=_delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"])),
+                         Cell(label=f"{r['wins']} / {r['ties']} / {r['losses']}"),
+                         Cell(label=f"{r['wins_tol']} / {r['ties_tol']} / {r['losses_tol']}"),
+                         Cell(label=_p_text(r["wilcoxon_p"], r["wilcoxon_n"]))])
+    caption = f"MBA against its base policy over tasks. {SUMMARY_NOTE.format(tie=tie)}. {note}."
+    return Table("stats", caption, header, rows)
+
+
+def paired_table(deltas, note: str) -> Table:
+    """Tasks as rows (registry order, sections by group); per pair the paper's Δ and, when present, ours with its CI."""
+    from mbabench.report.paired import pair_name
+
+    sources = [s for s in ("ours", "paper") if s in set(deltas["source"])]
+    pairs = [p for p in PAIRS if ((deltas["base"] == p[0]) & (deltas["mba"] == p[1])).any()]
+    idx = {(r["source"], r["base"], r["task"]): r for r in deltas.to_dict("records")}
+    ours_tasks = {r["task"] for r in idx.values() if r["source"] == "ours"}
+    if len(sources) > 1:
+        header = [[("", 1)] + [(pair_name(*p), len(sources)) for p in pairs],
+                  [("Task", 1)] + [(s, 1) for _ in pairs for s in sources]]
+        rules = [[(2 + len(sources) * i, 1 + len(sources) * (i + 1)) for i in range(len(pairs))]]
+    else:
+        header, rules = [[("Task", 1)] + [(pair_name(*p), 1) for p in pairs]], []
+    rows: list = []
+    tasks = all_tasks()
+    for group, title in GROUPS.items():
+        members = [t.id for t in tasks if t.group == group and (not ours_tasks or t.id in ours_tasks)]
+        if not members:
+            continue
+        rows.append(("section", f"{title} ({len(members)})"))
+        for task in members:
+            row = [Cell(label=task_title(task))]
+            for base, _ in pairs:
+                for s in sources:
+                    r = idx.get((s, base, task))
+                    row.append(Cell(label=_delta_text(r["delta"], r["ci95_low"], r["ci95_high"]) if r else "—"))
+            rows.append(row)
+    caption = f"Per-task paired differences. {PAIRED_NOTE}. {note}."
+    return Table("paired", caption, header, rows, rules)

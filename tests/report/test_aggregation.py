@@ -57,7 +57,10 @@ def test_paper_only_group_means_equal_the_csv_per_task_means(tmp_path):
     rep = report.build(None, tmp_path / "paper", fmt="markdown", paper_only=True)
     table1 = (tmp_path / "paper" / "table1.md").read_text()
     assert "| DP3+MBA (paper) | **79.7 ± 0.7** | 52.3 ± 2.8 |" in table1  # half-up: 52.25 -> 52.3
-    assert rep.summary is None and len(rep.files) == 3
+    assert rep.summary is None
+    assert sorted(f.name for f in rep.files) == sorted(["table1.md", "table2.md", "appendix.md", "stats.md", "paired.md",
+                                                        "paired.parquet", "paired_summary.parquet", "forest.png",
+                                                        "forest.pdf"])
 
 
 def test_profiles_are_never_mixed(results):

@@ -1,0 +1,87 @@
+"""Paired comparisons of each policy with its +MBA version: per (task, seed), per task, over tasks.
+
+A pair is (base, +MBA) = (DP3, DP3+MBA) or (DP, DP+MBA). Ours: Δ(task, seed) = top-5 of the +MBA run
+minus top-5 of the base run of the same task and seed (both evaluated on the same fixed evaluation
+seeds, `eval.seed_base + k`); a task's Δ is the mean over the seeds both policies finished, with a
+bootstrap interval over those seeds. Over tasks: the mean of the per-task Δ, a bootstrap interval over
+tasks, wins / ties / losses under two tie rules (every difference counts: Δ = 0 is the only tie; and
+|Δ| ≤ TIE_POINTS points is a tie) and the Wilcoxon signed-rank test of the per-task Δ.
+
+The paper publishes per-task means and stds only, not per-seed numbers, so its per-task Δ is the
+difference of the two means and has no interval; the over-tasks statistics are the same machinery.
+"""
+
+from __future__ import annotations
+
+import math
+
+from mbabench.report.aggregation import METHODS, PAIRS, paper_results
+from mbabench.report.stats import TIE_POINTS, bootstrap_ci, outcome, over_tasks
+
+PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
+                  "outcome", "outcome_tol")
+PAIRED_SUMMARY_COLUMNS = ("source", "base", "mba", "scope", "n_tasks", "delta_mean", "ci95_low", "ci95_high", "wins",
+                          "ties", "losses", "tie_points", "wins_tol", "ties_tol", "losses_tol", "wilcoxon_stat",
+                          "wilcoxon_p", "wilcoxon_n")
+ALL_TASKS = "all tasks"  # scope of a summary row over every task the source has
+SAME_TASKS = "our tasks"  # scope of the paper's summary row restricted to the tasks we ran
+
+
+def pair_name(base: str, mba: str) -> str:
+    return f"{METHODS[base]} → {METHODS[mba]}"
+
+
+def paired_deltas(summary, tie: float = TIE_POINTS):
+    """Ours, per task and pair: Δ over the seeds both policies finished (tasks where one is missing are left out)."""
+    import numpy as np
+    import pandas as pd
+
+    rows = []
+    for base, mba in PAIRS:
+        a = summary[summary["policy"] == base].set_index(["task", "seed"])["top5_pct"]
+        b = summary[summary["policy"] == mba].set_index(["task", "seed"])["top5_pct"]
+        both = pd.concat({"base": a, "mba": b}, axis=1, join="inner")
+        if both.empty:
+            continue
+        groups = summary.drop_duplicates("task").set_index("task")["group"]
+        for task, g in both.groupby(level="task", sort=True):
+            d = (g["mba"] - g["base"]).to_numpy(dtype=float)
+            mean = float(d.mean())
+            low, high = bootstrap_ci(d)
+            rows.append(dict(source="ours", base=base, mba=mba, task=task, group=groups[task], n_seeds=len(d),
+                             delta=mean, delta_std=float(np.std(d, ddof=1)) if len(d) > 1 else math.nan,
+                             ci95_low=low, ci95_high=high, outcome=outcome(mean), outcome_tol=outcome(mean, tie)))
+    return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
+
+
+def paper_deltas(tie: float = TIE_POINTS):
+    """The paper's per-task Δ: difference of its published means (3 seeds; no per-seed values, so no interval)."""
+    import pandas as pd
+
+    paper = paper_results()
+    rows = []
+    for base, mba in PAIRS:
+        a = paper[paper["policy"] == base].set_index("task")
+        b = paper[paper["policy"] == mba].set_index("task")
+        for task in sorted(set(a.index) & set(b.index)):
+            d = float(b.loc[task, "mean"] - a.loc[task, "mean"])
+            rows.append(dict(source="paper", base=base, mba=mba, task=task, group=a.loc[task, "group"], n_seeds=3,
+                             delta=d, delta_std=math.nan, ci95_low=math.nan, ci95_high=math.nan,
+                             outcome=outcome(d), outcome_tol=outcome(d, tie)))
+    return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
+
+
+def paired_summary(deltas, tie: float = TIE_POINTS, same_tasks_as=None):
+    """One row per (source, pair) over all its tasks; with `same_tasks_as` (our deltas), the paper's
+    pairs also over exactly the tasks we have for that pair (scope SAME_TASKS), to compare like with like."""
+    import pandas as pd
+
+    rows = []
+    for (source, base, mba), g in deltas.groupby(["source", "base", "mba"], sort=False):
+        rows.append(dict(source=source, base=base, mba=mba, scope=ALL_TASKS, **over_tasks(g["delta"], tie)))
+        if source == "paper" and same_tasks_as is not None:
+            ours = same_tasks_as[(same_tasks_as["base"] == base) & (same_tasks_as["mba"] == mba)]
+            if len(ours):
+                sub = g[g["task"].isin(set(ours["task"]))]
+                rows.append(dict(source=source, base=base, mba=mba, scope=SAME_TASKS, **over_tasks(sub["delta"], tie)))
+    return pd.DataFrame(rows, columns=list(PAIRED_SUMMARY_COLUMNS))

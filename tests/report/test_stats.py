@@ -1,0 +1,120 @@
+"""The report's statistics: bootstrap intervals, paired differences, wins / ties / losses and the signed-rank
+test on a hand-made results tree with known values, and the paper's own counts under --paper-only."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from report_tree import make_run
+from scipy import stats as sps
+
+from mbabench import report
+from mbabench.report import paired, stats
+
+# Per task: (DP3 top-5 per seed, DP3+MBA top-5 per seed), as rates; one evaluation each, so top-5 = the rate.
+TREE = {
+    "metaworld/disassemble": ([0.2, 0.4, 0.3], [0.5, 0.6, 0.7]),  # Δ 30, 20, 40 -> +30: win, win
+    "metaworld/bin-picking": ([0.5, 0.5, 0.5], [0.5, 0.6, 0.4]),  # Δ 0, 10, -10 -> 0: tie, tie
+    "metaworld/sweep-into": ([0.1, 0.1, 0.1], [0.2, 0.1, 0.1]),  # Δ 10, 0, 0 -> +3.33: win, tie (|Δ| ≤ 5)
+    "metaworld/dial-turn": ([0.9, 0.8, 0.7], [0.8, 0.7, 0.6]),  # Δ -10 x 3 -> -10: loss, loss
+    "metaworld/drawer-open": ([0.3, 0.3, 0.3], [0.4, 0.5, 0.6]),  # Δ 10, 20, 30 -> +20: win, win
+}
+TASK_DELTAS = {"metaworld/disassemble": 30.0, "metaworld/bin-picking": 0.0, "metaworld/sweep-into": 10 / 3,
+               "metaworld/dial-turn": -10.0, "metaworld/drawer-open": 20.0}
+
+
+@pytest.fixture
+def tree(tmp_path):
+    out = tmp_path / "results"
+    for task, (base, mba) in TREE.items():
+        for seed, (a, b) in enumerate(zip(base, mba)):
+            make_run(out, task, "dp3", seed, [a])
+            make_run(out, task, "dp3_mba", seed, [b])
+    make_run(out, "metaworld/hammer", "dp3", 0, [0.5])  # no DP3+MBA run: not paired
+    make_run(out, "metaworld/hammer", "dp", 0, [0.5])  # DP without DP+MBA: no DP pair at all
+    return out
+
+
+def test_bootstrap_ci_of_a_fixed_sample():
+    # n = 3: the 27 equally likely resamples are enumerated; their means sorted are 0 (x1), 10/3 (x3), ...
+    # The 2.5% quantile (numpy's linear rule) sits 0.65 of the way from 0 to 10/3; the interval is symmetric.
+    low, high = stats.bootstrap_ci([0.0, 10.0, 20.0])
+    assert (low, high) == (pytest.approx(0.65 * 10 / 3), pytest.approx(20 - 0.65 * 10 / 3))
+    assert stats.bootstrap_ci([5.0, 5.0, 5.0]) == (5.0, 5.0)
+    assert all(math.isnan(x) for x in stats.bootstrap_ci([42.0]))  # one seed: no interval
+    # Large n (Monte Carlo, fixed seed): close to the normal interval mean ± 1.96 s_plugin / sqrt(n), and reproducible.
+    x = np.random.default_rng(1).normal(50, 10, size=400)
+    half = 1.959964 * x.std(ddof=0) / math.sqrt(len(x))
+    low, high = stats.bootstrap_ci(x)
+    assert low == pytest.approx(x.mean() - half, abs=0.15) and high == pytest.approx(x.mean() + half, abs=0.15)
+    assert stats.bootstrap_ci(x) == (low, high)
+
+
+def test_outcome_tie_rules():
+    assert [stats.outcome(d) for d in (0.0, 1e-12, 0.1, -0.1)] == ["tie", "tie", "win", "loss"]
+    assert [stats.outcome(d, 5.0) for d in (5.0, -5.0, 5.1, -5.1)] == ["tie", "tie", "win", "loss"]
+    assert stats.outcome(100 * 0.65 - 100 * 0.6, 5.0) == "tie"  # 5.000000000000007 is 5 points
+    assert stats.wins_ties_losses([3, 0, -1, 7, -6], 5.0) == (1, 3, 1)
+
+
+def test_paired_differences_on_a_hand_made_tree(tree):
+    d = paired.paired_deltas(report.summarize(tree))
+    assert set(d["base"]) == {"dp3"} and set(d["task"]) == set(TREE)  # hammer has no pair
+    d = d.set_index("task")
+    for task, delta in TASK_DELTAS.items():
+        assert d.loc[task, "delta"] == pytest.approx(delta) and d.loc[task, "n_seeds"] == 3
+    # The per-task CI is the bootstrap over that task's per-seed differences.
+    assert (d.loc["metaworld/disassemble", "ci95_low"], d.loc["metaworld/disassemble", "ci95_high"]) == (
+        pytest.approx(20 + 0.65 * 10 / 3), pytest.approx(40 - 0.65 * 10 / 3))
+    assert d.loc["metaworld/disassemble", "delta_std"] == pytest.approx(10.0)
+    assert d.loc["metaworld/dial-turn", "ci95_low"] == pytest.approx(-10.0) == d.loc["metaworld/dial-turn", "ci95_high"]
+    assert list(d.loc[list(TASK_DELTAS), "outcome"]) == ["win", "tie", "win", "loss", "win"]
+    assert list(d.loc[list(TASK_DELTAS), "outcome_tol"]) == ["win", "tie", "tie", "loss", "win"]
+
+
+def test_over_tasks_wins_ties_losses_and_wilcoxon_against_scipy(tree):
+    d = paired.paired_deltas(report.summarize(tree))
+    s = paired.paired_summary(d).iloc[0]
+    values = list(TASK_DELTAS.values())
+    assert (s["n_tasks"], s["delta_mean"]) == (5, pytest.approx(np.mean(values)))
+    assert (s["wins"], s["ties"], s["losses"]) == (3, 1, 1)
+    assert (s["wins_tol"], s["ties_tol"], s["losses_tol"], s["tie_points"]) == (2, 2, 1, 5.0)
+    assert (s["ci95_low"], s["ci95_high"]) == pytest.approx(stats.bootstrap_ci(values))
+    ref = sps.wilcoxon([30.0, 10 / 3, -10.0, 20.0])  # scipy on the same numbers, the zero difference dropped
+    assert (s["wilcoxon_stat"], s["wilcoxon_p"], s["wilcoxon_n"]) == (pytest.approx(ref.statistic),
+                                                                      pytest.approx(ref.pvalue), 4)
+    assert sps.wilcoxon(values).pvalue == pytest.approx(s["wilcoxon_p"])  # scipy's own zero handling agrees
+    assert math.isnan(stats.signed_rank([0.0, 0.0])[1])
+
+
+def test_report_writes_the_statistics_ours_next_to_the_paper(tree, tmp_path):
+    rep = report.build(tree, tmp_path / "r", fmt="markdown")
+    names = {f.name for f in rep.files}
+    assert {"paired.parquet", "paired_summary.parquet", "stats.md", "paired.md", "forest.png", "forest.pdf"} <= names
+    s = pd.read_parquet(tree / "paired_summary.parquet")
+    # Only the pairs we ran (no DP+MBA run here, so no DP pair), the paper's over all 57 tasks and over ours.
+    assert list(zip(s["base"], s["source"], s["scope"])) == [("dp3", "ours", "all tasks"), ("dp3", "paper", "all tasks"),
+                                                             ("dp3", "paper", "our tasks")]
+    same = s[(s["source"] == "paper") & (s["scope"] == "our tasks")].iloc[0]
+    paper = report.paper_results().set_index(["task", "policy"])["mean"]
+    expected = [paper[t, "dp3_mba"] - paper[t, "dp3"] for t in TREE]  # +29 +20 +19 +19 +0
+    assert (same["n_tasks"], same["delta_mean"]) == (5, pytest.approx(np.mean(expected)))
+    table = (tmp_path / "r" / "stats.md").read_text()
+    assert "| DP3 → DP3+MBA | ours | 5 | +8.7 [" in table and "| 3 / 1 / 1 | 2 / 2 / 1 |" in table
+    per_task = (tmp_path / "r" / "paired.md").read_text()
+    assert "| Disassemble | +30.0 [+22.2, +37.8] | +29.0 |" in per_task
+
+
+def test_paper_only_wins_ties_losses_reproduce_the_issue_counts(tmp_path):
+    s = paired.paired_summary(paired.paper_deltas()).set_index("base")
+    counts = {b: tuple(int(s.loc[b, c]) for c in ("wins", "ties", "losses", "wins_tol", "ties_tol", "losses_tol"))
+              for b in ("dp3", "dp")}
+    assert counts == {"dp3": (29, 19, 9, 19, 36, 2), "dp": (36, 12, 9, 26, 27, 4)}
+    assert (s.loc["dp3", "n_tasks"], s.loc["dp", "n_tasks"]) == (57, 57)
+    assert s.loc["dp3", "delta_mean"] == pytest.approx(7.368421, abs=1e-6)
+    csv = report.paper_results().pivot(index="task", columns="policy", values="mean")
+    assert s.loc["dp", "wilcoxon_p"] == pytest.approx(sps.wilcoxon(csv["dp_mba"] - csv["dp"]).pvalue)
+    report.build(None, tmp_path / "p", fmt="latex", paper_only=True, figures=False)
+    tex = (tmp_path / "p" / "stats.tex").read_text()
+    assert "29 / 19 / 9 & 19 / 36 / 2" in tex and "36 / 12 / 9 & 26 / 27 / 4" in tex
