@@ -143,7 +143,7 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     import dataclasses as dc
     from pathlib import Path
 
-    from mbabench.train import load_ema_policy, resolve_device
+    from mbabench.checkpoint import load_ema_policy, resolve_device
 
     folder = Path(folder)
     if not (folder / C.RUN_CHECKPOINT).exists():

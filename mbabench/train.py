@@ -14,7 +14,6 @@ exactly the losses the uninterrupted run would have.
 from __future__ import annotations
 
 import copy
-import random
 import time
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import torch
 
 from mbabench import constants as C
 from mbabench import results
+from mbabench.checkpoint import make_ema, resolve_device, rng_state, seed_everything, set_rng_state, truncate_log
 from mbabench.demos.dataset import DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
@@ -30,50 +30,6 @@ from mbabench.io import read_json, torch_load, torch_save, write_json
 from mbabench.policies import POLICIES, build_policy, uses_object_motion
 from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
 from mbabench.tasks import TaskSpec, get_task
-
-
-def resolve_device(device: str) -> torch.device:
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise MbabenchError(f"device {device!r} requested but CUDA is not available")
-    try:
-        return torch.device(device)
-    except RuntimeError:
-        raise MbabenchError(f"unknown device {device!r}; use auto, cpu or cuda[:k]") from None
-
-
-def seed_everything(seed: int) -> None:
-    """DP3 seeds torch, numpy and python `random` with `training.seed`."""
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def rng_state(loader_gen: torch.Generator) -> dict:
-    """All RNG states as tensors / plain values (loadable with weights_only=True)."""
-    np_state = np.random.get_state()
-    state = {
-        "torch": torch.get_rng_state(),
-        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
-                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
-        "python": random.getstate(),
-        "loader": loader_gen.get_state(),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def set_rng_state(state: dict, loader_gen: torch.Generator) -> None:
-    torch.set_rng_state(state["torch"])
-    n = state["numpy"]
-    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    loader_gen.set_state(state["loader"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
@@ -105,30 +61,8 @@ def open_loop_action_mse(policy, dataset: DemoDataset, device: torch.device, max
     return float(torch.mean((pred - batch[C.ACTION]) ** 2))
 
 
-def make_ema(policy, profile: Profile):
-    from diffusers.training_utils import EMAModel
-
-    t = profile.training
-    return EMAModel(policy.parameters(), decay=t.ema_max_decay, min_decay=0.0, update_after_step=t.ema_update_after_step,
-                    use_ema_warmup=True, inv_gamma=t.ema_inv_gamma, power=t.ema_power)
-
-
-def load_ema_policy(folder: Path, device: torch.device):
-    """Rebuild a run's policy from config.json + checkpoint.pt with the EMA weights (for evaluation)."""
-    config = read_json(folder / C.RUN_CONFIG)
-    profile = profile_from_dict(config["profile"])
-    spec = get_task(config["task"])
-    policy = build_policy(config["policy"], spec.action_dim, spec.agent_pos_dim, profile)
-    ckpt = torch_load(folder / C.RUN_CHECKPOINT)
-    policy.load_state_dict(ckpt["model"])
-    ema = make_ema(policy, profile)
-    ema.load_state_dict(ckpt["ema"])
-    ema.copy_to(policy.parameters())
-    return policy.to(device).eval(), config, profile, spec, ckpt
-
-
 def _save_checkpoint(path: Path, state: dict) -> None:
-    torch_save(state, path)
+    torch_save(state, path)  # one seam, so the tests can crash a run between two checkpoints
 
 
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
@@ -184,9 +118,10 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         ema.to(dev)
         optimizer.load_state_dict(ckpt["optimizer"])
         lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
-        set_rng_state(ckpt["rng"], loader_gen)
+        set_rng_state(ckpt["rng"], loader=loader_gen)
         start_epoch, step, wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
-        _truncate_logs(folder, start_epoch)
+        for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES):
+            truncate_log(folder / name, "epoch", last=start_epoch - 1)
         evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
     write_json(folder / C.RUN_CONFIG, config | {"num_parameters": sum(p.numel() for p in model.parameters())})
     eval_policy = copy.deepcopy(model).eval()
@@ -194,7 +129,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     def checkpoint(next_epoch: int) -> None:
         _save_checkpoint(ckpt_path, {
             "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
-            "lr_scheduler": lr_scheduler.state_dict(), "rng": rng_state(loader_gen),
+            "lr_scheduler": lr_scheduler.state_dict(), "rng": rng_state(loader=loader_gen),
             "epoch": next_epoch, "step": step, "wall_time_s": wall})
 
     bar = _progress(progress)
@@ -255,16 +190,6 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                       wall_time_s=wall, code_version=results.code_version(),
                       suite_version=C.SUITE_VERSION[spec.suite]).write(folder)
     return folder
-
-
-def _truncate_logs(folder: Path, next_epoch: int) -> None:
-    """Drop log rows of epochs after the checkpoint (written before a crash), so a resume never duplicates rows."""
-    from mbabench.io import write_parquet
-
-    for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES):
-        df = results.read_table(folder, name)
-        if len(df) and (df["epoch"] >= next_epoch).any():
-            write_parquet(df[df["epoch"] < next_epoch], folder / name)
 
 
 def _progress(enabled: bool):

@@ -105,7 +105,7 @@ def _timed(fn, device: torch.device, repeats: int, warmup: int = 1) -> float:
 def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metaworld/hammer", batch_size: int | None = None,
                  repeats: int = 5, policies: tuple[str, ...] = tuple(POLICIES)) -> dict:
     """Measure every policy; returns {'rows': [...], 'ratios': {...}, ...} (also what the CLI writes as JSON)."""
-    from mbabench.train import resolve_device
+    from mbabench.checkpoint import resolve_device
 
     if config not in ("paper", "cpu", "smoke"):
         raise MbabenchError(f"--config must be paper, cpu or smoke, got {config!r}")

@@ -118,11 +118,6 @@ def _vec_env(spec: TaskSpec, n_envs: int, seed: int):
     return VecMonitor(vec)
 
 
-def _resolve_device(device: str) -> str:
-    # SB3 runs MLP policies faster on the CPU than on a GPU (its own warning says so); `auto` => cpu.
-    return "cpu" if device == "auto" else device
-
-
 # ----------------------------------------------------------------------------- training
 def _save_atomic(model, path: Path) -> None:
     import io
@@ -230,6 +225,8 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     import torch
     from stable_baselines3 import PPO
 
+    from mbabench.checkpoint import resolve_device
+
     if spec.suite != "dexart":
         raise MbabenchError(f"{spec.id}: the PPO expert is for DexArt tasks")
     prof = get_profile(profile)
@@ -255,7 +252,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                 env.training = False  # statistics stay those the warm start fitted (see _warm_start)
     try:
         if resume and ckpt.exists():
-            model = PPO.load(str(ckpt), env=env, device=_resolve_device(device))
+            model = PPO.load(str(ckpt), env=env, device=resolve_device(device, auto="cpu"))
             done = int(model.num_timesteps)
             if done >= total:
                 return ckpt
@@ -270,7 +267,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                 ent_coef=prof.ent_coef, vf_coef=prof.vf_coef, max_grad_norm=prof.max_grad_norm, seed=seed,
                 policy_kwargs={"net_arch": {"pi": list(prof.net_arch), "vf": list(prof.net_arch)},
                                "activation_fn": torch.nn.ReLU},
-                device=_resolve_device(device), verbose=0)
+                device=resolve_device(device, auto="cpu"), verbose=0)
             done = 0
             if prof.warm_start_episodes > 0:
                 _warm_start(model, env, spec, prof, seed, out, console)

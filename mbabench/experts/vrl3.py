@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mbabench import constants as C
+from mbabench.checkpoint import resolve_device, rng_state, set_rng_state, truncate_log
 from mbabench.errors import MbabenchError
 from mbabench.io import append_parquet, read_json, torch_load, torch_save, write_json
 from mbabench.tasks import TaskSpec
@@ -521,30 +522,6 @@ def replay_demos(spec: TaskSpec, paths: list[dict], seed: int) -> list[dict[str,
 
 
 # =====================================================================================  training
-def _resolve_device(device: str) -> str:
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise MbabenchError("--device cuda requested but torch sees no CUDA device")
-    if device != "cpu" and not device.startswith("cuda"):
-        raise MbabenchError(f"unknown device {device!r}; use auto, cpu or cuda")
-    return device
-
-
-def _rng_state(rng: np.random.Generator) -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state}
-
-
-def _truncate_log(path: Path, frame: int) -> None:
-    import pandas as pd
-
-    from mbabench.io import write_parquet
-
-    if path.exists():
-        df = pd.read_parquet(path)
-        write_parquet(df[df["frame"] <= frame], path)
-
-
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
           resume: bool = True, encoder_weights: str | Path | None = None, demos: str | Path | None = None,
           seed: int = 1, console=None) -> Path:
@@ -558,7 +535,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     if spec.suite != "adroit":
         raise MbabenchError(f"{spec.id}: VRL3 is the Adroit expert")
     prof = get_profile(profile, frames=budget, encoder_weights=str(encoder_weights) if encoder_weights else None)
-    dev = _resolve_device(device)
+    dev = resolve_device(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
@@ -576,9 +553,8 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                                 f"resume with --profile {old} or start over with --no-resume")
         agent.load_state(ckpt["agent"])
         counters = dict(ckpt["counters"])
-        torch.set_rng_state(ckpt["rng"]["torch"])
-        rng.bit_generator.state = ckpt["rng"]["numpy"]
-        _truncate_log(out / LOG, counters["frame"])  # rows written after that checkpoint will be redone
+        set_rng_state(ckpt["rng"], numpy_rng=rng)
+        truncate_log(out / LOG, "frame", last=counters["frame"])  # rows written after that checkpoint will be redone
     else:
         (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
         if prof.encoder_weights:
@@ -589,7 +565,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
 
     def save() -> None:
         torch_save({"task": spec.id, "profile": dataclasses.asdict(prof), "agent": agent.state(),
-                    "counters": counters, "rng": _rng_state(rng)}, ckpt_path)
+                    "counters": counters, "rng": rng_state(numpy_rng=rng)}, ckpt_path)
 
     log_rows: list[dict] = []
 

@@ -1,0 +1,132 @@
+"""What every trainer (policies in `train.py`, the VRL3 and PPO experts) needs to checkpoint and resume.
+
+One home for: the `--device` rule, saving and restoring every RNG state (so a resumed run draws the
+numbers the uninterrupted run would have), dropping log rows written after the checkpoint a run
+resumes from, the EMA of a policy's weights (DP3's `EMAModel` settings), and rebuilding a run's EMA
+policy from its folder. Checkpoints themselves are plain state dicts written atomically and loaded
+with `weights_only=True` (`mbabench.io.torch_save` / `torch_load`).
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.io import read_json, torch_load
+
+
+def resolve_device(device: str, auto: str = "cuda") -> torch.device:
+    """`auto` -> the `auto` device if it is available, else cpu; any other name must be a torch device.
+
+    The policies and VRL3 prefer a GPU (`auto="cuda"`); SB3's PPO runs its MLP faster on the CPU
+    (its own warning says so), so the PPO expert passes `auto="cpu"`.
+    """
+    if device == "auto":
+        return torch.device("cuda" if auto == "cuda" and torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise MbabenchError(f"device {device!r} requested but CUDA is not available")
+    try:
+        return torch.device(device)
+    except RuntimeError:
+        raise MbabenchError(f"unknown device {device!r}; use auto, cpu or cuda[:k]") from None
+
+
+def seed_everything(seed: int) -> None:
+    """DP3 seeds torch, numpy and python `random` with `training.seed`."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rng_state(loader: torch.Generator | None = None, numpy_rng: np.random.Generator | None = None) -> dict:
+    """Every RNG state as tensors / plain values (loadable with `weights_only=True`).
+
+    The global torch, numpy, python (and CUDA, where present) states, plus the trainer's own
+    generators: the DataLoader's shuffling generator (`loader`) and a numpy `Generator` (VRL3's).
+    """
+    np_state = np.random.get_state()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
+                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+        "python": random.getstate(),
+    }
+    if loader is not None:
+        state["loader"] = loader.get_state()
+    if numpy_rng is not None:
+        state["numpy_generator"] = numpy_rng.bit_generator.state
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict, loader: torch.Generator | None = None, numpy_rng: np.random.Generator | None = None) -> None:
+    """Restore what `rng_state` saved (the same generators passed in)."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    if "bit_generator" in n:
+        # VRL3 checkpoints written before this module held only {"torch", "numpy": its Generator's state}.
+        state = {**state, "numpy_generator": n}
+    else:
+        np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    if "python" in state:
+        version, internal, gauss = state["python"]
+        random.setstate((version, tuple(internal), gauss))
+    if loader is not None:
+        loader.set_state(state["loader"])
+    if numpy_rng is not None:
+        numpy_rng.bit_generator.state = state["numpy_generator"]
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def truncate_log(path: Path, column: str, last: int) -> None:
+    """Drop the rows of a Parquet log with `column > last`: rows written after the checkpoint a run
+    resumes from (before a crash), which the resumed run writes again; a resume never duplicates rows."""
+    import pandas as pd
+
+    from mbabench.io import write_parquet
+
+    if not path.exists():
+        return
+    try:
+        df = pd.read_parquet(path)
+    except Exception as e:
+        raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__})") from None
+    if (df[column] > last).any():
+        write_parquet(df[df[column] <= last], path)
+
+
+def make_ema(policy, profile):
+    """DP3's EMA of the policy weights (diffusers `EMAModel` with warmup; `profile.training.ema_*`)."""
+    from diffusers.training_utils import EMAModel
+
+    t = profile.training
+    return EMAModel(policy.parameters(), decay=t.ema_max_decay, min_decay=0.0, update_after_step=t.ema_update_after_step,
+                    use_ema_warmup=True, inv_gamma=t.ema_inv_gamma, power=t.ema_power)
+
+
+def load_ema_policy(folder: Path, device: torch.device):
+    """Rebuild a run's policy from config.json + checkpoint.pt with the EMA weights (for evaluation).
+
+    Returns (policy in eval mode on `device`, config dict, profile, task spec, checkpoint dict).
+    """
+    from mbabench.policies import build_policy
+    from mbabench.profiles import profile_from_dict
+    from mbabench.tasks import get_task
+
+    config = read_json(folder / C.RUN_CONFIG)
+    profile = profile_from_dict(config["profile"])
+    spec = get_task(config["task"])
+    policy = build_policy(config["policy"], spec.action_dim, spec.agent_pos_dim, profile)
+    ckpt = torch_load(folder / C.RUN_CHECKPOINT)
+    policy.load_state_dict(ckpt["model"])
+    ema = make_ema(policy, profile)
+    ema.load_state_dict(ckpt["ema"])
+    ema.copy_to(policy.parameters())
+    return policy.to(device).eval(), config, profile, spec, ckpt
