@@ -36,6 +36,7 @@ suites:
     depth_size: 84
     num_points: 512
     success: end_of_episode
+    success_dp3: mean_of_last_two  # DP3's Adroit runner averages the last 2 flags (0 / 0.5 / 1)
   dexart:
     expert: ppo
     num_demos: 100

@@ -3,8 +3,9 @@
 DP3's `MultiStepWrapper` (docs/protocol.md §0, §6): the policy sees the last `n_obs_steps` = 2
 observations (at reset the first is repeated), predicts a chunk and the env executes
 `n_action_steps` = 8 of it; an episode ends at the env's end or after `spec.eval_steps` env steps.
-Success follows `spec.success`: `any_step` (MetaWorld) = success at any inspected step,
-`end_of_episode` (Adroit, DexArt) = the flag at the episode's end.
+An episode's score follows its task's success rule (`spec.success`, or `spec.success_dp3` under
+the dp3 protocol where DP3's runner differs), looked up in `SCORING`: `any_step` (MetaWorld) =
+success at any inspected step, `end_of_episode` (Adroit, DexArt) = the flag at the episode's end.
 
 Two protocols:
 * `mbabench` (default): episode k resets with seed `seed_base + k` and the policy's sampling noise
@@ -13,7 +14,7 @@ Two protocols:
 * `dp3`: DP3's behaviour. Resets are unseeded (the suite draws from its global RNG, as DP3's
   MetaWorld does), the policy noise comes from torch's global RNG, and only the last 2 steps of each
   chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
-  the score is the mean of the last 2 flags (0, 0.5 or 1), as DP3's Adroit runner.
+  the score is the mean of the last 2 flags (0, 0.5 or 1, `mean_of_last_two`), as DP3's Adroit runner.
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
 gymnasium vector env with one batched policy call per chunk (same episodes, far faster).
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Callable
 
 import numpy as np
 import torch
@@ -38,6 +40,34 @@ def make_env(spec: TaskSpec, **kwargs):
     from mbabench.suites import make_env as suite_make_env
 
     return suite_make_env(spec, **kwargs)
+
+
+def _any_step(ever: bool, last: list[bool]) -> float:
+    return float(ever)
+
+
+def _last_flag(ever: bool, last: list[bool]) -> float:
+    return float(last[-1]) if last else 0.0
+
+
+def _mean_of_last_two(ever: bool, last: list[bool]) -> float:
+    return float(np.mean(last[-2:])) if last else 0.0
+
+
+# An episode's score, keyed by (success rule, protocol), from `ever` (success at any inspected step)
+# and `last` (the inspected flags of the episode's last chunk).
+SCORING: dict[tuple[str, str], Callable[[bool, list[bool]], float]] = {
+    ("any_step", "mbabench"): _any_step,
+    ("any_step", "dp3"): _any_step,
+    ("end_of_episode", "mbabench"): _last_flag,
+    ("end_of_episode", "dp3"): _last_flag,  # DP3's DexArt runner reads is_eval_done after the last step
+    ("mean_of_last_two", "dp3"): _mean_of_last_two,  # DP3's Adroit runner (`success_dp3: mean_of_last_two`)
+}
+
+
+def success_rule(spec: TaskSpec, protocol: str) -> str:
+    """The rule that scores `spec`'s episodes under `protocol` (tasks.yaml `success`, `success_dp3`)."""
+    return (spec.success_dp3 or spec.success) if protocol == "dp3" else spec.success
 
 
 @dataclasses.dataclass
@@ -126,13 +156,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
                     last_flags[i] = inspected
     finally:
         env.close()
-    if spec.success == "any_step":
-        success = success_any.astype(np.float64)
-    else:  # end_of_episode
-        # DP3's Adroit runner averages the last 2 returned flags (0 / 0.5 / 1); its DexArt runner
-        # reads is_eval_done after the last step, which is our rule for both suites.
-        two = dp3 and spec.suite == "adroit"
-        success = np.array([(np.mean(f[-2:]) if two else float(f[-1])) if f else 0.0 for f in last_flags])
+    score = SCORING[(success_rule(spec, config.protocol), config.protocol)]
+    success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
             for k in range(n)]
     return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol)

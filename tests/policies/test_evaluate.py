@@ -48,6 +48,33 @@ def test_dp3_protocol_inspects_only_the_last_two_steps_of_a_chunk(monkeypatch):
     assert theirs.success_rate == 0.0
 
 
+class LastStepFlagEnv(FlagEnv):
+    """Success flag only at the episode's last step (16): the last inspected pair is (False, True)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, _ = super().step(action)
+        return obs, reward, terminated, truncated, {"success": self.t == 16}
+
+
+@pytest.mark.parametrize("task, protocol, expected", [
+    ("adroit/door", "mbabench", 1.0), ("adroit/door", "dp3", 0.5),  # DP3's Adroit runner: mean of the last 2
+    ("dexart/laptop", "dp3", 1.0), ("metaworld/drawer-open", "dp3", 1.0)])
+def test_scoring_follows_the_rule_of_the_task_and_protocol(monkeypatch, task, protocol, expected):
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: LastStepFlagEnv())
+    outcome = evaluate(ZeroPolicy(), get_task(task), EvalConfig(episodes=3, protocol=protocol))
+    assert outcome.success_rate == expected
+
+
+def test_every_registered_rule_has_a_score_under_both_protocols():
+    from mbabench.evaluate import SCORING, success_rule
+    from mbabench.profiles import PROTOCOLS
+    from mbabench.tasks import all_tasks
+
+    for spec in all_tasks():
+        for protocol in PROTOCOLS:
+            assert (success_rule(spec, protocol), protocol) in SCORING
+
+
 def _smoke_dp3():
     from mbabench.policies import build_policy
     from mbabench.profiles import resolve_profile
