@@ -32,6 +32,7 @@ import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
+from mbabench.experts.dexart_state import state_env
 from mbabench.io import append_parquet, atomic_path, read_json, write_json
 from mbabench.tasks import TaskSpec
 
@@ -90,30 +91,10 @@ def get_profile(name: str) -> PPOProfile:
 
 
 # ----------------------------------------------------------------------------- env plumbing
-def _state_env(task_id: str, seed: int, protocol: str = "mbabench"):
-    """One training env: no rendering, observation = `full_state` (a Box)."""
-    import gymnasium as gym
-
-    from mbabench.suites.dexart import make_env
-    from mbabench.tasks import get_task
-
-    class FullState(gym.ObservationWrapper):
-        def __init__(self, env):
-            super().__init__(env)
-            self.observation_space = env.observation_space[C.FULL_STATE]
-
-        def observation(self, obs):
-            return obs[C.FULL_STATE]
-
-    env = FullState(make_env(get_task(task_id), seed=seed, render=False, protocol=protocol))
-    env.reset(seed=seed)
-    return env
-
-
 def _vec_env(spec: TaskSpec, n_envs: int, seed: int):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
-    fns = [functools.partial(_state_env, spec.id, seed + i) for i in range(n_envs)]
+    fns = [functools.partial(state_env, spec.id, seed + i) for i in range(n_envs)]
     vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs > 1 else DummyVecEnv(fns)
     return VecMonitor(vec)
 

@@ -69,9 +69,9 @@ def _episode(env, expert, spec: TaskSpec, seed: int, choose=None):
 def collect(spec: TaskSpec, episodes: int, seed: int, protocol: str = "mbabench") -> Rollouts:
     """Roll out the scripted expert on the state-only env until `episodes` successes (or 3x attempts)."""
     from mbabench.experts import dexart_scripted
-    from mbabench.experts.ppo import _state_env
+    from mbabench.experts.dexart_state import state_env
 
-    env = _state_env(spec.id, seed, protocol)
+    env = state_env(spec.id, seed, protocol)
     expert = dexart_scripted.load_expert(spec)
     obs_l, act_l, rew_l, start_l = [], [], [], []
     attempts = kept = 0
@@ -179,12 +179,12 @@ def relabel(model, data: Rollouts, spec: TaskSpec, venv=None, rounds: int = 3, e
     labels teach it the way back. The critic keeps its fit to the scripted returns.
     """
     from mbabench.experts import dexart_scripted
-    from mbabench.experts.ppo import _state_env
+    from mbabench.experts.dexart_state import state_env
 
     def normalize(obs):
         return venv.normalize_obs(obs) if venv is not None else obs
 
-    env = _state_env(spec.id, seed)
+    env = state_env(spec.id, seed)
     expert = dexart_scripted.load_expert(spec)
     rng = np.random.default_rng(seed)
     all_obs, all_act = [data.obs], [data.actions]
