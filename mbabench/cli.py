@@ -174,18 +174,27 @@ def bench_policy_cmd(
     batch: Optional[int] = typer.Option(None, help="training batch size (default: the profile's)"),
     repeats: int = typer.Option(5, help="timed repetitions (median reported)"),
     out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/policy_<config>_<device>.json)"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override field=value (e.g. training.precision=fp32)"),
 ) -> None:
-    """Per-chunk inference latency, training step time and peak memory of dp, dp_mba, dp3, dp3_mba."""
+    """Per-chunk inference latency, training step time and peak memory of dp, dp_mba, dp3, dp3_mba:
+    the plain fp32 eager path and the fast path side by side."""
     from mbabench.bench.policy import bench_policy
     from mbabench.io import write_json
+    from mbabench.profiles import parse_overrides
 
-    res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats)
-    table = Table(title=f"bench policy ({config} config, {res['device_name']}, {res['torch_threads']} threads)")
-    for col in ("policy", "params", "denoise steps", "infer ms/chunk", f"train ms/step (B={res['rows'][0]['train_batch']})", "peak MB"):
+    res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats,
+                       overrides=parse_overrides(set_))
+    r0 = res["rows"][0]
+    table = Table(title=f"bench policy ({config} config, {res['device_name']}, {res['torch_threads']} threads): "
+                        f"plain fp32 eager vs fast ({r0['precision']}{', compiled' if r0['compile'] else ''})")
+    for col in ("policy", "params", "denoise steps", "infer ms/chunk plain", "fast", "ratio",
+                f"train ms/step (B={r0['train_batch']}) plain", "fast", "ratio", "peak MB plain", "fast"):
         table.add_column(col)
     for r in res["rows"]:
-        table.add_row(r["policy"], f"{r['parameters'] / 1e6:.2f}M", str(r["denoising_steps"]), f"{r['infer_ms_per_chunk']:.1f}",
-                      f"{r['train_step_ms']:.0f}", f"{r['peak_memory_mb']:.0f}")
+        table.add_row(r["policy"], f"{r['parameters'] / 1e6:.2f}M", str(r["denoising_steps"]),
+                      f"{r['infer_ms_plain']:.1f}", f"{r['infer_ms_fast']:.1f}", f"{r['infer_speedup']:.2f}x",
+                      f"{r['train_step_ms_plain']:.0f}", f"{r['train_step_ms_fast']:.0f}", f"{r['train_speedup']:.2f}x",
+                      f"{r['peak_memory_mb_plain']:.0f}", f"{r['peak_memory_mb_fast']:.0f}")
     console.print(table)
     for k, v in res["ratios"].items():
         console.print(f"{k}: {v:.2f}x")

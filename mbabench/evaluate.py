@@ -105,10 +105,47 @@ def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
     return gymnasium.vector.SyncVectorEnv(fns)
 
 
+class EvalEnvs:
+    """The evaluation's vector env, built on first use and kept for a run's later evaluations.
+
+    Building 10-20 simulator envs (a GL context and a scene each) took ~1.5 s per env here, as long
+    as rendering 100 steps; a training run evaluates several times with the same settings. Episodes
+    are unaffected: every evaluation resets every env (seeded, under the mbabench protocol); DP3 too
+    keeps one env runner for the whole run. Use as a context manager, or `close()` it.
+    """
+
+    def __init__(self, spec: TaskSpec, config: EvalConfig):
+        self.spec, self.config = spec, config
+        self._env, self._n = None, 0
+
+    def get(self, n: int):
+        if self._env is None or self._n != n:
+            self.close()
+            self._env, self._n = _make_vector_env(self.spec, n, self.config), n
+        return self._env
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+    def __enter__(self) -> "EvalEnvs":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 @torch.no_grad()
 def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
-             use_pc_color: bool = False) -> EvalOutcome:
-    """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel."""
+             use_pc_color: bool = False, precision: str = "fp32", envs: EvalEnvs | None = None) -> EvalOutcome:
+    """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel.
+
+    `precision` is the profile's `training.precision` (already resolved); `envs` keeps the vector env
+    between calls (the trainer's evaluations), else one is built and closed here.
+    """
+    from mbabench.precision import autocast
+
     n = episodes or config.episodes
     if n < 1:
         raise MbabenchError(f"episodes must be >= 1, got {n}")
@@ -119,7 +156,7 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     dp3 = config.protocol == "dp3"
     generator = None if dp3 else torch.Generator(device=device).manual_seed(config.seed_base)
     To, Ta = policy.n_obs_steps, policy.n_action_steps
-    env = _make_vector_env(spec, n, config)
+    env = _make_vector_env(spec, n, config) if envs is None else envs.get(n)
     try:
         obs, _ = env.reset(seed=None if dp3 else seeds)
         missing = [k for k in policy.obs_keys if k not in obs]
@@ -132,7 +169,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
         success_any = np.zeros(n, dtype=bool)
         last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
         while active.any():
-            chunk = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)["action"]
+            with autocast(device, precision):
+                chunk = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)["action"]
             chunk = chunk.detach().cpu().numpy().astype(np.float32)
             flags: list[list[bool]] = [[] for _ in range(n)]
             for j in range(Ta):
@@ -155,7 +193,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
                     success_any[i] |= any(inspected)
                     last_flags[i] = inspected
     finally:
-        env.close()
+        if envs is None:
+            env.close()
     score = SCORING[(success_rule(spec, config.protocol), config.protocol)]
     success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
@@ -176,4 +215,7 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     dev = resolve_device(device)
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
     config = profile.eval if protocol is None else dc.replace(profile.eval, protocol=protocol)
-    return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color)
+    from mbabench.precision import resolve_precision
+
+    precision = resolve_precision(profile.training.precision, dev)
+    return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color, precision=precision)

@@ -43,9 +43,22 @@ class TrainingConfig:
     """DP3's downsampling of training episodes (DexArt: 90); None keeps all"""
     num_workers: int = 0
     """DataLoader workers (the demo store is in memory; 0 is fastest on a few cores)"""
+    precision: str = "fp32"
+    """`fp32` or `bf16` (torch.autocast for training and evaluation; normalizers, scheduler arithmetic,
+    loss reduction, optimizer and EMA stay fp32); bf16 falls back to fp32 where unsupported"""
+    compile: bool = False
+    """torch.compile the PointNet's per-point MLP (opt-in: needs a C++ compiler on CPU; pays a
+    one-off compile of tens of seconds, see README)"""
     max_steps_per_epoch: int | None = None
     """cap on batches per epoch (Diffusion Policy's debug `max_train_steps`), so that `smoke` stays
     seconds long on a full 100-demo store; None = one full pass, DP3's epoch"""
+
+
+    def __post_init__(self):
+        from mbabench.precision import PRECISIONS
+
+        if self.precision not in PRECISIONS:
+            raise MbabenchError(f"training.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,10 +116,10 @@ PROFILES: dict[str, Profile] = {
     # more steps than a cpu run has (on a toy regression too: 0.15 vs 0.09 after 1500 steps).
     "cpu": Profile(
         "cpu",
-        training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5),
+        training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5, precision="bf16"),
         eval=EvalConfig(rollout_every=10, episodes=10),
         dp3=DP3Config(unet=_CPU_UNET),
-        dp=DPConfig(image_size=64, crop_size=58, unet=_CPU_UNET,
+        dp=DPConfig(image_size=48, crop_size=44, unet=_CPU_UNET,
                     scheduler=SchedulerConfig(prediction_type="sample", num_inference_steps=10)),
     ),
     # Seconds: tiny widths, 2 epochs, 2 episodes of 16 steps.

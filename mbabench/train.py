@@ -28,6 +28,8 @@ from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
 from mbabench.policies import POLICIES, build_policy, uses_object_motion
+from mbabench.policies.encoders import compile_hot_path
+from mbabench.precision import autocast, resolve_precision
 from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
 from mbabench.tasks import TaskSpec, get_task
 
@@ -54,8 +56,7 @@ def open_loop_action_mse(policy, dataset: DemoDataset, device: torch.device, max
     if len(dataset) == 0:
         return float("nan")
     idx = np.unique(np.linspace(0, len(dataset) - 1, min(max_windows, len(dataset))).round().astype(int))
-    items = [dataset[int(i)] for i in idx]
-    batch = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
+    batch = {k: v.to(device) for k, v in dataset.__getitems__(idx).items()}
     gen = torch.Generator(device=device).manual_seed(seed)
     pred = policy.predict_action(batch, generator=gen)["action_pred"]
     return float(torch.mean((pred - batch[C.ACTION]) ** 2))
@@ -97,9 +98,17 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     val_dataset = dataset.split_view("val")
     model.to(dev)
     t = prof.training
+    precision = resolve_precision(t.precision, dev)
+    if t.compile:
+        compile_hot_path(model)  # copied into eval_policy below
     loader_gen = torch.Generator().manual_seed(seed)
+    if dev.type == "cuda" and t.num_workers == 0:
+        dataset.to(dev)  # demo stores are MBs to a few GBs: gather the batches on the GPU
+    # The same shuffling as before (RandomSampler on loader_gen); each batch is one gather per key
+    # (DemoDataset.__getitems__), not batch_size __getitem__ calls and a collate.
     loader = torch.utils.data.DataLoader(dataset, batch_size=t.batch_size, shuffle=True, generator=loader_gen,
-                                         num_workers=t.num_workers, pin_memory=dev.type == "cuda",
+                                         num_workers=t.num_workers, collate_fn=DemoDataset.collate,
+                                         pin_memory=dev.type == "cuda" and dataset.device.type == "cpu",
                                          persistent_workers=t.num_workers > 0)
     optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps, weight_decay=t.weight_decay)
     from diffusers.optimization import get_scheduler
@@ -133,7 +142,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             "epoch": next_epoch, "step": step, "wall_time_s": wall})
 
     bar = _progress(progress)
-    with bar:
+    from mbabench.evaluate import EvalEnvs
+
+    with bar, EvalEnvs(spec, prof.eval) as envs:
         task_id = bar.add_task(f"{spec.id} {policy} s{seed}", total=t.num_epochs, completed=start_epoch, loss=float("nan"))
         for epoch in range(start_epoch, t.num_epochs):
             t0 = time.time()
@@ -144,7 +155,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                 if n_batches == steps_per_epoch:
                     break
                 batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
-                losses = model.compute_loss(batch)
+                with autocast(dev, precision):
+                    losses = model.compute_loss(batch)
                 losses["loss"].backward()
                 optimizer.step()
                 optimizer.zero_grad(set_to_none=True)
@@ -164,8 +176,10 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             if evaluated:
                 ema.copy_to(eval_policy.parameters())
                 eval_policy.eval()
-                outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color)
-                val_mse = open_loop_action_mse(eval_policy, val_dataset, dev, seed=seed)
+                outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color,
+                                   precision=precision, envs=envs)
+                with autocast(dev, precision):
+                    val_mse = open_loop_action_mse(eval_policy, val_dataset, dev, seed=seed)
                 wall += outcome.eval_time_s
                 evals_so_far.append(outcome.success_rate)
                 results.append_episodes(folder, [{"epoch": epoch, **row} for row in outcome.episodes])

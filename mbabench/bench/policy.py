@@ -8,6 +8,7 @@ backbone; we time the whole `predict_action` call (encoder included) for one obs
 
 from __future__ import annotations
 
+import copy
 import statistics
 import time
 import tracemalloc
@@ -102,10 +103,18 @@ def _timed(fn, device: torch.device, repeats: int, warmup: int = 1) -> float:
     return statistics.median(times)
 
 
+PATHS = ("plain", "fast")
+"""`plain`: float32 eager, the reference implementation (`set_fast_path(False)`); `fast`: the fast
+path at the profile's precision (and `training.compile` where set), what `mbabench train` runs."""
+
+
 def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metaworld/hammer", batch_size: int | None = None,
-                 repeats: int = 5, policies: tuple[str, ...] = tuple(POLICIES)) -> dict:
-    """Measure every policy; returns {'rows': [...], 'ratios': {...}, ...} (also what the CLI writes as JSON)."""
+                 repeats: int = 5, policies: tuple[str, ...] = tuple(POLICIES), overrides: dict | None = None) -> dict:
+    """Measure every policy on both paths, side by side in one process (the two paths alternate
+    within each measurement, so machine load hits both alike); returns {'rows': [...], 'ratios': {...}, ...}."""
     from mbabench.checkpoint import resolve_device
+    from mbabench.policies.encoders import compile_hot_path, set_fast_path
+    from mbabench.precision import autocast, resolve_precision
 
     if config not in ("paper", "cpu", "smoke"):
         raise MbabenchError(f"--config must be paper, cpu or smoke, got {config!r}")
@@ -113,42 +122,77 @@ def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metawor
         raise MbabenchError("repeats must be >= 1")
     dev = resolve_device(device)
     spec = get_task(task)
-    profile = resolve_profile(config)
+    profile = resolve_profile(config, overrides)
+    precision = {"plain": "fp32", "fast": resolve_precision(profile.training.precision, dev)}
     batch = batch_size or profile.training.batch_size
     rows = []
     for pid in policies:
         torch.manual_seed(0)
-        policy = build_policy(pid, spec.action_dim, spec.agent_pos_dim, profile)
-        policy.fit_normalizer(_fit_arrays(spec))
-        policy.to(dev)
-        heads = policy.host if uses_object_motion(pid) else policy
+        fast = build_policy(pid, spec.action_dim, spec.agent_pos_dim, profile)
+        fast.fit_normalizer(_fit_arrays(spec))
+        fast.to(dev)
+        models = {"plain": set_fast_path(copy.deepcopy(fast), False), "fast": fast}
+        if profile.training.compile:
+            compile_hot_path(fast)
+        heads = fast.host if uses_object_motion(pid) else fast
         obs = synthetic_batch(spec, 1, heads.horizon, heads.n_obs_steps, dev)
         train_batch = synthetic_batch(spec, batch, heads.horizon, heads.n_obs_steps, dev)
-        optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+        optimizers = {k: torch.optim.AdamW(m.parameters(), lr=1e-4) for k, m in models.items()}
 
-        def train_step():
-            loss = policy.compute_loss(train_batch)["loss"]
+        def train_step(path):
+            with autocast(dev, precision[path]):
+                loss = models[path].compute_loss(train_batch)["loss"]
             loss.backward()
-            optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
+            optimizers[path].step()
+            optimizers[path].zero_grad(set_to_none=True)
 
-        with PeakMemory(dev) as mem:
-            policy.eval()
+        def infer(path):
             gen = torch.Generator(device=dev).manual_seed(0)
-            infer_ms = _timed(lambda: policy.predict_action(obs, gen), dev, repeats)
-            policy.train()
-            train_ms = _timed(train_step, dev, max(1, repeats // 2))
-        rows.append({"policy": pid, "parameters": sum(p.numel() for p in policy.parameters()),
-                     "denoising_steps": heads.scheduler_config.num_inference_steps * (2 if uses_object_motion(pid) else 1),
-                     "infer_ms_per_chunk": infer_ms, "train_step_ms": train_ms, "train_batch": batch,
-                     "peak_memory_mb": mem.peak_mb, "memory_kind": mem.kind})
-        del policy, optimizer
+            with autocast(dev, precision[path]):
+                models[path].predict_action(obs, gen)
+
+        row = {"policy": pid, "parameters": sum(p.numel() for p in fast.parameters()),
+               "parameters_plain": sum(p.numel() for p in models["plain"].parameters()),
+               "denoising_steps": heads.scheduler_config.num_inference_steps * (2 if uses_object_motion(pid) else 1),
+               "train_batch": batch, "precision": precision["fast"], "compile": profile.training.compile}
+        for path in PATHS:  # peak memory of each path alone: one inference and one training step
+            with PeakMemory(dev) as mem:
+                models[path].eval()
+                infer(path)
+                models[path].train()
+                train_step(path)
+            row[f"peak_memory_mb_{path}"] = mem.peak_mb
+            row["memory_kind"] = mem.kind
+        for m in models.values():
+            m.eval()
+        row.update({f"infer_ms_{k}": v for k, v in _timed_pair(infer, dev, repeats).items()})
+        for m in models.values():
+            m.train()
+        row.update({f"train_step_ms_{k}": v for k, v in _timed_pair(train_step, dev, max(1, repeats // 2)).items()})
+        row["infer_speedup"] = row["infer_ms_plain"] / row["infer_ms_fast"]
+        row["train_speedup"] = row["train_step_ms_plain"] / row["train_step_ms_fast"]
+        row["infer_ms_per_chunk"], row["train_step_ms"] = row["infer_ms_fast"], row["train_step_ms_fast"]
+        row["peak_memory_mb"] = row["peak_memory_mb_fast"]
+        rows.append(row)
+        del models, optimizers, fast
     by = {r["policy"]: r for r in rows}
     ratios = {}
     for host in ("dp", "dp3"):
         if host in by and f"{host}_mba" in by:
-            ratios[f"{host}_mba/{host} inference"] = by[f"{host}_mba"]["infer_ms_per_chunk"] / by[host]["infer_ms_per_chunk"]
-            ratios[f"{host}_mba/{host} train step"] = by[f"{host}_mba"]["train_step_ms"] / by[host]["train_step_ms"]
+            for path in PATHS:
+                ratios[f"{host}_mba/{host} inference ({path})"] = by[f"{host}_mba"][f"infer_ms_{path}"] / by[host][f"infer_ms_{path}"]
+                ratios[f"{host}_mba/{host} train step ({path})"] = by[f"{host}_mba"][f"train_step_ms_{path}"] / by[host][f"train_step_ms_{path}"]
     return {"device": str(dev), "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
             "torch_threads": torch.get_num_threads(), "config": config, "task": task, "repeats": repeats, "rows": rows,
             "ratios": ratios, "paper": {"dp_ms": PAPER_DP_MS, "dp_mba_ms": PAPER_DP_MBA_MS, "ratio": PAPER_DP_MBA_MS / PAPER_DP_MS}}
+
+
+def _timed_pair(fn, device: torch.device, repeats: int, warmup: int = 1) -> dict[str, float]:
+    """Median ms of fn('plain') and fn('fast'), alternating the two in every repetition."""
+    times: dict[str, list[float]] = {p: [] for p in PATHS}
+    for i in range(warmup + repeats):
+        for path in PATHS:
+            ms = _timed(lambda: fn(path), device, 1, warmup=0)
+            if i >= warmup:
+                times[path].append(ms)
+    return {p: statistics.median(t) for p, t in times.items()}

@@ -141,6 +141,7 @@ class DemoDataset(torch.utils.data.Dataset):
         """The same store under another split, without reading it again (the trainer's held-out episode)."""
         if split not in ("train", "val", "all"):
             raise MbabenchError(f"split must be train, val or all, got {split!r}")
+        self._tensors()  # converted once, shared with the view
         view = copy.copy(self)
         view._select(split)
         return view
@@ -172,6 +173,57 @@ class DemoDataset(torch.utils.data.Dataset):
         if self.with_object_motion:
             out[C.OBJECT_MOTION] = self._motion9
         return out
+
+    def _tensors(self) -> dict[str, torch.Tensor]:
+        """The store's arrays as the batches need them, converted once: point clouds cut to xyz (or
+        xyz+rgb) float32, states and actions float32, the 9-d motion; images stay uint8 (4x smaller)
+        and are converted per batch. Shared by split views (built lazily, on first use)."""
+        if getattr(self, "_cache", None) is None:
+            a = self.store.arrays
+            t: dict[str, torch.Tensor] = {}
+            for key in self.obs_keys:
+                raw = a[C.ZARR_KEY[key]]
+                t[key] = torch.from_numpy(np.ascontiguousarray(raw) if key == C.IMAGE else format_obs(key, raw, self.use_pc_color))
+            t[C.ACTION] = torch.from_numpy(np.ascontiguousarray(a["action"], dtype=np.float32))
+            if self.with_object_motion:
+                t[C.OBJECT_MOTION] = torch.from_numpy(self._motion9)
+            self._cache = t
+        return self._cache
+
+    @property
+    def device(self) -> torch.device:
+        return next(iter(self._tensors().values())).device
+
+    def to(self, device: torch.device | str) -> "DemoDataset":
+        """Keep the converted store on `device` (CUDA: batches are gathered there, no host copy per step)."""
+        self._cache = {k: v.to(device) for k, v in self._tensors().items()}
+        return self
+
+    def __getitems__(self, indices) -> dict[str, torch.Tensor]:
+        """A whole batch of windows with one gather per key: the same tensors as stacking `self[i]`.
+
+        `torch.utils.data.DataLoader` calls this with a batch of indices (then `collate_fn`, which the
+        trainer sets to pass the dict through).
+        """
+        t = self._tensors()
+        device = next(iter(t.values())).device
+        idx = torch.from_numpy(self.indices[np.asarray(indices, dtype=np.int64)]).to(device)  # (B, horizon)
+        obs_idx = idx[:, : self.n_obs_steps]
+        batch: dict[str, torch.Tensor] = {}
+        for key in self.obs_keys:
+            x = t[key][obs_idx]
+            if key == C.IMAGE:  # (B, To, H, W, 3) uint8 -> (B, To, 3, H, W) float in [0, 1], as format_obs
+                x = x.permute(0, 1, 4, 2, 3).float().div_(255.0).contiguous()
+            batch[key] = x
+        batch[C.ACTION] = t[C.ACTION][idx]
+        if self.with_object_motion:
+            batch[C.OBJECT_MOTION] = t[C.OBJECT_MOTION][idx]
+        return batch
+
+    @staticmethod
+    def collate(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The DataLoader's `collate_fn` over `__getitems__` batches: they are already collated."""
+        return batch
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         idx = self.indices[i]

@@ -62,7 +62,7 @@ class DiffusionHead(nn.Module):
         noise = torch.randn(x0.shape, device=x0.device)
         t = torch.randint(0, self.scheduler.config.num_train_timesteps, (x0.shape[0],), device=x0.device).long()
         noisy = self.scheduler.add_noise(x0, noise, t)
-        pred = self.model(noisy, t, cond)
+        pred = self.model(noisy, t, cond).float()  # under bf16 autocast: the loss is reduced in fp32
         target = x0 if self.scheduler_config.prediction_type == "sample" else noise
         return F.mse_loss(pred, target)
 
@@ -74,6 +74,6 @@ class DiffusionHead(nn.Module):
         # A scheduler instance carries the timestep list, so the head owns one and resets it per call.
         self.scheduler.set_timesteps(self.scheduler_config.num_inference_steps, device=cond.device)
         for t in self.scheduler.timesteps:
-            out = self.model(x, t.to(cond.device), cond)
+            out = self.model(x, t.to(cond.device), cond).float()  # the scheduler's arithmetic stays fp32
             x = self.scheduler.step(out, t, x).prev_sample
         return x

@@ -26,9 +26,82 @@ class PointNetEncoderXYZ(nn.Module):
         self.mlp = nn.Sequential(*layers)
         self.projection = nn.Sequential(nn.Linear(c, out_dim), nn.LayerNorm(out_dim))
 
+    fast: bool = True
+    """the fast path (below); False = the plain eager reference, `set_fast_path(module, False)`"""
+
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         """points (B, N, C) -> (B, out_dim)."""
-        return self.projection(self.mlp(points).max(dim=1).values)
+        if not self.fast:
+            return self.projection(self.mlp(points).max(dim=1).values)
+        if not (torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())):
+            return self.projection(self._mlp_no_grad(points).max(dim=1).values)
+        return self.projection(self._max_over_critical_points(points))
+
+    compiled: bool = False
+    """run `_mlp_no_grad` through torch.compile (`training.compile`, `compile_hot_path`)"""
+
+    def _mlp_no_grad(self, x: torch.Tensor) -> torch.Tensor:
+        """The per-point MLP without autograd bookkeeping: (..., C) -> (..., widths[-1])."""
+        mods = list(self.mlp)
+        layers = [(mods[i].weight, mods[i].bias, mods[i + 1].weight, mods[i + 1].bias) for i in range(0, len(mods), 3)]
+        fn = _compiled_per_point_mlp() if self.compiled else _per_point_mlp
+        return fn(x, layers, mods[1].eps)
+
+    def _max_over_critical_points(self, points: torch.Tensor) -> torch.Tensor:
+        """max over points of mlp(points) with gradients, back-propagating through the critical points only.
+
+        The gradient of a max-pool reaches only the point that holds each channel's maximum (the
+        PointNet "critical set": ~150 distinct points of 512 here). So the MLP runs on every point
+        without autograd to find them, then again with autograd on those points alone; the output
+        is the same maximum (the same per-row arithmetic), the parameter gradients are the same
+        (up to summation order), and the backward pass touches ~30% of the rows. Ties pick the
+        index `argmax` picks, as `max(dim)` does.
+        """
+        b, n, c = points.shape
+        with torch.no_grad():
+            idx = self._mlp_no_grad(points).argmax(dim=1)  # (B, C_out): the point holding each channel's max
+        flat = (idx + torch.arange(b, device=points.device)[:, None] * n).flatten()
+        rows, inverse = torch.unique(flat, return_inverse=True)
+        h = self.mlp(points.reshape(b * n, c)[rows])  # (M, C_out), M distinct critical points
+        return h.gather(0, inverse.view(b, -1))
+
+
+def set_fast_path(module: nn.Module, enabled: bool) -> nn.Module:
+    """Switch every fast-path submodule of `module` (PointNet, image encoder) to its fast path or to the
+    plain eager reference; same parameters, same maths (tests/policies/test_fast_path.py)."""
+    for m in module.modules():
+        if isinstance(m, (PointNetEncoderXYZ, ImageEncoder)):
+            m.fast = enabled
+    return module
+
+
+def _per_point_mlp(x: torch.Tensor, layers: list[tuple[torch.Tensor, ...]], eps: float) -> torch.Tensor:
+    """Linear -> LayerNorm -> ReLU (in place) per layer; `layers` = [(weight, bias, ln_weight, ln_bias), ...]."""
+    for w, b, g, beta in layers:
+        x = F.layer_norm(F.linear(x, w, b), (w.shape[0],), g, beta, eps).relu_()
+    return x
+
+
+_COMPILED: list = []
+
+
+def _compiled_per_point_mlp():
+    """`_per_point_mlp` through torch.compile, built once per process: a module-level function of its
+    tensors, so every PointNet (the trained model, its EMA copy) shares one compiled graph; dynamic
+    shapes, so the training, evaluation and validation batch sizes do too."""
+    if not _COMPILED:
+        _COMPILED.append(torch.compile(_per_point_mlp, dynamic=True))
+    return _COMPILED[0]
+
+
+def compile_hot_path(module: nn.Module) -> nn.Module:
+    """`training.compile`: every PointNet of `module` runs its no-grad per-point MLP compiled
+    (Inductor fuses each LayerNorm + ReLU into one C++ loop). Opt-in: needs a C++ compiler on CPU
+    and pays a one-off compile."""
+    for m in module.modules():
+        if isinstance(m, PointNetEncoderXYZ):
+            m.compiled = True
+    return module
 
 
 def state_mlp(state_dim: int, widths: tuple[int, ...] = (64, 64)) -> nn.Sequential:
@@ -53,7 +126,7 @@ class DP3Encoder(nn.Module):
         self.out_dim = out_dim + state_widths[-1]
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.points(obs[C.POINT_CLOUD]), self.state(obs[C.AGENT_POS])], dim=-1)
+        return torch.cat([self.points(obs[C.POINT_CLOUD]).float(), self.state(obs[C.AGENT_POS]).float()], dim=-1)
 
 
 def resnet18_groupnorm() -> nn.Module:
@@ -87,6 +160,9 @@ class ImageEncoder(nn.Module):
     profile field (the paper's DP setting here is [open], protocol.md §10).
     """
 
+    fast: bool = True
+    """channels-last images under bf16 autocast; False = the plain eager reference"""
+
     def __init__(self, state_dim: int, image_size: int = 84, crop_size: int = 76):
         super().__init__()
         self.backbone = resnet18_groupnorm()
@@ -116,4 +192,8 @@ class ImageEncoder(nn.Module):
         if img.shape[-1] != self.image_size or img.shape[-2] != self.image_size:
             img = F.interpolate(img, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
         img = (self.crop(img) - self.mean) / self.std
-        return torch.cat([self.backbone(img), obs[C.AGENT_POS]], dim=-1)
+        if self.fast and torch.is_autocast_enabled(img.device.type):
+            # oneDNN's (and cuDNN's) bfloat16 convolutions are fastest on NHWC; the weights follow the
+            # input's layout. In fp32 on CPU, NCHW was faster here, so only the bf16 path switches.
+            img = img.contiguous(memory_format=torch.channels_last)
+        return torch.cat([self.backbone(img).float(), obs[C.AGENT_POS]], dim=-1)
