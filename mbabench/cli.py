@@ -204,6 +204,61 @@ def bench_policy_cmd(
     console.print(f"written: {path}")
 
 
+@bench_app.command("train")
+def bench_train_cmd(
+    task: str = typer.Option("metaworld/drawer-open", help="task of the short runs (its demos must exist)"),
+    policies: str = typer.Option("dp3,dp3_mba,dp,dp_mba", help="comma-separated policy ids"),
+    profile: str = typer.Option("cpu", help="profile of the runs"),
+    steps: int = typer.Option(10, help="training steps per run"),
+    episodes: int = typer.Option(2, help="episodes of the one evaluation"),
+    demos: Path = typer.Option(Path("data"), help="demo stores"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override field=value"),
+    out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/train_<profile>.json)"),
+) -> None:
+    """Whole short runs (N steps + one evaluation), plain fp32 eager path vs the fast path, timed end to end."""
+    from mbabench.bench.train import bench_train
+    from mbabench.io import write_json
+    from mbabench.profiles import parse_overrides
+
+    res = bench_train(task, tuple(p.strip() for p in policies.split(",") if p.strip()), profile, steps, episodes, demos, device,
+                      parse_overrides(set_))
+    table = Table(title=f"bench train ({task}, {profile} profile, {steps} steps + {episodes} episodes)")
+    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast"):
+        table.add_column(col)
+    for r in res["rows"]:
+        table.add_row(r["policy"], f"{r['wall_s_plain']:.1f}", f"{r['wall_s_fast']:.1f}", f"{r['wall_s_speedup']:.2f}x",
+                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}")
+    console.print(table)
+    path = out or Path("runs/bench") / f"train_{profile}.json"
+    write_json(path, res)
+    console.print(f"written: {path}")
+
+
+@bench_app.command("eval")
+def bench_eval_cmd(
+    run: Path = typer.Option(..., help="a run folder with a checkpoint"),
+    episodes: int = typer.Option(20, help="episodes (seeds seed_base + k)"),
+    modes: str = typer.Option("batched,sequential,async", help="comma-separated: batched, sequential, async"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/eval.json)"),
+) -> None:
+    """One checkpoint, the same episodes: batched vs one after another (DP3) vs async envs; wall times and scores."""
+    from mbabench.bench.eval import bench_eval
+    from mbabench.io import write_json
+
+    res = bench_eval(run, episodes, tuple(m.strip() for m in modes.split(",") if m.strip()), device)
+    table = Table(title=f"bench eval ({res['task']} {res['policy']}, {episodes} episodes)")
+    for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched"):
+        table.add_column(col)
+    for mode, r in res["modes"].items():
+        table.add_row(mode, f"{r['wall_s']:.1f}", f"{r.get('wall_vs_batched', float('nan')):.2f}x", f"{r['success_rate']:.0%}",
+                      str(r.get("same_episodes_as_batched", "")))
+    console.print(table)
+    path = out or Path("runs/bench") / "eval.json"
+    write_json(path, res)
+    console.print(f"written: {path}")
+
 
 # ---------------------------------------------------------------- sweep and report
 @app.command("sweep")

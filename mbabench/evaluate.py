@@ -9,15 +9,16 @@ success at any inspected step, `end_of_episode` (Adroit, DexArt) = the flag at t
 
 Two protocols:
 * `mbabench` (default): episode k resets with seed `seed_base + k` and the policy's sampling noise
-  comes from a generator seeded with `seed_base`, so the same checkpoint always gets the same score;
-  every env step is inspected.
+  comes from its own generator seeded with `seed_base + k`, so the same checkpoint always gets the
+  same score, and an episode plays out the same alone or in a batch; every env step is inspected.
 * `dp3`: DP3's behaviour. Resets are unseeded (the suite draws from its global RNG, as DP3's
   MetaWorld does), the policy noise comes from torch's global RNG, and only the last 2 steps of each
   chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
   the score is the mean of the last 2 flags (0, 0.5 or 1, `mean_of_last_two`), as DP3's Adroit runner.
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
-gymnasium vector env with one batched policy call per chunk (same episodes, far faster).
+gymnasium vector env with one batched policy call per chunk (same episodes, far faster:
+`mbabench bench eval` measures both on one checkpoint, README "Status").
 """
 
 from __future__ import annotations
@@ -154,7 +155,9 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     max_steps = min(spec.eval_steps, config.max_steps or spec.eval_steps)
     seeds = episode_seeds(n, config)
     dp3 = config.protocol == "dp3"
-    generator = None if dp3 else torch.Generator(device=device).manual_seed(config.seed_base)
+    # One noise generator per episode, seeded with its reset seed: an episode's actions do not depend
+    # on which other episodes share its batch (so batched and one-by-one evaluation agree).
+    generator = None if dp3 else [torch.Generator(device=device).manual_seed(s) for s in seeds]
     To, Ta = policy.n_obs_steps, policy.n_action_steps
     env = _make_vector_env(spec, n, config) if envs is None else envs.get(n)
     try:

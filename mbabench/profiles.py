@@ -46,6 +46,9 @@ class TrainingConfig:
     precision: str = "fp32"
     """`fp32` or `bf16` (torch.autocast for training and evaluation; normalizers, scheduler arithmetic,
     loss reduction, optimizer and EMA stay fp32); bf16 falls back to fp32 where unsupported"""
+    fast_path: bool = True
+    """the fast hot path (critical-point PointNet backward, channels-last bf16 images); False = the
+    plain eager reference implementation (same parameters and maths; `mbabench bench` compares them)"""
     compile: bool = False
     """torch.compile the PointNet's per-point MLP (opt-in: needs a C++ compiler on CPU; pays a
     one-off compile of tens of seconds, see README)"""

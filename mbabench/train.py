@@ -28,7 +28,7 @@ from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
 from mbabench.policies import POLICIES, build_policy, uses_object_motion
-from mbabench.policies.encoders import compile_hot_path
+from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
 from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
 from mbabench.tasks import TaskSpec, get_task
@@ -99,6 +99,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     model.to(dev)
     t = prof.training
     precision = resolve_precision(t.precision, dev)
+    set_fast_path(model, t.fast_path)
     if t.compile:
         compile_hot_path(model)  # copied into eval_policy below
     loader_gen = torch.Generator().manual_seed(seed)

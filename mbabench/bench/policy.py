@@ -26,11 +26,12 @@ from mbabench.tasks import get_task
 PAPER_DP_MS, PAPER_DP_MBA_MS = 95.98, 197.50
 
 
-def synthetic_batch(spec, batch: int, horizon: int, n_obs_steps: int, device) -> dict[str, torch.Tensor]:
+def synthetic_batch(spec, batch: int, horizon: int, n_obs_steps: int, device, image_size: int | None = None) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(0)
+    s = image_size or spec.image_size
     b = {
         C.POINT_CLOUD: torch.randn(batch, n_obs_steps, spec.num_points, 3, generator=g),
-        C.IMAGE: torch.rand(batch, n_obs_steps, 3, spec.image_size, spec.image_size, generator=g),
+        C.IMAGE: torch.rand(batch, n_obs_steps, 3, s, s, generator=g),
         C.AGENT_POS: torch.randn(batch, n_obs_steps, spec.agent_pos_dim, generator=g),
         C.ACTION: torch.rand(batch, horizon, spec.action_dim, generator=g) * 2 - 1,
         C.OBJECT_MOTION: torch.rand(batch, horizon, 9, generator=g) * 2 - 1,

@@ -67,9 +67,19 @@ class DiffusionHead(nn.Module):
         return F.mse_loss(pred, target)
 
     @torch.no_grad()
-    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """cond (B, C) -> (B, T, D) by `num_inference_steps` DDIM steps (eta 0) from Gaussian noise."""
-        x = torch.randn((cond.shape[0], self.horizon, self.dim), generator=generator, device=cond.device if generator is None else generator.device)
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | list[torch.Generator] | None = None) -> torch.Tensor:
+        """cond (B, C) -> (B, T, D) by `num_inference_steps` DDIM steps (eta 0) from Gaussian noise.
+
+        `generator` may be a list of B generators, one per row: row b's noise then depends on its own
+        generator only, so an episode samples the same actions whether it runs alone or in a batch.
+        """
+        shape = (self.horizon, self.dim)
+        if isinstance(generator, (list, tuple)):
+            if len(generator) != cond.shape[0]:
+                raise ValueError(f"{len(generator)} generators for a batch of {cond.shape[0]}")
+            x = torch.stack([torch.randn(shape, generator=g, device=g.device) for g in generator])
+        else:
+            x = torch.randn((cond.shape[0], *shape), generator=generator, device=cond.device if generator is None else generator.device)
         x = x.to(cond.device)
         # A scheduler instance carries the timestep list, so the head owns one and resets it per call.
         self.scheduler.set_timesteps(self.scheduler_config.num_inference_steps, device=cond.device)

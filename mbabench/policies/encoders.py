@@ -54,12 +54,13 @@ class PointNetEncoderXYZ(nn.Module):
         PointNet "critical set": ~150 distinct points of 512 here). So the MLP runs on every point
         without autograd to find them, then again with autograd on those points alone; the output
         is the same maximum (the same per-row arithmetic), the parameter gradients are the same
-        (up to summation order), and the backward pass touches ~30% of the rows. Ties pick the
-        index `argmax` picks, as `max(dim)` does.
+        (up to summation order), and the backward pass touches ~30% of the rows.
         """
         b, n, c = points.shape
         with torch.no_grad():
-            idx = self._mlp_no_grad(points).argmax(dim=1)  # (B, C_out): the point holding each channel's max
+            # (B, C_out): the point holding each channel's max (`max(dim).indices`: 2.5x faster than
+            # `argmax` over the middle dim in bf16 here, and the index `max` itself would route to)
+            idx = self._mlp_no_grad(points).max(dim=1).indices
         flat = (idx + torch.arange(b, device=points.device)[:, None] * n).flatten()
         rows, inverse = torch.unique(flat, return_inverse=True)
         h = self.mlp(points.reshape(b * n, c)[rows])  # (M, C_out), M distinct critical points
