@@ -55,6 +55,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
+from mbabench.suites.base import VideoFrame
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 
 PROTOCOLS = ("mbabench", "dp3")
@@ -137,6 +138,7 @@ class AdroitEnv(gym.Env):
         self.model, self.data = self.sim.model, self.sim.data
         self.object_id = self.model.body(spec.object).id
         self._camera = OffscreenCamera(self.model, spec.camera, self.image_size) if render else None
+        self._video_camera = None  # built on the first video_frame call
         if self.with_point_cloud and spec.depth_size != self.image_size:
             # One render pass gives colours and depth; DP3's Adroit uses 84x84 for both.
             raise MbabenchError(f"{spec.id}: depth_size {spec.depth_size} must equal image_size {self.image_size}")
@@ -237,10 +239,22 @@ class AdroitEnv(gym.Env):
     def get_env_state(self) -> dict:
         return self.sim.get_env_state()
 
+    def video_frame(self, size: int = 256) -> VideoFrame:
+        """`spec.camera` at `size` x `size`, upright, in its own GL context (observations untouched)."""
+        if self._video_camera is None or self._video_camera.size != size:
+            if self._video_camera is not None:
+                self._video_camera.close()
+            self._video_camera = OffscreenCamera(self.model, self.task_spec.camera, size)
+        cam = self._video_camera
+        cam.render(self.data)
+        K, T = cam.opencv_matrices(self.data)
+        return VideoFrame(cam.rgb[::-1].copy(), K, T)
+
     def close(self) -> None:
-        if self._camera is not None:
-            self._camera.close()
-            self._camera = None
+        for cam in (self._camera, self._video_camera):
+            if cam is not None:
+                cam.close()
+        self._camera = self._video_camera = None
         self.sim.close()
 
 

@@ -12,18 +12,36 @@ image_size=None, render=True, protocol="mbabench") -> gymnasium.Env` whose
   episode) is `spec.success` and is applied by the evaluator, not the env;
 * the episode truncates after `spec.episode_length` policy steps;
 * with `render=False` the env skips cameras (`point_cloud`/`image`/`depth` are absent), for fast
-  expert training.
+  expert training;
+* optionally `video_frame(size) -> VideoFrame`: the suite's camera rendered at `size` x `size` for
+  rollout videos, with the matrices that project point-cloud-frame points (object poses) into it.
+  It must not change the simulation or the observations (a separate render of the same camera).
 
 Policies never import a suite and suites never import a policy: this dict is the whole interface.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
+
+
+@dataclasses.dataclass
+class VideoFrame:
+    """One rollout-video frame and its camera, OpenCV conventions (x right, y down, z forward).
+
+    A point p of the point-cloud frame lands at pixel (u, v) = (x / z, y / z) of K @ (R p + t), with
+    [R | t] = `extrinsics[:3]`; u, v in continuous pixel coordinates of `rgb` (pixel centres at +0.5).
+    """
+
+    rgb: np.ndarray  # (S, S, 3) uint8, upright, as a person would look at it
+    intrinsics: np.ndarray  # (3, 3) K
+    extrinsics: np.ndarray  # (4, 4) point-cloud frame -> camera frame
 
 
 def check_obs(obs: dict, spec: TaskSpec, num_points: int | None = None, image_size: int | None = None, render: bool = True) -> None:

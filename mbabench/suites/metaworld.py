@@ -40,6 +40,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: offscree
 import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 
+from mbabench.suites.base import VideoFrame  # noqa: E402
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample  # noqa: E402
 
 # DP3 moves corner2 closer to the table and sets the clip planes (docs/protocol.md §1.1).
@@ -141,6 +142,7 @@ class MetaWorldEnv(gym.Env):
         self._crop_lo = np.asarray(spec.crop_min, dtype=np.float64)
         self._crop_hi = np.asarray(spec.crop_max, dtype=np.float64)
         self._camera = None
+        self._video_camera = None  # built on the first video_frame call
         if render:
             self._camera = OffscreenCamera(model, spec.camera, spec.depth_size, znear=ZNEAR, zfar=ZFAR)
             model.cam_pos[self._camera.cam_id] = CAMERA_POS
@@ -187,10 +189,25 @@ class MetaWorldEnv(gym.Env):
         return self._observe(state), float(reward), False, truncated, info
 
     def close(self) -> None:
-        if self._camera is not None:
-            self._camera.close()
-            self._camera = None
+        for cam in (self._camera, self._video_camera):
+            if cam is not None:
+                cam.close()
+        self._camera = self._video_camera = None
         self._env.close()
+
+    def video_frame(self, size: int = 256) -> VideoFrame:
+        """corner2 at `size` x `size`, upright, in its own GL context (the observation camera and the
+        simulation are untouched), with the matrices that project world points into it."""
+        if self._video_camera is None or self._video_camera.size != size:
+            if self._video_camera is not None:
+                self._video_camera.close()
+            self._video_camera = OffscreenCamera(self._env.model, self.task_spec.camera, size, znear=ZNEAR, zfar=ZFAR)
+        cam, data = self._video_camera, self._env.data
+        cam.render(data)
+        K, T = cam.opencv_matrices(data)
+        # upright = the top-down frame turned by 180° (see `upright`): the camera rolled about its axis.
+        T = np.diag([-1.0, -1.0, 1.0, 1.0]) @ T
+        return VideoFrame(upright(cam.rgb), K, T)
 
     # ------------------------------------------------------------------ observations
     def object_pose(self) -> np.ndarray:

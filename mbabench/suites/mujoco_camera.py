@@ -93,6 +93,16 @@ class OffscreenCamera:
         cam = self.rays * depth.reshape(-1, 1)
         return cam @ data.cam_xmat[self.cam_id].reshape(3, 3).T + data.cam_xpos[self.cam_id]
 
+    def opencv_matrices(self, data) -> tuple[np.ndarray, np.ndarray]:
+        """K (3, 3) and world -> camera (4, 4) in OpenCV's convention, for the buffers turned top-down
+        (rows flipped): MuJoCo's camera looks along -z with y up, OpenCV's along +z with y down."""
+        f = 0.5 * self.size / np.tan(np.deg2rad(self.model.cam_fovy[self.cam_id]) / 2)
+        K = np.array([[f, 0.0, self.size / 2], [0.0, f, self.size / 2], [0.0, 0.0, 1.0]])
+        R = np.diag([1.0, -1.0, -1.0]) @ data.cam_xmat[self.cam_id].reshape(3, 3).T
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, -R @ data.cam_xpos[self.cam_id]
+        return K, T
+
     def close(self) -> None:
         if self.gl is not None:
             self.gl.make_current()  # free the GL objects in this context, not in another env's current one

@@ -605,8 +605,28 @@ class DexArtEnv(gym.Env):
         self.object.set_qpos(q)
         self._update_cache()
 
+    def video_frame(self, size: int = 256):
+        """instance_1 at `size` x `size` (a second camera at the first one's jittered pose), with the
+        matrices that project robot-base-frame points (the point-cloud and object-pose frame) into it."""
+        from mbabench.suites.base import VideoFrame
+
+        if self.camera is None:
+            raise MbabenchError(f"{self.spec_.id}: video needs the env built with render=True")
+        cam = getattr(self, "_video_camera", None)
+        if cam is None or cam.get_width() != size:
+            cam = self._video_camera = self.scene.add_camera("video", size, size, np.deg2rad(69.4), 0.1, 10.0)
+        cam.entity.set_pose(self.camera.entity.get_pose())
+        self.scene.update_render()
+        cam.take_picture()
+        rgb = np.clip(cam.get_picture("Color")[..., :3] * 255, 0, 255).astype(np.uint8)
+        robot_to_world = np.linalg.inv(self._robot_base_inv.to_transformation_matrix())
+        extrinsics = np.eye(4)
+        extrinsics[:3] = np.asarray(cam.get_extrinsic_matrix()) @ robot_to_world
+        return VideoFrame(rgb, np.asarray(cam.get_intrinsic_matrix(), dtype=np.float64), extrinsics)
+
     def close(self):
         self.object = None
+        self._video_camera = None
         self.scene = None
 
 

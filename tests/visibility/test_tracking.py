@@ -1,0 +1,39 @@
+"""Experiment trackers: the tensorboard event file holds the Parquet logs' scalars and the videos."""
+
+import numpy as np
+import pytest
+
+from mbabench.errors import MbabenchError
+from mbabench.tracking import make_tracker
+
+
+def _events(folder):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(folder / "tensorboard"), size_guidance={"scalars": 0, "images": 0})
+    acc.Reload()
+    return acc
+
+
+def test_tensorboard_event_file_has_the_scalars_and_the_video(tmp_path):
+    pytest.importorskip("tensorboard")
+    from mbabench.video import write_mp4
+
+    video = write_mp4([np.full((32, 32, 3), 20 * k, np.uint8) for k in range(6)], tmp_path / "v.mp4")
+    with make_tracker("tensorboard", tmp_path) as t:
+        t.log_scalars("train", {"epoch": 0, "loss": 0.5, "loss_object": float("nan")}, step=10)
+        t.log_scalars("train", {"epoch": 1, "loss": 0.25, "loss_object": float("nan")}, step=20)
+        t.log_scalars("eval", {"success_rate": 0.7, "protocol": "mbabench"}, step=20)
+        t.log_video("eval/video_0", video, step=20)
+    acc = _events(tmp_path)
+    assert [(s.step, s.value) for s in acc.Scalars("train/loss")] == [(10, 0.5), (20, 0.25)]
+    assert [s.value for s in acc.Scalars("eval/success_rate")] == [pytest.approx(0.7)]
+    assert "train/loss_object" not in acc.Tags()["scalars"]  # NaNs (no object head) are not logged
+    assert acc.Tags()["images"] == ["eval/video_0"]
+    assert acc.Images("eval/video_0")[0].encoded_image_string[:6] == b"GIF89a"
+
+
+def test_unknown_logger_is_a_one_line_error(tmp_path):
+    with pytest.raises(MbabenchError, match="unknown logger 'mlflow'"):
+        make_tracker("mlflow", tmp_path)
+    make_tracker("none", tmp_path).log_scalars("train", {"loss": 1.0}, 0)  # the no-op logger
