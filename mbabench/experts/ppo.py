@@ -32,6 +32,7 @@ import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
+from mbabench.experts.dexart_state import state_env
 from mbabench.io import append_parquet, atomic_path, read_json, write_json
 from mbabench.tasks import TaskSpec
 
@@ -90,37 +91,12 @@ def get_profile(name: str) -> PPOProfile:
 
 
 # ----------------------------------------------------------------------------- env plumbing
-def _state_env(task_id: str, seed: int, protocol: str = "mbabench"):
-    """One training env: no rendering, observation = `full_state` (a Box)."""
-    import gymnasium as gym
-
-    from mbabench.suites.dexart import make_env
-    from mbabench.tasks import get_task
-
-    class FullState(gym.ObservationWrapper):
-        def __init__(self, env):
-            super().__init__(env)
-            self.observation_space = env.observation_space[C.FULL_STATE]
-
-        def observation(self, obs):
-            return obs[C.FULL_STATE]
-
-    env = FullState(make_env(get_task(task_id), seed=seed, render=False, protocol=protocol))
-    env.reset(seed=seed)
-    return env
-
-
 def _vec_env(spec: TaskSpec, n_envs: int, seed: int):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
-    fns = [functools.partial(_state_env, spec.id, seed + i) for i in range(n_envs)]
+    fns = [functools.partial(state_env, spec.id, seed + i) for i in range(n_envs)]
     vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs > 1 else DummyVecEnv(fns)
     return VecMonitor(vec)
-
-
-def _resolve_device(device: str) -> str:
-    # SB3 runs MLP policies faster on the CPU than on a GPU (its own warning says so); `auto` => cpu.
-    return "cpu" if device == "auto" else device
 
 
 # ----------------------------------------------------------------------------- training
@@ -230,6 +206,8 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     import torch
     from stable_baselines3 import PPO
 
+    from mbabench.checkpoint import resolve_device
+
     if spec.suite != "dexart":
         raise MbabenchError(f"{spec.id}: the PPO expert is for DexArt tasks")
     prof = get_profile(profile)
@@ -255,7 +233,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                 env.training = False  # statistics stay those the warm start fitted (see _warm_start)
     try:
         if resume and ckpt.exists():
-            model = PPO.load(str(ckpt), env=env, device=_resolve_device(device))
+            model = PPO.load(str(ckpt), env=env, device=resolve_device(device, auto="cpu"))
             done = int(model.num_timesteps)
             if done >= total:
                 return ckpt
@@ -270,7 +248,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                 ent_coef=prof.ent_coef, vf_coef=prof.vf_coef, max_grad_norm=prof.max_grad_norm, seed=seed,
                 policy_kwargs={"net_arch": {"pi": list(prof.net_arch), "vf": list(prof.net_arch)},
                                "activation_fn": torch.nn.ReLU},
-                device=_resolve_device(device), verbose=0)
+                device=resolve_device(device, auto="cpu"), verbose=0)
             done = 0
             if prof.warm_start_episodes > 0:
                 _warm_start(model, env, spec, prof, seed, out, console)
