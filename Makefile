@@ -10,8 +10,9 @@ export MUJOCO_GL ?= egl
 
 .PHONY: setup system-deps vulkan test quickstart clean-venv
 
-# System libraries MuJoCo's EGL rendering and SAPIEN's Vulkan loader need; installed only if missing.
-SYSTEM_LIBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libvulkan1
+# System libraries MuJoCo's EGL rendering and SAPIEN's Vulkan loader need, and the headless browser
+# the HTML report test opens the page in; installed only if missing.
+SYSTEM_LIBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libvulkan1 chromium
 system-deps:
 	@missing=""; for p in $(SYSTEM_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \

@@ -134,6 +134,8 @@ def train_cmd(
     resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards it and starts over"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
     progress: bool = typer.Option(True, help="show a progress bar"),
+    logger: str = typer.Option("none", help="also log to an experiment tracker: none, tensorboard or wandb (offline "
+                                            "without an account); the Parquet logs stay the source of truth"),
 ) -> None:
     """Train one policy on one task with DP3's protocol, evaluating as it goes."""
     from mbabench.profiles import parse_overrides
@@ -141,7 +143,7 @@ def train_cmd(
     from mbabench.train import train_run
 
     folder = train_run(task, policy, seed, profile=profile, out=out, demos=demos, overrides=parse_overrides(set_),
-                       resume=resume, device=device, progress=progress)
+                       resume=resume, device=device, progress=progress, logger=logger)
     r = RunResult.read(folder)
     console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
@@ -153,17 +155,23 @@ def eval_cmd(
     episodes: Optional[int] = typer.Option(None, help="episodes (default: the profile's eval.episodes)"),
     protocol: Optional[str] = typer.Option(None, help="mbabench (fixed seeds) or dp3 (DP3's unseeded protocol)"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    video: bool = typer.Option(False, "--video", help="write an MP4 of every episode to <run>/videos/eval_episode<k>.mp4"),
 ) -> None:
     """Evaluate a run's latest checkpoint (EMA weights) and print its success rate."""
     from mbabench.evaluate import evaluate_run
 
-    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device)
+    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device, video=video)
     table = Table(title=f"{run}: success {outcome.success_rate:.3f} ({outcome.protocol} protocol, {outcome.eval_time_s:.0f} s)")
     for col in ("episode", "seed", "success", "return", "steps"):
         table.add_column(col)
     for e in outcome.episodes:
         table.add_row(str(e["episode"]), str(e["seed"]), f"{e['success']:.2f}", f"{e['return']:.1f}", str(e["steps"]))
     console.print(table)
+    if outcome.motion:
+        console.print(f"predicted vs actual object motion: {100 * outcome.motion_translation_error:.2f} cm, "
+                      f"{outcome.motion_rotation_error_deg:.1f}° mean error over {len(outcome.motion)} chunks")
+    for path in outcome.videos:
+        console.print(f"wrote {path}", highlight=False)
 
 
 @bench_app.command("policy")
@@ -217,6 +225,7 @@ def sweep_cmd(
     no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override for every run, e.g. training.num_epochs=3 (repeatable)"),
+    logger: str = typer.Option("none", help="every run also logs to: none, tensorboard or wandb (offline without an account)"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
@@ -231,7 +240,7 @@ def sweep_cmd(
         return
     outcome = run_sweep(plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, overrides=overrides, address=address, cpus_per_run=cpus_per_run,
-                        gpus_per_run=gpus_per_run, console=console)
+                        gpus_per_run=gpus_per_run, console=console, logger=logger)
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
                   f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {out}")
     from rich.markup import escape
@@ -272,7 +281,8 @@ def _print_plan(plan, est, missing, demos: Path, workers) -> None:
 @app.command("report")
 def report_cmd(
     results: Path = typer.Option(Path("results"), help="the sweep's --out folder"),
-    fmt: str = typer.Option("latex", "--format", help="latex, markdown or csv"),
+    fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv, or html (one self-contained page with "
+                                                      "the tables, learning curves and rollout videos)"),
     out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report)"),
     profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
     paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),

@@ -42,3 +42,5 @@ RUN_TRAIN_LOG = "train_log.parquet"
 RUN_EVALS = "evals.parquet"
 RUN_EPISODES = "episodes.parquet"
 RUN_RESULT = "result.json"
+RUN_MOTION = "motion.parquet"  # MBA policies: predicted vs actual object motion, one row per chunk
+RUN_VIDEOS = "videos"  # rollout MP4s: epoch<E>_episode<k>.mp4 (training), eval_episode<k>.mp4 (mbabench eval)

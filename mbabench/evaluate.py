@@ -18,6 +18,12 @@ Two protocols:
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
 gymnasium vector env with one batched policy call per chunk (same episodes, far faster).
+
+What an evaluation shows besides its score (none of it touches what the policy observes):
+* for MBA policies, every chunk's predicted object motion next to the object's actual poses
+  (`mbabench.motion`): the motion log rows and the mean translation / rotation error;
+* `video_episodes=k`: an MP4 of each of the first k episodes (`mbabench.video`), rendered by a
+  second camera of the suite (`video_frame`), never by the observation camera.
 """
 
 from __future__ import annotations
@@ -77,6 +83,10 @@ class EvalOutcome:
     episodes: list[dict]  # {episode, seed, success, return, steps}
     eval_time_s: float
     protocol: str
+    motion: list[dict] = dataclasses.field(default_factory=list)  # MBA: one row per chunk (results.MOTION_COLUMNS less epoch)
+    motion_translation_error: float = float("nan")  # m, mean over every known predicted frame (NaN: no object head)
+    motion_rotation_error_deg: float = float("nan")
+    videos: list = dataclasses.field(default_factory=list)  # Paths of the written MP4s, episode order
 
 
 def episode_seeds(n: int, config: EvalConfig) -> list[int]:
@@ -105,10 +115,31 @@ def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
     return gymnasium.vector.SyncVectorEnv(fns)
 
 
+def _video_frames(env, which: list[int], size: int) -> dict:
+    """The suite's `video_frame` of the listed sub-envs of a vector env."""
+    try:
+        if hasattr(env, "envs"):  # SyncVectorEnv: only the recorded envs render
+            return {i: env.envs[i].unwrapped.video_frame(size) for i in which}
+        frames = env.call("video_frame", size)  # AsyncVectorEnv: every env renders, the others are dropped
+        return {i: frames[i] for i in which}
+    except AttributeError:
+        raise MbabenchError("this suite's env cannot render rollout videos (it has no video_frame)") from None
+
+
 @torch.no_grad()
 def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
-             use_pc_color: bool = False) -> EvalOutcome:
-    """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel."""
+             use_pc_color: bool = False, video_episodes: int | None = None, video_dir=None,
+             video_prefix: str = "") -> EvalOutcome:
+    """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel.
+
+    With `video_episodes` (default config.video_episodes) > 0 and a `video_dir`, the first
+    episodes are also written to `<video_dir>/<video_prefix>episode<k>.mp4`.
+    """
+    from pathlib import Path
+
+    from mbabench.motion import chunk_record, mean_errors
+    from mbabench.video import EpisodeRecorder
+
     n = episodes or config.episodes
     if n < 1:
         raise MbabenchError(f"episodes must be >= 1, got {n}")
@@ -119,6 +150,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     dp3 = config.protocol == "dp3"
     generator = None if dp3 else torch.Generator(device=device).manual_seed(config.seed_base)
     To, Ta = policy.n_obs_steps, policy.n_action_steps
+    n_video = min(n, config.video_episodes if video_episodes is None else video_episodes) if video_dir is not None else 0
+    recorders = [EpisodeRecorder(To) for _ in range(n_video)]
     env = _make_vector_env(spec, n, config)
     try:
         obs, _ = env.reset(seed=None if dp3 else seeds)
@@ -126,20 +159,35 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
         if missing:
             raise MbabenchError(f"{spec.id}: the env observation lacks {', '.join(missing)} which the policy needs")
         stack = {k: np.repeat(obs[k][:, None], To, axis=1) for k in policy.obs_keys}
+        # the object's actual pose at every env time of every episode, and each chunk's predicted motion
+        has_pose = C.OBJECT_POSE in obs
+        tracks: list[list[np.ndarray]] = [[obs[C.OBJECT_POSE][i].astype(np.float64)] if has_pose else [] for i in range(n)]
+        predicted: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(n)]
+        first = _video_frames(env, list(range(n_video)), config.video_size) if n_video else {}
+        for i, frame in first.items():
+            recorders[i].add_frame(frame, tracks[i][0] if has_pose else np.full(7, np.nan), False)
         active = np.ones(n, dtype=bool)
         steps = np.zeros(n, dtype=np.int64)
         returns = np.zeros(n)
         success_any = np.zeros(n, dtype=bool)
         last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
         while active.any():
-            chunk = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)["action"]
-            chunk = chunk.detach().cpu().numpy().astype(np.float32)
+            out = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)
+            chunk = out["action"].detach().cpu().numpy().astype(np.float32)
+            if "object_motion" in out and has_pose:  # an MBA policy: keep what its object head predicted
+                motion = out["object_motion"].detach().cpu().numpy().astype(np.float64)
+                for i in np.flatnonzero(active):
+                    predicted[i].append((int(steps[i]), motion[i]))
+                    if i < n_video:
+                        recorders[i].add_chunk(int(steps[i]), motion[i])
             flags: list[list[bool]] = [[] for _ in range(n)]
             for j in range(Ta):
                 if not active.any():
                     break
                 obs, reward, terminated, truncated, info = env.step(chunk[:, j])
                 ok = np.asarray(info.get("success", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
+                # frames of the recorded episodes still running, taken before autoreset can move them
+                frames = _video_frames(env, [i for i in range(n_video) if active[i]], config.video_size) if n_video else {}
                 for i in np.flatnonzero(active):
                     steps[i] += 1
                     returns[i] += float(reward[i])
@@ -147,6 +195,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
                     for k in policy.obs_keys:
                         stack[k][i, :-1] = stack[k][i, 1:]
                         stack[k][i, -1] = obs[k][i]
+                    if has_pose:
+                        tracks[i].append(obs[C.OBJECT_POSE][i].astype(np.float64))
+                    if i in frames:
+                        recorders[i].add_frame(frames[i], tracks[i][-1] if has_pose else np.full(7, np.nan), bool(ok[i]))
                     if terminated[i] or truncated[i] or steps[i] >= max_steps:
                         active[i] = False
             for i in range(n):
@@ -160,11 +212,22 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
             for k in range(n)]
-    return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol)
+    motion = [{"episode": k, "chunk": c, **chunk_record(pred, np.stack(tracks[k]), step, To)}
+              for k in range(n) for c, (step, pred) in enumerate(predicted[k])]
+    trans, rot = mean_errors(motion)
+    any_step = success_rule(spec, config.protocol) == "any_step"
+    videos = [recorders[k].finish(Path(video_dir) / f"{video_prefix}episode{k:02d}.mp4", success_any=any_step)
+              for k in range(n_video)]
+    return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol,
+                       motion=motion, motion_translation_error=trans, motion_rotation_error_deg=rot, videos=videos)
 
 
-def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto") -> EvalOutcome:
-    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings."""
+def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto",
+                 video: bool = False) -> EvalOutcome:
+    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings.
+
+    `video`: write every episode to `<run>/videos/eval_episode<k>.mp4` (replacing an earlier eval's).
+    """
     import dataclasses as dc
     from pathlib import Path
 
@@ -176,4 +239,7 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     dev = resolve_device(device)
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
     config = profile.eval if protocol is None else dc.replace(profile.eval, protocol=protocol)
-    return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color)
+    n = episodes or config.episodes
+    return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color,
+                    video_episodes=n if video else 0, video_dir=folder / C.RUN_VIDEOS if video else None,
+                    video_prefix="eval_")

@@ -63,6 +63,10 @@ class EvalConfig:
     """evaluation episode k resets with seed seed_base + k (mbabench protocol); far from demo seeds"""
     vector: str = "sync"
     """gymnasium vector env: `sync` (one process) or `async` (one process per episode)"""
+    video_episodes: int = 0
+    """rollout videos of the first k episodes of every evaluation (<run>/videos/); 0 = none"""
+    video_size: int = 256
+    """video frame size in pixels (a second render of the suite's camera; observations are unchanged)"""
 
     def __post_init__(self):
         if self.protocol not in PROTOCOLS:
@@ -71,6 +75,8 @@ class EvalConfig:
             raise MbabenchError(f"eval.vector must be sync or async, got {self.vector!r}")
         if self.episodes < 1 or self.rollout_every < 1:
             raise MbabenchError("eval.episodes and eval.rollout_every must be >= 1")
+        if self.video_episodes < 0 or self.video_size < 16 or self.video_size % 2:
+            raise MbabenchError("eval.video_episodes must be >= 0 and eval.video_size an even number >= 16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +98,8 @@ PROFILES: dict[str, Profile] = {
     # The full protocol: 3000 epochs, 15 evaluations of 20 episodes, the reference architectures.
     "paper": Profile("paper"),
     # Sized for CPUs: small UNets, batch 64, 21 epochs (~590 steps with 9 demos), evaluations of 10
-    # episodes at epochs 0, 10, 20 (the last = the final checkpoint). Measured whole runs on one core
+    # episodes at epochs 0, 10, 20 (the last = the final checkpoint), the first 2 of each written as
+    # rollout videos (~15 s per evaluation at 256 px on one core). Measured whole runs on one core
     # (hammer): dp3 11 min (0.84 s/step), dp3_mba 20 min, dp 39 min (3.7 s/step, ResNet-18 bound).
     # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
@@ -104,7 +111,7 @@ PROFILES: dict[str, Profile] = {
     "cpu": Profile(
         "cpu",
         training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5),
-        eval=EvalConfig(rollout_every=10, episodes=10),
+        eval=EvalConfig(rollout_every=10, episodes=10, video_episodes=2),
         dp3=DP3Config(unet=_CPU_UNET),
         dp=DPConfig(image_size=64, crop_size=58, unet=_CPU_UNET,
                     scheduler=SchedulerConfig(prediction_type="sample", num_inference_steps=10)),

@@ -9,6 +9,9 @@ A run is one (task, policy, profile, seed). Its folder is named by that key, nev
   train_log.parquet    one row per epoch: TRAIN_LOG_COLUMNS
   evals.parquet        one row per evaluation: EVAL_COLUMNS
   episodes.parquet     one row per evaluated episode: EPISODE_COLUMNS
+  motion.parquet       MBA policies: one row per predicted chunk: MOTION_COLUMNS (mbabench.motion)
+  videos/              rollout MP4s when eval.video_episodes > 0 or `mbabench eval --video`
+  tensorboard/, wandb/ tracker mirrors of the Parquet logs (`--logger`); never read back
   result.json          RunResult, written once when the run is complete (its presence = done)
 """
 
@@ -33,10 +36,20 @@ EVAL_COLUMNS = {
     "epoch": "int64", "step": "int64", "success_rate": "float64", "n_episodes": "int64",
     "mean_return": "float64", "top5_so_far": "float64", "eval_time_s": "float64", "protocol": "str",
     "val_action_mse": "float64",
+    # MBA: mean error of the object head's predicted motion vs the object's actual poses (NaN otherwise)
+    "motion_translation_error": "float64", "motion_rotation_error_deg": "float64",
 }
 EPISODE_COLUMNS = {
     "epoch": "int64", "episode": "int64", "seed": "int64", "success": "float64",
     "return": "float64", "steps": "int64",
+}
+# Columns a writer may leave out (NaN): they exist only for some policies, and older runs lack them.
+OPTIONAL_COLUMNS = ("motion_translation_error", "motion_rotation_error_deg")
+# Per chunk: the env step it was predicted at, the predicted and actual 9-d motion over its window
+# (horizon x 9, flattened; actual = NaN after the episode's end) and the per-frame errors (m, deg).
+MOTION_COLUMNS = {
+    "epoch": "int64", "episode": "int64", "chunk": "int64", "step": "int64", "pred_motion": "list",
+    "actual_motion": "list", "translation_error": "list", "rotation_error_deg": "list",
 }
 
 
@@ -108,12 +121,15 @@ def running_top_k(rates, k: int = 5) -> list[float]:
 
 
 def _coerce(rows: list[dict], columns: dict[str, str], what: str) -> list[dict]:
+    out = []
     for r in rows:
+        r = {c: float("nan") for c in OPTIONAL_COLUMNS if c in columns and c not in r} | r
         extra = set(r) - set(columns)
         missing = set(columns) - set(r)
         if extra or missing:
             raise MbabenchError(f"{what} row has wrong columns (extra {sorted(extra)}, missing {sorted(missing)})")
-    return rows
+        out.append(r)
+    return out
 
 
 def append_train_log(folder: Path | str, rows: list[dict]) -> None:
@@ -128,14 +144,20 @@ def append_episodes(folder: Path | str, rows: list[dict]) -> None:
     append_parquet(Path(folder) / C.RUN_EPISODES, _coerce(rows, EPISODE_COLUMNS, "episode"))
 
 
+def append_motion(folder: Path | str, rows: list[dict]) -> None:
+    if rows:
+        append_parquet(Path(folder) / C.RUN_MOTION, _coerce(rows, MOTION_COLUMNS, "motion"))
+
+
 def read_table(folder: Path | str, name: str):
     """Read one of the run's Parquet logs (empty DataFrame with the right columns if absent)."""
     import pandas as pd
 
-    columns = {C.RUN_TRAIN_LOG: TRAIN_LOG_COLUMNS, C.RUN_EVALS: EVAL_COLUMNS, C.RUN_EPISODES: EPISODE_COLUMNS}[name]
+    columns = {C.RUN_TRAIN_LOG: TRAIN_LOG_COLUMNS, C.RUN_EVALS: EVAL_COLUMNS, C.RUN_EPISODES: EPISODE_COLUMNS,
+               C.RUN_MOTION: MOTION_COLUMNS}[name]
     path = Path(folder) / name
     if not path.exists():
-        return pd.DataFrame({c: pd.Series(dtype=t if t != "str" else "object") for c, t in columns.items()})
+        return pd.DataFrame({c: pd.Series(dtype=t if t not in ("str", "list") else "object") for c, t in columns.items()})
     try:
         return pd.read_parquet(path)
     except Exception as e:

@@ -66,15 +66,22 @@ def _save_checkpoint(path: Path, state: dict) -> None:
 
 
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
-              overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True) -> Path:
-    """Train (or resume, or return if already done) one run; returns its folder."""
+              overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True,
+              logger: str = "none") -> Path:
+    """Train (or resume, or return if already done) one run; returns its folder.
+
+    `logger` (none, tensorboard, wandb) mirrors the Parquet logs and the rollout videos to an
+    experiment tracker in the run folder (`mbabench.tracking`).
+    """
     from mbabench.evaluate import evaluate
+    from mbabench.tracking import check_logger, make_tracker
 
     spec = get_task(task)
     if policy not in POLICIES:
         raise MbabenchError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
     prof = resolve_profile(profile, overrides)
     dev = resolve_device(device)
+    check_logger(logger)
     folder = results.run_dir(out, spec.id, policy, profile, seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
     if resume and results.is_done(folder):
@@ -87,7 +94,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             raise MbabenchError(f"{folder}: the existing run used a different configuration; "
                                 "resume without overrides that change it, or pass --no-resume to start over")
     if not resume:  # start over: the user asked to discard this run's progress
-        for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_RESULT):
+        for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT):
             (folder / name).unlink(missing_ok=True)
 
     seed_everything(seed)
@@ -120,7 +127,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
         set_rng_state(ckpt["rng"], loader=loader_gen)
         start_epoch, step, wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
-        for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES):
+        for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION):
             truncate_log(folder / name, "epoch", last=start_epoch - 1)
         evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
     write_json(folder / C.RUN_CONFIG, config | {"num_parameters": sum(p.numel() for p in model.parameters())})
@@ -133,7 +140,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             "epoch": next_epoch, "step": step, "wall_time_s": wall})
 
     bar = _progress(progress)
-    with bar:
+    tracker = make_tracker(logger, folder, str(results.RunKey(spec.id, policy, profile, seed)), config)
+    with bar, tracker:
         task_id = bar.add_task(f"{spec.id} {policy} s{seed}", total=t.num_epochs, completed=start_epoch, loss=float("nan"))
         for epoch in range(start_epoch, t.num_epochs):
             t0 = time.time()
@@ -158,22 +166,31 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             epoch_time = time.time() - t0
             wall += epoch_time
             means = {k: v / max(n_batches, 1) for k, v in sums.items()}
-            results.append_train_log(folder, [{"epoch": epoch, "step": step, **means, "lr": lr_scheduler.get_last_lr()[0],
-                                               "epoch_time_s": epoch_time, "wall_time_s": wall}])
+            train_row = {"epoch": epoch, "step": step, **means, "lr": lr_scheduler.get_last_lr()[0],
+                         "epoch_time_s": epoch_time, "wall_time_s": wall}
+            results.append_train_log(folder, [train_row])
+            tracker.log_scalars("train", train_row, step)
             evaluated = epoch % prof.eval.rollout_every == 0
             if evaluated:
                 ema.copy_to(eval_policy.parameters())
                 eval_policy.eval()
-                outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color)
+                outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color,
+                                   video_dir=folder / C.RUN_VIDEOS, video_prefix=f"epoch{epoch:04d}_")
                 val_mse = open_loop_action_mse(eval_policy, val_dataset, dev, seed=seed)
                 wall += outcome.eval_time_s
                 evals_so_far.append(outcome.success_rate)
                 results.append_episodes(folder, [{"epoch": epoch, **row} for row in outcome.episodes])
-                results.append_evals(folder, [{"epoch": epoch, "step": step, "success_rate": outcome.success_rate,
-                                               "n_episodes": len(outcome.episodes), "mean_return": outcome.mean_return,
-                                               "top5_so_far": results.top_k_mean(evals_so_far, 5),
-                                               "eval_time_s": outcome.eval_time_s, "protocol": outcome.protocol,
-                                               "val_action_mse": val_mse}])
+                results.append_motion(folder, [{"epoch": epoch, **row} for row in outcome.motion])
+                eval_row = {"epoch": epoch, "step": step, "success_rate": outcome.success_rate,
+                            "n_episodes": len(outcome.episodes), "mean_return": outcome.mean_return,
+                            "top5_so_far": results.top_k_mean(evals_so_far, 5), "eval_time_s": outcome.eval_time_s,
+                            "protocol": outcome.protocol, "val_action_mse": val_mse,
+                            "motion_translation_error": outcome.motion_translation_error,
+                            "motion_rotation_error_deg": outcome.motion_rotation_error_deg}
+                results.append_evals(folder, [eval_row])
+                tracker.log_scalars("eval", eval_row, step)
+                for k, path in enumerate(outcome.videos):
+                    tracker.log_video(f"eval/video_{k}", path, step)
             if evaluated or (epoch + 1) % t.checkpoint_every == 0 or epoch + 1 == t.num_epochs:
                 checkpoint(epoch + 1)
             bar.update(task_id, advance=1, description=f"{spec.id} {policy} s{seed} ep{epoch}"

@@ -25,14 +25,15 @@ from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS
 from mbabench.report.figures import learning_curves
 from mbabench.report.render import to_csv, to_latex, to_markdown
 from mbabench.report.stats import mean_std_ci
+from mbabench.report.render import to_html
 from mbabench.report.tables import (PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell, Table, appendix,
-                                    by_key, format_number, table1, table2, task_title)
+                                    by_key, format_number, motion_table, table1, table2, task_title)
 
-FORMATS = ("latex", "markdown", "csv")
+FORMATS = ("latex", "markdown", "csv", "html")
 __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", "SHOWCASE", "SUITE_NAMES",
            "SUMMARY_COLUMNS", "Cell", "Report", "Table", "aggregate", "appendix", "build", "by_key", "format_number",
            "group_members", "learning_curves", "mean_std_ci", "paper_aggregate", "paper_results", "run_folders",
-           "summarize", "summarize_run", "table1", "table2", "task_title", "to_csv", "to_latex", "to_markdown"]
+           "summarize", "summarize_run", "table1", "table2", "task_title", "to_csv", "to_html", "to_latex", "to_markdown"]
 
 
 @dataclasses.dataclass
@@ -47,7 +48,11 @@ class Report:
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
           figures: bool = True) -> Report:
-    """Write summary/aggregate Parquet (into `results`), the three tables in `fmt` and the learning curves (into `out`)."""
+    """Write summary/aggregate Parquet (into `results`), the three tables in `fmt` and the learning curves (into `out`).
+
+    MBA runs add a fourth table, their predicted-motion error beside their success. `html` writes one
+    self-contained page, `<out>/report.html`, with all tables, the curves and the rollout videos.
+    """
     if fmt not in FORMATS:
         raise MbabenchError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
     files: list[Path] = []
@@ -80,9 +85,27 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     tables = [table1(ours_idx, paper_idx, note), table2(ours_idx, paper_idx, task_note), appendix(ours_idx, paper_idx, note)]
     keys = {"table1": [*GROUPS, ALL], "table2": list(SHOWCASE),
             "appendix": [k for g in GROUPS for k in (*group_members(g), g)]}
+    motion = motion_table(summary)
+    if motion is not None:
+        tables.append(motion)
     out.mkdir(parents=True, exist_ok=True)
+    missing = 0
+    if summary is not None:
+        grid = summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()
+        missing = grid - len(summary)
+    curves = learning_curves(results, summary, out / "learning_curves") if (summary is not None and figures) else []
+    if fmt == "html":
+        from mbabench.report.html import PAGE, page
+
+        title = "MBA paper tables" if paper_only else f"mbabench report: {results}"
+        path = out / PAGE
+        write_text(path, page(title, tables, None if paper_only else results, summary,
+                              next((p for p in curves if p.suffix == ".png"), None)))
+        return Report(files=files + curves + [path], summary=summary, aggregate=agg, tables=tables, missing=missing)
     for t in tables:
-        if fmt == "latex":
+        if t.name == "motion" and fmt == "csv":
+            path, text = out / "motion.csv", summary[summary["motion_translation_cm"].notna()].to_csv(index=False, float_format="%.4g")
+        elif fmt == "latex":
             path, text = out / f"{t.name}.tex", to_latex(t)
         elif fmt == "markdown":
             path, text = out / f"{t.name}.md", to_markdown(t)
@@ -91,10 +114,5 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             text = to_csv(ours, paper if (paper_only or compare_paper) else None, keys[t.name])
         write_text(path, text)
         files.append(path)
-    missing = 0
-    if summary is not None:
-        grid = summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()
-        missing = grid - len(summary)
-        if figures:
-            files += learning_curves(results, summary, out / "learning_curves")
+    files += curves
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing)

@@ -35,7 +35,9 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
             "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "best_pct",
-                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version")
+                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version",
+                   "motion_translation_cm", "motion_rotation_deg")
+# motion_*: MBA runs, the final evaluation's mean error of the predicted object motion (mbabench.motion); NaN otherwise
 
 
 
@@ -60,16 +62,20 @@ def summarize_run(folder: Path) -> dict:
         top5, final = top_k_mean(rates, 5), float(rates[-1])
         best_i = int(np.argmax(rates))  # first occurrence of the max
         best, best_epoch, n_evals = float(rates[best_i]), int(evals["epoch"].iloc[best_i]), len(rates)
+        last = evals.iloc[-1]
+        motion_cm = 100 * float(last.get("motion_translation_error", np.nan))
+        motion_deg = float(last.get("motion_rotation_error_deg", np.nan))
     else:  # a run without its log (copied result.json only): trust the result file
         top5, final, best = result.top5_success, result.final_success, result.best_success
         best_epoch, n_evals = result.best_epoch, result.n_evals
+        motion_cm = motion_deg = float("nan")
     suite = result.task.split("/")[0]
     group = _task_groups().get(result.task, suite)
     return dict(task=result.task, suite=suite, group=group, policy=result.policy, profile=result.profile,
                 seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, best_pct=100 * best,
                 best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
-                suite_version=int(result.suite_version))
+                suite_version=int(result.suite_version), motion_translation_cm=motion_cm, motion_rotation_deg=motion_deg)
 
 
 def _task_groups() -> dict[str, str]:

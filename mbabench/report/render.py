@@ -101,3 +101,39 @@ def to_csv(ours, paper, keys: list[str]) -> str:
                 row["delta"] = row["ours_mean"] - row["paper_mean"]
             out.append(row)
     return pd.DataFrame(out).to_csv(index=False, float_format="%.4g")
+
+
+def _cell_html(c: Cell, tag: str = "td") -> str:
+    from html import escape
+
+    if c.label is not None:
+        return f"<{tag} class=label>{escape(c.label)}</{tag}>"
+    if c.missing:
+        return f"<{tag} class=missing>—</{tag}>"
+    body = format_number(c.mean, c.decimals, c.signed)
+    if c.std is not None:
+        body += " ± " + format_number(c.std, c.decimals)
+    body = f"<b>{body}</b>" if c.bold else body
+    note = f" <span class=note>({escape(c.note)})</span>" if c.note else ""
+    return f"<{tag}>{body}{note}</{tag}>"
+
+
+def to_html(t: Table) -> str:
+    """A <table> with its caption; bold = the better of each base/+MBA pair, as in the other renderers."""
+    from html import escape
+
+    lines = [f'<table id="{escape(t.name)}" class=results>', f"<caption><b>{escape(t.name)}.</b> {escape(t.caption)}</caption>",
+             "<thead>"]
+    for hrow in t.header:
+        lines.append("<tr>" + "".join(f"<th colspan={span}>{escape(text)}</th>" if span > 1 else f"<th>{escape(text)}</th>"
+                                      for text, span in hrow) + "</tr>")
+    lines.append("</thead><tbody>")
+    for row in t.rows:
+        if row == "rule":
+            lines.append(f"<tr class=rule><td colspan={t.n_cols}></td></tr>")
+        elif isinstance(row, tuple):
+            lines.append(f"<tr class=section><td colspan={t.n_cols}>{escape(row[1])}</td></tr>")
+        else:
+            lines.append("<tr>" + "".join(_cell_html(c) for c in row) + "</tr>")
+    lines.append("</tbody></table>")
+    return "\n".join(lines) + "\n"

@@ -179,3 +179,22 @@ def appendix(ours, paper, note: str) -> Table:
     rows.pop()  # no rule after the last group
     caption = f"Per-task success rates (%) on all {len(tasks)} tasks, with each group's mean. {note}."
     return Table("appendix", caption, header, rows, rules)
+
+
+MOTION_NOTE = ("mean error of the object motion predicted by the object head against the object's actual poses over "
+               "every predicted frame of every chunk with a known actual pose, at the final evaluation (mbabench.motion)")
+
+
+def motion_table(summary) -> Table | None:
+    """One row per MBA run: its predicted-motion error next to its success rates (None without MBA runs)."""
+    if summary is None or "motion_translation_cm" not in summary:
+        return None
+    runs = summary[summary["motion_translation_cm"].notna()]
+    if runs.empty:
+        return None
+    header = [[("Task", 1), ("Method", 1), ("Seed", 1), ("Final success (%)", 1), ("Top-5 success (%)", 1),
+               ("Translation error (cm)", 1), ("Rotation error (°)", 1)]]
+    rows = [[Cell(label=task_title(r.task)), Cell(label=METHODS.get(r.policy, r.policy)), Cell(label=str(r.seed)),
+             Cell(mean=r.final_pct), Cell(mean=r.top5_pct), Cell(mean=r.motion_translation_cm, decimals=2),
+             Cell(mean=r.motion_rotation_deg)] for r in runs.itertuples()]
+    return Table("motion", f"Predicted object motion vs success. {MOTION_NOTE[0].upper()}{MOTION_NOTE[1:]}.", header, rows)

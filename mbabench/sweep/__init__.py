@@ -56,8 +56,11 @@ def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: 
 def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("data"), generate: bool = True,
               workers: int = 1, retries: int = 1, device: str = "auto", overrides: dict | None = None,
               address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
-              trainer: str = DEFAULT_TRAINER, console: Console | None = None) -> SweepOutcome:
+              trainer: str = DEFAULT_TRAINER, console: Console | None = None, logger: str = "none") -> SweepOutcome:
     """Bring every run of the plan to done (or failed after its retries); safe to call again after any crash."""
+    from mbabench.tracking import check_logger
+
+    check_logger(logger)
     if executor not in EXECUTORS:
         raise MbabenchError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     if workers < 1:
@@ -71,6 +74,6 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
 
         return run_ray(plan, demos=Path(demos), retries=retries, device=device, overrides=overrides,
                        address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, trainer=trainer,
-                       console=console)
+                       console=console, logger=logger)
     return run_local(plan, demos=Path(demos), workers=workers, retries=retries, device=device,
-                     overrides=overrides, trainer=trainer, console=console)
+                     overrides=overrides, trainer=trainer, console=console, logger=logger)

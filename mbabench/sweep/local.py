@@ -53,9 +53,10 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         pass  # not Linux: orphaned workers finish their run; the next sweep waits for them (pid check)
 
 
-def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str) -> Job:
+def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str,
+            logger: str = "none") -> Job:
     return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=str(plan.out),
-               demos=str(demos), device=device, overrides=overrides, trainer=trainer)
+               demos=str(demos), device=device, overrides=overrides, trainer=trainer, logger=logger)
 
 
 def _gpu_count() -> int:
@@ -80,9 +81,9 @@ class LocalExecutor:
 
     def __init__(self, plan: Plan, *, demos: Path, workers: int = 1, retries: int = 1, device: str = "auto",
                  overrides: dict | None = None, trainer: str = DEFAULT_TRAINER, console: Console | None = None,
-                 poll_s: float = 0.5):
+                 poll_s: float = 0.5, logger: str = "none"):
         self.plan, self.demos, self.workers, self.retries = plan, Path(demos), max(1, workers), max(0, retries)
-        self.device, self.overrides, self.trainer = device, overrides, trainer
+        self.device, self.overrides, self.trainer, self.logger = device, overrides, trainer, logger
         self.console = console or Console()
         self.poll_s = poll_s
         self.gpus = _gpu_count() if device in ("auto", "cuda") else 0
@@ -111,7 +112,7 @@ class LocalExecutor:
             # K workers share the cores: without a cap each torch would start one thread per core and
             # they would thrash (Ray applies the same rule to its tasks). A user's own setting wins.
             env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // self.workers)))
-            job = job_for(key, self.plan, self.demos, self.device, self.overrides, self.trainer)
+            job = job_for(key, self.plan, self.demos, self.device, self.overrides, self.trainer, self.logger)
             with open(log, "a") as f:
                 f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} at {time.strftime('%Y-%m-%d %H:%M:%S')}"
                         f"{' (resuming an interrupted attempt)' if st.stale else ''} ===\n")

@@ -65,7 +65,7 @@ def run_attempt(job_json: str) -> tuple[str, str]:
 
 def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", overrides: dict | None = None,
             address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
-            trainer: str = DEFAULT_TRAINER, console: Console | None = None) -> SweepOutcome:
+            trainer: str = DEFAULT_TRAINER, console: Console | None = None, logger: str = "none") -> SweepOutcome:
     """Submit every pending run as a Ray task (num_gpus=1 each when the cluster has GPUs); retry failures."""
     ray = _import_ray()
     console = console or Console()
@@ -87,7 +87,7 @@ def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", 
 
     def submit(key):
         attempts[key] = attempts.get(key, 0) + 1
-        job = job_for(key, plan, demos, device, overrides, trainer)
+        job = job_for(key, plan, demos, device, overrides, trainer, logger)
         inflight[task.remote(job.to_json())] = key
 
     for key in plan.runs:

@@ -37,6 +37,7 @@ class Job:
     device: str = "auto"
     overrides: dict[str, Any] | None = None
     trainer: str = DEFAULT_TRAINER
+    logger: str = "none"  # experiment tracker of the run (mbabench.tracking)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -58,7 +59,8 @@ def run_job(job: Job) -> Path:
     """Run (or resume) the job's training run in this process; returns the run folder."""
     train = load_trainer(job.trainer)
     return train(task=job.task, policy=job.policy, seed=job.seed, profile=job.profile, out=Path(job.out),
-                 demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False)
+                 demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False,
+                 logger=job.logger)
 
 
 def main(argv: list[str] | None = None) -> int:

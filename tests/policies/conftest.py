@@ -42,6 +42,15 @@ class ToyReachEnv(gymnasium.Env):
         self.t = 0
         return toy_obs(self.pos, self.goal, self.np_random), {}
 
+    def video_frame(self, size: int = 64):
+        """A grey frame seen by a camera 2 m above the plane, looking down (the suite contract)."""
+        from mbabench.suites.base import VideoFrame
+
+        K = np.array([[size / 2, 0, size / 2], [0, size / 2, size / 2], [0, 0, 1.0]])
+        T = np.diag([1.0, -1.0, -1.0, 1.0])
+        T[2, 3] = 2.0
+        return VideoFrame(np.full((size, size, 3), 90, np.uint8), K, T)
+
     def step(self, action):
         self.pos = self.pos + 0.1 * np.clip(action[:3], -1, 1)
         self.t += 1

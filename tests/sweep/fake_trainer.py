@@ -22,7 +22,7 @@ from mbabench.results import RunResult, append_evals, is_done, run_dir, running_
 
 
 def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path("data"), overrides=None,
-              resume=True, device="auto", progress=True) -> Path:
+              resume=True, device="auto", progress=True, logger="none") -> Path:
     o = dict(overrides or {})
     folder = run_dir(out, task, policy, profile, seed)
     folder.mkdir(parents=True, exist_ok=True)

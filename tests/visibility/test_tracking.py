@@ -37,3 +37,16 @@ def test_unknown_logger_is_a_one_line_error(tmp_path):
     with pytest.raises(MbabenchError, match="unknown logger 'mlflow'"):
         make_tracker("mlflow", tmp_path)
     make_tracker("none", tmp_path).log_scalars("train", {"loss": 1.0}, 0)  # the no-op logger
+
+
+def test_wandb_runs_offline_without_an_account(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    for var in ("WANDB_API_KEY", "WANDB_MODE", "WANDB_BASE_URL"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("NETRC", str(tmp_path / "no-netrc"))
+    monkeypatch.setenv("WANDB_CONFIG_DIR", str(tmp_path / "wandb-config"))
+    with make_tracker("wandb", tmp_path, "metaworld/drawer-open/dp3/cpu/seed0", {"lr": 1e-4}) as t:
+        assert t.run.settings.mode == "offline"
+        t.log_scalars("train", {"loss": 0.5}, step=1)
+    runs = list((tmp_path / "wandb").glob("offline-run-*/run-*.wandb"))
+    assert len(runs) == 1 and runs[0].stat().st_size > 0

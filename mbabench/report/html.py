@@ -1,0 +1,109 @@
+"""`mbabench report --format html`: one self-contained static page per results folder.
+
+The page holds Table 1, Table 2, the appendix (ours beside the paper), the predicted-motion table,
+the learning curves and a per-task gallery of the latest rollout video of each policy, base and
++MBA side by side. Every figure and video is embedded (base64 data URIs) and the page loads
+nothing else, so it can be mailed, archived or opened from any folder, offline.
+"""
+
+from __future__ import annotations
+
+import base64
+from html import escape
+from pathlib import Path
+
+from mbabench import constants as C
+from mbabench.report.aggregation import METHODS, PAIRS
+from mbabench.report.render import to_html
+from mbabench.report.tables import Table, task_title
+from mbabench.results import RunKey
+
+PAGE = "report.html"
+
+_CSS = """
+body { font: 14px/1.45 system-ui, sans-serif; margin: 24px auto; max-width: 1200px; padding: 0 16px; color: #222; }
+h1 { font-size: 22px; } h2 { font-size: 18px; margin-top: 32px; border-bottom: 1px solid #ddd; }
+table.results { border-collapse: collapse; margin: 8px 0 24px; font-size: 12px; }
+table.results caption { caption-side: bottom; text-align: left; color: #555; padding-top: 6px; max-width: 1100px; }
+table.results th, table.results td { padding: 2px 8px; text-align: right; border-bottom: 1px solid #eee; }
+table.results th { background: #f4f4f4; text-align: center; }
+table.results td.label { text-align: left; white-space: nowrap; }
+table.results tr.section td { text-align: left; font-style: italic; background: #fafafa; }
+table.results tr.rule td { border-bottom: 2px solid #bbb; padding: 0; }
+.note { color: #888; font-size: 11px; } .missing { color: #bbb; }
+.scroll { overflow-x: auto; }
+.gallery { display: grid; grid-template-columns: repeat(auto-fill, minmax(540px, 1fr)); gap: 16px; }
+.task { border: 1px solid #ddd; border-radius: 6px; padding: 8px; }
+.task h3 { margin: 0 0 6px; font-size: 15px; }
+.pair { display: flex; gap: 8px; }
+figure { margin: 0; } figcaption { font-size: 12px; color: #444; }
+video { width: 256px; height: 256px; background: #000; display: block; }
+.none { width: 256px; height: 256px; display: flex; align-items: center; justify-content: center; background: #f4f4f4; color: #999; }
+img.curves { max-width: 100%; }
+"""
+
+
+def _data_uri(path: Path, mime: str) -> str:
+    return f"data:{mime};base64,{base64.b64encode(Path(path).read_bytes()).decode('ascii')}"
+
+
+def latest_video(results: Path, summary, task: str, policy: str) -> tuple[Path, int] | None:
+    """The most recently written MP4 of any seed of (task, policy), and its seed."""
+    found = []
+    for r in summary[(summary["task"] == task) & (summary["policy"] == policy)].itertuples():
+        folder = RunKey(r.task, r.policy, r.profile, int(r.seed)).folder(results)
+        found += [(p.stat().st_mtime, p.name, p, int(r.seed)) for p in (folder / C.RUN_VIDEOS).glob("*.mp4")]
+    if not found:
+        return None
+    _, _, path, seed = max(found)
+    return path, seed
+
+
+def _video_figure(results: Path, summary, task: str, policy: str) -> str:
+    found = latest_video(results, summary, task, policy)
+    name = escape(METHODS.get(policy, policy))
+    if found is None:
+        return f"<figure><div class=none>no video</div><figcaption>{name}</figcaption></figure>"
+    path, seed = found
+    src = _data_uri(path, "video/mp4")
+    return (f'<figure><video controls loop muted playsinline preload="metadata" src="{src}"></video>'
+            f"<figcaption>{name}, seed {seed}: {escape(path.stem)}</figcaption></figure>")
+
+
+def gallery(results: Path, summary) -> str:
+    """Per task, the latest video of each policy pair that has one, base left and +MBA right."""
+    parts = []
+    for task in sorted(summary["task"].unique()):
+        policies = set(summary[summary["task"] == task]["policy"])
+        rows = []
+        for base, mba in PAIRS:
+            if not ({base, mba} & policies):
+                continue
+            if latest_video(results, summary, task, base) is None and latest_video(results, summary, task, mba) is None:
+                continue
+            rows.append(f"<div class=pair>{_video_figure(results, summary, task, base)}"
+                        f"{_video_figure(results, summary, task, mba)}</div>")
+        if rows:
+            parts.append(f"<div class=task><h3>{escape(task)} — {escape(task_title(task))}</h3>{''.join(rows)}</div>")
+    if not parts:
+        return "<p>No rollout videos yet: train with <code>--set eval.video_episodes=2</code> or run <code>mbabench eval --run RUN --video</code>.</p>"
+    legend = ("<p>Latest rollout video of each policy (any seed). Green: the object's actual path over the current "
+              "chunk's window; magenta: the path MBA's object head predicted for it.</p>")
+    return legend + f"<div class=gallery>{''.join(parts)}</div>"
+
+
+def page(title: str, tables: list[Table], results: Path | None, summary, curves_png: Path | None, note: str = "") -> str:
+    sections = [f"<h1>{escape(title)}</h1>"]
+    if note:
+        sections.append(f"<p>{escape(note)}</p>")
+    names = {"table1": "Table 1: success rates by difficulty group", "table2": "Table 2: showcased tasks",
+             "appendix": "Appendix: every task", "motion": "Predicted object motion (MBA runs)"}
+    for t in tables:
+        sections.append(f"<h2>{escape(names.get(t.name, t.name))}</h2><div class=scroll>{to_html(t)}</div>")
+    if curves_png is not None and Path(curves_png).exists():
+        sections.append(f'<h2>Learning curves</h2><img class=curves alt="learning curves" src="{_data_uri(curves_png, "image/png")}">')
+    if results is not None and summary is not None:
+        sections.append(f"<h2>Rollout videos</h2>{gallery(Path(results), summary)}")
+    return (f"<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8><title>{escape(title)}</title>"
+            f"<meta name=viewport content='width=device-width, initial-scale=1'><style>{_CSS}</style></head>\n"
+            f"<body>\n{''.join(sections)}\n</body></html>\n")
