@@ -202,10 +202,12 @@ def sweep_cmd(
     suite: Optional[str] = typer.Option(None, help="metaworld, adroit, dexart or all (comma-separated)"),
     tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
     group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
-    policies: str = typer.Option("all", help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all"),
-    seeds: str = typer.Option("0,1,2", help="comma-separated seeds or a range like 0-2 (the paper uses 0,1,2)"),
-    profile: str = typer.Option("smoke", help="paper, cpu or smoke"),
-    out: Path = typer.Option(Path("results"), help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/"),
+    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
+    seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
+    profile: Optional[str] = typer.Option(None, help="paper, cpu or smoke (default smoke)"),
+    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
+    study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
+                                        "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
     executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
     workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
@@ -220,20 +222,39 @@ def sweep_cmd(
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
-    from mbabench.sweep import estimate, make_plan, missing_demos, run_sweep
+    from mbabench.sweep import Plan, SweepOutcome, estimate, make_plan, missing_demos, run_sweep
 
     overrides = parse_overrides(set_) or None
-    plan = make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, profile=profile, out=out,
-                     overrides=overrides)
+    if study is not None:
+        from mbabench.sweep.study import load_study
+
+        if suite is not None or group is not None or profile is not None:
+            raise MbabenchError("--study fixes the tasks and the profile: use --tasks/--policies/--seeds to run a subset, "
+                                "not --suite/--group/--profile")
+        st = load_study(study)
+        grids = st.plans(out=out, tasks=tasks, policies=policies, seeds=seeds, extra_overrides=overrides)
+        console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}", highlight=False)
+    else:
+        grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
+                            profile=profile or "smoke", out=out or Path("results"), overrides=overrides), overrides)]
+    first = grids[0][0]
+    plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
+                tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
     if dry_run:
         _print_plan(plan, estimate(plan, workers=workers if executor == "local" else 1),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
-    outcome = run_sweep(plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
-                        retries=retries, device=device, overrides=overrides, address=address, cpus_per_run=cpus_per_run,
-                        gpus_per_run=gpus_per_run, console=console)
+    outcome = SweepOutcome()
+    for grid_plan, grid_overrides in grids:  # a plain sweep is one grid; a study's grids may differ in overrides
+        o = run_sweep(grid_plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
+                      retries=retries, device=device, overrides=grid_overrides or None, address=address,
+                      cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, console=console)
+        outcome.done += o.done
+        outcome.ran += o.ran
+        outcome.failed.update(o.failed)
+        outcome.busy += o.busy
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
-                  f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {out}")
+                  f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {plan.out}")
     from rich.markup import escape
 
     for key, error in outcome.failed.items():
@@ -271,25 +292,43 @@ def _print_plan(plan, est, missing, demos: Path, workers) -> None:
 
 @app.command("report")
 def report_cmd(
-    results: Path = typer.Option(Path("results"), help="the sweep's --out folder"),
-    fmt: str = typer.Option("latex", "--format", help="latex, markdown or csv"),
+    results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default results)"),
+    fmt: str = typer.Option("latex", "--format", help="latex, markdown or csv, or several comma-separated (latex,markdown)"),
     out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report)"),
     profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
     paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),
     no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),
+    study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder and profile"),
 ) -> None:
-    """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side."""
+    """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side,
+    and compare each +MBA policy with its base (paired Δ, bootstrap CIs, wins/ties/losses, Wilcoxon)."""
     from mbabench import report
 
-    rep = report.build(None if paper_only else results, out, fmt=fmt, paper_only=paper_only, profile=profile,
-                       compare_paper=not no_paper)
+    if study is not None:
+        from mbabench.sweep.study import load_study
+
+        if paper_only or results is not None:
+            raise MbabenchError("--study names the results folder: drop --results/--paper-only")
+        st = load_study(study)
+        if profile is not None and profile != st.profile:
+            raise MbabenchError(f"study {st.name!r} is profile {st.profile!r}, not {profile!r}")
+        results, profile = st.out, st.profile
+    formats = [f.strip() for f in fmt.split(",") if f.strip()] or [fmt]
+    for f in formats:
+        if f not in report.FORMATS:
+            raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")
+    files: list = []
+    for i, f in enumerate(formats):  # the Parquet files and figures are the same for every format: drawn once
+        rep = report.build(None if paper_only else (results or Path("results")), out, fmt=f, paper_only=paper_only,
+                           profile=profile, compare_paper=not no_paper, figures=i == 0)
+        files += [p for p in rep.files if p not in files]
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary))
         if rep.missing:
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
     if rep.paired_summary is not None:
         _print_paired(rep.paired_summary)
-    for path in rep.files:
+    for path in files:
         console.print(f"wrote {path}", highlight=False)
 
 

@@ -1,0 +1,184 @@
+"""Named studies: a YAML file that fixes a sweep's grids, profile, overrides and results folder.
+
+`mbabench sweep --study mba-cpu` reads `studies/mba-cpu.yaml` and runs exactly what the equivalent
+plain sweeps would (`sweep --tasks … --policies … --seeds … --profile … --set …` per grid, `--out`
+the study's folder): a study is only a name for those commands, so its runs land in the same run
+folders (the key has no study in it) and resume the same way. The format:
+
+    name: mba-cpu                 # must match the file name
+    description: free text
+    profile: cpu                  # paper, cpu or smoke
+    out: results/mba-cpu          # the results folder (run folders, then the report's files)
+    overrides:                    # profile overrides for every grid, as --set FIELD=VALUE
+      training.num_epochs: 81
+    grids:                        # each one a tasks x policies x seeds grid
+      - tasks: [metaworld/disassemble, metaworld/dial-turn]
+        policies: [dp3, dp3_mba]
+        seeds: [0, 1, 2]
+        overrides: {}             # optional: on top of the study's, for this grid only
+
+Override values are turned into the strings `--set` would pass, so a study run and a plain-sweep run
+receive identical overrides. Any other key, a missing key or a wrong type is a one-line error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from mbabench.errors import MbabenchError
+from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_policies, parse_seeds
+
+STUDY_DIR = "studies"
+REPO_STUDIES = Path(__file__).resolve().parents[2] / STUDY_DIR  # the repository's studies/ (editable install)
+_KEYS = {"name", "description", "profile", "out", "overrides", "grids"}
+_GRID_KEYS = {"tasks", "policies", "seeds", "overrides"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    tasks: tuple[str, ...]
+    policies: tuple[str, ...]
+    seeds: tuple[int, ...]
+    overrides: dict  # the study's overrides with this grid's on top (strings, as from --set)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    name: str
+    path: Path
+    description: str
+    profile: str
+    out: Path
+    grids: tuple[Grid, ...]
+
+    def plans(self, out: Path | str | None = None, tasks: str | None = None, policies: str | None = None,
+              seeds: str | None = None, extra_overrides: dict | None = None) -> list[tuple[Plan, dict]]:
+        """(plan, overrides) per grid, as `make_plan` builds them for the equivalent plain sweep; `tasks`,
+        `policies`, `seeds` (CLI syntax) keep only those runs (a pilot: `--seeds 0`), `extra_overrides`
+        (--set) go on top of the study's. Grids the filters empty are left out."""
+        keep_tasks = set(tasks.split(",")) if tasks else None
+        keep_policies = set(parse_policies(policies)) if policies else None
+        keep_seeds = set(parse_seeds(seeds)) if seeds else None
+        if keep_tasks is not None:
+            unknown = keep_tasks - {t for g in self.grids for t in g.tasks}
+            if unknown:
+                raise MbabenchError(f"study {self.name!r} has no task {', '.join(sorted(unknown))}")
+        out_plans = []
+        for g in self.grids:
+            ts = [t for t in g.tasks if keep_tasks is None or t in keep_tasks]
+            ps = [p for p in g.policies if keep_policies is None or p in keep_policies]
+            ss = [s for s in g.seeds if keep_seeds is None or s in keep_seeds]
+            if not (ts and ps and ss):
+                continue
+            overrides = {**g.overrides, **(extra_overrides or {})}
+            plan = make_plan(tasks=",".join(ts), policies=",".join(ps), seeds=",".join(map(str, ss)),
+                             profile=self.profile, out=Path(out) if out is not None else self.out,
+                             overrides=overrides or None)
+            out_plans.append((plan, overrides))
+        if not out_plans:
+            raise MbabenchError(f"the filters leave no run of study {self.name!r}")
+        return out_plans
+
+
+def available() -> list[str]:
+    names = set()
+    for d in (Path.cwd() / STUDY_DIR, REPO_STUDIES):
+        if d.is_dir():
+            names |= {p.stem for p in d.glob("*.yaml")}
+    return sorted(names)
+
+
+def find_study(name: str) -> Path:
+    """A study by name (studies/<name>.yaml under the working directory, then the repository's) or by path."""
+    if name.endswith((".yaml", ".yml")) or "/" in name:
+        path = Path(name)
+        if not path.is_file():
+            raise MbabenchError(f"study file not found: {path}")
+        return path
+    for d in (Path.cwd() / STUDY_DIR, REPO_STUDIES):
+        if (d / f"{name}.yaml").is_file():
+            return d / f"{name}.yaml"
+    known = available()
+    raise MbabenchError(f"unknown study {name!r}; known: {', '.join(known) if known else f'none (no {STUDY_DIR}/ folder)'}")
+
+
+def _override_str(path: str, value) -> str:
+    """A YAML value as the string `--set path=value` would give."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(str(v) for v in value)
+    if isinstance(value, dict):
+        raise MbabenchError(f"override {path}: give dotted field names (e.g. {path}.field: value), not a mapping")
+    return str(value)
+
+
+def _overrides(raw, where: str) -> dict[str, str]:
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise MbabenchError(f"{where}: 'overrides' must be a mapping of FIELD: VALUE")
+    return {str(k): _override_str(f"{where} {k}", v) for k, v in raw.items()}
+
+
+def _str_list(raw, key: str, where: str) -> list[str]:
+    if isinstance(raw, str):
+        raw = [raw]
+    if not isinstance(raw, list) or not raw or not all(isinstance(x, str) for x in raw):
+        raise MbabenchError(f"{where}: '{key}' must be a non-empty list of names")
+    return raw
+
+
+def load_study(name: str) -> Study:
+    """Read and check a study file; every problem is one line naming the file."""
+    import yaml
+
+    path = find_study(name)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise MbabenchError(f"study file {path} is not valid YAML{where}: {problem}") from None
+    if not isinstance(raw, dict):
+        raise MbabenchError(f"study file {path}: expected a mapping with keys {', '.join(sorted(_KEYS))}")
+    unknown = set(raw) - _KEYS
+    if unknown:
+        raise MbabenchError(f"study file {path}: unknown key(s) {', '.join(sorted(map(str, unknown)))}; "
+                            f"valid: {', '.join(sorted(_KEYS))}")
+    missing = {"name", "profile", "grids"} - set(raw)
+    if missing:
+        raise MbabenchError(f"study file {path}: missing key(s) {', '.join(sorted(missing))}")
+    if raw["name"] != path.stem:
+        raise MbabenchError(f"study file {path}: name {raw['name']!r} differs from the file name {path.stem!r}")
+    profile = str(raw["profile"])
+    try:
+        check_profile(profile)
+    except MbabenchError as e:
+        raise MbabenchError(f"study file {path}: {e}") from None
+    base = _overrides(raw.get("overrides"), f"study file {path}")
+    if not isinstance(raw["grids"], list) or not raw["grids"]:
+        raise MbabenchError(f"study file {path}: 'grids' must be a non-empty list")
+    grids = []
+    for i, g in enumerate(raw["grids"]):
+        where = f"study file {path}, grid {i + 1}"
+        if not isinstance(g, dict):
+            raise MbabenchError(f"{where}: expected a mapping with tasks, policies, seeds")
+        bad = set(g) - _GRID_KEYS
+        if bad or not {"tasks", "policies", "seeds"} <= set(g):
+            raise MbabenchError(f"{where}: keys must be tasks, policies, seeds (and optionally overrides); "
+                                f"got {', '.join(sorted(map(str, g)))}")
+        seeds = g["seeds"] if isinstance(g["seeds"], list) else [g["seeds"]]
+        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+            raise MbabenchError(f"{where}: 'seeds' must be a list of non-negative integers")
+        grid = Grid(tasks=tuple(_str_list(g["tasks"], "tasks", where)),
+                    policies=tuple(parse_policies(",".join(_str_list(g["policies"], "policies", where)))),
+                    seeds=tuple(dict.fromkeys(seeds)), overrides={**base, **_overrides(g.get("overrides"), where)})
+        try:  # unknown tasks and overrides the profile cannot take fail here, before anything runs
+            make_plan(tasks=",".join(grid.tasks), policies=",".join(grid.policies), seeds="0", profile=profile,
+                      overrides=grid.overrides or None)
+        except MbabenchError as e:
+            raise MbabenchError(f"{where}: {e}") from None
+        grids.append(grid)
+    return Study(name=raw["name"], path=path, description=str(raw.get("description", "")).strip(), profile=profile,
+                 out=Path(raw.get("out") or Path("results") / raw["name"]), grids=tuple(grids))
