@@ -58,7 +58,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
           figures: bool = True, tie: float = TIE_POINTS) -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt`, the forest plot and the learning curves (into `out`).
-    With `paper_only`, the same from the paper's per-task numbers alone, the Parquet into `out`."""
+    With `paper_only`, the same from the paper's per-task numbers alone, the Parquet (the paper's aggregate and
+    paired statistics) into `out`."""
     import pandas as pd
 
     if fmt not in FORMATS:
@@ -69,6 +70,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         ours_note = None
         ours, note, task_note, paper = None, PAPER_STD_NOTE, PAPER_TASK_NOTE, paper_aggregate()
         out = Path(out) if out is not None else Path("results/report")
+        write_parquet(paper, out / "aggregate.parquet")  # the paper's numbers in our aggregate layout
+        files.append(out / "aggregate.parquet")
     else:
         if results is None:
             raise MbabenchError("give --results (the sweep's --out folder) or --paper-only")

@@ -59,7 +59,8 @@ def _save(fig, out_stem: Path) -> list[Path]:
     for ext in ("png", "pdf"):
         path = out_stem.with_suffix(f".{ext}")
         with atomic_path(path, suffix=f".{ext}") as tmp:
-            fig.savefig(tmp, dpi=150, format=ext)
+            # No creation date or version stamp: the same numbers give the same committed file.
+            fig.savefig(tmp, dpi=150, format=ext, metadata={"CreationDate": None} if ext == "pdf" else {"Software": None})
         paths.append(path)
     plt.close(fig)
     return paths

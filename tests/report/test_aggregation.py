@@ -59,7 +59,7 @@ def test_paper_only_group_means_equal_the_csv_per_task_means(tmp_path):
     assert "| DP3+MBA (paper) | **79.7 ± 0.7** | 52.3 ± 2.8 |" in table1  # half-up: 52.25 -> 52.3
     assert rep.summary is None
     assert sorted(f.name for f in rep.files) == sorted(["table1.md", "table2.md", "appendix.md", "stats.md", "paired.md",
-                                                        "paired.parquet", "paired_summary.parquet", "forest.png",
+                                                        "aggregate.parquet", "paired.parquet", "paired_summary.parquet", "forest.png",
                                                         "forest.pdf"])
 
 
