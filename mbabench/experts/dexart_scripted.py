@@ -150,15 +150,17 @@ class State:
 
     @classmethod
     def parse(cls, full: np.ndarray, agent_pos_dim: int, robot_base: np.ndarray) -> "State":
-        a = agent_pos_dim
+        from mbabench.suites.dexart.observations import full_state_slices
+
+        part = {name: full[where].astype(np.float64) for name, where in full_state_slices(agent_pos_dim).items()}
         qpos = full[:22].astype(np.float64)
         return cls(palm=full[28:31].astype(np.float64) - robot_base,
                    palm_rot=_rx(qpos[3]) @ _ry(qpos[4]) @ _rz(qpos[5]) @ MOUNT,
-                   link_pos=full[a:a + 3].astype(np.float64), link_rot=_quat_to_mat(full[a + 3:a + 7].astype(np.float64)),
-                   q=float(full[a + 7]), handle=full[a + 9:a + 12].astype(np.float64),
-                   progress=float(full[a + 15]), lift=float(full[a + 16]),
-                   # env._full_state stores fingertips relative to the handle point
-                   tips=full[a + 27:a + 39].astype(np.float64).reshape(4, 3) + full[a + 9:a + 12].astype(np.float64))
+                   link_pos=part["object_pose"][:3], link_rot=_quat_to_mat(part["object_pose"][3:]),
+                   q=float(part["joint"][0]), handle=part["handle"],
+                   progress=float(part["progress"][0]), lift=float(part["lift"][0]),
+                   # the env stores fingertips relative to the handle point
+                   tips=part["tips_to_handle"].reshape(4, 3) + part["handle"])
 
 
 # Lid tasks, in the lid link's frame (objects._laptop, objects._toilet): the hinge axis (a positive

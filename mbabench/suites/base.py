@@ -9,10 +9,11 @@ image_size=None, render=True, protocol="mbabench") -> gymnasium.Env` whose
   wxyz quaternion of `spec.object` read from the simulator in the point-cloud frame; optional
   `depth` (H, W) float32 and `full_state` (D,) float32 (the raw state an expert acts on);
 * `info["success"]` is the per-step success flag (bool); the episode-level rule (any step vs end of
-  episode) is `spec.success` and is applied by the evaluator, not the env;
+  episode) is `spec.success` and is applied by the evaluator (`mbabench.evaluate.SCORING`), not the env;
 * the episode truncates after `spec.episode_length` policy steps;
 * with `render=False` the env skips cameras (`point_cloud`/`image`/`depth` are absent), for fast
   expert training.
+* the env keeps its `TaskSpec` as `env.task_spec` (gymnasium's `Env.spec` is its own `EnvSpec`).
 
 Policies never import a suite and suites never import a policy: this dict is the whole interface.
 """

@@ -253,3 +253,19 @@ def test_original_assets_layout_loads_instead_of_the_generated_objects(tmp_path,
     # The handle point comes from the lid's collision vertices at `middle`: the free edge's centre.
     depth = O.procedural_instances("laptop")[seen.index(int(info["instance"])) % 11].handle_point[0]
     assert env.handle_local[0] == pytest.approx(depth, abs=1e-3) and abs(env.handle_local[1]) < 1e-3
+
+
+@pytest.mark.parametrize("task", ("laptop", "bucket"))
+def test_full_state_parts_lie_where_its_layout_says(task):
+    from mbabench.suites.dexart.observations import full_state_dim, full_state_slices
+
+    spec = get_task(f"dexart/{task}")
+    env = make_env(spec, seed=0, render=False)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    full, part = obs[C.FULL_STATE], full_state_slices(spec.agent_pos_dim)
+    assert full.shape == (full_state_dim(spec.agent_pos_dim),) == env.observation_space[C.FULL_STATE].shape
+    assert part["stage"].stop == len(full)
+    np.testing.assert_array_equal(full[part["agent_pos"]], obs[C.AGENT_POS])
+    np.testing.assert_array_equal(full[part["object_pose"]], obs[C.OBJECT_POSE])
+    assert full[part["stage"]].sum() == 1.0 and set(full[part["finger_contact"]]) <= {0.0, 1.0}
