@@ -92,16 +92,21 @@ def gallery(results: Path, summary) -> str:
     return legend + f"<div class=gallery>{''.join(parts)}</div>"
 
 
-def page(title: str, tables: list[Table], results: Path | None, summary, curves_png: Path | None, note: str = "") -> str:
+def page(title: str, tables: list[Table], results: Path | None, summary, figures: list[Path], note: str = "") -> str:
+    """The whole page; `figures` are PNGs (learning curves, forest plot) embedded in order."""
     sections = [f"<h1>{escape(title)}</h1>"]
     if note:
         sections.append(f"<p>{escape(note)}</p>")
     names = {"table1": "Table 1: success rates by difficulty group", "table2": "Table 2: showcased tasks",
-             "appendix": "Appendix: every task", "motion": "Predicted object motion (MBA runs)"}
+             "appendix": "Appendix: every task", "motion": "Predicted object motion (MBA runs)",
+             "stats": "MBA against its base policy, over tasks", "paired": "MBA against its base policy, per task"}
     for t in tables:
         sections.append(f"<h2>{escape(names.get(t.name, t.name))}</h2><div class=scroll>{to_html(t)}</div>")
-    if curves_png is not None and Path(curves_png).exists():
-        sections.append(f'<h2>Learning curves</h2><img class=curves alt="learning curves" src="{_data_uri(curves_png, "image/png")}">')
+    titles = {"learning_curves": "Learning curves", "forest": "Paired differences (forest plot)"}
+    for fig in figures:
+        fig = Path(fig)
+        sections.append(f"<h2>{escape(titles.get(fig.stem, fig.stem))}</h2>"
+                        f'<img class=curves alt="{escape(fig.stem)}" src="{_data_uri(fig, "image/png")}">')
     if results is not None and summary is not None:
         sections.append(f"<h2>Rollout videos</h2>{gallery(Path(results), summary)}")
     return (f"<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8><title>{escape(title)}</title>"

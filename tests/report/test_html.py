@@ -43,7 +43,7 @@ def test_html_page_opens_in_headless_chromium_without_errors(tmp_path):
     report.build(out, fmt="html")
     with Page() as page:
         page.open(out / "report" / "report.html")
-        counts = page.evaluate("({tables: document.querySelectorAll('table.results').length, "
+        counts = page.evaluate("({tables: [...document.querySelectorAll('table.results')].map(t => t.id), "
                                "videos: document.querySelectorAll('video').length, "
                                "rows: document.querySelectorAll('#appendix tbody tr').length, "
                                "curves: document.querySelector('img.curves').naturalWidth})")
@@ -55,6 +55,6 @@ def test_html_page_opens_in_headless_chromium_without_errors(tmp_path):
                               " v.addEventListener('error', report); v.load(); } })")
         shot = page.screenshot(tmp_path / "report.png")
         assert page.errors == []
-    assert counts["tables"] == 3 and counts["videos"] == 2 and counts["rows"] > 57 and counts["curves"] > 0
+    assert {"table1", "table2", "appendix"} <= set(counts["tables"]) and counts["videos"] == 2 and counts["rows"] > 57 and counts["curves"] > 0
     assert video == {"w": 64, "h": 64, "state": video["state"], "error": None} and video["state"] >= 2
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
