@@ -16,6 +16,21 @@ def _tex_escape(s: str) -> str:
     return s
 
 
+def _body(t: Table, rule, section, cells) -> list[str]:
+    """A table's body lines, one renderer's way: `rule` for a midrule (None: left out), `section(text)`
+    for a section row, `cells(row)` for a row of cells."""
+    lines = []
+    for row in t.rows:
+        if row == "rule":
+            if rule is not None:
+                lines.append(rule)
+        elif isinstance(row, tuple):
+            lines.append(section(row[1]))
+        else:
+            lines.append(cells(row))
+    return lines
+
+
 def _cell_tex(c: Cell) -> str:
     if c.label is not None:
         return _tex_escape(c.label)
@@ -41,13 +56,8 @@ def to_latex(t: Table) -> str:
         if i < len(t.rules_under):
             lines.append("".join(rf"\cmidrule(lr){{{a}-{b}}}" for a, b in t.rules_under[i]))
     lines.append(r"\midrule")
-    for row in t.rows:
-        if row == "rule":
-            lines.append(r"\midrule")
-        elif isinstance(row, tuple):
-            lines.append(rf"\multicolumn{{{n}}}{{l}}{{\textit{{{_tex_escape(row[1])}}}}} \\")
-        else:
-            lines.append(" & ".join(_cell_tex(c) for c in row) + r" \\")
+    lines += _body(t, r"\midrule", lambda text: rf"\multicolumn{{{n}}}{{l}}{{\textit{{{_tex_escape(text)}}}}} \\",
+                   lambda row: " & ".join(_cell_tex(c) for c in row) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{_tex_escape(t.caption)}}}",
               rf"\label{{tab:mbabench-{t.name}}}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
@@ -77,13 +87,8 @@ def to_markdown(t: Table) -> str:
         names = [f"{a} {b}".strip() if a else b for a, b in zip(top, names)]
     lines = [f"**{t.name}.** {t.caption}", "", "| " + " | ".join(names) + " |",
              "|" + "|".join([":--"] + ["--:"] * (len(names) - 1)) + "|"]
-    for row in t.rows:
-        if row == "rule":
-            continue
-        if isinstance(row, tuple):
-            lines.append("| " + " | ".join([f"*{row[1]}*"] + [""] * (len(names) - 1)) + " |")
-        else:
-            lines.append("| " + " | ".join(_md_escape(_cell_md(c)) for c in row) + " |")
+    lines += _body(t, None, lambda text: "| " + " | ".join([f"*{text}*"] + [""] * (len(names) - 1)) + " |",
+                   lambda row: "| " + " | ".join(_md_escape(_cell_md(c)) for c in row) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -134,12 +139,8 @@ def to_html(t: Table) -> str:
         lines.append("<tr>" + "".join(f"<th colspan={span}>{escape(text)}</th>" if span > 1 else f"<th>{escape(text)}</th>"
                                       for text, span in hrow) + "</tr>")
     lines.append("</thead><tbody>")
-    for row in t.rows:
-        if row == "rule":
-            lines.append(f"<tr class=rule><td colspan={t.n_cols}></td></tr>")
-        elif isinstance(row, tuple):
-            lines.append(f"<tr class=section><td colspan={t.n_cols}>{escape(row[1])}</td></tr>")
-        else:
-            lines.append("<tr>" + "".join(_cell_html(c) for c in row) + "</tr>")
+    lines += _body(t, f"<tr class=rule><td colspan={t.n_cols}></td></tr>",
+                   lambda text: f"<tr class=section><td colspan={t.n_cols}>{escape(text)}</td></tr>",
+                   lambda row: "<tr>" + "".join(_cell_html(c) for c in row) + "</tr>")
     lines.append("</tbody></table>")
     return "\n".join(lines) + "\n"
