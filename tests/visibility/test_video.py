@@ -48,12 +48,17 @@ def test_overlay_draws_the_step_success_and_both_paths():
     assert plain[20:].max() == 0  # nothing drawn below the bar without a prediction
 
 
-@pytest.mark.parametrize("task,module", [("metaworld/drawer-open", "metaworld"), ("adroit/door", "gymnasium_robotics")])
+@pytest.mark.parametrize("task,module", [("metaworld/drawer-open", "metaworld"), ("adroit/door", "gymnasium_robotics"),
+                                         ("dexart/faucet", "mani_skill")])
 def test_video_frame_projects_the_point_cloud_onto_its_own_colours(task, module):
     pytest.importorskip(module)
+    from mbabench.errors import MbabenchError
     from mbabench.suites import make_env
 
-    env = make_env(task)
+    try:
+        env = make_env(task)
+    except MbabenchError as e:  # SAPIEN without a Vulkan device (scripts/install-vulkan.sh)
+        pytest.skip(str(e))
     try:
         obs, _ = env.reset(seed=0)
         frame = env.video_frame(256)
