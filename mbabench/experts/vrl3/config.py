@@ -1,0 +1,83 @@
+"""VRL3 hyperparameters (docs/vrl3.md §10): the `paper`, `cpu` and `smoke` profiles, file names, success rule."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mbabench.errors import MbabenchError
+
+CHECKPOINT = "checkpoint.pt"
+LOG = "vrl3_log.parquet"
+PROFILE_FILE = "profile.json"
+# VRL3's evaluation success: raw sub-steps with the goal achieved must exceed this (docs/vrl3.md §2.2).
+SUCCESS_SUBSTEPS = {"hammer": 25, "door": 25, "pen": 20}
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclasses.dataclass(frozen=True)
+class VRL3Profile:
+    """VRL3 hyperparameters (docs/vrl3.md §10); `paper` is the released config, the others shrink it."""
+
+    name: str
+    frames: int
+    """stage-3 environment frames (raw steps = agent steps x action repeat); VRL3: 4.1 M for every task"""
+    stage2_updates: int = 30_000
+    """offline updates on the demos (only when demos are given)"""
+    batch_size: int = 256
+    replay_size: int = 1_000_000
+    """transitions kept (FIFO by episode; VRL3 keeps 1 M)"""
+    hidden_dim: int = 1024
+    feature_dim: int = 50
+    update_every_steps: int = 2
+    """one update every this many agent steps"""
+    nstep: int = 3
+    discount: float = 0.99
+    lr: float = 1e-4
+    encoder_lr_scale: float = 1.0
+    """encoder lr = lr x this (VRL3: 1 for door/hammer/pen)"""
+    critic_target_tau: float = 0.01
+    std: float = 0.01
+    """stage-3 exploration sigma (constant: std0 = std1 = 0.01)"""
+    stddev_clip: float = 0.3
+    stage2_std: float = 0.1
+    cql_weight: float = 1.0
+    cql_temp: float = 1.0
+    cql_n_random: int = 10
+    safe_q_threshold: float = 200.0
+    safe_q_factor: float = 0.5
+    pretanh_threshold: float = 5.0
+    pretanh_penalty: float = 1e-3
+    aug_pad: int = 4
+    eval_every_frames: int = 50_000
+    eval_episodes: int = 25
+    checkpoint_every_frames: int = 10_000
+    min_replay_steps: int = 0
+    """agent steps stored before the first update (VRL3: 0, no seed phase); small profiles warm up a little"""
+    encoder_weights: str | None = None
+    """stage 1 substitute: a local file of pretrained encoder weights; None trains the encoder from scratch"""
+
+    def __post_init__(self):
+        if self.frames <= 0 or self.batch_size <= 0 or self.nstep <= 0:
+            raise MbabenchError(f"VRL3 profile {self.name}: frames, batch_size and nstep must be positive")
+
+
+PROFILES = {
+    "paper": VRL3Profile("paper", frames=4_100_000),
+    # A CPU run: one task in a few hours on a shared laptop-class CPU. Same algorithm, smaller nets and batch.
+    "cpu": VRL3Profile("cpu", frames=200_000, batch_size=32, replay_size=100_000, hidden_dim=256,
+                       eval_every_frames=10_000, eval_episodes=5, checkpoint_every_frames=2_000, min_replay_steps=200),
+    # Plumbing only: seconds.
+    "smoke": VRL3Profile("smoke", frames=400, stage2_updates=2, batch_size=4, replay_size=2_000, hidden_dim=16,
+                         eval_every_frames=200, eval_episodes=1, checkpoint_every_frames=100, min_replay_steps=10),
+}
+
+
+def get_profile(name: str, **overrides) -> VRL3Profile:
+    if name not in PROFILES:
+        raise MbabenchError(f"unknown VRL3 profile {name!r}; expected one of {', '.join(PROFILES)}")
+    fields = {f.name for f in dataclasses.fields(VRL3Profile)}
+    bad = set(overrides) - fields
+    if bad:
+        raise MbabenchError(f"unknown VRL3 profile field(s): {', '.join(sorted(bad))}")
+    return dataclasses.replace(PROFILES[name], **{k: v for k, v in overrides.items() if v is not None})
