@@ -29,6 +29,7 @@ suites:
     success: any_step
   adroit:
     expert: vrl3
+    fallback_expert: adroit_scripted  # privileged-state controllers when no VRL3 checkpoint exists (README deviations)
     num_demos: 10
     action_repeat: 2
     agent_pos_dim: 24

@@ -55,7 +55,7 @@ def generate_demos_cmd(
     seed: int = typer.Option(0, help="base seed; episode k uses a seed derived from it"),
     out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
     workers: int = typer.Option(1, help="tasks generated in parallel processes"),
-    expert: Optional[Path] = typer.Option(None, help="expert checkpoint folder (learned experts; default data/experts)"),
+    expert: Optional[Path] = typer.Option(None, help="an expert kind (e.g. adroit_scripted) or the learned experts' checkpoint folder (default data/experts; Adroit falls back to adroit_scripted without a VRL3 checkpoint)"),
     dexart_expert: str = typer.Option("auto", help="DexArt: ppo, scripted (privileged controller), or auto (PPO if a "
                                                    "checkpoint exists, else scripted)"),
     no_filter: bool = typer.Option(False, "--no-filter", help="keep every episode (skip the DP3 success filter; for tests)"),
@@ -119,6 +119,34 @@ def train_expert_cmd(
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
                         device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start)
     console.print(f"expert checkpoint: {ckpt}")
+
+
+@app.command("eval-expert")
+def eval_expert_cmd(
+    task: str = typer.Option(..., help="task id, e.g. adroit/door"),
+    expert: Optional[str] = typer.Option(None, help="an expert kind (scripted, vrl3, ppo, dexart_scripted, "
+                                         "adroit_scripted) or a checkpoint path; default: the task's expert"),
+    episodes: int = typer.Option(30, help="episodes (episode k uses demo generation's k-th attempt seed)"),
+    seed: int = typer.Option(0, help="base seed (as generate-demos --seed)"),
+    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default results/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
+) -> None:
+    """Score a demo expert on fixed seeds: success rate, mean return, first-success step, per-episode Parquet."""
+    from mbabench.experts.evaluate import evaluate_expert
+    from mbabench.tasks import get_task
+
+    spec = get_task(task)
+    with console.status(f"{spec.id}: evaluating") as status:
+        res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
+                              progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
+    path = out or Path("results/experts") / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
+    from mbabench.experts.evaluate import write_episodes
+
+    write_episodes(res.episodes, path)
+    console.print(f"{spec.id} {res.expert} expert: success {100 * res.success_rate:.0f}% "
+                  f"({sum(e['success'] for e in res.episodes):.0f}/{len(res.episodes)}, seed {seed}), "
+                  f"mean return {res.mean_return:.2f}, first success at step {res.mean_first_success:.1f}, "
+                  f"demo filter {100 * res.filter_rate:.0f}%, {res.wall_s_per_episode:.2f} s/episode -> {path}",
+                  highlight=False, soft_wrap=True)
 
 
 # ---------------------------------------------------------------- policies (train, eval)

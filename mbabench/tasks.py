@@ -16,7 +16,7 @@ from mbabench.errors import MbabenchError
 
 SUITES = ("metaworld", "adroit", "dexart")
 GROUPS = ("adroit", "dexart", "easy", "medium", "hard", "very_hard")
-EXPERTS = ("scripted", "vrl3", "ppo")
+EXPERTS = ("scripted", "vrl3", "ppo", "dexart_scripted", "adroit_scripted")
 SUCCESS_RULES = ("any_step", "end_of_episode")
 # Rules only DP3's runners use (`success_dp3`, under `protocol="dp3"`); scored in `mbabench.evaluate.SCORING`.
 DP3_SUCCESS_RULES = SUCCESS_RULES + ("mean_of_last_two",)
@@ -46,6 +46,7 @@ class TaskSpec:
     object: str  # body (MuJoCo) or link (SAPIEN) whose pose MBA predicts
     object_note: str
     eval_max_steps: int | None = None  # evaluation cap when shorter than episode_length (DexArt: 50)
+    fallback_expert: str | None = None  # the expert used when `expert` is learned and has no checkpoint
     success_dp3: str | None = None  # the rule under protocol dp3 where DP3's runner differs (Adroit)
 
     @property
@@ -95,7 +96,8 @@ def _build(row: dict, defaults: dict, where: str) -> TaskSpec:
                 "image_size", "depth_size", "num_points"):
         if not isinstance(merged[key], int) or merged[key] <= 0:
             raise MbabenchError(f"task {tid}: {key} must be a positive integer, got {merged[key]!r}")
-    checks = (("group", GROUPS), ("expert", EXPERTS), ("success", SUCCESS_RULES), ("success_dp3", DP3_SUCCESS_RULES))
+    checks = (("group", GROUPS), ("expert", EXPERTS), ("success", SUCCESS_RULES), ("success_dp3", DP3_SUCCESS_RULES),
+              ("fallback_expert", EXPERTS))
     for key, allowed in checks:
         if key in merged and merged[key] not in allowed:
             raise MbabenchError(f"task {tid}: {key} {merged[key]!r} is not one of {', '.join(allowed)}")

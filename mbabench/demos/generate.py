@@ -110,10 +110,19 @@ def _expert_checkpoint(spec: TaskSpec, expert: Path | None) -> Path | None:
 
 
 def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
-    """(agent, name). DexArt may use its scripted expert instead of PPO: when asked, or with
-    `auto` when no PPO checkpoint exists (there are no public DexArt PPO checkpoints)."""
-    from mbabench.experts import load_expert
+    """(agent, name). `expert` may name an expert kind (`--expert adroit_scripted`). DexArt may use its
+    scripted expert instead of PPO: when asked, or with `auto` when no PPO checkpoint exists (there are
+    no public DexArt PPO checkpoints). Adroit falls back to its scripted experts the same way when no
+    VRL3 checkpoint exists (tasks.yaml `fallback_expert`)."""
+    from mbabench.experts import KINDS, default_kind, load_expert, resolve_expert
 
+    if expert is not None and str(expert) in KINDS:
+        kind, agent = resolve_expert(spec, str(expert))
+        return agent, kind
+    if spec.suite == "adroit":
+        kind = default_kind(spec, _expert_checkpoint(spec, expert))
+        if kind != spec.expert:
+            return resolve_expert(spec, kind)[1], kind
     if spec.suite == "dexart" and dexart_expert != "ppo":
         from mbabench.experts import dexart_scripted, find_checkpoint, ppo
 

@@ -1,4 +1,5 @@
-"""Expert agents that generate demonstrations: scripted (MetaWorld), VRL3 (Adroit), PPO (DexArt).
+"""Expert agents that generate demonstrations: scripted (MetaWorld), VRL3 (Adroit), PPO (DexArt), and the
+privileged-state scripted experts of Adroit and DexArt that stand in where no learned checkpoint exists.
 
 Each expert module exposes
   `load_expert(spec, checkpoint: Path | None) -> Expert`   (a clear MbabenchError if no checkpoint
@@ -22,7 +23,16 @@ import numpy as np
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
 
-_MODULES = {"scripted": "mbabench.experts.scripted", "vrl3": "mbabench.experts.vrl3", "ppo": "mbabench.experts.ppo"}
+# Every expert kind by name (tasks.yaml `expert` / `fallback_expert`, `--expert NAME`): its module and its suite.
+KINDS = {
+    "scripted": ("mbabench.experts.scripted", "metaworld"),
+    "vrl3": ("mbabench.experts.vrl3", "adroit"),
+    "ppo": ("mbabench.experts.ppo", "dexart"),
+    "dexart_scripted": ("mbabench.experts.dexart_scripted", "dexart"),
+    "adroit_scripted": ("mbabench.experts.adroit_scripted", "adroit"),
+}
+_MODULES = {kind: module for kind, (module, _) in KINDS.items()}
+LEARNED = {"vrl3": "checkpoint.pt", "ppo": "ppo.zip"}  # kinds that need a checkpoint, and its file name
 
 DEFAULT_EXPERT_DIR = Path("data/experts")
 
@@ -54,8 +64,37 @@ def find_checkpoint(spec: TaskSpec, checkpoint: Path | None, filename: str, kind
                         f"train one with `mbabench train-expert --task {spec.id}` (or pass its folder with --expert)")
 
 
-def _module(spec: TaskSpec):
-    return importlib.import_module(_MODULES[spec.expert])
+def _module(spec: TaskSpec, kind: str | None = None):
+    return importlib.import_module(_MODULES[kind or spec.expert])
+
+
+def default_kind(spec: TaskSpec, checkpoint: Path | None = None) -> str:
+    """The task's registry expert, or its `fallback_expert` when that one is learned and `checkpoint`
+    (as `--expert` takes it: None, a file, a task folder or the experts root) holds none of it: VRL3
+    stays the Adroit default wherever a VRL3 checkpoint exists."""
+    if spec.expert in LEARNED and spec.fallback_expert:
+        try:
+            find_checkpoint(spec, Path(checkpoint) if checkpoint else None, LEARNED[spec.expert], spec.expert)
+        except MbabenchError:
+            return spec.fallback_expert
+    return spec.expert
+
+
+def resolve_expert(spec: TaskSpec, expert: str | Path | None = None) -> tuple[str, Expert]:
+    """(kind, expert) for `--expert`: None (the default kind), a kind name, or a checkpoint path of the
+    task's learned expert. A kind of another suite is a one-line error."""
+    if expert is None:
+        kind, checkpoint = default_kind(spec), None
+    elif str(expert) in KINDS:
+        kind, checkpoint = str(expert), None
+    elif Path(expert).exists():
+        kind, checkpoint = spec.expert, Path(expert)
+    else:
+        raise MbabenchError(f"unknown expert {str(expert)!r}: neither an expert kind ({', '.join(KINDS)}) nor an "
+                            "existing checkpoint path")
+    if KINDS[kind][1] != spec.suite:
+        raise MbabenchError(f"{spec.id}: the {kind} expert is a {KINDS[kind][1]} expert, not a {spec.suite} one")
+    return kind, _module(spec, kind).load_expert(spec, checkpoint)
 
 
 def load_expert(spec: TaskSpec, checkpoint: Path | str | None = None) -> Expert:

@@ -39,9 +39,18 @@ def test_train_expert_then_generate_demos(tmp_path):
     assert np.all(np.abs(arrays["action"]) <= 1)
 
 
-def test_generate_without_expert_names_the_training_command(tmp_path):
+def test_generate_with_vrl3_but_no_checkpoint_names_the_training_command(tmp_path, monkeypatch):
     from mbabench.demos.generate import generate
     from mbabench.tasks import get_task
 
+    monkeypatch.chdir(tmp_path)  # no data/experts here
     with pytest.raises(MbabenchError, match="mbabench train-expert --task adroit/door"):
-        generate([get_task("adroit/door")], episodes=1, out=tmp_path, expert=tmp_path / "none")
+        generate([get_task("adroit/door")], episodes=1, out=tmp_path, expert="vrl3")
+
+
+def test_without_a_vrl3_checkpoint_adroit_falls_back_to_its_scripted_expert(tmp_path):
+    from mbabench.experts import default_kind
+    from mbabench.tasks import get_task
+
+    assert default_kind(get_task("adroit/door"), tmp_path / "none") == "adroit_scripted"
+    assert default_kind(get_task("metaworld/reach"), tmp_path / "none") == "scripted"
