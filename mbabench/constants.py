@@ -7,6 +7,7 @@ DEPTH = "depth"  # (H, W) float32 metric depth of the point-cloud camera
 AGENT_POS = "agent_pos"  # (S,) float32 robot state as DP3 defines it per suite
 OBJECT_POSE = "object_pose"  # (7,) float32: position xyz + quaternion wxyz, same frame as the point cloud
 FULL_STATE = "full_state"  # (D,) float32 the simulator's raw observation (MetaWorld's 39-d), for experts
+SIM_STATE = "sim_state"  # (D,) float64 Adroit physics state (qpos, qvel, the reset's randomised model values), for privileged experts; never recorded
 IMAGINED_ROBOT = "imagin_robot"  # (96, 7) float32 DexArt imagined hand points (DP3's key name)
 
 OBS_KEYS = (POINT_CLOUD, IMAGE, AGENT_POS, OBJECT_POSE)

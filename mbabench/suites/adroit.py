@@ -83,6 +83,23 @@ _TASKS = {
 }
 
 
+# The model value each task's reset randomises, as gymnasium-robotics' get_env_state names it.
+_SIM_EXTRA = {"hammer": "board_pos", "door": "door_body_pos", "pen": "desired_orien"}
+
+
+def set_sim_state(sim, name: str, state: np.ndarray) -> None:
+    """Put a gymnasium-robotics Adroit env (`AdroitEnv.sim`) in the state `AdroitEnv.sim_state` returned."""
+    nq, nv = sim.model.nq, sim.model.nv
+    extra = state[nq + nv:]
+    if name == "door":
+        sim.model.body_pos[sim.door_body_id] = extra
+    elif name == "hammer":
+        sim.model.body_pos[sim.target_body_id] = extra
+    else:
+        sim.model.body_quat[sim.target_obj_body_id] = extra
+    sim.set_state(state[:nq], state[nq:nq + nv])  # (set_env_state would also ask for hammer's target_pos)
+
+
 def _task(spec: TaskSpec) -> _Task:
     if spec.name not in _TASKS:
         raise MbabenchError(f"{spec.id}: not an Adroit task (known: {', '.join(_TASKS)})")
@@ -153,6 +170,7 @@ class AdroitEnv(gym.Env):
             C.AGENT_POS: gym.spaces.Box(-inf, inf, (self.task_spec.agent_pos_dim,), np.float32),
             C.OBJECT_POSE: gym.spaces.Box(-inf, inf, (7,), np.float32),
             C.FULL_STATE: gym.spaces.Box(-inf, inf, self.sim.observation_space.shape, np.float32),
+            C.SIM_STATE: gym.spaces.Box(-inf, inf, self.sim_state().shape, np.float64),
         }
         if self.render_images:
             space[C.IMAGE] = gym.spaces.Box(0, 255, (s, s, 3), np.uint8)
@@ -165,12 +183,19 @@ class AdroitEnv(gym.Env):
         """(7,) xyz + wxyz of `spec.object` in the world frame (= the point-cloud frame)."""
         return np.concatenate([self.data.xpos[self.object_id], self.data.xquat[self.object_id]]).astype(np.float32)
 
+    def sim_state(self) -> np.ndarray:
+        """qpos, qvel and the reset's randomised model values (door frame position, hammer board position,
+        pen target quaternion): everything `set_sim_state` needs to put a copy of the env in this state."""
+        state = self.sim.get_env_state()
+        return np.concatenate([state["qpos"], state["qvel"], state[_SIM_EXTRA[self.task_spec.name]]]).astype(np.float64)
+
     def _obs(self) -> dict:
         d = self.data
         obs = {
             C.AGENT_POS: d.qpos[self.task.hand_qpos].astype(np.float32),
             C.OBJECT_POSE: self.object_pose(),
             C.FULL_STATE: self.sim._get_obs().astype(np.float32),
+            C.SIM_STATE: self.sim_state(),
         }
         if self._camera is not None:
             cam = self._camera

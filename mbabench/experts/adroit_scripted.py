@@ -1,0 +1,246 @@
+"""Privileged scripted experts for Adroit (door, hammer, pen): the CPU stand-in for VRL3.
+
+Why: DP3's Adroit demos come from VRL3 agents (docs/vrl3.md) whose checkpoints need VRL3's source to
+unpickle, and VRL3 trained from scratch on a CPU stays at 0% (README). Like the DexArt scripted
+expert, these controllers read the simulator's privileged state and act in the hand's own action
+space (normalised joint-position targets), with the env's success rules and rewards untouched. It is
+a **deviation**: VRL3's demos are RL rollouts; these are smoother and more uniform.
+
+State: the expert keeps its own copy of the task's MuJoCo env and puts it, at every step, in the
+state `obs["sim_state"]` describes (qpos, qvel and the reset's randomised model values,
+`suites.adroit.set_sim_state`), so it needs nothing but the observation. It never steps its copy.
+
+Arm control: Adroit's arm actuators are position servos whose equilibrium is 2.5x the control
+(`gainprm` 500, `biasprm` -200), with gravity pulling the arm down and a soft forearm slide (ARTz,
+200 N/m). The helper `_Arm` turns a palm target into joint targets by damped least-squares IK on a
+scratch `MjData`, rate-limits them, adds gravity compensation (`qfrc_bias`) and, for the slide, a
+PD term on the measured joint (its own servo alone is slow and underdamped).
+
+Door (`DoorExpert`), in phases of the latch angle and the door hinge, all targets relative to the
+handle site in the lever's rotating frame: the palm comes down on the lever near its tip and
+presses it round past the latch's release angle (≈ 1.3 rad) to its stop; the hand backs off, rolls
+its palm to face the lever (ARRz), puts the grasp site on the now vertical lever, curls the fingers
+round it and pulls the handle along the door's arc; at 0.9 rad it lets go and the door swings on
+past the 1.4 rad goal (the arm's reach ends near 1.3 rad).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.tasks import TaskSpec
+
+FINGER_FLEX = ("FFJ2", "FFJ1", "FFJ0", "MFJ2", "MFJ1", "MFJ0", "RFJ2", "RFJ1", "RFJ0", "LFJ2", "LFJ1", "LFJ0")
+
+
+class _Arm:
+    """Joint-position targets for one Adroit model: arm joints by IK on a site, any joint directly."""
+
+    def __init__(self, model, data, arm_joints: tuple[str, ...], site: str = "S_grasp",
+                 slide_kp: float = 4.0, slide_kd: float = 0.6, rate: float = 0.15):
+        import mujoco
+
+        self.m, self.d = model, data
+        self.scratch = mujoco.MjData(model)
+        self.site = model.site(site).id
+        self.joints = [model.joint(j).id for j in arm_joints]
+        self.dof = np.array([model.jnt_dofadr[j] for j in self.joints])
+        self.qadr = np.array([model.jnt_qposadr[j] for j in self.joints])
+        self.lo, self.hi = model.jnt_range[self.joints, 0], model.jnt_range[self.joints, 1]
+        self.actuator = {int(model.actuator_trnid[a][0]): a for a in range(model.nu)}
+        slide = np.array([model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE for j in self.joints])
+        self.kp, self.kd = slide * slide_kp, slide * slide_kd
+        self.rate = rate
+        self.ctrl = np.zeros(model.nu)
+        self.q_cmd: np.ndarray | None = None
+
+    def start(self) -> None:
+        """At an episode's first step: every servo holds the current joint values."""
+        m, d = self.m, self.d
+        for j, a in self.actuator.items():
+            self.set_joint_target(j, float(d.qpos[m.jnt_qposadr[j]]))
+        self.q_cmd = d.qpos[self.qadr].copy()
+
+    def set_joint_target(self, joint: int | str, q: float) -> None:
+        """Servo target of one joint, mapped through its actuator's gain and bias (q = -(g*ctrl + b0)/b1)."""
+        j = self.m.joint(joint).id if isinstance(joint, str) else joint
+        a = self.actuator[j]
+        self.ctrl[a] = (-self.m.actuator_biasprm[a, 1] * q - self.m.actuator_biasprm[a, 0]) / self.m.actuator_gainprm[a, 0]
+
+    def solve(self, target: np.ndarray, iters: int = 8, damping: float = 1e-4) -> np.ndarray:
+        """Arm joint values that put the site at `target` (3,), from the current state (other joints fixed)."""
+        import mujoco
+
+        m, s = self.m, self.scratch
+        s.qpos[:] = self.d.qpos
+        jac = np.zeros((3, m.nv))
+        for _ in range(iters):
+            mujoco.mj_kinematics(m, s)
+            mujoco.mj_comPos(m, s)
+            mujoco.mj_jacSite(m, s, jac, None, self.site)
+            J = jac[:, self.dof]
+            dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(3), target - s.site_xpos[self.site])
+            s.qpos[self.qadr] = np.clip(s.qpos[self.qadr] + dq, self.lo, self.hi)
+        return s.qpos[self.qadr].copy()
+
+    def reach(self, target: np.ndarray) -> None:
+        """Servo the arm toward the IK solution for `target`, rate-limited, with gravity compensation."""
+        q = self.solve(target)
+        self.q_cmd = self.q_cmd + np.clip(q - self.q_cmd, -self.rate, self.rate)
+        d = self.d
+        q = self.q_cmd + self.kp * (self.q_cmd - d.qpos[self.qadr]) - self.kd * d.qvel[self.dof]
+        for j, dof, v in zip(self.joints, self.dof, q):
+            a = self.actuator[j]
+            self.ctrl[a] = (-self.m.actuator_biasprm[a, 1] * v - self.m.actuator_biasprm[a, 0]
+                            + d.qfrc_bias[dof]) / self.m.actuator_gainprm[a, 0]
+
+    def action(self, act_mean: np.ndarray, act_rng: np.ndarray) -> np.ndarray:
+        lo, hi = self.m.actuator_ctrlrange.T
+        self.ctrl = np.clip(self.ctrl, lo, hi)
+        return np.clip((self.ctrl - act_mean) / act_rng, -1.0, 1.0).astype(np.float32)
+
+
+class _AdroitScripted:
+    """Shared plumbing: the private env copy, state sync from `obs['sim_state']`, the action mapping."""
+
+    needs_render = False  # acts on obs["sim_state"] only: demo generation may probe episodes without cameras
+    arm_joints: tuple[str, ...] = ()
+    rate = 0.15
+
+    def __init__(self, spec: TaskSpec):
+        from mbabench.suites.adroit import _v0_env_class
+
+        self.spec = spec
+        self.sim = _v0_env_class(spec)(reward_type="sparse")
+        self.m, self.d = self.sim.model, self.sim.data
+        self.arm = _Arm(self.m, self.d, self.arm_joints, rate=self.rate)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0
+        self.phase = 0
+        self.t_phase = 0
+
+    def _sync(self, obs: dict) -> None:
+        from mbabench.suites.adroit import set_sim_state
+
+        if C.SIM_STATE not in obs:
+            raise MbabenchError(f"{self.spec.id}: the scripted Adroit expert needs obs[{C.SIM_STATE!r}]")
+        set_sim_state(self.sim, self.spec.name, np.asarray(obs[C.SIM_STATE], dtype=np.float64))
+
+    def _next(self, phase: int) -> None:
+        self.phase, self.t_phase = phase, self.t
+
+    def act(self, obs: dict) -> np.ndarray:
+        self._sync(obs)
+        if self.t == 0:
+            self.arm.start()
+        self.control()
+        self.t += 1
+        return self.arm.action(self.sim.act_mean, self.sim.act_rng)
+
+    def control(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+class DoorExpert(_AdroitScripted):
+    """Press the lever round, grasp it, pull the door open (module docstring)."""
+
+    arm_joints = ("ARTz", "ARRx", "ARRy")
+    rate = 0.25  # max change of an arm joint target per policy step (rad or m)
+    # Offsets of the palm's grasp site from the handle site, in the lever frame (along the lever,
+    # world y, the lever's upper normal), for approach, contact and press.
+    APPROACH = np.array([0.06, -0.02, 0.10])
+    CONTACT = np.array([0.06, 0.0, 0.04])
+    PRESS = np.array([0.06, 0.0, -0.2])
+    RELEASED = 1.4  # latch angle (rad) past which the latch no longer holds the door (≈ 1.3 measured)
+    BACK_OFF = np.array([0.0, -0.12, 0.03])  # world offset from the handle while the hand rolls
+    ROLL = 1.57  # ARRz: palm facing -x, so the curled fingers wrap the vertical lever
+    GRIP = np.array([0.0, -0.03, 0.0])  # grasp site on the lever (world offset from the handle site)
+    FLEX = 1.0
+    PULL = 0.45  # how far ahead along the door's arc the pull target runs (m): a stiff pull, the arm is soft
+    RELEASE = 0.9  # door angle at which the hand lets go; the door's momentum opens it past 1.4 rad (the
+    # arm cannot follow the handle that far: ARRy reaches its limit near 1.3 rad)
+
+    def __init__(self, spec: TaskSpec):
+        super().__init__(spec)
+        m = self.m
+        self.handle = m.site("S_handle").id
+        self.grasp = m.site("S_grasp").id
+        self.latch = m.jnt_qposadr[m.joint("latch").id]
+        self.hinge = m.joint("door_hinge").id
+        self.hinge_q = m.jnt_qposadr[self.hinge]
+
+    def reset(self) -> None:
+        super().reset()
+        self.roll = 0.0
+
+    def control(self) -> None:
+        d, arm = self.d, self.arm
+        hp, palm = d.site_xpos[self.handle].copy(), d.site_xpos[self.grasp]
+        th = float(d.qpos[self.latch])
+        lever = np.array([[np.cos(th), 0.0, -np.sin(th)], [0.0, 1.0, 0.0], [np.sin(th), 0.0, np.cos(th)]])
+        since = self.t - self.t_phase
+        roll, flex = 0.0, 0.0
+        if self.phase == 0:  # above the lever, near its tip
+            target = hp + self.APPROACH @ lever
+            if np.linalg.norm(palm - target) < 0.03 or self.t > 20:
+                self._next(1)
+        elif self.phase == 1:  # down onto it
+            target = hp + self.CONTACT @ lever
+            if np.linalg.norm(palm - target) < 0.02 or since > 8:
+                self._next(2)
+        elif self.phase == 2:  # press it round, the target turning with the lever
+            target = hp + self.PRESS @ lever
+            if th > self.RELEASED or since > 40:
+                self._next(3)
+        elif self.phase == 3:  # back off and roll the palm toward the lever
+            target, roll = hp + self.BACK_OFF, self.ROLL
+            if since >= 6:
+                self._next(4)
+        elif self.phase == 4:  # grasp site onto the lever
+            target, roll = hp + self.GRIP, self.ROLL
+            if np.linalg.norm(palm - target) < 0.015 or since >= 8:
+                self._next(5)
+        elif self.phase == 5:  # curl the fingers round it
+            target, roll, flex = hp + self.GRIP, self.ROLL, self.FLEX
+            if since >= 4:
+                self._next(6)
+        elif self.phase == 6 and d.qpos[self.hinge_q] > self.RELEASE:  # let go: the door swings on
+            self.hold = palm.copy()
+            self._next(7)
+            target, roll = self.hold, self.ROLL
+        elif self.phase == 7:  # hold still, fingers open, while the door swings open
+            target, roll = self.hold, self.ROLL
+        else:  # pull along the door's arc
+            axis, anchor = d.xaxis[self.hinge], d.xanchor[self.hinge]
+            radial = hp - anchor
+            radial[2] = 0.0
+            tangent = np.cross(axis, radial)
+            tangent /= np.linalg.norm(tangent) + 1e-9
+            target, roll, flex = hp + self.GRIP + self.PULL * tangent, self.ROLL, self.FLEX
+        self.roll += float(np.clip(roll - self.roll, -0.15, 0.15))
+        arm.set_joint_target("ARRz", self.roll)
+        for j in FINGER_FLEX:
+            arm.set_joint_target(j, flex)
+        arm.reach(target)
+
+
+EXPERTS = {"door": DoorExpert}
+
+
+def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> _AdroitScripted:
+    if spec.suite != "adroit":
+        raise MbabenchError(f"{spec.id}: the Adroit scripted expert is for Adroit tasks")
+    if checkpoint is not None:
+        raise MbabenchError(f"{spec.id}: the scripted expert takes no checkpoint (got {checkpoint})")
+    if spec.name not in EXPERTS:
+        raise MbabenchError(f"{spec.id}: no scripted Adroit expert for {spec.name} yet (have: {', '.join(EXPERTS)})")
+    return EXPERTS[spec.name](spec)
