@@ -103,7 +103,8 @@ def train_expert_cmd(
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
-    demos: Optional[Path] = typer.Option(None, help="VRL3: DAPG-style demos (.npz) for the offline stage 2"),
+    demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
+                                         "store (data/adroit/<task>.zarr from generate-demos) or DAPG-style paths (.npz)"),
     warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
                                              "(default: the profile's; 0 = from scratch, as DexArt)"),
 ) -> None:

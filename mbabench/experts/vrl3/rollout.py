@@ -80,6 +80,52 @@ def load_demo_paths(path: Path, spec: TaskSpec) -> list[dict]:
     return paths
 
 
+def load_demo_store(path: Path, spec: TaskSpec) -> list[dict]:
+    """An mbabench demo store (`generate-demos`) as demos: each episode's reset seed (`attrs['episode_seeds']`)
+    and its actions. Replaying them (`replay_store_demos`) gives back the recorded episodes with rewards."""
+    from mbabench.demos.store import DemoStore
+
+    store = DemoStore(path, keys=(C.ZARR_KEY[C.ACTION],))
+    if store.attrs.get("task", spec.id) != spec.id:
+        raise MbabenchError(f"{path} holds demos of {store.attrs['task']}, not {spec.id}")
+    seeds = store.attrs.get("episode_seeds")
+    if not seeds or len(seeds) != store.num_episodes:
+        raise MbabenchError(f"{path}: no episode_seeds for its {store.num_episodes} episodes (not made by generate-demos?)")
+    return [{"seed": int(s), "actions": store.episode(i)[C.ZARR_KEY[C.ACTION]]} for i, s in enumerate(seeds)]
+
+
+def replay_store_demos(spec: TaskSpec, demos: list[dict]) -> list[dict[str, np.ndarray]]:
+    """Store demos into replay episodes: reset with the demo's seed and replay its actions at the task's
+    own action repeat (MuJoCo is deterministic, so images, rewards and terminals are the recorded ones)."""
+    env = _make_env(spec)
+    out = []
+    try:
+        for demo in demos:
+            obs, _ = env.reset(seed=demo["seed"])
+            ep = {"image": [_pixels(obs)], "sensor": [obs[C.AGENT_POS]], "action": [], "reward": [], "discount": []}
+            for a in demo["actions"]:
+                obs, r, terminated, truncated, _ = env.step(np.asarray(a, np.float32))
+                ep["image"].append(_pixels(obs))
+                ep["sensor"].append(obs[C.AGENT_POS])
+                ep["action"].append(np.asarray(a, np.float32))
+                ep["reward"].append(r)
+                ep["discount"].append(0.0 if terminated else 1.0)
+                if terminated or truncated:
+                    break
+            out.append({k: np.asarray(v, dtype=np.uint8 if k == "image" else np.float32) for k, v in ep.items()})
+    finally:
+        env.close()
+    return out
+
+
+def demo_episodes(path: Path, spec: TaskSpec, seed: int) -> list[dict[str, np.ndarray]]:
+    """Replay episodes from `--demos`: an mbabench demo store (`.zarr` folder) or DAPG-style paths (`.npz`)."""
+    path = Path(path)
+    if path.is_dir() or path.suffix == ".zarr":
+        return replay_store_demos(spec, load_demo_store(path, spec))
+    return replay_demos(spec, load_demo_paths(path, spec), seed)
+
+
 def replay_demos(spec: TaskSpec, paths: list[dict], seed: int) -> list[dict[str, np.ndarray]]:
     """Render demos into replay episodes as VRL3 does: action repeat 1, reset to the demo's initial state (§2.5)."""
     demo_spec = dataclasses.replace(spec, action_repeat=1, episode_length=10**9)

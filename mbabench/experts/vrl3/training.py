@@ -16,7 +16,7 @@ from mbabench.errors import MbabenchError
 from mbabench.experts.vrl3.agent import VRL3Agent
 from mbabench.experts.vrl3.config import CHECKPOINT, LOG, PROFILE_FILE, SUCCESS_SUBSTEPS, get_profile
 from mbabench.experts.vrl3.replay import ReplayBuffer
-from mbabench.experts.vrl3.rollout import _make_env, _pixels, evaluate, load_demo_paths, replay_demos
+from mbabench.experts.vrl3.rollout import _make_env, _pixels, demo_episodes, evaluate
 from mbabench.io import append_parquet, torch_load, torch_save, write_json
 from mbabench.tasks import TaskSpec
 
@@ -84,7 +84,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     eval_env = _make_env(spec)
     try:
         if demos is not None and not counters["stage2_done"]:
-            for ep in replay_demos(spec, load_demo_paths(Path(demos), spec), seed):
+            for ep in demo_episodes(Path(demos), spec, seed):
                 replay.add_episode(ep)
             for i in range(prof.stage2_updates):
                 metrics = agent.update(replay.sample(prof.batch_size, agent.device), stage=2)
