@@ -105,6 +105,7 @@ def train_expert_cmd(
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
     demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
                                          "store (data/adroit/<task>.zarr from generate-demos) or DAPG-style paths (.npz)"),
+    stage2_updates: Optional[int] = typer.Option(None, help="VRL3: offline updates on --demos (default: the profile's)"),
     warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
                                              "(default: the profile's; 0 = from scratch, as DexArt)"),
 ) -> None:
@@ -117,8 +118,11 @@ def train_expert_cmd(
         raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
     if warm_start is not None and spec.suite != "dexart":
         raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
+    if (stage2_updates is not None or demos is not None) and spec.suite != "adroit":
+        raise MbabenchError(f"--demos and --stage2-updates are for Adroit's VRL3 expert, not {spec.id}")
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
-                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start)
+                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start,
+                        stage2_updates=stage2_updates)
     console.print(f"expert checkpoint: {ckpt}")
 
 

@@ -23,8 +23,9 @@ from mbabench.tasks import TaskSpec
 
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
           resume: bool = True, encoder_weights: str | Path | None = None, demos: str | Path | None = None,
-          seed: int = 1, console=None) -> Path:
-    """Train VRL3 on one Adroit task; returns `<out>/checkpoint.pt`. `budget` overrides the profile's frames.
+          seed: int = 1, console=None, stage2_updates: int | None = None) -> Path:
+    """Train VRL3 on one Adroit task; returns `<out>/checkpoint.pt`. `budget` overrides the profile's frames,
+    `stage2_updates` its offline updates on the demos.
 
     Resumable: the checkpoint (every `checkpoint_every_frames` and at the end) holds networks,
     optimisers, counters and RNG states; the replay buffer is refilled online after a resume.
@@ -33,7 +34,8 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
 
     if spec.suite != "adroit":
         raise MbabenchError(f"{spec.id}: VRL3 is the Adroit expert")
-    prof = get_profile(profile, frames=budget, encoder_weights=str(encoder_weights) if encoder_weights else None)
+    prof = get_profile(profile, frames=budget, encoder_weights=str(encoder_weights) if encoder_weights else None,
+                       stage2_updates=stage2_updates)
     dev = resolve_device(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
