@@ -18,7 +18,6 @@ from rich.console import Console
 from mbabench.errors import MbabenchError
 from mbabench.sweep.local import SweepOutcome, run_local
 from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
-from mbabench.sweep.worker import DEFAULT_TRAINER
 
 EXECUTORS = ("local", "ray")
 
@@ -56,7 +55,7 @@ def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: 
 def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("data"), generate: bool = True,
               workers: int = 1, retries: int = 1, device: str = "auto", overrides: dict | None = None,
               address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
-              trainer: str = DEFAULT_TRAINER, console: Console | None = None) -> SweepOutcome:
+              trainer: str | None = None, console: Console | None = None) -> SweepOutcome:
     """Bring every run of the plan to done (or failed after its retries); safe to call again after any crash."""
     if executor not in EXECUTORS:
         raise MbabenchError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")

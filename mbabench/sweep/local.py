@@ -27,7 +27,7 @@ from rich.text import Text
 from mbabench.results import RunKey
 from mbabench.sweep import state as S
 from mbabench.sweep.plan import Plan
-from mbabench.sweep.worker import DEFAULT_TRAINER, Job
+from mbabench.sweep.worker import Job
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -53,7 +53,7 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         pass  # not Linux: orphaned workers finish their run; the next sweep waits for them (pid check)
 
 
-def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str) -> Job:
+def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str | None) -> Job:
     return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=str(plan.out),
                demos=str(demos), device=device, overrides=overrides, trainer=trainer)
 
@@ -79,7 +79,7 @@ class LocalExecutor:
     """Run a plan with at most `workers` concurrent runs; each run gets 1 + `retries` attempts per invocation."""
 
     def __init__(self, plan: Plan, *, demos: Path, workers: int = 1, retries: int = 1, device: str = "auto",
-                 overrides: dict | None = None, trainer: str = DEFAULT_TRAINER, console: Console | None = None,
+                 overrides: dict | None = None, trainer: str | None = None, console: Console | None = None,
                  poll_s: float = 0.5):
         self.plan, self.demos, self.workers, self.retries = plan, Path(demos), max(1, workers), max(0, retries)
         self.device, self.overrides, self.trainer = device, overrides, trainer

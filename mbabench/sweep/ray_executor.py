@@ -23,7 +23,7 @@ from mbabench.results import RunKey
 from mbabench.sweep import state as S
 from mbabench.sweep.local import PACKAGE_ROOT, SweepOutcome, job_for
 from mbabench.sweep.plan import Plan
-from mbabench.sweep.worker import DEFAULT_TRAINER, Job
+from mbabench.sweep.worker import Job
 
 
 def _import_ray():
@@ -65,7 +65,7 @@ def run_attempt(job_json: str) -> tuple[str, str]:
 
 def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", overrides: dict | None = None,
             address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
-            trainer: str = DEFAULT_TRAINER, console: Console | None = None) -> SweepOutcome:
+            trainer: str | None = None, console: Console | None = None) -> SweepOutcome:
     """Submit every pending run as a Ray task (num_gpus=1 each when the cluster has GPUs); retry failures."""
     ray = _import_ray()
     console = console or Console()

@@ -4,9 +4,9 @@ The worker calls the trainer with `resume=True`, so a run interrupted at any poi
 its last checkpoint; a finished run returns at once. Exit codes: 0 done, 2 `MbabenchError` (one line
 on stderr, `error: ...`), 1 anything else (traceback on stderr). The executor records the outcome.
 
-`trainer` in the job names the function to call, "module:function" with `train_run`'s signature;
-it is `mbabench.train:train_run` except in the sweep's own tests, which substitute a small fake
-trainer that can be made to crash or hang on purpose (tests/sweep/fake_trainer.py).
+The worker calls `mbabench.train.train_run`. Only the sweep's own tests set the job's `trainer`
+("module:function", `train_run`'s signature) to substitute a small fake trainer that can be made
+to crash or hang on purpose (tests/sweep/fake_trainer.py).
 """
 
 from __future__ import annotations
@@ -21,9 +21,6 @@ from typing import Any, Callable
 
 from mbabench.errors import MbabenchError
 
-DEFAULT_TRAINER = "mbabench.train:train_run"
-
-
 @dataclasses.dataclass(frozen=True)
 class Job:
     """Everything a worker needs to run one plan entry (JSON-serialisable: it crosses processes and hosts)."""
@@ -36,7 +33,7 @@ class Job:
     demos: str
     device: str = "auto"
     overrides: dict[str, Any] | None = None
-    trainer: str = DEFAULT_TRAINER
+    trainer: str | None = None  # tests only: "module:function" instead of mbabench.train.train_run
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -56,7 +53,10 @@ def load_trainer(spec: str) -> Callable[..., Path]:
 
 def run_job(job: Job) -> Path:
     """Run (or resume) the job's training run in this process; returns the run folder."""
-    train = load_trainer(job.trainer)
+    if job.trainer is None:
+        from mbabench.train import train_run as train
+    else:
+        train = load_trainer(job.trainer)
     return train(task=job.task, policy=job.policy, seed=job.seed, profile=job.profile, out=Path(job.out),
                  demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False)
 
