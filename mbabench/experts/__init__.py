@@ -22,7 +22,7 @@ import numpy as np
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
 
-_MODULES = {"scripted": "mbabench.experts.scripted", "vrl3": "mbabench.experts.vrl3", "ppo": "mbabench.experts.ppo"}
+_MODULES = {"scripted": "mbabench.experts.metaworld_scripted", "vrl3": "mbabench.experts.vrl3", "ppo": "mbabench.experts.ppo"}
 
 DEFAULT_EXPERT_DIR = Path("data/experts")
 
