@@ -11,3 +11,5 @@ if "VK_ICD_FILENAMES" not in os.environ and os.path.exists(_icd):
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
+
+from toys import _one_thread, toy_demos, toy_env  # noqa: E402,F401  (fixtures for every test)

@@ -1,4 +1,5 @@
-"""Tiny synthetic demo stores and a toy point-mass env, so policy tests need no simulator."""
+"""Tiny synthetic demo stores and a toy point-mass env, so policy, training and evaluation tests need
+no simulator. Its fixtures are registered for every test by tests/conftest.py."""
 
 from __future__ import annotations
 
