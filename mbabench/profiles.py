@@ -85,22 +85,20 @@ class Profile:
 
 # The cpu profile's denoiser: Simple-DP3's layout (one block per level, one mid block) at half
 # Simple-DP3's widths, 2.7M parameters with the DP3 encoder (Simple-DP3: 7.4M; DP3: 255M), because
-# a Simple-DP3 step at batch 128 takes ~2 s on one shared core (measured), far over a 20-min run.
+# full-width Simple-DP3 steps do not fit a 20-min run on one core (timings: docs/measurements.md).
 _CPU_UNET = UNetConfig(down_dims=(64, 128, 256), step_embed_dim=64, blocks_per_level=1, mid_blocks=1)
 
 PROFILES: dict[str, Profile] = {
     # The full protocol: 3000 epochs, 15 evaluations of 20 episodes, the reference architectures.
     "paper": Profile("paper"),
     # Sized for CPUs: small UNets, batch 64, 21 epochs (~590 steps with 9 demos), evaluations of 10
-    # episodes at epochs 0, 10, 20 (the last = the final checkpoint). Measured whole runs on one core
-    # (hammer): dp3 11 min (0.84 s/step), dp3_mba 20 min, dp 39 min (3.7 s/step, ResNet-18 bound).
+    # episodes at epochs 0, 10, 20 (the last = the final checkpoint); run times per policy are in
+    # docs/measurements.md (DP is ResNet-18 bound, hence its longer runs).
     # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
-    # DP predicts the clean `sample` here, not `epsilon` as in the paper profile: measured on
-    # drawer-open (batch 32, 400 steps, 64/58 images), epsilon-DP's sampled actions were no closer to
-    # the held-out demo than predicting zeros (val_action_mse 0.354 vs 0.346) and it never succeeded,
-    # while sample-DP reached val_action_mse 0.025 and 6/10 successes. Epsilon prediction needs far
-    # more steps than a cpu run has (on a toy regression too: 0.15 vs 0.09 after 1500 steps).
+    # DP predicts the clean `sample` here, not `epsilon` as in the paper profile: in a cpu run's few
+    # hundred steps epsilon-DP's sampled actions came no closer to the held-out demo than zeros and it
+    # never succeeded, while sample-DP learned (numbers: docs/measurements.md).
     "cpu": Profile(
         "cpu",
         training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5),

@@ -2,7 +2,7 @@
 
 Why: PPO from scratch on our rebuild learned to lift a laptop lid in 300k steps but never made the
 palm-and-two-fingers contact that success needs (DexArt trains for up to 1e8 steps, docs/dexart.md
-§7). The privileged scripted expert (`dexart_scripted`) succeeds on 77-87% of episodes. Cloning its
+§7). The privileged scripted expert (`dexart_scripted`) succeeds on most episodes. Cloning its
 successful episodes into PPO's Gaussian actor, and regressing the critic on their discounted
 returns, gives PPO a starting policy that already succeeds; PPO then fine-tunes it on the env's own
 reward. This is a **deviation** from DexArt (PPO from scratch), on by profile
@@ -11,14 +11,12 @@ reward. This is a **deviation** from DexArt (PPO from scratch), on by profile
 The actor is fitted by maximum likelihood of the scripted actions (SB3's `evaluate_actions`), after
 which its state-independent log-std is reset to `warm_start_log_std`: cloning a deterministic
 controller drives the std towards zero, which would leave PPO nothing to explore with. The caller
-(`ppo._warm_start`) then freezes VecNormalize's statistics: PPO's first rollouts moved them and the
-cloned faucet policy fell from 10/20 to 0/20 successes in one iteration.
+(`ppo._warm_start`) then freezes VecNormalize's statistics: PPO's first rollouts moved them and
+undid the cloned policy's successes in one iteration.
 
-Cloning alone fits the scripted actions closely (MSE 0.001-0.004) but drifts off its states in
-closed loop, so `relabel` then runs DAgger rounds with the scripted expert as the teacher.
-Measured (`cpu` profile, 20 deterministic episodes after the warm start and one PPO iteration):
-cloning alone faucet 10/20, laptop / toilet / bucket 0/20; with 3 DAgger rounds laptop 2/20,
-faucet 15/20, toilet 6/20, bucket 1/20.
+Cloning alone fits the scripted actions closely but drifts off its states in closed loop, so
+`relabel` then runs DAgger rounds with the scripted expert as the teacher. The success rates of
+each stage are in docs/measurements.md.
 """
 
 from __future__ import annotations
