@@ -3,6 +3,8 @@
 Every `import` counts, at module level or inside a function (a lazy import still ties the two
 modules together). `from pkg import sub` is an edge to the submodule `pkg.sub` only; importing a
 package's submodule runs the package's `__init__` anyway, so that implicit edge is not counted.
+Not seen: modules imported by a computed name (`importlib.import_module` in the lazy registries
+`suites._MODULES`, `experts._MODULES` and `demos.generate`), which keep simulators and SB3 unloaded.
 Run `python tests/test_imports.py` to print the graph's cycles (nothing when there is none).
 """
 
@@ -91,6 +93,17 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_package_has_no_import_cycle():
     assert cycles(import_graph()) == []
+
+
+def test_policies_and_suites_do_not_import_each_other():
+    """The observation dict and the action chunk are the whole interface (docs/architecture.md)."""
+    graph = import_graph()
+    for mod, deps in graph.items():
+        if mod.startswith("mbabench.policies"):
+            assert not {d for d in deps if d.startswith(("mbabench.suites", "mbabench.demos", "mbabench.experts"))}, mod
+        if mod.startswith("mbabench.suites"):
+            assert not {d for d in deps if d.startswith(("mbabench.policies", "mbabench.demos", "mbabench.train",
+                                                          "mbabench.evaluate", "mbabench.experts"))}, mod
 
 
 def test_the_cycle_check_finds_a_cycle(tmp_path):
