@@ -25,7 +25,7 @@ from mbabench.tasks import TaskSpec
 
 # Every expert kind by name (tasks.yaml `expert` / `fallback_expert`, `--expert NAME`): its module and its suite.
 KINDS = {
-    "scripted": ("mbabench.experts.scripted", "metaworld"),
+    "scripted": ("mbabench.experts.metaworld_scripted", "metaworld"),
     "vrl3": ("mbabench.experts.vrl3", "adroit"),
     "ppo": ("mbabench.experts.ppo", "dexart"),
     "dexart_scripted": ("mbabench.experts.dexart_scripted", "dexart"),
