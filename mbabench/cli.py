@@ -120,6 +120,10 @@ def train_expert_cmd(
         raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
     if (stage2_updates is not None or demos is not None) and spec.suite != "adroit":
         raise MbabenchError(f"--demos and --stage2-updates are for Adroit's VRL3 expert, not {spec.id}")
+    if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
+        from mbabench.demos.store import episode_actions
+
+        demos = episode_actions(demos, spec.id)
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
                         device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start,
                         stage2_updates=stage2_updates)
@@ -136,7 +140,7 @@ def eval_expert_cmd(
     out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default results/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
 ) -> None:
     """Score a demo expert on fixed seeds: success rate, mean return, first-success step, per-episode Parquet."""
-    from mbabench.experts.evaluate import evaluate_expert
+    from mbabench.expert_eval import evaluate_expert
     from mbabench.tasks import get_task
 
     spec = get_task(task)
@@ -144,7 +148,7 @@ def eval_expert_cmd(
         res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
                               progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
     path = out or Path("results/experts") / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
-    from mbabench.experts.evaluate import write_episodes
+    from mbabench.expert_eval import write_episodes
 
     write_episodes(res.episodes, path)
     console.print(f"{spec.id} {res.expert} expert: success {100 * res.success_rate:.0f}% "

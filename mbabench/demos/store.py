@@ -138,3 +138,15 @@ class DemoStore:
     def episode(self, i: int) -> dict[str, np.ndarray]:
         s = self.episode_slice(i)
         return {k: v[s] for k, v in self.arrays.items()}
+
+
+def episode_actions(path: Path | str, task_id: str) -> list[dict]:
+    """Each episode of a `generate-demos` store as its reset seed (`attrs['episode_seeds']`) and actions:
+    replaying them in the task's env gives back the recorded episodes (MuJoCo is deterministic)."""
+    store = DemoStore(path, keys=(C.ZARR_KEY[C.ACTION],))
+    if store.attrs.get("task", task_id) != task_id:
+        raise MbabenchError(f"{path} holds demos of {store.attrs['task']}, not {task_id}")
+    seeds = store.attrs.get("episode_seeds")
+    if not seeds or len(seeds) != store.num_episodes:
+        raise MbabenchError(f"{path}: no episode_seeds for its {store.num_episodes} episodes (not made by generate-demos?)")
+    return [{"seed": int(s), "actions": store.episode(i)[C.ZARR_KEY[C.ACTION]]} for i, s in enumerate(seeds)]

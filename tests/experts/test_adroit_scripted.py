@@ -9,7 +9,7 @@ from mbabench import constants as C
 from mbabench.cli import app
 from mbabench.errors import MbabenchError
 from mbabench.experts import resolve_expert
-from mbabench.experts.evaluate import evaluate_expert
+from mbabench.expert_eval import evaluate_expert
 from mbabench.suites import make_env
 from mbabench.suites.adroit import set_sim_state
 from mbabench.tasks import get_task

@@ -32,11 +32,11 @@ from mbabench.experts.vrl3.config import (CHECKPOINT, LOG, PROFILE_FILE, PROFILE
 from mbabench.experts.vrl3.expert import VRL3Expert, load_expert, read_profile
 from mbabench.experts.vrl3.networks import Actor, Critic, RandomShift, ResNet6Encoder, safe_q_target, sample_action
 from mbabench.experts.vrl3.replay import ReplayBuffer
-from mbabench.experts.vrl3.rollout import (demo_episodes, evaluate, load_demo_paths, load_demo_store, replay_demos,
-                                           replay_store_demos, run_episode)
+from mbabench.experts.vrl3.rollout import (demo_episodes, evaluate, load_demo_paths, replay_demos, replay_store_demos,
+                                           run_episode)
 from mbabench.experts.vrl3.training import train
 
 __all__ = ["CHECKPOINT", "LOG", "PROFILE_FILE", "PROFILES", "SUCCESS_SUBSTEPS", "Actor", "Critic", "RandomShift",
            "ReplayBuffer", "ResNet6Encoder", "VRL3Agent", "VRL3Expert", "VRL3Profile", "demo_episodes", "evaluate",
-           "get_profile", "load_demo_paths", "load_demo_store", "load_expert", "read_profile", "replay_demos",
+           "get_profile", "load_demo_paths", "load_expert", "read_profile", "replay_demos",
            "replay_store_demos", "run_episode", "safe_q_target", "sample_action", "train"]

@@ -80,20 +80,6 @@ def load_demo_paths(path: Path, spec: TaskSpec) -> list[dict]:
     return paths
 
 
-def load_demo_store(path: Path, spec: TaskSpec) -> list[dict]:
-    """An mbabench demo store (`generate-demos`) as demos: each episode's reset seed (`attrs['episode_seeds']`)
-    and its actions. Replaying them (`replay_store_demos`) gives back the recorded episodes with rewards."""
-    from mbabench.demos.store import DemoStore
-
-    store = DemoStore(path, keys=(C.ZARR_KEY[C.ACTION],))
-    if store.attrs.get("task", spec.id) != spec.id:
-        raise MbabenchError(f"{path} holds demos of {store.attrs['task']}, not {spec.id}")
-    seeds = store.attrs.get("episode_seeds")
-    if not seeds or len(seeds) != store.num_episodes:
-        raise MbabenchError(f"{path}: no episode_seeds for its {store.num_episodes} episodes (not made by generate-demos?)")
-    return [{"seed": int(s), "actions": store.episode(i)[C.ZARR_KEY[C.ACTION]]} for i, s in enumerate(seeds)]
-
-
 def replay_store_demos(spec: TaskSpec, demos: list[dict]) -> list[dict[str, np.ndarray]]:
     """Store demos into replay episodes: reset with the demo's seed and replay its actions at the task's
     own action repeat (MuJoCo is deterministic, so images, rewards and terminals are the recorded ones)."""
@@ -118,12 +104,12 @@ def replay_store_demos(spec: TaskSpec, demos: list[dict]) -> list[dict[str, np.n
     return out
 
 
-def demo_episodes(path: Path, spec: TaskSpec, seed: int) -> list[dict[str, np.ndarray]]:
-    """Replay episodes from `--demos`: an mbabench demo store (`.zarr` folder) or DAPG-style paths (`.npz`)."""
-    path = Path(path)
-    if path.is_dir() or path.suffix == ".zarr":
-        return replay_store_demos(spec, load_demo_store(path, spec))
-    return replay_demos(spec, load_demo_paths(path, spec), seed)
+def demo_episodes(demos: Path | list[dict], spec: TaskSpec, seed: int) -> list[dict[str, np.ndarray]]:
+    """Replay episodes from `--demos`: DAPG-style paths (an `.npz`), or the episodes of an mbabench demo
+    store as `demos.store.episode_actions` lists them (the CLI reads the store: experts never import demos)."""
+    if isinstance(demos, list):
+        return replay_store_demos(spec, demos)
+    return replay_demos(spec, load_demo_paths(Path(demos), spec), seed)
 
 
 def replay_demos(spec: TaskSpec, paths: list[dict], seed: int) -> list[dict[str, np.ndarray]]:

@@ -22,7 +22,7 @@ from mbabench.tasks import TaskSpec
 
 
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
-          resume: bool = True, encoder_weights: str | Path | None = None, demos: str | Path | None = None,
+          resume: bool = True, encoder_weights: str | Path | None = None, demos: str | Path | list[dict] | None = None,
           seed: int = 1, console=None, stage2_updates: int | None = None) -> Path:
     """Train VRL3 on one Adroit task; returns `<out>/checkpoint.pt`. `budget` overrides the profile's frames,
     `stage2_updates` its offline updates on the demos.
@@ -86,7 +86,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     eval_env = _make_env(spec)
     try:
         if demos is not None and not counters["stage2_done"]:
-            for ep in demo_episodes(Path(demos), spec, seed):
+            for ep in demo_episodes(demos if isinstance(demos, list) else Path(demos), spec, seed):
                 replay.add_episode(ep)
             for i in range(prof.stage2_updates):
                 metrics = agent.update(replay.sample(prof.batch_size, agent.device), stage=2)

@@ -71,16 +71,16 @@ def test_bad_inputs(tmp_path):
 def test_demo_store_replays_into_the_recorded_episodes(tmp_path):
     """`--demos <store>`: generate-demos' episodes, replayed from their seeds, are the recorded ones (images too)."""
     from mbabench.demos.generate import generate
-    from mbabench.demos.store import DemoStore, store_path
+    from mbabench.demos.store import DemoStore, episode_actions, store_path
     from mbabench.experts.vrl3 import demo_episodes
 
     spec = get_task("adroit/door")
     generate([spec], episodes=1, out=tmp_path, expert="adroit_scripted")
     store = DemoStore(store_path(tmp_path, spec.id))
-    (ep,) = demo_episodes(store_path(tmp_path, spec.id), spec, seed=0)
+    (ep,) = demo_episodes(episode_actions(store_path(tmp_path, spec.id), spec.id), spec, seed=0)
     np.testing.assert_array_equal(ep["action"], store.arrays["action"])
     np.testing.assert_array_equal(ep["image"][:-1].transpose(0, 2, 3, 1), store.arrays["img"])
     np.testing.assert_allclose(ep["sensor"][:-1], store.arrays["state"])
     assert ep["reward"][-1] > 0  # the door is open at the end: VRL3's sparse reward is positive
     with pytest.raises(MbabenchError, match="not adroit/pen"):
-        demo_episodes(store_path(tmp_path, spec.id), get_task("adroit/pen"), seed=0)
+        episode_actions(store_path(tmp_path, spec.id), "adroit/pen")

@@ -1,4 +1,4 @@
-"""`mbabench eval-expert`: score any demo expert on fixed seeds, one Parquet row per episode.
+"""`mbabench eval-expert`: score any demo expert on demo generation's attempts, one Parquet row per episode.
 
 Every expert kind goes through the same loop (MetaWorld scripted, DexArt scripted, PPO, VRL3, the
 Adroit scripted experts). Episode k resets with `demos.generate.episode_seed(seed, task, k)`, the
