@@ -153,8 +153,9 @@ def eval_expert_cmd(
     write_episodes(res.episodes, path)
     console.print(f"{spec.id} {res.expert} expert: success {100 * res.success_rate:.0f}% "
                   f"({sum(e['success'] for e in res.episodes):.0f}/{len(res.episodes)}, seed {seed}), "
-                  f"mean return {res.mean_return:.2f}, first success at step {res.mean_first_success:.1f}, "
-                  f"demo filter {100 * res.filter_rate:.0f}%, {res.wall_s_per_episode:.2f} s/episode -> {path}",
+                  f"mean return {res.mean('return'):.2f}, first success at step "
+                  f"{res.mean('first_success_step', successful_only=True):.1f}, demo filter {100 * res.mean('passes_filter'):.0f}%, "
+                  f"{res.mean('wall_s'):.2f} s/episode -> {path}",
                   highlight=False, soft_wrap=True)
 
 

@@ -28,30 +28,20 @@ EPISODE_COLUMNS = {"task": "string", "expert": "string", "episode": "int64", "se
 
 @dataclasses.dataclass
 class ExpertEval:
+    """One expert's episodes (rows of EPISODE_COLUMNS) and their summary."""
+
     task: str
     expert: str
     episodes: list[dict]
 
+    def mean(self, column: str, successful_only: bool = False) -> float:
+        """Mean of a per-episode column (`successful_only`: over episodes that succeeded at some step)."""
+        values = [e[column] for e in self.episodes if e["success_any_step"] or not successful_only]
+        return float(np.mean(values)) if values else float("nan")
+
     @property
     def success_rate(self) -> float:
-        return float(np.mean([e["success"] for e in self.episodes]))
-
-    @property
-    def mean_return(self) -> float:
-        return float(np.mean([e["return"] for e in self.episodes]))
-
-    @property
-    def mean_first_success(self) -> float:
-        steps = [e["first_success_step"] for e in self.episodes if e["first_success_step"] >= 0]
-        return float(np.mean(steps)) if steps else float("nan")
-
-    @property
-    def wall_s_per_episode(self) -> float:
-        return float(np.mean([e["wall_s"] for e in self.episodes]))
-
-    @property
-    def filter_rate(self) -> float:
-        return float(np.mean([e["passes_filter"] for e in self.episodes]))
+        return self.mean("success")
 
 
 def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: int = 30, seed: int = 0,
