@@ -328,6 +328,8 @@ def report_cmd(
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
     if rep.paired_summary is not None:
         _print_paired(rep.paired_summary)
+    for line in rep.unpaired:
+        console.print(f"[yellow]not paired (different evaluation episodes):[/] {line}", highlight=False)
     for path in files:
         console.print(f"wrote {path}", highlight=False)
 

@@ -26,7 +26,7 @@ from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS
                                          SUMMARY_COLUMNS, aggregate, group_members, paper_aggregate, paper_results,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves
-from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas
+from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas, unpaired
 from mbabench.report.render import to_csv, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell, Table, appendix,
@@ -39,7 +39,7 @@ __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", 
            "build", "by_key", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
            "paper_results", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run", "table1",
-           "table2", "task_title", "to_csv", "to_latex", "to_markdown", "wins_ties_losses"]
+           "table2", "task_title", "to_csv", "to_latex", "to_markdown", "unpaired", "wins_ties_losses"]
 
 
 @dataclasses.dataclass
@@ -51,6 +51,7 @@ class Report:
     missing: int  # (task, policy, seed) combinations of the observed grid with no finished run
     paired: object | None = None  # per-task paired Δ (mbabench.report.paired), ours and the paper's
     paired_summary: object | None = None  # the same over tasks: mean Δ, CI, W/T/L, Wilcoxon
+    unpaired: list[str] = dataclasses.field(default_factory=list)  # pairs left out: evaluated on different episodes
 
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str = "latex",
@@ -145,4 +146,5 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         if figures:
             files += learning_curves(results, summary, out / "learning_curves")
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
-                  paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None)
+                  paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None,
+                  unpaired=unpaired(summary) if summary is not None else [])

@@ -37,7 +37,7 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
             "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "best_pct",
-                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version")
+                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "eval_set")
 
 
 
@@ -71,7 +71,24 @@ def summarize_run(folder: Path) -> dict:
                 seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, best_pct=100 * best,
                 best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
-                suite_version=int(result.suite_version))
+                suite_version=int(result.suite_version), eval_set=eval_set(folder))
+
+
+def eval_set(folder: Path) -> str:
+    """Which evaluation episodes a run was scored on, from its config.json: "mbabench:100000+20" (protocol,
+    first reset seed, episodes; DP3's protocol is unseeded: "dp3:unseeded+20"); "" without a config.
+    Paired comparisons need both runs of a pair on the same set."""
+    from mbabench.io import read_json
+
+    path = Path(folder) / C.RUN_CONFIG
+    if not path.exists():
+        return ""
+    try:
+        ev = read_json(path)["profile"]["eval"]
+        start = "unseeded" if ev["protocol"] == "dp3" else ev["seed_base"]
+        return f"{ev['protocol']}:{start}+{ev['episodes']}" + (f" max_steps={ev['max_steps']}" if ev.get("max_steps") else "")
+    except (KeyError, TypeError, MbabenchError):
+        return ""
 
 
 def _task_groups() -> dict[str, str]:

@@ -1,8 +1,9 @@
 """Paired comparisons of each policy with its +MBA version: per (task, seed), per task, over tasks.
 
 A pair is (base, +MBA) = (DP3, DP3+MBA) or (DP, DP+MBA). Ours: Δ(task, seed) = top-5 of the +MBA run
-minus top-5 of the base run of the same task and seed (both evaluated on the same fixed evaluation
-seeds, `eval.seed_base + k`); a task's Δ is the mean over the seeds both policies finished, with a
+minus top-5 of the base run of the same task and seed, both evaluated on the same episodes (the same
+fixed reset seeds `eval.seed_base + k` and count, read from each run's config.json; a pair evaluated
+differently is left out and listed by `unpaired`); a task's Δ is the mean over the seeds both policies finished, with a
 bootstrap interval over those seeds. Over tasks: the mean of the per-task Δ, a bootstrap interval over
 tasks, wins / ties / losses under two tie rules (every difference counts: Δ = 0 is the only tie; and
 |Δ| ≤ TIE_POINTS points is a tie) and the Wilcoxon signed-rank test of the per-task Δ.
@@ -38,9 +39,8 @@ def paired_deltas(summary, tie: float = TIE_POINTS):
 
     rows = []
     for base, mba in PAIRS:
-        a = summary[summary["policy"] == base].set_index(["task", "seed"])["top5_pct"]
-        b = summary[summary["policy"] == mba].set_index(["task", "seed"])["top5_pct"]
-        both = pd.concat({"base": a, "mba": b}, axis=1, join="inner")
+        both = _pairs(summary, base, mba)
+        both = both[both["same_eval"].astype(bool)]
         if both.empty:
             continue
         groups = summary.drop_duplicates("task").set_index("task")["group"]
@@ -52,6 +52,30 @@ def paired_deltas(summary, tie: float = TIE_POINTS):
                              delta=mean, delta_std=float(np.std(d, ddof=1)) if len(d) > 1 else math.nan,
                              ci95_low=low, ci95_high=high, outcome=outcome(mean), outcome_tol=outcome(mean, tie)))
     return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
+
+
+def _pairs(summary, base: str, mba: str):
+    """(task, seed) -> base and +MBA top-5, their evaluation sets, and whether those match (unknown counts as a match)."""
+    import pandas as pd
+
+    cols = ["top5_pct", "eval_set"]
+    a = summary[summary["policy"] == base].set_index(["task", "seed"])[cols]
+    b = summary[summary["policy"] == mba].set_index(["task", "seed"])[cols]
+    both = a.add_suffix("_base").join(b.add_suffix("_mba"), how="inner").rename(
+        columns={"top5_pct_base": "base", "top5_pct_mba": "mba"})
+    sa, sb = both["eval_set_base"].fillna(""), both["eval_set_mba"].fillna("")
+    both["same_eval"] = (sa == sb) | (sa == "") | (sb == "")
+    return both if len(both) else pd.DataFrame(columns=["base", "mba", "eval_set_base", "eval_set_mba", "same_eval"])
+
+
+def unpaired(summary) -> list[str]:
+    """The (task, seed) pairs left out because the two runs were scored on different evaluation episodes."""
+    out = []
+    for base, mba in PAIRS:
+        both = _pairs(summary, base, mba)
+        for (task, seed), r in both[~both["same_eval"].astype(bool)].iterrows():
+            out.append(f"{task} seed {seed}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
+    return out
 
 
 def paper_deltas(tie: float = TIE_POINTS):

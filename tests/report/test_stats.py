@@ -118,3 +118,26 @@ def test_paper_only_wins_ties_losses_reproduce_the_issue_counts(tmp_path):
     report.build(None, tmp_path / "p", fmt="latex", paper_only=True, figures=False)
     tex = (tmp_path / "p" / "stats.tex").read_text()
     assert "29 / 19 / 9 & 19 / 36 / 2" in tex and "36 / 12 / 9 & 26 / 27 / 4" in tex
+
+
+def test_runs_scored_on_different_evaluation_episodes_are_not_paired(tree, tmp_path):
+    from mbabench.io import write_json
+    from mbabench.results import RunKey
+
+    def config(policy, seed, episodes):
+        write_json(RunKey("metaworld/disassemble", policy, "smoke", seed).folder(tree) / "config.json",
+                   {"profile": {"eval": {"protocol": "mbabench", "seed_base": 100_000, "episodes": episodes}}})
+
+    config("dp3", 0, 20)
+    config("dp3_mba", 0, 10)  # a pilot's 10-episode run next to a 20-episode one: not the same scenes
+    config("dp3", 1, 20)
+    config("dp3_mba", 1, 20)
+    summary = report.summarize(tree)
+    assert summary.set_index(["task", "policy", "seed"]).loc[("metaworld/disassemble", "dp3", 1), "eval_set"] == \
+        "mbabench:100000+20"
+    d = paired.paired_deltas(summary).set_index("task")
+    assert d.loc["metaworld/disassemble", "n_seeds"] == 2  # seeds 1 (same set) and 2 (no config: trusted)
+    assert d.loc["metaworld/disassemble", "delta"] == pytest.approx((20 + 40) / 2)
+    assert paired.unpaired(summary) == ["metaworld/disassemble seed 0: dp3 on mbabench:100000+20, "
+                                        "dp3_mba on mbabench:100000+10"]
+    assert report.build(tree, tmp_path / "r", fmt="csv", figures=False).unpaired == paired.unpaired(summary)
