@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mbabench import constants as C
-from mbabench.report.aggregation import GROUPS, METHODS, PAIRS
+from mbabench.report.aggregation import GROUPS, METHODS, PAIRS, SUITE_NAMES
 from mbabench.results import read_table
 
 
@@ -45,8 +45,9 @@ def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("success rate (%)")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    handles, labels = axes[0][-1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="upper center", ncol=2, frameon=False)  # above the panels, hiding no point
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     return _save(fig, out_stem)
 
 
@@ -87,7 +88,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
              "paper": dict(color="0.35", marker="D", mfc="none", label="paper")}
     n_rows = max(len(set(deltas[(deltas["base"] == b) & (deltas["source"] == ("ours" if has_ours else "paper"))]["task"]))
                  for b, _ in pairs) + 1
-    fig, axes = plt.subplots(1, len(pairs), figsize=(4.2 * len(pairs), 0.9 + 0.2 * n_rows), squeeze=False)
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4.2 * len(pairs), max(2.4, 0.9 + 0.2 * n_rows)), squeeze=False)
     for ax, (base, mba) in zip(axes[0], pairs):
         d = deltas[(deltas["base"] == base) & (deltas["mba"] == mba)]
         tasks = sorted(set(d[d["source"] == ("ours" if has_ours else "paper")]["task"]), key=order.get)
@@ -110,7 +111,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
                 ax.errorbar([r["delta_mean"]], [off], xerr=[[r["delta_mean"] - r["ci95_low"]], [r["ci95_high"] - r["delta_mean"]]],
                             linestyle="none", markersize=5, capsize=2, elinewidth=1.5,
                             **{**style[source], "label": None})
-        labels = [task_title(t) if t.startswith("metaworld/") else f"{t.split('/')[0].title()} {task_title(t)}" for t in tasks]
+        labels = [task_title(t) if t.startswith("metaworld/") else f"{SUITE_NAMES[t.split('/')[0]]} {task_title(t)}" for t in tasks]
         ax.set_yticks([0] + [y[t] for t in tasks], [f"mean ({len(tasks)} tasks)"] + labels, fontsize=6)
         ax.axhline(0.5, color="0.7", linewidth=0.6)
         ax.set_ylim(-0.8, len(tasks) + 0.8)
@@ -118,6 +119,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
         ax.set_title(pair_name(base, mba), fontsize=9)
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(axis="x", alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    handles, labels = axes[0][-1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="upper center", ncol=2, frameon=False)  # above the panels, hiding no point
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     return _save(fig, out_stem)
