@@ -167,7 +167,6 @@ class State:
 # angle opens), the direction from the hinge to the free edge, and the lid's outer normal when closed.
 LIDS = {"laptop": (np.array([0.0, 1.0, 0.0]), np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
         "toilet": (np.array([-1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]))}
-ROBOT_BASE = {"laptop": (-0.5, 0.0, 0.0), "faucet": (-0.5, 0.0, 0.0), "toilet": (-0.5, 0.0, 0.4), "bucket": (-0.5, 0.0, 0.3)}
 
 
 class DexArtScriptedExpert:
@@ -184,7 +183,9 @@ class DexArtScriptedExpert:
     def __init__(self, spec: TaskSpec):
         self.spec = spec
         self.task = spec.name
-        self.base = np.asarray(ROBOT_BASE[self.task])
+        from mbabench.suites.dexart.scene import TASKS
+
+        self.base = np.asarray(TASKS[self.task].robot_base)  # the env's, so the two cannot drift apart
         self.reset()
 
     def reset(self) -> None:
