@@ -55,7 +55,7 @@ def generate_demos_cmd(
     seed: int = typer.Option(0, help="base seed; episode k uses a seed derived from it"),
     out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
     workers: int = typer.Option(1, help="tasks generated in parallel processes"),
-    expert: Optional[Path] = typer.Option(None, help="expert checkpoint folder (learned experts; default data/experts)"),
+    expert: Optional[Path] = typer.Option(None, help="an expert kind (e.g. adroit_scripted) or the learned experts' checkpoint folder (default data/experts; Adroit falls back to adroit_scripted without a VRL3 checkpoint)"),
     dexart_expert: str = typer.Option("auto", help="DexArt: ppo, scripted (privileged controller), or auto (PPO if a "
                                                    "checkpoint exists, else scripted)"),
     no_filter: bool = typer.Option(False, "--no-filter", help="keep every episode (skip the DP3 success filter; for tests)"),
@@ -103,7 +103,9 @@ def train_expert_cmd(
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
-    demos: Optional[Path] = typer.Option(None, help="VRL3: DAPG-style demos (.npz) for the offline stage 2"),
+    demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
+                                         "store (data/adroit/<task>.zarr from generate-demos) or DAPG-style paths (.npz)"),
+    stage2_updates: Optional[int] = typer.Option(None, help="VRL3: offline updates on --demos (default: the profile's)"),
     warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
                                              "(default: the profile's; 0 = from scratch, as DexArt)"),
 ) -> None:
@@ -116,9 +118,45 @@ def train_expert_cmd(
         raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
     if warm_start is not None and spec.suite != "dexart":
         raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
+    if (stage2_updates is not None or demos is not None) and spec.suite != "adroit":
+        raise MbabenchError(f"--demos and --stage2-updates are for Adroit's VRL3 expert, not {spec.id}")
+    if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
+        from mbabench.demos.store import episode_actions
+
+        demos = episode_actions(demos, spec.id)
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
-                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start)
+                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start,
+                        stage2_updates=stage2_updates)
     console.print(f"expert checkpoint: {ckpt}")
+
+
+@app.command("eval-expert")
+def eval_expert_cmd(
+    task: str = typer.Option(..., help="task id, e.g. adroit/door"),
+    expert: Optional[str] = typer.Option(None, help="an expert kind (scripted, vrl3, ppo, dexart_scripted, "
+                                         "adroit_scripted) or a checkpoint path; default: the task's expert"),
+    episodes: int = typer.Option(30, help="episodes (episode k uses demo generation's k-th attempt seed)"),
+    seed: int = typer.Option(0, help="base seed (as generate-demos --seed)"),
+    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default results/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
+) -> None:
+    """Score a demo expert on fixed seeds: success rate, mean return, first-success step, per-episode Parquet."""
+    from mbabench.expert_eval import evaluate_expert
+    from mbabench.tasks import get_task
+
+    spec = get_task(task)
+    with console.status(f"{spec.id}: evaluating") as status:
+        res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
+                              progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
+    path = out or Path("results/experts") / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
+    from mbabench.expert_eval import write_episodes
+
+    write_episodes(res.episodes, path)
+    console.print(f"{spec.id} {res.expert} expert: success {100 * res.success_rate:.0f}% "
+                  f"({sum(e['success'] for e in res.episodes):.0f}/{len(res.episodes)}, seed {seed}), "
+                  f"mean return {res.mean('return'):.2f}, first success at step "
+                  f"{res.mean('first_success_step', successful_only=True):.1f}, demo filter {100 * res.mean('passes_filter'):.0f}%, "
+                  f"{res.mean('wall_s'):.2f} s/episode -> {path}",
+                  highlight=False, soft_wrap=True)
 
 
 # ---------------------------------------------------------------- policies (train, eval)
@@ -339,6 +377,8 @@ def report_cmd(
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
     if rep.paired_summary is not None:
         _print_paired(rep.paired_summary)
+    for line in rep.unpaired:
+        console.print(f"[yellow]not paired (different evaluation episodes):[/] {line}", highlight=False)
     for path in files:
         console.print(f"wrote {path}", highlight=False)
 
