@@ -55,7 +55,7 @@ def generate_demos_cmd(
     seed: int = typer.Option(0, help="base seed; episode k uses a seed derived from it"),
     out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
     workers: int = typer.Option(1, help="tasks generated in parallel processes"),
-    expert: Optional[Path] = typer.Option(None, help="expert checkpoint folder (learned experts; default data/experts)"),
+    expert: Optional[Path] = typer.Option(None, help="an expert kind (e.g. adroit_scripted) or the learned experts' checkpoint folder (default data/experts; Adroit falls back to adroit_scripted without a VRL3 checkpoint)"),
     dexart_expert: str = typer.Option("auto", help="DexArt: ppo, scripted (privileged controller), or auto (PPO if a "
                                                    "checkpoint exists, else scripted)"),
     no_filter: bool = typer.Option(False, "--no-filter", help="keep every episode (skip the DP3 success filter; for tests)"),
@@ -103,7 +103,9 @@ def train_expert_cmd(
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
-    demos: Optional[Path] = typer.Option(None, help="VRL3: DAPG-style demos (.npz) for the offline stage 2"),
+    demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
+                                         "store (data/adroit/<task>.zarr from generate-demos) or DAPG-style paths (.npz)"),
+    stage2_updates: Optional[int] = typer.Option(None, help="VRL3: offline updates on --demos (default: the profile's)"),
     warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
                                              "(default: the profile's; 0 = from scratch, as DexArt)"),
 ) -> None:
@@ -116,9 +118,45 @@ def train_expert_cmd(
         raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
     if warm_start is not None and spec.suite != "dexart":
         raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
+    if (stage2_updates is not None or demos is not None) and spec.suite != "adroit":
+        raise MbabenchError(f"--demos and --stage2-updates are for Adroit's VRL3 expert, not {spec.id}")
+    if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
+        from mbabench.demos.store import episode_actions
+
+        demos = episode_actions(demos, spec.id)
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
-                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start)
+                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start,
+                        stage2_updates=stage2_updates)
     console.print(f"expert checkpoint: {ckpt}")
+
+
+@app.command("eval-expert")
+def eval_expert_cmd(
+    task: str = typer.Option(..., help="task id, e.g. adroit/door"),
+    expert: Optional[str] = typer.Option(None, help="an expert kind (scripted, vrl3, ppo, dexart_scripted, "
+                                         "adroit_scripted) or a checkpoint path; default: the task's expert"),
+    episodes: int = typer.Option(30, help="episodes (episode k uses demo generation's k-th attempt seed)"),
+    seed: int = typer.Option(0, help="base seed (as generate-demos --seed)"),
+    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default results/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
+) -> None:
+    """Score a demo expert on fixed seeds: success rate, mean return, first-success step, per-episode Parquet."""
+    from mbabench.expert_eval import evaluate_expert
+    from mbabench.tasks import get_task
+
+    spec = get_task(task)
+    with console.status(f"{spec.id}: evaluating") as status:
+        res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
+                              progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
+    path = out or Path("results/experts") / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
+    from mbabench.expert_eval import write_episodes
+
+    write_episodes(res.episodes, path)
+    console.print(f"{spec.id} {res.expert} expert: success {100 * res.success_rate:.0f}% "
+                  f"({sum(e['success'] for e in res.episodes):.0f}/{len(res.episodes)}, seed {seed}), "
+                  f"mean return {res.mean('return'):.2f}, first success at step "
+                  f"{res.mean('first_success_step', successful_only=True):.1f}, demo filter {100 * res.mean('passes_filter'):.0f}%, "
+                  f"{res.mean('wall_s'):.2f} s/episode -> {path}",
+                  highlight=False, soft_wrap=True)
 
 
 # ---------------------------------------------------------------- policies (train, eval)
@@ -134,6 +172,8 @@ def train_cmd(
     resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards it and starts over"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
     progress: bool = typer.Option(True, help="show a progress bar"),
+    logger: str = typer.Option("none", help="also log to an experiment tracker: none, tensorboard or wandb (offline "
+                                            "without an account); the Parquet logs stay the source of truth"),
 ) -> None:
     """Train one policy on one task with DP3's protocol, evaluating as it goes."""
     from mbabench.profiles import parse_overrides
@@ -141,7 +181,7 @@ def train_cmd(
     from mbabench.train import train_run
 
     folder = train_run(task, policy, seed, profile=profile, out=out, demos=demos, overrides=parse_overrides(set_),
-                       resume=resume, device=device, progress=progress)
+                       resume=resume, device=device, progress=progress, logger=logger)
     r = RunResult.read(folder)
     console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
@@ -153,17 +193,23 @@ def eval_cmd(
     episodes: Optional[int] = typer.Option(None, help="episodes (default: the profile's eval.episodes)"),
     protocol: Optional[str] = typer.Option(None, help="mbabench (fixed seeds) or dp3 (DP3's unseeded protocol)"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    video: bool = typer.Option(False, "--video", help="write an MP4 of every episode to <run>/videos/eval_episode<k>.mp4"),
 ) -> None:
     """Evaluate a run's latest checkpoint (EMA weights) and print its success rate."""
     from mbabench.evaluate import evaluate_run
 
-    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device)
+    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device, video=video)
     table = Table(title=f"{run}: success {outcome.success_rate:.3f} ({outcome.protocol} protocol, {outcome.eval_time_s:.0f} s)")
     for col in ("episode", "seed", "success", "return", "steps"):
         table.add_column(col)
     for e in outcome.episodes:
         table.add_row(str(e["episode"]), str(e["seed"]), f"{e['success']:.2f}", f"{e['return']:.1f}", str(e["steps"]))
     console.print(table)
+    if outcome.motion:
+        console.print(f"predicted vs actual object motion: {100 * outcome.motion_translation_error:.2f} cm, "
+                      f"{outcome.motion_rotation_error_deg:.1f}° mean error over {len(outcome.motion)} chunks")
+    for path in outcome.videos:
+        console.print(f"wrote {path}", highlight=False)
 
 
 @bench_app.command("policy")
@@ -266,10 +312,12 @@ def sweep_cmd(
     suite: Optional[str] = typer.Option(None, help="metaworld, adroit, dexart or all (comma-separated)"),
     tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
     group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
-    policies: str = typer.Option("all", help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all"),
-    seeds: str = typer.Option("0,1,2", help="comma-separated seeds or a range like 0-2 (the paper uses 0,1,2)"),
-    profile: str = typer.Option("smoke", help="paper, cpu or smoke"),
-    out: Path = typer.Option(Path("results"), help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/"),
+    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
+    seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
+    profile: Optional[str] = typer.Option(None, help="paper, cpu or smoke (default smoke)"),
+    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
+    study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
+                                        "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
     executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
     workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
@@ -281,23 +329,43 @@ def sweep_cmd(
     no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override for every run, e.g. training.num_epochs=3 (repeatable)"),
+    logger: str = typer.Option("none", help="every run also logs to: none, tensorboard or wandb (offline without an account)"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
-    from mbabench.sweep import estimate, make_plan, missing_demos, run_sweep
+    from mbabench.sweep import Plan, SweepOutcome, estimate, make_plan, missing_demos, run_sweep
 
     overrides = parse_overrides(set_) or None
-    plan = make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, profile=profile, out=out,
-                     overrides=overrides)
+    if study is not None:
+        from mbabench.sweep.study import load_study
+
+        if suite is not None or group is not None or profile is not None:
+            raise MbabenchError("--study fixes the tasks and the profile: use --tasks/--policies/--seeds to run a subset, "
+                                "not --suite/--group/--profile")
+        st = load_study(study)
+        grids = st.plans(out=out, tasks=tasks, policies=policies, seeds=seeds, extra_overrides=overrides)
+        console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}", highlight=False)
+    else:
+        grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
+                            profile=profile or "smoke", out=out or Path("results"), overrides=overrides), overrides)]
+    first = grids[0][0]
+    plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
+                tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
     if dry_run:
         _print_plan(plan, estimate(plan, workers=workers if executor == "local" else 1),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
-    outcome = run_sweep(plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
-                        retries=retries, device=device, overrides=overrides, address=address, cpus_per_run=cpus_per_run,
-                        gpus_per_run=gpus_per_run, console=console)
+    outcome = SweepOutcome()
+    for grid_plan, grid_overrides in grids:  # a plain sweep is one grid; a study's grids may differ in overrides
+        o = run_sweep(grid_plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
+                      retries=retries, device=device, overrides=grid_overrides or None, address=address,
+                      cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, console=console, logger=logger)
+        outcome.done += o.done
+        outcome.ran += o.ran
+        outcome.failed.update(o.failed)
+        outcome.busy += o.busy
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
-                  f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {out}")
+                  f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {plan.out}")
     from rich.markup import escape
 
     for key, error in outcome.failed.items():
@@ -335,25 +403,47 @@ def _print_plan(plan, est, missing, demos: Path, workers) -> None:
 
 @app.command("report")
 def report_cmd(
-    results: Path = typer.Option(Path("results"), help="the sweep's --out folder"),
-    fmt: str = typer.Option("latex", "--format", help="latex, markdown or csv"),
+    results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default results)"),
+    fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv or html (one self-contained page with the "
+                                                      "tables, learning curves and rollout videos), or several "
+                                                      "comma-separated (latex,markdown)"),
     out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report)"),
     profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
     paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),
     no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),
+    study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder and profile"),
 ) -> None:
-    """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side."""
+    """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side,
+    and compare each +MBA policy with its base (paired Δ, bootstrap CIs, wins/ties/losses, Wilcoxon)."""
     from mbabench import report
 
-    rep = report.build(None if paper_only else results, out, fmt=fmt, paper_only=paper_only, profile=profile,
-                       compare_paper=not no_paper)
+    if study is not None:
+        from mbabench.sweep.study import load_study
+
+        if paper_only or results is not None:
+            raise MbabenchError("--study names the results folder: drop --results/--paper-only")
+        st = load_study(study)
+        if profile is not None and profile != st.profile:
+            raise MbabenchError(f"study {st.name!r} is profile {st.profile!r}, not {profile!r}")
+        results, profile = st.out, st.profile
+    formats = [f.strip() for f in fmt.split(",") if f.strip()] or [fmt]
+    for f in formats:
+        if f not in report.FORMATS:
+            raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")
+    files: list = []
+    for i, f in enumerate(formats):  # the Parquet files and figures are the same for every format: drawn once
+        rep = report.build(None if paper_only else (results or Path("results")), out, fmt=f, paper_only=paper_only,
+                           profile=profile, compare_paper=not no_paper, figures=i == 0)
+        files += [p for p in rep.files if p not in files]
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary))
         if rep.missing:
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
     if rep.paired_summary is not None:
         _print_paired(rep.paired_summary)
-    for path in rep.files:
+    for line in rep.unpaired:
+        console.print(f"[yellow]not paired (different evaluation episodes):[/] {line}", highlight=False)
+    for path in files:
         console.print(f"wrote {path}", highlight=False)
 
 

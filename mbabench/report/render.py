@@ -16,6 +16,21 @@ def _tex_escape(s: str) -> str:
     return s
 
 
+def _body(t: Table, rule, section, cells) -> list[str]:
+    """A table's body lines, one renderer's way: `rule` for a midrule (None: left out), `section(text)`
+    for a section row, `cells(row)` for a row of cells."""
+    lines = []
+    for row in t.rows:
+        if row == "rule":
+            if rule is not None:
+                lines.append(rule)
+        elif isinstance(row, tuple):
+            lines.append(section(row[1]))
+        else:
+            lines.append(cells(row))
+    return lines
+
+
 def _cell_tex(c: Cell) -> str:
     if c.label is not None:
         return _tex_escape(c.label)
@@ -41,13 +56,8 @@ def to_latex(t: Table) -> str:
         if i < len(t.rules_under):
             lines.append("".join(rf"\cmidrule(lr){{{a}-{b}}}" for a, b in t.rules_under[i]))
     lines.append(r"\midrule")
-    for row in t.rows:
-        if row == "rule":
-            lines.append(r"\midrule")
-        elif isinstance(row, tuple):
-            lines.append(rf"\multicolumn{{{n}}}{{l}}{{\textit{{{_tex_escape(row[1])}}}}} \\")
-        else:
-            lines.append(" & ".join(_cell_tex(c) for c in row) + r" \\")
+    lines += _body(t, r"\midrule", lambda text: rf"\multicolumn{{{n}}}{{l}}{{\textit{{{_tex_escape(text)}}}}} \\",
+                   lambda row: " & ".join(_cell_tex(c) for c in row) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", rf"\caption{{{_tex_escape(t.caption)}}}",
               rf"\label{{tab:mbabench-{t.name}}}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
@@ -77,13 +87,8 @@ def to_markdown(t: Table) -> str:
         names = [f"{a} {b}".strip() if a else b for a, b in zip(top, names)]
     lines = [f"**{t.name}.** {t.caption}", "", "| " + " | ".join(names) + " |",
              "|" + "|".join([":--"] + ["--:"] * (len(names) - 1)) + "|"]
-    for row in t.rows:
-        if row == "rule":
-            continue
-        if isinstance(row, tuple):
-            lines.append("| " + " | ".join([f"*{row[1]}*"] + [""] * (len(names) - 1)) + " |")
-        else:
-            lines.append("| " + " | ".join(_md_escape(_cell_md(c)) for c in row) + " |")
+    lines += _body(t, None, lambda text: "| " + " | ".join([f"*{text}*"] + [""] * (len(names) - 1)) + " |",
+                   lambda row: "| " + " | ".join(_md_escape(_cell_md(c)) for c in row) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -107,3 +112,35 @@ def to_csv(ours, paper, keys: list[str]) -> str:
                 row["delta"] = row["ours_mean"] - row["paper_mean"]
             out.append(row)
     return pd.DataFrame(out).to_csv(index=False, float_format="%.4g")
+
+
+def _cell_html(c: Cell, tag: str = "td") -> str:
+    from html import escape
+
+    if c.label is not None:
+        return f"<{tag} class=label>{escape(c.label)}</{tag}>"
+    if c.missing:
+        return f"<{tag} class=missing>—</{tag}>"
+    body = format_number(c.mean, c.decimals, c.signed)
+    if c.std is not None:
+        body += " ± " + format_number(c.std, c.decimals)
+    body = f"<b>{body}</b>" if c.bold else body
+    note = f" <span class=note>({escape(c.note)})</span>" if c.note else ""
+    return f"<{tag}>{body}{note}</{tag}>"
+
+
+def to_html(t: Table) -> str:
+    """A <table> with its caption; bold = the better of each base/+MBA pair, as in the other renderers."""
+    from html import escape
+
+    lines = [f'<table id="{escape(t.name)}" class=results>', f"<caption><b>{escape(t.name)}.</b> {escape(t.caption)}</caption>",
+             "<thead>"]
+    for hrow in t.header:
+        lines.append("<tr>" + "".join(f"<th colspan={span}>{escape(text)}</th>" if span > 1 else f"<th>{escape(text)}</th>"
+                                      for text, span in hrow) + "</tr>")
+    lines.append("</thead><tbody>")
+    lines += _body(t, f"<tr class=rule><td colspan={t.n_cols}></td></tr>",
+                   lambda text: f"<tr class=section><td colspan={t.n_cols}>{escape(text)}</td></tr>",
+                   lambda row: "<tr>" + "".join(_cell_html(c) for c in row) + "</tr>")
+    lines.append("</tbody></table>")
+    return "\n".join(lines) + "\n"
