@@ -117,7 +117,10 @@ PROFILES: dict[str, Profile] = {
     # episodes at epochs 0, 10, 20 (the last = the final checkpoint), the first 2 of each also written as
     # rollout videos (~15 s per evaluation at 256 px on one core); run times per policy are in
     # docs/measurements.md (DP is ResNet-18 bound, hence its longer runs).
-    # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
+    # bf16 autocast: on this AMX CPU the training step is 2.2-2.6x faster than fp32 eager (`mbabench
+    # bench policy`), and drawer-open success held (docs/measurements.md).
+    # DP resizes the 84x84 renders to 48 and crops 44 (about the 76/84 ratio) to keep ResNet-18
+    # affordable: it reached the same drawer-open success as 64/58 at about 0.74x the run time;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
     # DP predicts the clean `sample` here, not `epsilon` as in the paper profile: in a cpu run's few
     # hundred steps epsilon-DP's sampled actions came no closer to the held-out demo than zeros and it

@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
-# The quickstart slice at the smoke profile on one MetaWorld task: demos -> sweep (DP3 and DP3+MBA,
-# seed 0) -> report printed to the terminal. Re-running it resumes: finished steps are skipped.
+# The quickstart: demos for one easy MetaWorld task -> DP3 and DP3+MBA trained side by side at the
+# `cpu` profile (seed 0, one run per core) -> the report, with the paper's numbers and each run's
+# learning curve printed to the terminal. About 12 minutes on 2 cores; both policies learn
+# drawer-open (README "Status"). Re-running it resumes: finished steps are skipped.
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
-TASK=${TASK:-metaworld/reach}
+TASK=${TASK:-metaworld/drawer-open}
 OUT=${OUT:-results/quickstart}
+PROFILE=${PROFILE:-cpu}
+WORKERS=${WORKERS:-2}
+start=$(date +%s)
 $PY -m mbabench generate-demos --tasks "$TASK" --out data
-$PY -m mbabench sweep --tasks "$TASK" --policies dp3,dp3_mba --seeds 0 --profile smoke --out "$OUT" --demos data
+$PY -m mbabench sweep --tasks "$TASK" --policies dp3,dp3_mba --seeds 0 --profile "$PROFILE" --workers "$WORKERS" --out "$OUT" --demos data
 $PY -m mbabench report --results "$OUT" --format markdown --out "$OUT/report"
-cat "$OUT/report/table2.md"
+$PY scripts/quickstart_summary.py "$OUT" "$TASK"
+echo "quickstart: $(( ($(date +%s) - start) / 60 )) min; report, learning curves (PNG) and videos under $OUT"

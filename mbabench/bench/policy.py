@@ -4,6 +4,10 @@ All four are measured in one process on the same device with the same denoising 
 profile's), on synthetic MetaWorld-shaped inputs, so the MBA/base ratios compare like with like.
 The paper reports 197.50 ms (DP+MBA) / 95.98 ms (DP) = 2.06x per chunk, excluding the visual
 backbone; we time the whole `predict_action` call (encoder included) for one observation.
+
+Every policy is measured on two paths with the same weights: `plain` (fp32 eager, the reference
+implementation) and `fast` (the profile's precision and the fast hot path), alternating within each
+repetition so that load on a shared machine hits both alike; the ratios are what to quote.
 """
 
 from __future__ import annotations
@@ -26,12 +30,11 @@ from mbabench.tasks import get_task
 PAPER_DP_MS, PAPER_DP_MBA_MS = 95.98, 197.50
 
 
-def synthetic_batch(spec, batch: int, horizon: int, n_obs_steps: int, device, image_size: int | None = None) -> dict[str, torch.Tensor]:
+def synthetic_batch(spec, batch: int, horizon: int, n_obs_steps: int, device) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(0)
-    s = image_size or spec.image_size
     b = {
         C.POINT_CLOUD: torch.randn(batch, n_obs_steps, spec.num_points, 3, generator=g),
-        C.IMAGE: torch.rand(batch, n_obs_steps, 3, s, s, generator=g),
+        C.IMAGE: torch.rand(batch, n_obs_steps, 3, spec.image_size, spec.image_size, generator=g),
         C.AGENT_POS: torch.randn(batch, n_obs_steps, spec.agent_pos_dim, generator=g),
         C.ACTION: torch.rand(batch, horizon, spec.action_dim, generator=g) * 2 - 1,
         C.OBJECT_MOTION: torch.rand(batch, horizon, 9, generator=g) * 2 - 1,

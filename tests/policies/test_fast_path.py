@@ -22,7 +22,7 @@ SPEC = get_task("metaworld/hammer")
 
 
 def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
-    return float((a - b).abs().max() / b.abs().max().clamp_min(1e-12))
+    return float((a - b).detach().abs().max() / b.detach().abs().max().clamp_min(1e-12))
 
 
 def test_pointnet_fast_equals_plain():
