@@ -7,10 +7,19 @@ where the simulator has one, and ours, `object_pose` (T,7) = xyz + wxyz quaterni
 simulator in the point-cloud frame. Writes are atomic: the store is built in a temp folder and
 renamed into place, and `attrs['complete']` is set last, so a crash never leaves a store that
 looks complete.
+
+Integrity: zarr reads a missing chunk file as the fill value (zeros), so a damaged store would
+train silently on zeros. At write time `attrs['integrity']` records, for every array, how many chunk
+files were written and the CRC-32 of its decoded bytes; on open every loaded array is checked
+against it (a directory listing and one CRC pass over data that is read anyway), and a mismatch is
+an error naming the array. Stores without the record (DP3's own, or written before it existed) still open,
+with a one-line notice on stderr.
 """
 
 from __future__ import annotations
 
+import sys
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +32,28 @@ from mbabench.io import atomic_path
 # DP3 stores episodes time-concatenated with chunks of 100 steps and Blosc zstd level 3.
 CHUNK_STEPS = 100
 REQUIRED_KEYS = ("point_cloud", "state", "action")
+INTEGRITY_ATTR = "integrity"  # {"data/<key>" | "meta/episode_ends": {"chunks": n, "crc32": c}}
+
+
+def array_crc32(arr: np.ndarray) -> int:
+    """CRC-32 of an array's C-order bytes (what the reader gets back after decoding)."""
+    return zlib.crc32(memoryview(np.ascontiguousarray(arr)).cast("B")) & 0xFFFFFFFF
+
+
+def integrity_record(arr: np.ndarray, stored) -> dict[str, int]:
+    """What `verify_array` checks later: chunk files written and the CRC-32 of the contents."""
+    return {"chunks": int(stored.nchunks_initialized), "crc32": array_crc32(arr)}
+
+
+def verify_array(path: Path, name: str, arr: np.ndarray, stored, record: dict) -> None:
+    """Refuse an array whose chunk files or contents differ from what was written (names the array)."""
+    found = int(stored.nchunks_initialized)
+    if found != int(record["chunks"]):
+        raise MbabenchError(f"{path}: {name} is damaged: {found} of its {record['chunks']} chunk files are present "
+                            "(missing chunks would read as zeros); regenerate the store")
+    if array_crc32(arr) != int(record["crc32"]):
+        raise MbabenchError(f"{path}: {name} does not match the checksum recorded when the store was written "
+                            "(its contents changed); regenerate the store")
 
 
 def store_path(out: Path | str, task_id: str) -> Path:
@@ -52,16 +83,22 @@ def write_store(path: Path | str, episodes: list[dict[str, np.ndarray]], attrs: 
         if len(set(lengths.values())) != 1:
             raise MbabenchError(f"{path}: episode {i} has unequal lengths {lengths}")
     ends = np.cumsum([len(ep[keys[0]]) for ep in episodes]).astype(np.int64)
+    integrity: dict[str, dict[str, int]] = {}
+    # Every chunk is written, all-zero ones included (zarr 3 skips those by default), so a missing
+    # chunk file always means damage.
+    config = {"write_empty_chunks": True}
     with atomic_path(path, suffix=".zarr") as tmp:
         root = zarr.open_group(str(tmp), mode="w")
         data = root.create_group(C.ZARR_DATA)
         for k in keys:
             arr = np.concatenate([ep[k] for ep in episodes], axis=0)
             chunks = (min(CHUNK_STEPS, len(arr)),) + arr.shape[1:]
-            data.create_array(k, data=arr, chunks=chunks, compressors=[_compressor()])
+            stored = data.create_array(k, data=arr, chunks=chunks, compressors=[_compressor()], config=config)
+            integrity[f"{C.ZARR_DATA}/{k}"] = integrity_record(arr, stored)
         meta = root.create_group(C.ZARR_META)
-        meta.create_array(C.ZARR_EPISODE_ENDS, data=ends)
-        root.attrs.update({**attrs, "num_episodes": len(episodes), "num_steps": int(ends[-1])})
+        stored = meta.create_array(C.ZARR_EPISODE_ENDS, data=ends, config=config)
+        integrity[f"{C.ZARR_META}/{C.ZARR_EPISODE_ENDS}"] = integrity_record(ends, stored)
+        root.attrs.update({**attrs, "num_episodes": len(episodes), "num_steps": int(ends[-1]), INTEGRITY_ATTR: integrity})
         root.attrs["complete"] = True  # set last: the marker that the store is whole
     return path
 
@@ -82,7 +119,9 @@ def is_complete(path: Path | str) -> bool:
 class DemoStore:
     """Read-only view of one store, loaded into memory (demos are MBs to a few GBs).
 
-    Accepts our stores and DP3's own (which lack `object_pose` and `attrs['complete']`).
+    Accepts our stores and DP3's own (which lack `object_pose`, `attrs['complete']` and the
+    integrity record; those open with a notice on stderr). Every loaded array of a store with an
+    integrity record is verified (module docstring).
     """
 
     def __init__(self, path: Path | str, keys: tuple[str, ...] | None = None):
@@ -103,6 +142,14 @@ class DemoStore:
         self.attrs = dict(root.attrs)
         if "complete" in self.attrs and not self.attrs["complete"]:
             raise MbabenchError(f"{self.path}: incomplete store (a crashed write); delete it and regenerate")
+        integrity = self.attrs.get(INTEGRITY_ATTR)
+        if integrity is None:
+            print(f"notice: {self.path}: no integrity record (written by DP3 or by an mbabench without store checksums), "
+                  "so missing or damaged chunks cannot be detected", file=sys.stderr, flush=True)
+        else:
+            ends_name = f"{C.ZARR_META}/{C.ZARR_EPISODE_ENDS}"
+            if ends_name in integrity:
+                verify_array(self.path, ends_name, ends, meta[C.ZARR_EPISODE_ENDS], integrity[ends_name])
         missing = [k for k in REQUIRED_KEYS if k not in available]
         if missing:
             raise MbabenchError(f"{self.path}: missing data key(s) {', '.join(missing)}; has {', '.join(available)}")
@@ -121,6 +168,11 @@ class DemoStore:
                 raise MbabenchError(f"{self.path}: data/{k} is corrupt ({type(e).__name__})") from None
             if len(arr) != ends[-1]:
                 raise MbabenchError(f"{self.path}: data/{k} has {len(arr)} steps but episode_ends says {ends[-1]}")
+            if integrity is not None:
+                name = f"{C.ZARR_DATA}/{k}"
+                if name not in integrity:
+                    raise MbabenchError(f"{self.path}: {name} is not in the store's integrity record (added after writing?)")
+                verify_array(self.path, name, arr, data[k], integrity[name])
             self.arrays[k] = arr
 
     @property
