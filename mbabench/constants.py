@@ -13,6 +13,7 @@ OBS_KEYS = (POINT_CLOUD, IMAGE, AGENT_POS, OBJECT_POSE)
 
 # Training-sample keys (produced by mbabench.demos.dataset, consumed by policies).
 ACTION = "action"  # (horizon, A)
+ACTION_BOUNDS = (-1.0, 1.0)  # every suite's action space is the box [-1, 1]^A (suites/*: gym.spaces.Box(-1, 1))
 OBJECT_MOTION = "object_motion"  # (horizon, 9): translation + 6D rotation, aligned with the action window
 
 # Zarr layout, DP3's names (docs/protocol.md §0, §1): data/<key>, meta/episode_ends.

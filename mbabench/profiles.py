@@ -46,6 +46,9 @@ class TrainingConfig:
     max_steps_per_epoch: int | None = None
     """cap on batches per epoch (Diffusion Policy's debug `max_train_steps`), so that `smoke` stays
     seconds long on a full 100-demo store; None = one full pass, DP3's epoch"""
+    clip_actions: bool = False
+    """clip demo actions to the env's action space [-1, 1] at load, before the normalizer is fitted
+    (the env clips them anyway; DP3 trains on the unclipped ones)"""
 
 
 @dataclasses.dataclass(frozen=True)

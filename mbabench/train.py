@@ -23,7 +23,7 @@ import torch
 
 from mbabench import constants as C
 from mbabench import results
-from mbabench.demos.dataset import DemoDataset
+from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
@@ -83,7 +83,9 @@ def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, 
                             f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
     return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
                        n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
-                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color)
+                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color,
+                       motion_lead=MOTION_LEAD[profile.mba.motion_window],
+                       action_bounds=C.ACTION_BOUNDS if profile.training.clip_actions else None)
 
 
 @torch.no_grad()

@@ -4,8 +4,14 @@ A window has `horizon` frames (16) starting at index -pad_before ... L-horizon+p
 episode, with `pad_before = n_obs_steps - 1` and `pad_after = n_action_steps - 1`; out-of-range
 frames repeat the first/last frame, so an episode of length L gives L-7 windows
 (docs/protocol.md §0). Observations are returned for the first `n_obs_steps` frames only (the
-policy never encodes the rest); actions and the object motion span the whole window, so
-`object_motion[t]` is the object's pose at the observation time of `action[t]`.
+policy never encodes the rest); actions and the object motion span the whole window.
+
+Motion alignment (`motion_lead`): the released MBA code predicts the object poses at the *future*
+action frames (cur+1 ... cur+T, padded with the episode's last pose; docs/protocol.md §4, the
+paper's M_{t:t+T_m}). `action[k]` is executed after observing frame k and leads to frame k+1, so
+with `motion_lead=1` (default, `mba.motion_window=future`) `object_motion[k]` is the pose at frame
+k+1, the frame `action[k]` produces. `motion_lead=0` (`mba.motion_window=observed`, mbabench 0.1.0)
+gives the pose at the observation time of `action[k]`, whose first entries are already observed.
 """
 
 from __future__ import annotations
@@ -46,18 +52,39 @@ def downsample_mask(mask: np.ndarray, max_n: int | None, seed: int = VAL_SPLIT_S
     return out
 
 
-def window_indices(episode_ends: np.ndarray, episodes: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
-    """(num_windows, horizon) absolute frame indices, padded by repeating the episode's edge frames."""
+def window_indices(episode_ends: np.ndarray, episodes: np.ndarray, horizon: int, pad_before: int, pad_after: int,
+                   lead: int = 0) -> np.ndarray:
+    """(num_windows, horizon) absolute frame indices, padded by repeating the episode's edge frames.
+
+    `lead` shifts every window by that many frames inside its episode (same windows, same count):
+    `lead=1` gives the frames the window's actions lead to (MBA's motion targets, module docstring).
+    """
     rows = []
     for i in episodes:
         start = 0 if i == 0 else int(episode_ends[i - 1])
         end = int(episode_ends[i])
         length = end - start
         for s in range(-pad_before, length - horizon + pad_after + 1):
-            rows.append(start + np.clip(np.arange(s, s + horizon), 0, length - 1))
+            rows.append(start + np.clip(np.arange(s + lead, s + lead + horizon), 0, length - 1))
     if not rows:
         raise MbabenchError(f"no training windows: episodes shorter than the horizon {horizon} minus padding")
     return np.stack(rows).astype(np.int64)
+
+
+MOTION_LEAD = {"future": 1, "observed": 0}  # mba.motion_window -> motion_lead (module docstring)
+
+
+def clip_actions(action: np.ndarray, bounds: tuple[float, float] | None) -> np.ndarray:
+    """Demo actions clipped to the env's action space `bounds` (low, high), or unchanged for None.
+
+    The env clips every action before executing it (MetaWorld's scripted experts emit z actions up
+    to 10 for a [-1, 1] space), so clipping changes no executed action, only what the limits
+    normalizer squeezes into [-1, 1].
+    """
+    if bounds is None:
+        return action
+    low, high = bounds
+    return np.clip(action, low, high).astype(action.dtype, copy=False)
 
 
 def format_obs(key: str, arr: np.ndarray, use_pc_color: bool = False) -> np.ndarray:
@@ -96,6 +123,8 @@ class DemoDataset(torch.utils.data.Dataset):
         max_train_episodes: int | None = None,
         with_object_motion: bool = False,
         use_pc_color: bool = False,
+        motion_lead: int = 1,
+        action_bounds: tuple[float, float] | None = None,
     ):
         if split not in ("train", "val", "all"):
             raise MbabenchError(f"split must be train, val or all, got {split!r}")
@@ -118,6 +147,9 @@ class DemoDataset(torch.utils.data.Dataset):
         self.with_object_motion = with_object_motion
         self.use_pc_color = use_pc_color
         self.val_ratio, self.max_train_episodes = val_ratio, max_train_episodes
+        self.motion_lead = motion_lead
+        if action_bounds is not None:  # once, at load: training targets and the normalizer fit agree
+            self.store.arrays[C.ZARR_KEY[C.ACTION]] = clip_actions(self.store.arrays[C.ZARR_KEY[C.ACTION]], action_bounds)
         self._select(split)
         self._check_shapes()
         if with_object_motion:
@@ -136,6 +168,9 @@ class DemoDataset(torch.utils.data.Dataset):
         self.episodes = np.flatnonzero(chosen)
         self.indices = window_indices(self.store.episode_ends, self.episodes, self.horizon, self.n_obs_steps - 1,
                                       self.n_action_steps - 1)
+        # Row i of `motion_indices` holds the frames whose poses are window i's motion targets.
+        self.motion_indices = window_indices(self.store.episode_ends, self.episodes, self.horizon, self.n_obs_steps - 1,
+                                             self.n_action_steps - 1, lead=self.motion_lead)
 
     def split_view(self, split: str) -> "DemoDataset":
         """The same store under another split, without reading it again (the trainer's held-out episode)."""
@@ -183,5 +218,5 @@ class DemoDataset(torch.utils.data.Dataset):
             item[key] = torch.from_numpy(arr)
         item[C.ACTION] = torch.from_numpy(a["action"][idx].astype(np.float32))
         if self.with_object_motion:
-            item[C.OBJECT_MOTION] = torch.from_numpy(self._motion9[idx])
+            item[C.OBJECT_MOTION] = torch.from_numpy(self._motion9[self.motion_indices[i]])
         return item

@@ -39,6 +39,7 @@ from mbabench.policies.normalizer import LinearNormalizer
 from mbabench.policies.policy import DiffusionPolicy
 
 FUSIONS = ("paper", "official")
+MOTION_WINDOWS = ("future", "observed")
 MOTION_DIM = 9  # translation (3) + 6D rotation (first two rows of the rotation matrix)
 
 
@@ -50,10 +51,15 @@ class MBAConfig:
     """width of the paper fusion MLP (the paper's (T_m*9, 32, 32))"""
     teacher_forcing: bool = False
     """condition the action head on ground-truth motion in training instead of sampled motion"""
+    motion_window: str = "future"
+    """`future` (the released code): motion[k] = the object pose at frame k+1, the frame action[k] leads
+    to; `observed` (mbabench 0.1.0): the pose at the observation time of action[k] (demos/dataset.py)"""
 
     def __post_init__(self):
         if self.fusion not in FUSIONS:
             raise MbabenchError(f"mba.fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
+        if self.motion_window not in MOTION_WINDOWS:
+            raise MbabenchError(f"mba.motion_window must be one of {', '.join(MOTION_WINDOWS)}, got {self.motion_window!r}")
 
 
 class MotionBeforeAction(nn.Module):
