@@ -47,6 +47,10 @@ suites:
     depth_size: 84
     num_points: 1024
     eval_max_steps: 50           # DP3's MultiStepWrapper cap for DexArt evaluation
+    point_cloud_norm: identity   # DP3's dexart_dataset.py: point_cloud and imagin_robot unnormalized (others: limits)
+    imagined_points: true        # DP3 appends imagin_robot's 96 xyz points to the 1024-point cloud
+    training:                    # per-task training options, over the profile's (DP3's task yamls)
+      max_train_episodes: 90     # of the 98 demos left after the 2 held out (DP3 dexart_*.yaml)
     success: end_of_episode
 
 tasks:

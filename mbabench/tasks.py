@@ -18,6 +18,10 @@ SUITES = ("metaworld", "adroit", "dexart")
 GROUPS = ("adroit", "dexart", "easy", "medium", "hard", "very_hard")
 EXPERTS = ("scripted", "vrl3", "ppo")
 SUCCESS_RULES = ("any_step", "end_of_episode")
+POINT_CLOUD_NORMS = ("limits", "identity")
+# Training options a task may set (DP3's task yamls differ only in these); the trainer applies them
+# over the profile and under the user's --set. Each maps to a `training.<name>` profile field.
+TRAINING_OPTIONS = {"max_train_episodes": "a positive integer: training demos kept after the held-out split (DP3)"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +48,14 @@ class TaskSpec:
     object: str  # body (MuJoCo) or link (SAPIEN) whose pose MBA predicts
     object_note: str
     eval_max_steps: int | None = None  # evaluation cap when shorter than episode_length (DexArt: 50)
+    point_cloud_norm: str = "limits"  # DP3's point-cloud normalizer: limits (MetaWorld, Adroit) | identity (DexArt)
+    imagined_points: bool = False  # DexArt: policies append the 96 imagined hand points to the cloud
+    training: tuple[tuple[str, int], ...] = ()  # per-task training options over the profile's (see TRAINING_OPTIONS)
+
+    @property
+    def training_overrides(self) -> dict[str, int]:
+        """The task's training options as profile overrides (`training.max_train_episodes` -> 90)."""
+        return {f"training.{k}": v for k, v in self.training}
 
     @property
     def name(self) -> str:
@@ -67,6 +79,13 @@ def registry_path() -> Path:
     return repo if repo.exists() else Path(__file__).resolve().parent / "data" / "tasks.yaml"
 
 
+def yaml_error_text(e: Exception) -> str:
+    """A YAML parse error in one line, with the line and column where the parser stopped."""
+    mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+    what = " ".join(filter(None, [getattr(e, "context", None), getattr(e, "problem", None)])) or str(e).splitlines()[0]
+    return f"line {mark.line + 1}, column {mark.column + 1}: {what}" if mark is not None else what
+
+
 def _build(row: dict, defaults: dict, where: str) -> TaskSpec:
     if not isinstance(row, dict) or "id" not in row:
         raise MbabenchError(f"{where}: each task needs an 'id'")
@@ -88,6 +107,11 @@ def _build(row: dict, defaults: dict, where: str) -> TaskSpec:
         if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
             raise MbabenchError(f"task {tid}: {key} must be a list of 3 numbers, got {v!r}")
         merged[key] = tuple(float(x) for x in v)
+    merged["training"] = _training_options(tid, merged.get("training", ()))
+    if merged.get("point_cloud_norm", "limits") not in POINT_CLOUD_NORMS:
+        raise MbabenchError(f"task {tid}: point_cloud_norm {merged['point_cloud_norm']!r} is not one of {', '.join(POINT_CLOUD_NORMS)}")
+    if not isinstance(merged.get("imagined_points", False), bool):
+        raise MbabenchError(f"task {tid}: imagined_points must be true or false, got {merged['imagined_points']!r}")
     for key in ("num_demos", "episode_length", "action_repeat", "action_dim", "agent_pos_dim",
                 "image_size", "depth_size", "num_points"):
         if not isinstance(merged[key], int) or merged[key] <= 0:
@@ -103,6 +127,20 @@ def _build(row: dict, defaults: dict, where: str) -> TaskSpec:
     return TaskSpec(**merged)
 
 
+def _training_options(tid: str, raw) -> tuple[tuple[str, int], ...]:
+    """A task's `training:` mapping, checked against TRAINING_OPTIONS, as sorted (name, value) pairs."""
+    if raw in ((), None):
+        return ()
+    if not isinstance(raw, dict):
+        raise MbabenchError(f"task {tid}: training must be a mapping of options, got {raw!r}")
+    for name, value in raw.items():
+        if name not in TRAINING_OPTIONS:
+            raise MbabenchError(f"task {tid}: unknown training option {name!r} (known: {', '.join(TRAINING_OPTIONS)})")
+        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+            raise MbabenchError(f"task {tid}: training.{name} must be {TRAINING_OPTIONS[name]}, got {value!r}")
+    return tuple(sorted(raw.items()))
+
+
 def load_registry(path: Path | str | None = None) -> dict[str, TaskSpec]:
     """Parse and validate the registry; the error names the bad entry."""
     path = Path(path) if path else registry_path()
@@ -111,7 +149,7 @@ def load_registry(path: Path | str | None = None) -> dict[str, TaskSpec]:
     except FileNotFoundError:
         raise MbabenchError(f"task registry not found: {path}") from None
     except yaml.YAMLError as e:
-        raise MbabenchError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+        raise MbabenchError(f"{path}: not valid YAML ({yaml_error_text(e)})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("tasks"), list):
         raise MbabenchError(f"{path}: expected a mapping with a 'tasks' list")
     defaults = doc.get("suites") or {}

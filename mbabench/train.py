@@ -27,7 +27,7 @@ from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
-from mbabench.policies import POLICIES, build_policy, uses_object_motion
+from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
 from mbabench.tasks import TaskSpec, get_task
 
@@ -76,6 +76,12 @@ def set_rng_state(state: dict, loader_gen: torch.Generator) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def task_profile(spec: TaskSpec, profile: str, overrides: dict | None = None) -> Profile:
+    """The profile a run of `spec` trains with: the task's own training options (tasks.yaml, e.g.
+    DexArt's 90 training demos) over the named profile, the user's overrides over both."""
+    return resolve_profile(profile, {**spec.training_overrides, **(overrides or {})})
+
+
 def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
     path = store_path(demos, spec.id)
     if not path.exists():
@@ -120,7 +126,7 @@ def load_ema_policy(folder: Path, device: torch.device):
     config = read_json(folder / C.RUN_CONFIG)
     profile = profile_from_dict(config["profile"])
     spec = get_task(config["task"])
-    policy = build_policy(config["policy"], spec.action_dim, spec.agent_pos_dim, profile)
+    policy = build_task_policy(config["policy"], spec, profile)
     ckpt = torch_load(folder / C.RUN_CHECKPOINT)
     policy.load_state_dict(ckpt["model"])
     ema = make_ema(policy, profile)
@@ -141,7 +147,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     spec = get_task(task)
     if policy not in POLICIES:
         raise MbabenchError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
-    prof = resolve_profile(profile, overrides)
+    prof = task_profile(spec, profile, overrides)
     dev = resolve_device(device)
     folder = results.run_dir(out, spec.id, policy, profile, seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
@@ -159,7 +165,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             (folder / name).unlink(missing_ok=True)
 
     seed_everything(seed)
-    model = build_policy(policy, spec.action_dim, spec.agent_pos_dim, prof)
+    model = build_task_policy(policy, spec, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)
     model.fit_normalizer(dataset.fit_arrays())
     val_dataset = dataset.split_view("val")

@@ -18,7 +18,7 @@ import torch
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.policies import POLICIES, build_policy, uses_object_motion
+from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.profiles import resolve_profile
 from mbabench.tasks import get_task
 
@@ -118,7 +118,7 @@ def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metawor
     rows = []
     for pid in policies:
         torch.manual_seed(0)
-        policy = build_policy(pid, spec.action_dim, spec.agent_pos_dim, profile)
+        policy = build_task_policy(pid, spec, profile)
         policy.fit_normalizer(_fit_arrays(spec))
         policy.to(dev)
         heads = policy.host if uses_object_motion(pid) else policy

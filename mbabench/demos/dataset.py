@@ -91,14 +91,13 @@ def format_obs(key: str, arr: np.ndarray, use_pc_color: bool = False) -> np.ndar
     """One observation key as the policy reads it, for training windows and evaluation alike.
 
     Point clouds keep xyz (or xyz+rgb), images go (..., H, W, 3) uint8 -> (..., 3, H, W) float in
-    [0, 1], imagined robot points keep xyz; everything is contiguous float32.
+    [0, 1], imagined robot points keep as many columns as the cloud (xyz; with colour, DP3 takes
+    xyz + the first 3 of the 4 one-hot columns); everything is contiguous float32.
     """
-    if key == C.POINT_CLOUD:
+    if key in (C.POINT_CLOUD, C.IMAGINED_ROBOT):
         arr = arr[..., : (6 if use_pc_color else 3)]
     elif key == C.IMAGE:
         arr = np.moveaxis(arr, -1, -3).astype(np.float32) / 255.0
-    elif key == C.IMAGINED_ROBOT:
-        arr = arr[..., :3]
     return np.ascontiguousarray(arr, dtype=np.float32)
 
 

@@ -35,7 +35,8 @@ class DPConfig:
             raise MbabenchError(f"dp: crop_size ({self.crop_size}) must be in 1..image_size ({self.image_size})")
 
 
-def build_dp(action_dim: int, agent_pos_dim: int, config: DPConfig = DPConfig(), **_) -> DiffusionPolicy:
+def build_dp(action_dim: int, agent_pos_dim: int, config: DPConfig = DPConfig(), **_point_inputs) -> DiffusionPolicy:
+    """DP sees the image and agent_pos only; the point-cloud inputs of a task (`imagined_points`, ...) do not apply."""
     encoder = ImageEncoder(agent_pos_dim, config.image_size, config.crop_size)
     return DiffusionPolicy(encoder, (C.IMAGE, C.AGENT_POS), {C.AGENT_POS: agent_pos_dim},
                            action_dim, config.horizon, config.n_obs_steps, config.n_action_steps, config.unet, config.scheduler)

@@ -3,6 +3,11 @@
 Defaults are DP3's `dp3.yaml` (docs/protocol.md §2): xyz PointNet to 64 + agent_pos MLP (64, 64),
 2 obs frames -> 256-d condition, UNet (512, 1024, 2048), DDIM 100/10 with `sample` prediction.
 `simple_dp3_unet()` is Simple-DP3's smaller denoiser (down dims (128, 256, 384), one block per level).
+
+Per-task inputs (tasks.yaml): `imagined_points` appends DexArt's 96 imagined hand points
+(`imagin_robot`, xyz) to the scene cloud before the PointNet, as DP3's DP3Encoder does for DexArt
+(1024 + 96 points; protocol.md §1.3, §2); `point_cloud_norm` is `limits` (DP3's MetaWorld and Adroit:
+min-max per channel) or `identity` (DP3's DexArt dataset leaves both clouds unnormalized).
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 
 from mbabench import constants as C
+from mbabench.errors import MbabenchError
 from mbabench.policies.diffusion_head import SchedulerConfig
 from mbabench.policies.encoders import DP3Encoder
 from mbabench.policies.policy import DiffusionPolicy
@@ -35,8 +41,21 @@ class DP3Config:
     scheduler: SchedulerConfig = SchedulerConfig(prediction_type="sample", num_inference_steps=10)
 
 
-def build_dp3(action_dim: int, agent_pos_dim: int, config: DP3Config = DP3Config(), **_) -> DiffusionPolicy:
+POINT_CLOUD_NORMS = ("limits", "identity")
+
+
+def build_dp3(action_dim: int, agent_pos_dim: int, config: DP3Config = DP3Config(), *, imagined_points: bool = False,
+              point_cloud_norm: str = "limits") -> DiffusionPolicy:
+    if point_cloud_norm not in POINT_CLOUD_NORMS:
+        raise MbabenchError(f"point_cloud_norm must be one of {', '.join(POINT_CLOUD_NORMS)}, got {point_cloud_norm!r}")
     channels = 6 if config.use_pc_color else 3
-    encoder = DP3Encoder(agent_pos_dim, channels, config.encoder_output_dim, config.state_mlp)
-    return DiffusionPolicy(encoder, (C.POINT_CLOUD, C.AGENT_POS), {C.POINT_CLOUD: channels, C.AGENT_POS: agent_pos_dim},
-                           action_dim, config.horizon, config.n_obs_steps, config.n_action_steps, config.unet, config.scheduler)
+    extra = C.IMAGINED_ROBOT if imagined_points else None
+    encoder = DP3Encoder(agent_pos_dim, channels, config.encoder_output_dim, config.state_mlp, extra_points_key=extra)
+    obs_keys = (C.POINT_CLOUD, C.AGENT_POS) + ((C.IMAGINED_ROBOT,) if imagined_points else ())
+    normalized = {C.AGENT_POS: agent_pos_dim}
+    if point_cloud_norm == "limits":
+        normalized = {C.POINT_CLOUD: channels, **normalized}
+    # The imagined points live in the scene cloud's frame, so they share its normalization.
+    alias = {C.IMAGINED_ROBOT: C.POINT_CLOUD} if imagined_points and point_cloud_norm == "limits" else {}
+    return DiffusionPolicy(encoder, obs_keys, normalized, action_dim, config.horizon, config.n_obs_steps,
+                           config.n_action_steps, config.unet, config.scheduler, normalizer_alias=alias)

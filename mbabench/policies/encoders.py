@@ -44,16 +44,25 @@ def state_mlp(state_dim: int, widths: tuple[int, ...] = (64, 64)) -> nn.Sequenti
 
 
 class DP3Encoder(nn.Module):
-    """One frame {point_cloud (B, N, 3), agent_pos (B, S)} -> (B, out_dim + state_widths[-1]) = 128 for DP3."""
+    """One frame {point_cloud (B, N, 3), agent_pos (B, S)} -> (B, out_dim + state_widths[-1]) = 128 for DP3.
 
-    def __init__(self, state_dim: int, pc_channels: int = 3, out_dim: int = 64, state_widths: tuple[int, ...] = (64, 64)):
+    With `extra_points_key` (DexArt: `imagin_robot`, (B, 96, 3)) those points are appended to the
+    cloud before the PointNet, as DP3's DP3Encoder does with the imagined robot (1024 + 96 points).
+    """
+
+    def __init__(self, state_dim: int, pc_channels: int = 3, out_dim: int = 64, state_widths: tuple[int, ...] = (64, 64),
+                 extra_points_key: str | None = None):
         super().__init__()
         self.points = PointNetEncoderXYZ(pc_channels, out_dim)
         self.state = state_mlp(state_dim, state_widths)
         self.out_dim = out_dim + state_widths[-1]
+        self.extra_points_key = extra_points_key
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.points(obs[C.POINT_CLOUD]), self.state(obs[C.AGENT_POS])], dim=-1)
+        points = obs[C.POINT_CLOUD]
+        if self.extra_points_key is not None:
+            points = torch.cat([points, obs[self.extra_points_key]], dim=1)
+        return torch.cat([self.points(points), self.state(obs[C.AGENT_POS])], dim=-1)
 
 
 def resnet18_groupnorm() -> nn.Module:

@@ -28,11 +28,14 @@ class DiffusionPolicy(nn.Module):
     """An observation encoder (per frame) + an action diffusion head conditioned on the stacked features."""
 
     def __init__(self, encoder: nn.Module, obs_keys: tuple[str, ...], normalized_obs_keys: dict[str, int], action_dim: int,
-                 horizon: int, n_obs_steps: int, n_action_steps: int, unet: UNetConfig, scheduler: SchedulerConfig):
+                 horizon: int, n_obs_steps: int, n_action_steps: int, unet: UNetConfig, scheduler: SchedulerConfig,
+                 normalizer_alias: dict[str, str] | None = None):
         super().__init__()
         self.encoder = encoder
         self.obs_keys = obs_keys
         self.normalized_obs_keys = tuple(normalized_obs_keys)
+        # obs key -> the normalized key whose statistics it uses (DexArt's imagined points: the cloud's)
+        self.normalizer_alias = dict(normalizer_alias or {})
         self.normalizer = LinearNormalizer({C.ACTION: action_dim, **normalized_obs_keys})
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
         self.action_dim = action_dim
@@ -56,8 +59,9 @@ class DiffusionPolicy(nn.Module):
         frames = {}
         for key in self.obs_keys:
             x = obs[key][:, : self.n_obs_steps]
-            if key in self.normalized_obs_keys:
-                x = self.normalizer.normalize(key, x)
+            norm_key = self.normalizer_alias.get(key, key)
+            if norm_key in self.normalized_obs_keys:
+                x = self.normalizer.normalize(norm_key, x)
             frames[key] = x.reshape(-1, *x.shape[2:])
         feat = self.encoder(frames)
         return feat.reshape(-1, self.obs_feature_dim)
