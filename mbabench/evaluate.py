@@ -109,7 +109,7 @@ def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
 def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
              use_pc_color: bool = False) -> EvalOutcome:
     """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel."""
-    n = episodes or config.episodes
+    n = config.episodes if episodes is None else episodes  # 0 is refused, not read as "the default"
     if n < 1:
         raise MbabenchError(f"episodes must be >= 1, got {n}")
     device = torch.device(device)
@@ -163,17 +163,27 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol)
 
 
-def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto") -> EvalOutcome:
-    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings."""
+def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto",
+                 overrides: dict | None = None) -> EvalOutcome:
+    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings,
+    changed by `overrides` of `eval.*` fields (`--set eval.protocol=dp3`, as `train` and `sweep` take)."""
     import dataclasses as dc
     from pathlib import Path
 
     from mbabench.checkpoint import load_ema_policy, resolve_device
 
+    from mbabench.profiles import override_profile
+
     folder = Path(folder)
+    if episodes is not None and episodes < 1:
+        raise MbabenchError(f"episodes must be >= 1, got {episodes}")
+    others = [k for k in (overrides or {}) if not k.startswith("eval.")]
+    if others:
+        raise MbabenchError(f"eval --set changes evaluation settings only (eval.*), not {', '.join(others)}")
     if not (folder / C.RUN_CHECKPOINT).exists():
         raise MbabenchError(f"{folder}: no {C.RUN_CHECKPOINT} (not a run folder, or training has not checkpointed yet)")
     dev = resolve_device(device)
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
-    config = profile.eval if protocol is None else dc.replace(profile.eval, protocol=protocol)
+    config = override_profile(profile, overrides).eval
+    config = config if protocol is None else dc.replace(config, protocol=protocol)
     return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color)

@@ -50,6 +50,17 @@ class TrainingConfig:
     """clip demo actions to the env's action space [-1, 1] at load, before the normalizer is fitted
     (the env clips them anyway; DP3 trains on the unclipped ones)"""
 
+    def __post_init__(self):
+        # Checked here, before a run folder is touched: a run refused later would leave files behind.
+        for name in ("num_epochs", "batch_size", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise MbabenchError(f"training.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("max_train_episodes", "max_steps_per_epoch"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise MbabenchError(f"training.{name} must be >= 1 or none, got {getattr(self, name)}")
+        if self.lr <= 0 or self.lr_warmup_steps < 0 or self.num_workers < 0:
+            raise MbabenchError("training.lr must be > 0, training.lr_warmup_steps and training.num_workers >= 0")
+
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
@@ -192,6 +203,11 @@ def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profi
     """The named profile with dotted-path overrides applied (values may be CLI strings)."""
     if name not in PROFILES:
         raise MbabenchError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
+    return override_profile(PROFILES[name], overrides)
+
+
+def override_profile(profile: Profile, overrides: dict[str, Any] | None = None) -> Profile:
+    """`profile` with dotted-path overrides applied (a run's saved profile, re-evaluated with `--set eval.*`)."""
     tree: dict = {}
     for path, value in (overrides or {}).items():
         if path == "name":
@@ -205,7 +221,7 @@ def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profi
         if isinstance(node.get(parts[-1]), dict):
             raise MbabenchError(f"override {path}: conflicts with an override of one of its fields")
         node[parts[-1]] = value
-    return _apply(PROFILES[name], tree, "")
+    return _apply(profile, tree, "")
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, str]:

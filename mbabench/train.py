@@ -89,7 +89,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         return folder
     config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
-    if resume and (folder / C.RUN_CONFIG).exists():
+    # Without a checkpoint a run restarts at epoch 0 (its log rows are dropped below), so a config.json
+    # left by a run that died or was refused before checkpointing never blocks a new configuration.
+    if resume and ckpt_path.exists() and (folder / C.RUN_CONFIG).exists():
         saved = read_json(folder / C.RUN_CONFIG)
         if profile_from_dict(saved["profile"]) != prof:
             raise MbabenchError(f"{folder}: the existing run used a different configuration; "
@@ -128,9 +130,11 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
         set_rng_state(ckpt["rng"], loader=loader_gen)
         start_epoch, step, wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
-        for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES):
-            truncate_log(folder / name, "epoch", last=start_epoch - 1)
-        evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
+    # Rows logged after the checkpoint we resume from (or, with no checkpoint, any row: a run killed
+    # during its epoch-0 evaluation has logged epoch 0 and restarts at 0) are written again below.
+    for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES):
+        truncate_log(folder / name, "epoch", last=start_epoch - 1)
+    evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
     write_json(folder / C.RUN_CONFIG, config | {"num_parameters": sum(p.numel() for p in model.parameters())})
     eval_policy = copy.deepcopy(model).eval()
 
