@@ -153,11 +153,13 @@ def eval_cmd(
     episodes: Optional[int] = typer.Option(None, help="episodes (default: the profile's eval.episodes)"),
     protocol: Optional[str] = typer.Option(None, help="mbabench (fixed seeds) or dp3 (DP3's unseeded protocol)"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="override an evaluation field, e.g. --set eval.protocol=dp3 (repeatable)"),
 ) -> None:
     """Evaluate a run's latest checkpoint (EMA weights) and print its success rate."""
     from mbabench.evaluate import evaluate_run
+    from mbabench.profiles import parse_overrides
 
-    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device)
+    outcome = evaluate_run(run, episodes=episodes, protocol=protocol, device=device, overrides=parse_overrides(set_))
     table = Table(title=f"{run}: success {outcome.success_rate:.3f} ({outcome.protocol} protocol, {outcome.eval_time_s:.0f} s)")
     for col in ("episode", "seed", "success", "return", "steps"):
         table.add_column(col)
@@ -323,7 +325,8 @@ def report_cmd(
                            profile=profile, compare_paper=not no_paper, figures=i == 0)
         files += [p for p in rep.files if p not in files]
     if rep.aggregate is not None:
-        _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary))
+        _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),
+                       report.protocol_note(rep.summary["protocol"]))
         if rep.missing:
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
     if rep.paired_summary is not None:
@@ -348,10 +351,12 @@ def _print_paired(rows) -> None:
     console.print(table)
 
 
-def _print_results(agg, paper) -> None:
+def _print_results(agg, paper, protocol: str = "") -> None:
     from mbabench.report import METHODS
+    from mbabench.report.aggregation import TOP_K
+    from mbabench.report.tables import format_number  # one rounding (half-up) in the console and the files
 
-    table = Table(title="top-5 success (%), mean ± std over seeds")
+    table = Table(title="top-5 success (%), mean ± std over seeds" + (f"; {protocol}" if protocol else ""))
     table.add_column("task / group")
     shown = [p for p in METHODS if p in set(agg["policy"])]
     for p in shown:
@@ -369,11 +374,14 @@ def _print_results(agg, paper) -> None:
                 cells.append("—")
                 continue
             r = r.iloc[0]
-            text = f"{r['mean']:.1f}" + ("" if r["std"] != r["std"] else f" ± {r['std']:.1f}") + f" (n={r['n_seeds']})"
+            text = (format_number(r["mean"], 1) + ("" if r["std"] != r["std"] else f" ± {format_number(r['std'], 1)}")
+                    + f" (n={r['n_seeds']})")
             if is_group:  # each policy may have finished a different number of the group's tasks
                 text += f" [{r['n_tasks']}/{r['n_tasks_expected']} tasks]"
+            if r.get("min_evals", TOP_K) < TOP_K:  # a top-5 of fewer evaluations
+                text += f" \\[top-{TOP_K} of {int(r['min_evals'])}]"  # rich reads "\\[" as a bracket, "[top-5 of 1]" as markup
             if (key, p) in ref:
-                text += f" · paper {ref[key, p]['mean']:.1f}"
+                text += f" · paper {format_number(ref[key, p]['mean'], 1)}"
             cells.append(text)
         table.add_row(label, *cells)
     console.print(table)

@@ -58,7 +58,8 @@ def read_json(path: Path | str) -> Any:
     except FileNotFoundError:
         raise MbabenchError(f"file not found: {path}") from None
     except json.JSONDecodeError as e:
-        raise MbabenchError(f"{path}: corrupt JSON ({e.msg} at line {e.lineno})") from None
+        # As json's own text: e.msg may end in "at" ("Unterminated string starting at: line 3, column 3").
+        raise MbabenchError(f"{path}: corrupt JSON ({e.msg}: line {e.lineno}, column {e.colno})") from None
 
 
 def torch_save(obj: Any, path: Path | str) -> None:
@@ -79,7 +80,28 @@ def torch_load(path: Path | str, map_location: str = "cpu") -> Any:
     except FileNotFoundError:
         raise MbabenchError(f"checkpoint not found: {path}") from None
     except Exception as e:  # pickle errors, truncated zip, ...
-        raise MbabenchError(f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+        raise MbabenchError(f"corrupt or not a mbabench checkpoint: {path} ({checkpoint_error_cause(e)})") from None
+
+
+def checkpoint_error_cause(e: Exception) -> str:
+    """PyTorch's reason in a few words, never cut inside a word.
+
+    A refused weights-only load carries a page of advice; its one useful line is the unpickler's
+    finding ("Unsupported operand 103" for bytes that are not a pickle, "unsupported GLOBAL
+    posix.system" for a pickle that would run code).
+    """
+    text = str(e).strip()
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    if text.startswith("Weights only load failed"):
+        finding = [ln for ln in lines[1:] if not ln.startswith(("Please file", "Check the documentation", "Re-running"))]
+        reason = finding[0] if finding else "not a weights-only pickle"
+        if "GLOBAL" in reason:
+            reason = "it would unpickle code, which mbabench never loads: " + reason
+    else:
+        reason = lines[0] if lines else ""
+    if len(reason) > 160:
+        reason = reason[:160].rsplit(" ", 1)[0] + " ..."
+    return f"{type(e).__name__}: {reason}" if reason else type(e).__name__
 
 
 def write_parquet(df, path: Path | str) -> None:

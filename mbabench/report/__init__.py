@@ -29,7 +29,8 @@ from mbabench.report.figures import forest_plot, learning_curves
 from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas
 from mbabench.report.render import to_csv, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
-from mbabench.report.tables import (PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell, Table, appendix,
+from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell, Table,
+                                    appendix, protocol_note,
                                     by_key, format_number, paired_table, stats_table, table1, table2, task_title)
 
 FORMATS = ("latex", "markdown", "csv")
@@ -38,7 +39,7 @@ __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", 
            "SUMMARY_COLUMNS", "TIE_POINTS", "Cell", "Report", "Table", "aggregate", "appendix", "bootstrap_ci",
            "build", "by_key", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
-           "paper_results", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run", "table1",
+           "paper_results", "protocol_note", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run", "table1",
            "table2", "task_title", "to_csv", "to_latex", "to_markdown", "wins_ties_losses"]
 
 
@@ -85,10 +86,11 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         ours, paper = agg, paper_aggregate(like=summary)
         prof = summary["profile"].iloc[0]
         ours_note = (f"Ours: profile '{prof}', {summary['seed'].nunique()} seed(s), "
-                     f"code {', '.join(sorted(summary['code_version'].unique()))}")
+                     f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}")
         note = (f"{ours_note}; {STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others, "
-                "'k/n tasks' = a group with missing tasks")
-        task_note = f"{ours_note}; {TASK_STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others"
+                f"'k/n tasks' = a group with missing tasks; {FEW_EVALS_NOTE}")
+        task_note = (f"{ours_note}; {TASK_STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others; "
+                     f"{FEW_EVALS_NOTE}")
         if compare_paper:
             note += "; paper = MBA's published per-task numbers, aggregated the same way over the same tasks"
             task_note += "; paper = MBA's published per-task numbers"

@@ -37,7 +37,8 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
             "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "best_pct",
-                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version")
+                   "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "protocol")
+TOP_K = 5  # a run with fewer evaluations has a top-5 of fewer values: the tables mark it
 
 
 
@@ -67,11 +68,24 @@ def summarize_run(folder: Path) -> dict:
         best_epoch, n_evals = result.best_epoch, result.n_evals
     suite = result.task.split("/")[0]
     group = _task_groups().get(result.task, suite)
+    protocol = _run_protocol(folder, evals)
     return dict(task=result.task, suite=suite, group=group, policy=result.policy, profile=result.profile,
                 seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, best_pct=100 * best,
                 best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
-                suite_version=int(result.suite_version))
+                suite_version=int(result.suite_version), protocol=protocol)
+
+
+def _run_protocol(folder: Path, evals) -> str:
+    """The evaluation protocol of a run's numbers: its evaluation rows', else its profile's."""
+    if len(evals) and "protocol" in evals:
+        return ",".join(sorted(set(map(str, evals["protocol"].dropna())))) or "unknown"
+    try:
+        from mbabench.io import read_json
+
+        return str(read_json(Path(folder) / C.RUN_CONFIG)["profile"]["eval"]["protocol"])
+    except (MbabenchError, KeyError, TypeError):
+        return "unknown"
 
 
 def _task_groups() -> dict[str, str]:
@@ -109,7 +123,7 @@ def group_members(group: str) -> list[str]:
 
 
 AGGREGATE_COLUMNS = ("level", "key", "policy", "mean", "std", "n_seeds", "n_seeds_expected", "ci95_low",
-                     "ci95_high", "n_tasks", "n_tasks_expected", "boot95_low", "boot95_high")
+                     "ci95_high", "n_tasks", "n_tasks_expected", "boot95_low", "boot95_high", "min_evals")
 
 
 def aggregate(summary):
@@ -119,13 +133,15 @@ def aggregate(summary):
     expected_seeds = sorted(summary["seed"].unique())
     rows = []
     per_task = {}
+    min_evals = {}  # fewest evaluations of any run behind a number (< TOP_K: a top-5 of fewer values)
     for (task, policy), g in summary.groupby(["task", "policy"], sort=True):
         mean, std, n, lo, hi = mean_std_ci(g["top5_pct"])
         blo, bhi = bootstrap_ci(g["top5_pct"])
         per_task[task, policy] = (mean, std, dict(zip(g["seed"], g["top5_pct"])))
+        min_evals[task, policy] = int(g["n_evals"].min())
         rows.append(dict(level="task", key=task, policy=policy, mean=mean, std=std, n_seeds=n,
                          n_seeds_expected=len(expected_seeds), ci95_low=lo, ci95_high=hi, n_tasks=1, n_tasks_expected=1,
-                         boot95_low=blo, boot95_high=bhi))
+                         boot95_low=blo, boot95_high=bhi, min_evals=min_evals[task, policy]))
     for group in (*GROUPS, ALL):
         members = group_members(group)
         for policy in METHODS:
@@ -143,7 +159,8 @@ def aggregate(summary):
                              std=float(np.mean(stds)) if len(stds) == len(have) else math.nan,
                              n_seeds=min(len(d) for _, _, d in have), n_seeds_expected=len(expected_seeds),
                              ci95_low=lo, ci95_high=hi, n_tasks=len(have), n_tasks_expected=len(members),
-                             boot95_low=blo, boot95_high=bhi))
+                             boot95_low=blo, boot95_high=bhi,
+                             min_evals=min(min_evals[t, policy] for t in members if (t, policy) in per_task)))
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
 
 
@@ -157,9 +174,10 @@ def paper_aggregate(like=None):
 
     paper = paper_results()
     ours_tasks = {p: set(g["task"]) for p, g in like.groupby("policy")} if like is not None else {}
+    # The paper follows DP3's protocol: 15 evaluations per run (epochs 0, 200, ..., 2800).
     rows = [dict(level="task", key=r.task, policy=r.policy, mean=r.mean, std=r.std, n_seeds=3, n_seeds_expected=3,
                  ci95_low=math.nan, ci95_high=math.nan, n_tasks=1, n_tasks_expected=1, boot95_low=math.nan,
-                 boot95_high=math.nan) for r in paper.itertuples()]
+                 boot95_high=math.nan, min_evals=15) for r in paper.itertuples()]
     for group in (*GROUPS, ALL):
         members = set(group_members(group))
         for policy in METHODS:
@@ -168,5 +186,5 @@ def paper_aggregate(like=None):
             rows.append(dict(level="group", key=group, policy=policy, mean=float(g["mean"].mean()),
                              std=float(g["std"].mean()), n_seeds=3, n_seeds_expected=3, ci95_low=math.nan,
                              ci95_high=math.nan, n_tasks=len(g), n_tasks_expected=len(members), boot95_low=math.nan,
-                             boot95_high=math.nan))
+                             boot95_high=math.nan, min_evals=15))
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))

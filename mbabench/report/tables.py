@@ -9,13 +9,27 @@ import dataclasses
 import math
 from decimal import ROUND_HALF_UP, Decimal
 
-from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, group_members
+from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, TOP_K, group_members
 from mbabench.tasks import all_tasks
 
 TASK_STD_NOTE = "± is the sample std over seeds (ddof=1)"
 STD_NOTE = (f"{TASK_STD_NOTE} for a task, and the mean over tasks of the per-task std "
             "for a group; group values are means over tasks of the per-task means")
 PAPER_TASK_NOTE = "The paper's per-task means ± std over 3 seeds"
+FEW_EVALS_NOTE = f"'top-{TOP_K} of k' = a run with only k < {TOP_K} evaluations, whose top-{TOP_K} averages those k"
+PROTOCOL_NOTE = {
+    "mbabench": "evaluated with mbabench's protocol (fixed reset seeds, every env step inspected; more lenient "
+                "on MetaWorld than the paper's, `--set eval.protocol=dp3` gives DP3's)",
+    "dp3": "evaluated with DP3's protocol, as the paper (unseeded resets, the last 2 steps of each chunk inspected)",
+}
+
+
+def protocol_note(protocols) -> str:
+    """Which evaluation protocol produced the numbers, for the captions (mixed protocols are said so)."""
+    found = sorted({p for s in protocols for p in str(s).split(",")})
+    if len(found) == 1:
+        return PROTOCOL_NOTE.get(found[0], f"evaluated with protocol '{found[0]}'")
+    return f"evaluated with MIXED protocols ({', '.join(found)}): numbers are not comparable across runs"
 PAPER_STD_NOTE = ("Group values are means over tasks of the paper's per-task means; ± is the mean over tasks of "
                   "the per-task std, which reproduces the paper's Table 1 except DP3+MBA MetaWorld Easy and Medium, "
                   "DP+MBA MetaWorld Easy and the two +MBA averages, where the PDF differs from its own per-task numbers")
@@ -29,7 +43,7 @@ class Cell:
     std: float | None = None
     decimals: int = 1
     bold: bool = False
-    note: str = ""  # "n=2" (fewer seeds than the others), "3/5 tasks" (a group with missing tasks)
+    note: str = ""  # "n=2" (fewer seeds), "3/5 tasks" (a group with missing tasks), "top-5 of 3" (fewer than 5 evaluations)
     signed: bool = False  # a delta: always show the sign
     label: str | None = None
 
@@ -68,6 +82,9 @@ def _value_cell(agg: dict, key: str, policy: str, decimals: int) -> Cell:
         notes.append(f"{r['n_tasks']}/{r['n_tasks_expected']} tasks")
     if r["n_seeds"] < r["n_seeds_expected"]:
         notes.append(f"n={r['n_seeds']}")
+    few = r.get("min_evals")
+    if few is not None and not (isinstance(few, float) and math.isnan(few)) and few < TOP_K:
+        notes.append(f"top-{TOP_K} of {int(few)}")
     return Cell(mean=r["mean"], std=None if math.isnan(r["std"]) else r["std"], decimals=decimals, note=", ".join(notes))
 
 

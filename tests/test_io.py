@@ -1,0 +1,36 @@
+"""Checkpoint loading errors: one line, the path, the cause, never a cut word."""
+
+import os
+
+import pytest
+import torch
+
+from mbabench.errors import MbabenchError
+from mbabench.io import torch_load
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("true",))
+
+
+@pytest.mark.parametrize("make, cause", [
+    (lambda p: p.write_bytes(b"garbage"), "UnpicklingError: Unsupported operand"),
+    (lambda p: torch.save({"x": _Evil()}, p), "it would unpickle code, which mbabench never loads"),
+    (lambda p: p.write_bytes(open(_good(p), "rb").read()[:200]), "RuntimeError: PytorchStreamReader failed reading zip archive"),
+])
+def test_bad_checkpoints_say_corrupt_or_not_a_mbabench_checkpoint(tmp_path, make, cause):
+    path = tmp_path / "checkpoint.pt"
+    make(path)
+    with pytest.raises(MbabenchError) as e:
+        torch_load(path)
+    msg = str(e.value)
+    assert msg.startswith(f"corrupt or not a mbabench checkpoint: {path} (") and cause in msg
+    assert len(msg.splitlines()) == 1 and "Re-running" not in msg
+    assert len(msg) < 300
+
+
+def _good(p):
+    good = p.with_name("good.pt")
+    torch.save({"a": torch.zeros(3)}, good)
+    return good
