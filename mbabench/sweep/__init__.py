@@ -65,6 +65,13 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
     if retries < 0:
         raise MbabenchError(f"--retries must be non-negative, got {retries}")
     console = console or Console()
+    from mbabench.sweep.state import claim_lock, reconcile
+
+    for key in plan.runs:  # state files a killed sweep left behind now say what the folders hold
+        folder = plan.folder(key)
+        if folder.is_dir():
+            with claim_lock(folder):
+                reconcile(folder)
     ensure_demos(plan, demos, generate=generate, console=console, workers=workers)
     if executor == "ray":
         from mbabench.sweep.ray_executor import run_ray

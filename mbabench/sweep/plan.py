@@ -65,6 +65,8 @@ def parse_seeds(value: str | None) -> list[int]:
             chunk = list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
         except ValueError:
             raise MbabenchError(f"bad seed {part!r}: use integers like 0,1,2 or a range 0-2") from None
+        if sep and int(hi) < int(lo):
+            raise MbabenchError(f"bad seed range {part!r}: it ends below its start (write {hi}-{lo})")
         if not chunk or min(chunk) < 0:
             raise MbabenchError(f"bad seed {part!r}: seeds are non-negative integers")
         seeds.extend(chunk)

@@ -96,6 +96,28 @@ def read_state(folder: Path | str) -> RunState:
     return state
 
 
+def reconcile(folder: Path | str) -> RunState:
+    """Rewrite a state file that the folder contradicts, so that what a user reads matches it.
+
+    A sweep killed after its worker wrote result.json but before recording it leaves "running"
+    forever; a result.json deleted by hand leaves "done". `read_state` already derives the truth;
+    this writes it back (every sweep calls it on each of its runs before starting any).
+    """
+    folder = Path(folder)
+    path = folder / STATE_FILE
+    state = read_state(folder)
+    if not path.exists():
+        return state
+    recorded = read_json(path).get("status")
+    if state.status == "done" and recorded != "done":
+        finished = (folder / C.RUN_RESULT).stat().st_mtime
+        state = dataclasses.replace(state, error="", pid=None, finished_at=state.finished_at or finished)
+        write_state(folder, state)
+    elif state.status == "pending" and recorded == "done":
+        write_state(folder, dataclasses.replace(state, finished_at=None))
+    return state
+
+
 def write_state(folder: Path | str, state: RunState) -> None:
     raw = dataclasses.asdict(state)
     raw.pop("stale")
