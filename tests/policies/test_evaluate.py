@@ -100,3 +100,34 @@ def test_fixed_seed_evaluation_is_reproducible_on_metaworld():
     a, b = (evaluate(_smoke_dp3(), spec, config) for _ in range(2))
     assert a.episodes == b.episodes
     assert a.episodes[0]["return"] != a.episodes[1]["return"]  # different seeds, different episodes
+
+
+class FlagsAtEnv(FlagEnv):
+    """The success flag is up at the env steps in `FLAGS` only (16-step episodes)."""
+
+    FLAGS: frozenset = frozenset()
+
+    def step(self, action):
+        obs, reward, terminated, truncated, _ = super().step(action)
+        return obs, reward, terminated, truncated, {"success": self.t in self.FLAGS}
+
+
+class AnyBatchZeroPolicy(ZeroPolicy):
+    def predict_action(self, obs, generator=None):
+        return {"action": torch.zeros(obs["agent_pos"].shape[0], 8, 4)}
+
+
+@pytest.mark.parametrize("task, protocol, flags, expected", [
+    ("dexart/laptop", "mbabench", {3}, 0.0),  # end_of_episode: an early success that did not last scores 0
+    ("dexart/laptop", "dp3", {3}, 0.0),
+    ("adroit/door", "mbabench", {3}, 0.0),
+    ("metaworld/drawer-open", "mbabench", {3}, 1.0),  # any_step: it counts
+    ("adroit/door", "dp3", {15}, 0.5),  # DP3's Adroit runner: mean of the last 2 flags (True, False)
+    ("adroit/door", "dp3", {15, 16}, 1.0),
+    ("adroit/door", "mbabench", {15}, 0.0),
+])
+def test_end_of_episode_and_dp3_adroit_scores(monkeypatch, task, protocol, flags, expected):
+    env = type("Env", (FlagsAtEnv,), {"FLAGS": frozenset(flags)})
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
+    outcome = evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=2, protocol=protocol, max_steps=16))
+    assert outcome.success_rate == expected

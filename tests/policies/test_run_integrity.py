@@ -1,11 +1,9 @@
 """Run-folder integrity: refused runs leave nothing, a kill before the first checkpoint duplicates no
-log row, the EMA weights are the ones evaluated, `eval` takes `--set eval.*` and refuses 0 episodes,
-and the scores of the end-of-episode and DP3-Adroit rules."""
+log row, the EMA weights are the ones evaluated, `eval` takes `--set eval.*` and refuses 0 episodes."""
 
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 import torch
 
@@ -106,50 +104,3 @@ def test_cli_eval_set_protocol_and_zero_episodes(toy_demos, toy_env, tmp_path):
     r = subprocess.run([sys.executable, "-m", "mbabench", "eval", "--run", str(folder), "--set", "eval.protocol=nope"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "eval.protocol must be one of mbabench, dp3" in r.stderr
-
-
-class _FlagAt:
-    """A toy env whose success flag is up at the given env steps only (16-step episodes)."""
-
-    def __init__(self, steps):
-        import gymnasium
-
-        class Env(gymnasium.Env):
-            observation_space = gymnasium.spaces.Dict({"agent_pos": gymnasium.spaces.Box(-1, 1, (9,), np.float32)})
-            action_space = gymnasium.spaces.Box(-1, 1, (4,), np.float32)
-
-            def reset(self, seed=None, options=None):
-                super().reset(seed=seed)
-                self.t = 0
-                return {"agent_pos": np.zeros(9, np.float32)}, {}
-
-            def step(self, action):
-                self.t += 1
-                return {"agent_pos": np.zeros(9, np.float32)}, 0.0, False, self.t >= 16, {"success": self.t in steps}
-
-        self.env = Env
-
-
-class _Zero:
-    obs_keys, n_obs_steps, n_action_steps = ("agent_pos",), 2, 8
-
-    def predict_action(self, obs, generator=None):
-        return {"action": torch.zeros(obs["agent_pos"].shape[0], 8, 4)}
-
-
-@pytest.mark.parametrize("task, protocol, flags, expected", [
-    ("dexart/laptop", "mbabench", {3}, 0.0),  # end_of_episode: an early success that did not last scores 0
-    ("dexart/laptop", "dp3", {3}, 0.0),
-    ("adroit/door", "mbabench", {3}, 0.0),
-    ("metaworld/drawer-open", "mbabench", {3}, 1.0),  # any_step: it counts
-    ("adroit/door", "dp3", {15}, 0.5),  # DP3's Adroit runner: mean of the last 2 flags (True, False)
-    ("adroit/door", "dp3", {15, 16}, 1.0),
-    ("adroit/door", "mbabench", {15}, 0.0),
-])
-def test_end_of_episode_and_dp3_adroit_scores(monkeypatch, task, protocol, flags, expected):
-    env = _FlagAt(flags).env
-    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
-    spec = get_task(task)
-    config = EvalConfig(episodes=2, protocol=protocol, max_steps=16)
-    assert spec.eval_steps >= 16
-    assert evaluate(_Zero(), spec, config).success_rate == expected
