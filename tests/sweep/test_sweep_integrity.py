@@ -90,7 +90,8 @@ def test_a_result_the_killed_sweep_never_recorded_is_recorded_by_the_next(tmp_pa
                       suite_version=1).write(done)
     S.write_state(gone, S.RunState(status="done", attempts=1))  # its result.json was deleted by hand
     assert json.loads((done / S.STATE_FILE).read_text())["status"] == "running"
-    run_sweep(plan, demos=tmp_path / "unused", generate=False, retries=0, trainer=fake_trainer.TRAINER,
+    write_store_like(tmp_path / "data", "metaworld/reach", episodes=2, length=20)  # the re-run's (unread) demos
+    run_sweep(plan, demos=tmp_path / "data", generate=False, retries=0, trainer=fake_trainer.TRAINER,
               overrides={"epochs": 1}, console=QUIET)
     raw = json.loads((done / S.STATE_FILE).read_text())
     assert raw["status"] == "done" and raw["pid"] is None and raw["finished_at"] is not None
