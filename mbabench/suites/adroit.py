@@ -55,6 +55,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
+from mbabench.suites.base import VideoFrame
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 
 PROTOCOLS = ("mbabench", "dp3")
@@ -81,6 +82,23 @@ _TASKS = {
     "door": _Task("AdroitHandDoorEnv", slice(4, -2), 1 / 20, (0.0, 0.0, 1.5), _HALF_TURN_Z),
     "pen": _Task("AdroitHandPenEnv", slice(0, -6), 1 / 50, (0.0, -0.8, 0.8), (0.92388, 0.382683, 0.0, 0.0)),
 }
+
+
+# The model value each task's reset randomises, as gymnasium-robotics' get_env_state names it.
+_SIM_EXTRA = {"hammer": "board_pos", "door": "door_body_pos", "pen": "desired_orien"}
+
+
+def set_sim_state(sim, name: str, state: np.ndarray) -> None:
+    """Put a gymnasium-robotics Adroit env (`AdroitEnv.sim`) in the state `AdroitEnv.sim_state` returned."""
+    nq, nv = sim.model.nq, sim.model.nv
+    extra = state[nq + nv:]
+    if name == "door":
+        sim.model.body_pos[sim.door_body_id] = extra
+    elif name == "hammer":
+        sim.model.body_pos[sim.target_body_id] = extra
+    else:
+        sim.model.body_quat[sim.target_obj_body_id] = extra
+    sim.set_state(state[:nq], state[nq:nq + nv])  # (set_env_state would also ask for hammer's target_pos)
 
 
 def _task(spec: TaskSpec) -> _Task:
@@ -137,6 +155,7 @@ class AdroitEnv(gym.Env):
         self.model, self.data = self.sim.model, self.sim.data
         self.object_id = self.model.body(spec.object).id
         self._camera = OffscreenCamera(self.model, spec.camera, self.image_size) if render else None
+        self._video_camera = None  # built on the first video_frame call
         if self.with_point_cloud and spec.depth_size != self.image_size:
             # One render pass gives colours and depth; DP3's Adroit uses 84x84 for both.
             raise MbabenchError(f"{spec.id}: depth_size {spec.depth_size} must equal image_size {self.image_size}")
@@ -153,6 +172,7 @@ class AdroitEnv(gym.Env):
             C.AGENT_POS: gym.spaces.Box(-inf, inf, (self.task_spec.agent_pos_dim,), np.float32),
             C.OBJECT_POSE: gym.spaces.Box(-inf, inf, (7,), np.float32),
             C.FULL_STATE: gym.spaces.Box(-inf, inf, self.sim.observation_space.shape, np.float32),
+            C.SIM_STATE: gym.spaces.Box(-inf, inf, self.sim_state().shape, np.float64),
         }
         if self.render_images:
             space[C.IMAGE] = gym.spaces.Box(0, 255, (s, s, 3), np.uint8)
@@ -165,12 +185,19 @@ class AdroitEnv(gym.Env):
         """(7,) xyz + wxyz of `spec.object` in the world frame (= the point-cloud frame)."""
         return np.concatenate([self.data.xpos[self.object_id], self.data.xquat[self.object_id]]).astype(np.float32)
 
+    def sim_state(self) -> np.ndarray:
+        """qpos, qvel and the reset's randomised model values (door frame position, hammer board position,
+        pen target quaternion): everything `set_sim_state` needs to put a copy of the env in this state."""
+        state = self.sim.get_env_state()
+        return np.concatenate([state["qpos"], state["qvel"], state[_SIM_EXTRA[self.task_spec.name]]]).astype(np.float64)
+
     def _obs(self) -> dict:
         d = self.data
         obs = {
             C.AGENT_POS: d.qpos[self.task.hand_qpos].astype(np.float32),
             C.OBJECT_POSE: self.object_pose(),
             C.FULL_STATE: self.sim._get_obs().astype(np.float32),
+            C.SIM_STATE: self.sim_state(),
         }
         if self._camera is not None:
             cam = self._camera
@@ -237,10 +264,22 @@ class AdroitEnv(gym.Env):
     def get_env_state(self) -> dict:
         return self.sim.get_env_state()
 
+    def video_frame(self, size: int = 256) -> VideoFrame:
+        """`spec.camera` at `size` x `size`, upright, in its own GL context (observations untouched)."""
+        if self._video_camera is None or self._video_camera.size != size:
+            if self._video_camera is not None:
+                self._video_camera.close()
+            self._video_camera = OffscreenCamera(self.model, self.task_spec.camera, size)
+        cam = self._video_camera
+        cam.render(self.data)
+        K, T = cam.opencv_matrices(self.data)
+        return VideoFrame(cam.rgb[::-1].copy(), K, T)
+
     def close(self) -> None:
-        if self._camera is not None:
-            self._camera.close()
-            self._camera = None
+        for cam in (self._camera, self._video_camera):
+            if cam is not None:
+                cam.close()
+        self._camera = self._video_camera = None
         self.sim.close()
 
 
