@@ -51,12 +51,12 @@ def test_missing_runs_are_marked_never_silently_averaged(results, tmp_path):
     report.build(results, tmp_path / "r", fmt="markdown")
     appendix = (tmp_path / "r" / "appendix.md").read_text()
     shelf = next(line for line in appendix.splitlines() if line.startswith("| Shelf Place |"))
-    assert "50.0 ± 14.1 (n=2)" in shelf
+    assert "50.0 ± 14.1 (n=2, top-5 of 1)" in shelf  # seed 0 has one evaluation: its top-5 is of 1 value
     assert "| 17 ± 10 |" in shelf  # the paper's DP3 shelf-place, side by side
     hammer = next(line for line in appendix.splitlines() if line.startswith("| Hammer |"))  # Adroit hammer: no run
     assert hammer.split("|")[2].strip() == "—"
     table1 = (tmp_path / "r" / "table1.md").read_text()
-    assert "54.0 ± 11.1 (2/5 tasks, n=2)" in table1
+    assert "54.0 ± 11.1 (2/5 tasks, n=2, top-5 of 1)" in table1
     # The paper's very-hard DP3 mean over the same two tasks (69 and 17), and the delta to ours.
     assert "| 43.0 ± 7.0 (2/5 tasks) |" in table1 and "| +11.0 |" in table1
     assert (results / "summary.parquet").exists() and (results / "aggregate.parquet").exists()
