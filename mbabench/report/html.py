@@ -40,6 +40,7 @@ figure { margin: 0; } figcaption { font-size: 12px; color: #444; }
 video { width: 256px; height: 256px; background: #000; display: block; }
 .none { width: 256px; height: 256px; display: flex; align-items: center; justify-content: center; background: #f4f4f4; color: #999; }
 img.curves { max-width: 100%; }
+.nav { font-size: 13px; } .nav a { color: #2255aa; text-decoration: none; }
 """
 
 
@@ -93,22 +94,35 @@ def gallery(results: Path, summary) -> str:
 
 
 def page(title: str, tables: list[Table], results: Path | None, summary, figures: list[Path], note: str = "") -> str:
-    """The whole page; `figures` are PNGs (learning curves, forest plot) embedded in order."""
-    sections = [f"<h1>{escape(title)}</h1>"]
-    if note:
-        sections.append(f"<p>{escape(note)}</p>")
+    """The whole page; `figures` are PNGs (learning curves, forest plot) embedded in order.
+
+    Order: the paper's two main tables, the motion table, the videos, the figures, the statistics,
+    and the long appendix last; a contents line links to each section.
+    """
     names = {"table1": "Table 1: success rates by difficulty group", "table2": "Table 2: showcased tasks",
              "appendix": "Appendix: every task", "motion": "Predicted object motion (MBA runs)",
              "stats": "MBA against its base policy, over tasks", "paired": "MBA against its base policy, per task"}
-    for t in tables:
-        sections.append(f"<h2>{escape(names.get(t.name, t.name))}</h2><div class=scroll>{to_html(t)}</div>")
-    titles = {"learning_curves": "Learning curves", "forest": "Paired differences (forest plot)"}
-    for fig in figures:
-        fig = Path(fig)
-        sections.append(f"<h2>{escape(titles.get(fig.stem, fig.stem))}</h2>"
-                        f'<img class=curves alt="{escape(fig.stem)}" src="{_data_uri(fig, "image/png")}">')
+    by_name = {t.name: t for t in tables}
+    sections: list[tuple[str, str, str]] = []  # (anchor, heading, body)
+
+    def add_table(name: str) -> None:
+        if name in by_name:
+            t = by_name.pop(name)
+            sections.append((f"s-{t.name}", names.get(t.name, t.name), f"<div class=scroll>{to_html(t)}</div>"))
+
+    for name in ("table1", "table2", "motion"):
+        add_table(name)
     if results is not None and summary is not None:
-        sections.append(f"<h2>Rollout videos</h2>{gallery(Path(results), summary)}")
+        sections.append(("s-videos", "Rollout videos", gallery(Path(results), summary)))
+    titles = {"learning_curves": "Learning curves", "forest": "Paired differences (forest plot)"}
+    for fig in sorted(map(Path, figures), key=lambda f: list(titles).index(f.stem) if f.stem in titles else len(titles)):
+        sections.append((f"s-{fig.stem}", titles.get(fig.stem, fig.stem),
+                         f'<img class=curves alt="{escape(fig.stem)}" src="{_data_uri(fig, "image/png")}">'))
+    for name in [n for n in by_name if n != "appendix"] + ["appendix"]:
+        add_table(name)
+    nav = " · ".join(f'<a href="#{a}">{escape(h)}</a>' for a, h, _ in sections)
+    body = "".join(f'<h2 id="{a}">{escape(h)}</h2>{b}' for a, h, b in sections)
+    head = f"<h1>{escape(title)}</h1>" + (f"<p>{escape(note)}</p>" if note else "") + f"<p class=nav>{nav}</p>"
     return (f"<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8><title>{escape(title)}</title>"
             f"<meta name=viewport content='width=device-width, initial-scale=1'><style>{_CSS}</style></head>\n"
-            f"<body>\n{''.join(sections)}\n</body></html>\n")
+            f"<body>\n{head}{body}\n</body></html>\n")
