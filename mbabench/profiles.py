@@ -99,7 +99,7 @@ PROFILES: dict[str, Profile] = {
     "paper": Profile("paper"),
     # Sized for CPUs: small UNets, batch 64, 21 epochs (~590 steps with 9 demos), evaluations of 10
     # episodes at epochs 0, 10, 20 (the last = the final checkpoint), the first 2 of each also written as
-    # rollout videos (~15 s per evaluation at 256 px on one core); run times per policy are in
+    # rollout videos (one more render per step of those episodes, then encoding); run times per policy are in
     # docs/measurements.md (DP is ResNet-18 bound, hence its longer runs).
     # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
