@@ -1,10 +1,12 @@
 """Predicted vs actual object motion: how far MBA's object head was from what the object then did.
 
 MBA's object head predicts, for every chunk, the object's pose at the `horizon` frames of the action
-window (docs: `mbabench.demos.dataset`, `object_motion[j]` is the pose at the observation time of
-`action[j]`). A chunk predicted when the newest observation is env step `t` (0 = the reset
-observation) covers the times `t - (n_obs_steps - 1) + j`, j = 0 ... horizon - 1. The evaluator
-keeps the object's actual pose at every step of the episode and compares:
+window shifted by the policy's motion lead (`mbabench.demos.dataset`: with `mba.motion_window=future`,
+the default, `object_motion[j]` is the pose at the frame `action[j]` leads to, lead 1; with
+`observed` the pose at `action[j]`'s observation time, lead 0). A chunk predicted when the newest
+observation is env step `t` (0 = the reset observation) covers the times
+`t - (n_obs_steps - 1) + lead + j`, j = 0 ... horizon - 1. The evaluator keeps the object's actual
+pose at every step of the episode and compares:
 
 * times before 0 take the pose at 0, as the training windows pad the start (and as the evaluator
   repeats the first observation);
@@ -25,17 +27,25 @@ import numpy as np
 from mbabench.rotations import pose7_to_pose9, quaternion_to_matrix, rotation_6d_to_matrix
 
 
-def window_times(step: int, n_obs_steps: int, horizon: int) -> np.ndarray:
+def motion_lead(policy) -> int:
+    """Frames between an action and the pose its motion target is (0 or 1; 0 for a policy without MBA)."""
+    from mbabench.demos.dataset import MOTION_LEAD
+
+    return MOTION_LEAD.get(getattr(getattr(policy, "config", None), "motion_window", "observed"), 0)
+
+
+def window_times(step: int, n_obs_steps: int, horizon: int, lead: int = 0) -> np.ndarray:
     """(horizon,) env times of the frames of a chunk predicted at env step `step`."""
-    return step - (n_obs_steps - 1) + np.arange(horizon)
+    return step - (n_obs_steps - 1) + lead + np.arange(horizon)
 
 
-def actual_window(track: np.ndarray, step: int, n_obs_steps: int, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+def actual_window(track: np.ndarray, step: int, n_obs_steps: int, horizon: int,
+                  lead: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The actual poses (horizon, 7) over a chunk's window and which of them are known (horizon,) bool.
 
     `track` (L, 7) holds the object pose at env times 0 ... L-1 (xyz + wxyz). Unknown rows are NaN.
     """
-    times = window_times(step, n_obs_steps, horizon)
+    times = window_times(step, n_obs_steps, horizon, lead)
     valid = times < len(track)
     out = np.full((horizon, 7), np.nan)
     out[valid] = track[np.clip(times[valid], 0, None)]
@@ -54,11 +64,11 @@ def pose_errors(pred9: np.ndarray, actual7: np.ndarray) -> tuple[np.ndarray, np.
     return trans, rot
 
 
-def chunk_record(pred9: np.ndarray, track: np.ndarray, step: int, n_obs_steps: int) -> dict:
+def chunk_record(pred9: np.ndarray, track: np.ndarray, step: int, n_obs_steps: int, lead: int = 0) -> dict:
     """One motion-log row body for a chunk: predicted and actual 9-d motion (flattened, NaN where
     unknown) and the per-frame errors (NaN where unknown)."""
     horizon = len(pred9)
-    actual7, valid = actual_window(track, step, n_obs_steps, horizon)
+    actual7, valid = actual_window(track, step, n_obs_steps, horizon, lead)
     trans = np.full(horizon, np.nan)
     rot = np.full(horizon, np.nan)
     if valid.any():

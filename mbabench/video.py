@@ -101,8 +101,8 @@ def write_mp4(frames: list[np.ndarray], path: Path | str, fps: int = FPS) -> Pat
 class EpisodeRecorder:
     """Collects one episode's frames, object poses and predicted chunks; `finish` draws and encodes."""
 
-    def __init__(self, n_obs_steps: int):
-        self.n_obs_steps = n_obs_steps
+    def __init__(self, n_obs_steps: int, lead: int = 0):
+        self.n_obs_steps, self.lead = n_obs_steps, lead  # lead: mbabench.motion.motion_lead
         self.frames: list = []  # VideoFrame per env time 0 ... L-1
         self.poses: list[np.ndarray] = []  # (7,) object pose per env time
         self.flags: list[bool] = []  # success flag per env time (False at reset)
@@ -128,7 +128,7 @@ class EpisodeRecorder:
             kw = {}
             if c >= 0:
                 step, pred = self.chunks[c]
-                times = window_times(step, self.n_obs_steps, len(pred))
+                times = window_times(step, self.n_obs_steps, len(pred), self.lead)
                 known = times < len(track)
                 actual = track[np.clip(times, 0, len(track) - 1), :3]
                 a_uv, a_front = project(actual, frame.intrinsics, frame.extrinsics)

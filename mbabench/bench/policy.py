@@ -23,7 +23,7 @@ import torch
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.policies import POLICIES, build_policy, uses_object_motion
+from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.profiles import resolve_profile
 from mbabench.tasks import get_task
 
@@ -132,7 +132,7 @@ def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metawor
     rows = []
     for pid in policies:
         torch.manual_seed(0)
-        fast = build_policy(pid, spec.action_dim, spec.agent_pos_dim, profile)
+        fast = build_task_policy(pid, spec, profile)
         fast.fit_normalizer(_fit_arrays(spec))
         fast.to(dev)
         models = {"plain": set_fast_path(copy.deepcopy(fast), False), "fast": fast}

@@ -66,3 +66,19 @@ def test_rotation_error_is_the_geodesic_angle_about_any_axis():
 
 def test_no_chunks_means_no_error():
     assert all(np.isnan(mean_errors([])))
+
+
+def test_the_compared_window_follows_the_policys_motion_lead():
+    from mbabench.motion import motion_lead
+    from mbabench.policies.mba import MBAConfig
+
+    assert window_times(4, 2, 16, lead=1).tolist() == list(range(4, 20))  # mba.motion_window=future
+    actual, valid = actual_window(_track(), 0, 2, 16, lead=1)
+    assert valid.all() and actual[0].tolist() == _track()[0].tolist() and actual[1].tolist() == _track()[1].tolist()
+
+    class Policy:
+        config = MBAConfig()
+
+    assert motion_lead(Policy()) == 1 and motion_lead(object()) == 0
+    Policy.config = MBAConfig(motion_window="observed")
+    assert motion_lead(Policy()) == 0
