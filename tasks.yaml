@@ -40,6 +40,7 @@ suites:
     success_dp3: mean_of_last_two  # DP3's Adroit runner averages the last 2 flags (0 / 0.5 / 1)
   dexart:
     expert: ppo
+    fallback_expert: dexart_scripted  # where no PPO checkpoint exists (generate-demos --dexart-expert auto)
     num_demos: 100
     action_repeat: 1
     action_dim: 22

@@ -233,7 +233,76 @@ class DoorExpert(_AdroitScripted):
         arm.reach(target)
 
 
-EXPERTS = {"door": DoorExpert}
+class PenExpert(_AdroitScripted):
+    """Sampling-based MPC (MPPI over `samples` open-loop action sequences of `horizon` policy steps) on
+    the pen task's own model, through `mujoco.rollout`; cost per policy step: 1 - cos(pen axis, target
+    axis) + distance from the hand's ball + a penalty below `Z_MIN` (the pen falling off the hand)."""
+
+    # Chosen on 8 episodes each (seed 0): (16, 6) 1/8, (12, 10) 2/8, W_DIST 4 + W_VEL 0.3 2/8, sigma 0.2 0/8.
+    samples, horizon, sigma, temperature = 12, 10, 0.3, 0.02
+    W_DIST, Z_MIN, W_LOW, W_DROP, W_VEL = 4.0, 0.18, 20.0, 10.0, 0.3
+
+    def __init__(self, spec: TaskSpec):
+        import mujoco
+
+        super().__init__(spec)
+        m, sim = self.m, self.sim
+        self.rollout_data, self.fk = mujoco.MjData(m), mujoco.MjData(m)
+        self.state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.substeps = spec.action_repeat * sim.frame_skip
+        self.pen_dof = [m.jnt_dofadr[m.joint(j).id] for j in ("OBJTx", "OBJTy", "OBJTz")]
+
+    def reset(self) -> None:
+        super().reset()
+        self.nominal = np.zeros((self.horizon, self.m.nu))
+        self.rng = None
+
+    def _costs(self, states: np.ndarray) -> np.ndarray:
+        """(K, nstate) physics states -> (K,) step costs."""
+        import mujoco
+
+        m, s, sim = self.m, self.fk, self.sim
+        out = np.empty(len(states))
+        for i, state in enumerate(states):
+            mujoco.mj_setState(m, s, state, self.state_spec)
+            mujoco.mj_kinematics(m, s)
+            pen = s.site_xpos[sim.obj_t_site_id] - s.site_xpos[sim.obj_b_site_id]
+            tar = s.site_xpos[sim.tar_t_site_id] - s.site_xpos[sim.tar_b_site_id]
+            cos = float(pen @ tar) / (np.linalg.norm(pen) * np.linalg.norm(tar))
+            z = float(s.xpos[sim.obj_body_id][2])
+            dist = float(np.linalg.norm(s.xpos[sim.obj_body_id] - s.site_xpos[sim.eps_ball_site_id]))
+            out[i] = (1.0 - cos + self.W_DIST * dist + self.W_LOW * max(0.0, self.Z_MIN - z)
+                      + self.W_DROP * (z < 0.1) + self.W_VEL * float(np.linalg.norm(s.qvel[self.pen_dof])))
+        return out
+
+    def act(self, obs: dict) -> np.ndarray:
+        import zlib
+
+        import mujoco
+        import mujoco.rollout
+
+        self._sync(obs)
+        if self.rng is None:  # deterministic per initial state: the same episode always gets the same actions
+            self.rng = np.random.default_rng(zlib.crc32(np.asarray(obs[C.SIM_STATE]).tobytes()))
+        m, sim = self.m, self.sim
+        state = np.empty(mujoco.mj_stateSize(m, self.state_spec))
+        mujoco.mj_getState(m, self.d, state, self.state_spec)
+        noise = self.rng.standard_normal((self.samples, self.horizon, m.nu)) * self.sigma
+        noise[0] = 0.0  # the nominal itself
+        plans = np.clip(self.nominal[None] + noise, -1.0, 1.0)
+        ctrl = np.repeat(sim.act_mean + plans * sim.act_rng, self.substeps, axis=1)
+        states, _ = mujoco.rollout.rollout(m, self.rollout_data, state, ctrl)
+        ends = states[:, self.substeps - 1::self.substeps]  # the state after each policy step
+        cost = self._costs(ends.reshape(-1, ends.shape[-1])).reshape(self.samples, self.horizon)
+        total = cost @ np.linspace(0.5, 1.5, self.horizon)  # later steps weigh more
+        weights = np.exp(-(total - total.min()) / self.temperature)
+        plan = np.tensordot(weights / weights.sum(), plans, axes=1)
+        self.nominal = np.concatenate([plan[1:], plan[-1:]])
+        self.t += 1
+        return plan[0].astype(np.float32)
+
+
+EXPERTS = {"door": DoorExpert, "pen": PenExpert}
 
 
 def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> _AdroitScripted:
