@@ -22,6 +22,11 @@ presses it round past the latch's release angle (≈ 1.3 rad) to its stop; the h
 its palm to face the lever (ARRz), puts the grasp site on the now vertical lever, curls the fingers
 round it and pulls the handle along the door's arc; at 0.9 rad it lets go and the door swings on
 past the 1.4 rad goal (the arm's reach ends near 1.3 rad).
+
+Pen (`PenExpert`): sampling-based MPC, the route the issue suggested for in-hand reorientation (see
+the class). Hammer: none yet. Its arm has only the two forearm rotations, so the palm cannot move
+toward the board (world y); a grasp of the handle from above with the fingers' curl pushes the
+hammer back toward the wrist (explored, not solved).
 """
 
 from __future__ import annotations
@@ -311,5 +316,6 @@ def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> _AdroitScript
     if checkpoint is not None:
         raise MbabenchError(f"{spec.id}: the scripted expert takes no checkpoint (got {checkpoint})")
     if spec.name not in EXPERTS:
-        raise MbabenchError(f"{spec.id}: no scripted Adroit expert for {spec.name} yet (have: {', '.join(EXPERTS)})")
+        raise MbabenchError(f"{spec.id}: no scripted Adroit expert for {spec.name} yet (have: {', '.join(EXPERTS)}); "
+                            f"its demos need a VRL3 checkpoint (`mbabench train-expert --task {spec.id} --profile paper`)")
     return EXPERTS[spec.name](spec)

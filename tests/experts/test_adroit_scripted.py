@@ -39,3 +39,35 @@ def test_hammer_has_no_scripted_expert_yet():
 
     with pytest.raises(MbabenchError, match="no scripted Adroit expert for hammer"):
         resolve_expert(get_task("adroit/hammer"), "adroit_scripted")
+
+
+# Attempt 13 of seed 0 (eval-expert episode 13): succeeds from step 5 to the end and passes DP3's filter.
+PEN_SUCCESS_ATTEMPT = 13
+
+
+def _episode(task: str, seed: int) -> dict:
+    """One adroit_scripted episode from reset seed `seed`; its last info and the goal sub-steps."""
+    from mbabench.experts import resolve_expert
+    from mbabench.suites.adroit import goal_substeps
+
+    spec = get_task(task)
+    _, expert = resolve_expert(spec, "adroit_scripted")
+    env = make_env(spec, render=False)
+    obs, _ = env.reset(seed=seed)
+    expert.reset()
+    infos = []
+    for _ in range(spec.episode_length):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs))
+        infos.append(info)
+        if terminated or truncated:
+            break
+    env.close()
+    return {"success": infos[-1]["success"], "substeps": goal_substeps(infos), "steps": len(infos)}
+
+
+def test_pen_mpc_succeeds_on_a_fixed_seed():
+    """Pen's MPC succeeds on a known seed (about 12 s on one core); its rate is measured with eval-expert."""
+    from mbabench.demos.generate import episode_seed
+
+    ep = _episode("adroit/pen", episode_seed(0, "adroit/pen", PEN_SUCCESS_ATTEMPT))
+    assert ep["success"] and ep["substeps"] >= 10, ep
