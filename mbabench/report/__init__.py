@@ -27,19 +27,20 @@ from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves
 from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas, unpaired
-from mbabench.report.render import to_csv, to_latex, to_markdown
+from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell, Table, appendix,
-                                    by_key, format_number, paired_table, stats_table, table1, table2, task_title)
+                                    by_key, format_number, motion_table, paired_table, stats_table, table1, table2,
+                                    task_title)
 
-FORMATS = ("latex", "markdown", "csv")
+FORMATS = ("latex", "markdown", "csv", "html")
 _EXT = {"latex": "tex", "markdown": "md", "csv": "csv"}
 __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", "SHOWCASE", "SUITE_NAMES",
            "SUMMARY_COLUMNS", "TIE_POINTS", "Cell", "Report", "Table", "aggregate", "appendix", "bootstrap_ci",
            "build", "by_key", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
            "paper_results", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run", "table1",
-           "table2", "task_title", "to_csv", "to_latex", "to_markdown", "unpaired", "wins_ties_losses"]
+           "table2", "task_title", "to_csv", "to_html", "to_latex", "to_markdown", "unpaired", "wins_ties_losses"]
 
 
 @dataclasses.dataclass
@@ -60,7 +61,11 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt`, the forest plot and the learning curves (into `out`).
     With `paper_only`, the same from the paper's per-task numbers alone, the Parquet (the paper's aggregate and
-    paired statistics) into `out`."""
+    paired statistics) into `out`.
+
+    MBA runs add the `motion` table: their predicted-motion error beside their success. `html` writes
+    one self-contained page, `<out>/report.html`, with every table, the figures and the rollout videos.
+    """
     import pandas as pd
 
     if fmt not in FORMATS:
@@ -98,9 +103,17 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     tables = [table1(ours_idx, paper_idx, note), table2(ours_idx, paper_idx, task_note), appendix(ours_idx, paper_idx, note)]
     keys = {"table1": [*GROUPS, ALL], "table2": list(SHOWCASE),
             "appendix": [k for g in GROUPS for k in (*group_members(g), g)]}
+    motion = motion_table(summary)
+    if motion is not None:
+        tables.append(motion)
     out.mkdir(parents=True, exist_ok=True)
     for t in tables:
-        if fmt == "latex":
+        if fmt == "html":
+            continue  # one page at the end
+        if t.name == "motion" and fmt == "csv":
+            path, text = out / "motion.csv", summary[summary["motion_translation_cm"].notna()].to_csv(
+                index=False, float_format="%.4g")
+        elif fmt == "latex":
             path, text = out / f"{t.name}.tex", to_latex(t)
         elif fmt == "markdown":
             path, text = out / f"{t.name}.md", to_markdown(t)
@@ -130,6 +143,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             files.append(parquet_dir / f"{name}.parquet")
         for t in (stats_table(records, tie, stats_note), paired_table(deltas, stats_note)):
             tables.append(t)
+            if fmt == "html":
+                continue
             if fmt == "csv":
                 path, text = out / f"{t.name}.csv", (stats_rows if t.name == "stats" else deltas).to_csv(
                     index=False, float_format="%.6g")
@@ -145,6 +160,13 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         missing = grid - len(summary)
         if figures:
             files += learning_curves(results, summary, out / "learning_curves")
+    if fmt == "html":
+        from mbabench.report.html import PAGE, page
+
+        pngs = [p for p in files if p.suffix == ".png"]
+        title = "MBA: the paper's tables" if paper_only else f"mbabench report: {results}"
+        write_text(out / PAGE, page(title, tables, None if paper_only else results, summary, pngs))
+        files.append(out / PAGE)
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
                   paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None,
                   unpaired=unpaired(summary) if summary is not None else [])

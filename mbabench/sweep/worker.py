@@ -34,6 +34,7 @@ class Job:
     device: str = "auto"
     overrides: dict[str, Any] | None = None
     trainer: str | None = None  # tests only: "module:function" instead of mbabench.train.train_run
+    logger: str = "none"  # experiment tracker of the run (mbabench.tracking)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -58,7 +59,8 @@ def run_job(job: Job) -> Path:
     else:
         train = load_trainer(job.trainer)
     return train(task=job.task, policy=job.policy, seed=job.seed, profile=job.profile, out=Path(job.out),
-                 demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False)
+                 demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False,
+                 logger=job.logger)
 
 
 def main(argv: list[str] | None = None) -> int:
