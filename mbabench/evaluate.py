@@ -137,10 +137,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     """
     from pathlib import Path
 
-    from mbabench.motion import chunk_record, mean_errors
+    from mbabench.motion import chunk_record, mean_errors, motion_lead
     from mbabench.video import EpisodeRecorder
 
-    n = episodes or config.episodes
+    n = config.episodes if episodes is None else episodes  # 0 is refused, not read as "the default"
     if n < 1:
         raise MbabenchError(f"episodes must be >= 1, got {n}")
     device = torch.device(device)
@@ -151,7 +151,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     generator = None if dp3 else torch.Generator(device=device).manual_seed(config.seed_base)
     To, Ta = policy.n_obs_steps, policy.n_action_steps
     n_video = min(n, config.video_episodes if video_episodes is None else video_episodes) if video_dir is not None else 0
-    recorders = [EpisodeRecorder(To) for _ in range(n_video)]
+    lead = motion_lead(policy)  # the frames the object head's targets are shifted by (dataset alignment)
+    recorders = [EpisodeRecorder(To, lead) for _ in range(n_video)]
     env = _make_vector_env(spec, n, config)
     try:
         obs, _ = env.reset(seed=None if dp3 else seeds)
@@ -212,7 +213,7 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
             for k in range(n)]
-    motion = [{"episode": k, "chunk": c, **chunk_record(pred, np.stack(tracks[k]), step, To)}
+    motion = [{"episode": k, "chunk": c, **chunk_record(pred, np.stack(tracks[k]), step, To, lead)}
               for k in range(n) for c, (step, pred) in enumerate(predicted[k])]
     trans, rot = mean_errors(motion)
     any_step = success_rule(spec, config.protocol) == "any_step"
@@ -223,8 +224,9 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
 
 
 def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto",
-                 video: bool = False) -> EvalOutcome:
-    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings.
+                 video: bool = False, overrides: dict | None = None) -> EvalOutcome:
+    """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings,
+    changed by `overrides` of `eval.*` fields (`--set eval.protocol=dp3`, as `train` and `sweep` take).
 
     `video`: write every episode to `<run>/videos/eval_episode<k>.mp4` (replacing an earlier eval's).
     """
@@ -233,13 +235,21 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
 
     from mbabench.checkpoint import load_ema_policy, resolve_device
 
+    from mbabench.profiles import override_profile
+
     folder = Path(folder)
+    if episodes is not None and episodes < 1:
+        raise MbabenchError(f"episodes must be >= 1, got {episodes}")
+    others = [k for k in (overrides or {}) if not k.startswith("eval.")]
+    if others:
+        raise MbabenchError(f"eval --set changes evaluation settings only (eval.*), not {', '.join(others)}")
     if not (folder / C.RUN_CHECKPOINT).exists():
         raise MbabenchError(f"{folder}: no {C.RUN_CHECKPOINT} (not a run folder, or training has not checkpointed yet)")
     dev = resolve_device(device)
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
-    config = profile.eval if protocol is None else dc.replace(profile.eval, protocol=protocol)
-    n = episodes or config.episodes
+    config = override_profile(profile, overrides).eval
+    config = config if protocol is None else dc.replace(config, protocol=protocol)
+    n = config.episodes if episodes is None else episodes
     return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color,
                     video_episodes=n if video else 0, video_dir=folder / C.RUN_VIDEOS if video else None,
                     video_prefix="eval_")
