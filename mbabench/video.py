@@ -6,7 +6,8 @@ The evaluator feeds an `EpisodeRecorder` per recorded episode: a `VideoFrame` (s
 each chunk's predicted motion. Drawing waits for the episode's end, so each frame can show the
 current chunk's prediction beside what the object actually did over the same window:
 
-* green: the object's actual path over the chunk's window (solid up to the current step, then thin);
+* green: the object's actual path over the chunk's window (thick up to the current step, then thin),
+  and a ring at the object's current position;
 * magenta: the path the object head predicted for that window, a dot per predicted frame;
 * top bar: step count and the success flag (green once the episode has succeeded).
 
@@ -58,6 +59,9 @@ def draw_frame(rgb: np.ndarray, step: int, success: bool, actual_uv=None, actual
     if actual_uv is not None:
         _polyline(img, actual_uv[: now + 1], actual_ok[: now + 1], ACTUAL_BGR, max(1, round(2 * scale)))
         _polyline(img, actual_uv[now:], actual_ok[now:], ACTUAL_BGR, 1)
+        if actual_ok[now]:  # the object now: visible even while it has not moved
+            cv2.circle(img, tuple(np.round(actual_uv[now] * 16).astype(int)), max(2, round(3 * scale)) * 16, ACTUAL_BGR, 1,
+                       cv2.LINE_AA, shift=4)
     if pred_uv is not None:
         _polyline(img, pred_uv, pred_ok, PREDICTED_BGR, max(1, round(scale)))
         for p, k in zip(pred_uv, pred_ok):

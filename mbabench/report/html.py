@@ -89,7 +89,7 @@ def gallery(results: Path, summary) -> str:
     if not parts:
         return "<p>No rollout videos yet: train with <code>--set eval.video_episodes=2</code> or run <code>mbabench eval --run RUN --video</code>.</p>"
     legend = ("<p>Latest rollout video of each policy (any seed). Green: the object's actual path over the current "
-              "chunk's window; magenta: the path MBA's object head predicted for it.</p>")
+              "chunk's window (ring: where it is now); magenta: the path MBA's object head predicted for it.</p>")
     return legend + f"<div class=gallery>{''.join(parts)}</div>"
 
 
