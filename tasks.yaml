@@ -40,6 +40,7 @@ suites:
     success_dp3: mean_of_last_two  # DP3's Adroit runner averages the last 2 flags (0 / 0.5 / 1)
   dexart:
     expert: ppo
+    fallback_expert: dexart_scripted  # where no PPO checkpoint exists (generate-demos --dexart-expert auto)
     num_demos: 100
     action_repeat: 1
     action_dim: 22
@@ -49,6 +50,10 @@ suites:
     depth_size: 84
     num_points: 1024
     eval_max_steps: 50           # DP3's MultiStepWrapper cap for DexArt evaluation
+    point_cloud_norm: identity   # DP3's dexart_dataset.py: point_cloud and imagin_robot unnormalized (others: limits)
+    imagined_points: true        # DP3 appends imagin_robot's 96 xyz points to the 1024-point cloud
+    training:                    # per-task training options, over the profile's (DP3's task yamls)
+      max_train_episodes: 90     # of the 98 demos left after the 2 held out (DP3 dexart_*.yaml)
     success: end_of_episode
 
 tasks:

@@ -116,14 +116,14 @@ def load_ema_policy(folder: Path, device: torch.device):
 
     Returns (policy in eval mode on `device`, config dict, profile, task spec, checkpoint dict).
     """
-    from mbabench.policies import build_policy
+    from mbabench.policies import build_task_policy
     from mbabench.profiles import profile_from_dict
     from mbabench.tasks import get_task
 
     config = read_json(folder / C.RUN_CONFIG)
     profile = profile_from_dict(config["profile"])
     spec = get_task(config["task"])
-    policy = build_policy(config["policy"], spec.action_dim, spec.agent_pos_dim, profile)
+    policy = build_task_policy(config["policy"], spec, profile)
     ckpt = torch_load(folder / C.RUN_CHECKPOINT)
     policy.load_state_dict(ckpt["model"])
     ema = make_ema(policy, profile)

@@ -23,13 +23,19 @@ import torch
 from mbabench import constants as C
 from mbabench import results
 from mbabench.checkpoint import make_ema, resolve_device, rng_state, seed_everything, set_rng_state, truncate_log
-from mbabench.demos.dataset import DemoDataset
+from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
-from mbabench.policies import POLICIES, build_policy, uses_object_motion
+from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
 from mbabench.tasks import TaskSpec, get_task
+
+
+def task_profile(spec: TaskSpec, profile: str, overrides: dict | None = None) -> Profile:
+    """The profile a run of `spec` trains with: the task's own training options (tasks.yaml, e.g.
+    DexArt's 90 training demos) over the named profile, the user's overrides over both."""
+    return resolve_profile(profile, {**spec.training_overrides, **(overrides or {})})
 
 
 def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
@@ -39,7 +45,9 @@ def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, 
                             f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
     return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
                        n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
-                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color)
+                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color,
+                       motion_lead=MOTION_LEAD[profile.mba.motion_window],
+                       action_bounds=C.ACTION_BOUNDS if profile.training.clip_actions else None)
 
 
 @torch.no_grad()
@@ -79,7 +87,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     spec = get_task(task)
     if policy not in POLICIES:
         raise MbabenchError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
-    prof = resolve_profile(profile, overrides)
+    prof = task_profile(spec, profile, overrides)
     dev = resolve_device(device)
     check_logger(logger)
     folder = results.run_dir(out, spec.id, policy, profile, seed)
@@ -88,7 +96,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         return folder
     config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
-    if resume and (folder / C.RUN_CONFIG).exists():
+    # Without a checkpoint a run restarts at epoch 0 (its log rows are dropped below), so a config.json
+    # left by a run that died or was refused before checkpointing never blocks a new configuration.
+    if resume and ckpt_path.exists() and (folder / C.RUN_CONFIG).exists():
         saved = read_json(folder / C.RUN_CONFIG)
         if profile_from_dict(saved["profile"]) != prof:
             raise MbabenchError(f"{folder}: the existing run used a different configuration; "
@@ -98,7 +108,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             (folder / name).unlink(missing_ok=True)
 
     seed_everything(seed)
-    model = build_policy(policy, spec.action_dim, spec.agent_pos_dim, prof)
+    model = build_task_policy(policy, spec, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)
     model.fit_normalizer(dataset.fit_arrays())
     val_dataset = dataset.split_view("val")
@@ -127,9 +137,11 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
         set_rng_state(ckpt["rng"], loader=loader_gen)
         start_epoch, step, wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
-        for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION):
-            truncate_log(folder / name, "epoch", last=start_epoch - 1)
-        evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
+    # Rows logged after the checkpoint we resume from (or, with no checkpoint, any row: a run killed
+    # during its epoch-0 evaluation has logged epoch 0 and restarts at 0) are written again below.
+    for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION):
+        truncate_log(folder / name, "epoch", last=start_epoch - 1)
+    evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
     write_json(folder / C.RUN_CONFIG, config | {"num_parameters": sum(p.numel() for p in model.parameters())})
     eval_policy = copy.deepcopy(model).eval()
 
