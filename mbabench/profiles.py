@@ -69,9 +69,6 @@ class TrainingConfig:
                 raise MbabenchError(f"training.{name} must be >= 1 or none, got {getattr(self, name)}")
         if self.lr <= 0 or self.lr_warmup_steps < 0 or self.num_workers < 0:
             raise MbabenchError("training.lr must be > 0, training.lr_warmup_steps and training.num_workers >= 0")
-
-
-    def __post_init__(self):
         from mbabench.precision import PRECISIONS
 
         if self.precision not in PRECISIONS:
