@@ -223,18 +223,27 @@ def bench_policy_cmd(
     batch: Optional[int] = typer.Option(None, help="training batch size (default: the profile's)"),
     repeats: int = typer.Option(5, help="timed repetitions (median reported)"),
     out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/policy_<config>_<device>.json)"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override field=value (e.g. training.precision=fp32)"),
 ) -> None:
-    """Per-chunk inference latency, training step time and peak memory of dp, dp_mba, dp3, dp3_mba."""
+    """Per-chunk inference latency, training step time and peak memory of dp, dp_mba, dp3, dp3_mba:
+    the plain fp32 eager path and the fast path side by side."""
     from mbabench.bench.policy import bench_policy
     from mbabench.io import write_json
+    from mbabench.profiles import parse_overrides
 
-    res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats)
-    table = Table(title=f"bench policy ({config} config, {res['device_name']}, {res['torch_threads']} threads)")
-    for col in ("policy", "params", "denoise steps", "infer ms/chunk", f"train ms/step (B={res['rows'][0]['train_batch']})", "peak MB"):
+    res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats,
+                       overrides=parse_overrides(set_))
+    r0 = res["rows"][0]
+    table = Table(title=f"bench policy ({config} config, {res['device_name']}, {res['torch_threads']} threads): "
+                        f"plain fp32 eager vs fast ({r0['precision']}{', compiled' if r0['compile'] else ''})")
+    for col in ("policy", "params", "denoise steps", "infer ms/chunk plain", "fast", "ratio",
+                f"train ms/step (B={r0['train_batch']}) plain", "fast", "ratio", "peak MB plain", "fast"):
         table.add_column(col)
     for r in res["rows"]:
-        table.add_row(r["policy"], f"{r['parameters'] / 1e6:.2f}M", str(r["denoising_steps"]), f"{r['infer_ms_per_chunk']:.1f}",
-                      f"{r['train_step_ms']:.0f}", f"{r['peak_memory_mb']:.0f}")
+        table.add_row(r["policy"], f"{r['parameters'] / 1e6:.2f}M", str(r["denoising_steps"]),
+                      f"{r['infer_ms_plain']:.1f}", f"{r['infer_ms_fast']:.1f}", f"{r['infer_speedup']:.2f}x",
+                      f"{r['train_step_ms_plain']:.0f}", f"{r['train_step_ms_fast']:.0f}", f"{r['train_speedup']:.2f}x",
+                      f"{r['peak_memory_mb_plain']:.0f}", f"{r['peak_memory_mb_fast']:.0f}")
     console.print(table)
     for k, v in res["ratios"].items():
         console.print(f"{k}: {v:.2f}x")
@@ -243,6 +252,61 @@ def bench_policy_cmd(
     write_json(path, res)
     console.print(f"written: {path}")
 
+
+@bench_app.command("train")
+def bench_train_cmd(
+    task: str = typer.Option("metaworld/drawer-open", help="task of the short runs (its demos must exist)"),
+    policies: str = typer.Option("dp3,dp3_mba,dp,dp_mba", help="comma-separated policy ids"),
+    profile: str = typer.Option("cpu", help="profile of the runs"),
+    steps: int = typer.Option(10, help="training steps per run"),
+    episodes: int = typer.Option(2, help="episodes of the one evaluation"),
+    demos: Path = typer.Option(Path("data"), help="demo stores"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override field=value"),
+    out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/train_<profile>.json)"),
+) -> None:
+    """Whole short runs (N steps + one evaluation), plain fp32 eager path vs the fast path, timed end to end."""
+    from mbabench.bench.train import bench_train
+    from mbabench.io import write_json
+    from mbabench.profiles import parse_overrides
+
+    res = bench_train(task, tuple(p.strip() for p in policies.split(",") if p.strip()), profile, steps, episodes, demos, device,
+                      parse_overrides(set_))
+    table = Table(title=f"bench train ({task}, {profile} profile, {steps} steps + {episodes} episodes)")
+    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast"):
+        table.add_column(col)
+    for r in res["rows"]:
+        table.add_row(r["policy"], f"{r['wall_s_plain']:.1f}", f"{r['wall_s_fast']:.1f}", f"{r['wall_s_speedup']:.2f}x",
+                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}")
+    console.print(table)
+    path = out or Path("runs/bench") / f"train_{profile}.json"
+    write_json(path, res)
+    console.print(f"written: {path}")
+
+
+@bench_app.command("eval")
+def bench_eval_cmd(
+    run: Path = typer.Option(..., help="a run folder with a checkpoint"),
+    episodes: int = typer.Option(20, help="episodes (seeds seed_base + k)"),
+    modes: str = typer.Option("batched,sequential,async", help="comma-separated: batched, sequential, async"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
+    out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/eval.json)"),
+) -> None:
+    """One checkpoint, the same episodes: batched vs one after another (DP3) vs async envs; wall times and scores."""
+    from mbabench.bench.eval import bench_eval
+    from mbabench.io import write_json
+
+    res = bench_eval(run, episodes, tuple(m.strip() for m in modes.split(",") if m.strip()), device)
+    table = Table(title=f"bench eval ({res['task']} {res['policy']}, {episodes} episodes)")
+    for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched"):
+        table.add_column(col)
+    for mode, r in res["modes"].items():
+        table.add_row(mode, f"{r['wall_s']:.1f}", f"{r.get('wall_vs_batched', float('nan')):.2f}x", f"{r['success_rate']:.0%}",
+                      str(r.get("same_episodes_as_batched", "")))
+    console.print(table)
+    path = out or Path("runs/bench") / "eval.json"
+    write_json(path, res)
+    console.print(f"written: {path}")
 
 
 # ---------------------------------------------------------------- sweep and report
