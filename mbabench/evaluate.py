@@ -9,15 +9,16 @@ success at any inspected step, `end_of_episode` (Adroit, DexArt) = the flag at t
 
 Two protocols:
 * `mbabench` (default): episode k resets with seed `seed_base + k` and the policy's sampling noise
-  comes from a generator seeded with `seed_base`, so the same checkpoint always gets the same score;
-  every env step is inspected.
+  comes from its own generator seeded with `seed_base + k`, so the same checkpoint always gets the
+  same score, and an episode plays out the same alone or in a batch; every env step is inspected.
 * `dp3`: DP3's behaviour. Resets are unseeded (the suite draws from its global RNG, as DP3's
   MetaWorld does), the policy noise comes from torch's global RNG, and only the last 2 steps of each
   chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
   the score is the mean of the last 2 flags (0, 0.5 or 1, `mean_of_last_two`), as DP3's Adroit runner.
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
-gymnasium vector env with one batched policy call per chunk (same episodes, far faster).
+gymnasium vector env with one batched policy call per chunk (same episodes, far faster:
+`mbabench bench eval` measures both on one checkpoint, README "Status").
 
 What an evaluation shows besides its score (none of it touches what the policy observes):
 * for MBA policies, every chunk's predicted object motion next to the object's actual poses
@@ -126,18 +127,52 @@ def _video_frames(env, which: list[int], size: int) -> dict:
         raise MbabenchError("this suite's env cannot render rollout videos (it has no video_frame)") from None
 
 
+class EvalEnvs:
+    """The evaluation's vector env, built on first use and kept for a run's later evaluations.
+
+    Building 10-20 simulator envs (a GL context and a scene each) took ~1.5 s per env here, as long
+    as rendering 100 steps; a training run evaluates several times with the same settings. Episodes
+    are unaffected: every evaluation resets every env (seeded, under the mbabench protocol); DP3 too
+    keeps one env runner for the whole run. Use as a context manager, or `close()` it.
+    """
+
+    def __init__(self, spec: TaskSpec, config: EvalConfig):
+        self.spec, self.config = spec, config
+        self._env, self._n = None, 0
+
+    def get(self, n: int):
+        if self._env is None or self._n != n:
+            self.close()
+            self._env, self._n = _make_vector_env(self.spec, n, self.config), n
+        return self._env
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+    def __enter__(self) -> "EvalEnvs":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 @torch.no_grad()
 def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
              use_pc_color: bool = False, video_episodes: int | None = None, video_dir=None,
-             video_prefix: str = "") -> EvalOutcome:
+             video_prefix: str = "", precision: str = "fp32", envs: "EvalEnvs | None" = None) -> EvalOutcome:
     """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel.
 
     With `video_episodes` (default config.video_episodes) > 0 and a `video_dir`, the first
-    episodes are also written to `<video_dir>/<video_prefix>episode<k>.mp4`.
+    episodes are also written to `<video_dir>/<video_prefix>episode<k>.mp4`. `precision` is the
+    profile's `training.precision` (already resolved); `envs` keeps the vector env between calls
+    (the trainer's evaluations), else one is built and closed here.
     """
     from pathlib import Path
 
     from mbabench.motion import chunk_record, mean_errors, motion_lead
+    from mbabench.precision import autocast
     from mbabench.video import EpisodeRecorder
 
     n = config.episodes if episodes is None else episodes  # 0 is refused, not read as "the default"
@@ -148,12 +183,14 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     max_steps = min(spec.eval_steps, config.max_steps or spec.eval_steps)
     seeds = episode_seeds(n, config)
     dp3 = config.protocol == "dp3"
-    generator = None if dp3 else torch.Generator(device=device).manual_seed(config.seed_base)
+    # One noise generator per episode, seeded with its reset seed: an episode's actions do not depend
+    # on which other episodes share its batch (so batched and one-by-one evaluation agree).
+    generator = None if dp3 else [torch.Generator(device=device).manual_seed(s) for s in seeds]
     To, Ta = policy.n_obs_steps, policy.n_action_steps
     n_video = min(n, config.video_episodes if video_episodes is None else video_episodes) if video_dir is not None else 0
     lead = motion_lead(policy)  # the frames the object head's targets are shifted by (dataset alignment)
     recorders = [EpisodeRecorder(To, lead) for _ in range(n_video)]
-    env = _make_vector_env(spec, n, config)
+    env = _make_vector_env(spec, n, config) if envs is None else envs.get(n)
     try:
         obs, _ = env.reset(seed=None if dp3 else seeds)
         missing = [k for k in policy.obs_keys if k not in obs]
@@ -173,7 +210,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
         success_any = np.zeros(n, dtype=bool)
         last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
         while active.any():
-            out = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)
+            with autocast(device, precision):
+                out = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)
             chunk = out["action"].detach().cpu().numpy().astype(np.float32)
             if "object_motion" in out and has_pose:  # an MBA policy: keep what its object head predicted
                 motion = out["object_motion"].detach().cpu().numpy().astype(np.float64)
@@ -208,7 +246,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
                     success_any[i] |= any(inspected)
                     last_flags[i] = inspected
     finally:
-        env.close()
+        if envs is None:
+            env.close()
     score = SCORING[(success_rule(spec, config.protocol), config.protocol)]
     success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
@@ -250,6 +289,9 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     config = override_profile(profile, overrides).eval
     config = config if protocol is None else dc.replace(config, protocol=protocol)
     n = config.episodes if episodes is None else episodes
+    from mbabench.precision import resolve_precision
+
+    precision = resolve_precision(profile.training.precision, dev)
     return evaluate(policy, spec, config, episodes=episodes, device=dev, use_pc_color=profile.dp3.use_pc_color,
                     video_episodes=n if video else 0, video_dir=folder / C.RUN_VIDEOS if video else None,
-                    video_prefix="eval_")
+                    video_prefix="eval_", precision=precision)

@@ -43,6 +43,15 @@ class TrainingConfig:
     """DP3's downsampling of training episodes (DexArt: 90); None keeps all"""
     num_workers: int = 0
     """DataLoader workers (the demo store is in memory; 0 is fastest on a few cores)"""
+    precision: str = "fp32"
+    """`fp32` or `bf16` (torch.autocast for training and evaluation; normalizers, scheduler arithmetic,
+    loss reduction, optimizer and EMA stay fp32); bf16 falls back to fp32 where unsupported"""
+    fast_path: bool = True
+    """the fast hot path (critical-point PointNet backward, channels-last bf16 images); False = the
+    plain eager reference implementation (same parameters and maths; `mbabench bench` compares them)"""
+    compile: bool = False
+    """torch.compile the PointNet's per-point MLP (opt-in: needs a C++ compiler on CPU; pays a
+    one-off compile of tens of seconds, see README)"""
     max_steps_per_epoch: int | None = None
     """cap on batches per epoch (Diffusion Policy's debug `max_train_steps`), so that `smoke` stays
     seconds long on a full 100-demo store; None = one full pass, DP3's epoch"""
@@ -60,6 +69,13 @@ class TrainingConfig:
                 raise MbabenchError(f"training.{name} must be >= 1 or none, got {getattr(self, name)}")
         if self.lr <= 0 or self.lr_warmup_steps < 0 or self.num_workers < 0:
             raise MbabenchError("training.lr must be > 0, training.lr_warmup_steps and training.num_workers >= 0")
+
+
+    def __post_init__(self):
+        from mbabench.precision import PRECISIONS
+
+        if self.precision not in PRECISIONS:
+            raise MbabenchError(f"training.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,17 +131,20 @@ PROFILES: dict[str, Profile] = {
     # episodes at epochs 0, 10, 20 (the last = the final checkpoint), the first 2 of each also written as
     # rollout videos (one more render per step of those episodes, then encoding); run times per policy are in
     # docs/measurements.md (DP is ResNet-18 bound, hence its longer runs).
-    # DP resizes the 84x84 renders to 64 and crops 58 (the 76/84 ratio) to keep ResNet-18 affordable;
+    # bf16 autocast: on this AMX CPU the training step is 2.2-2.6x faster than fp32 eager (`mbabench
+    # bench policy`), and drawer-open success held (docs/measurements.md).
+    # DP resizes the 84x84 renders to 48 and crops 44 (about the 76/84 ratio) to keep ResNet-18
+    # affordable: it reached the same drawer-open success as 64/58 at about 0.74x the run time;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
     # DP predicts the clean `sample` here, not `epsilon` as in the paper profile: in a cpu run's few
     # hundred steps epsilon-DP's sampled actions came no closer to the held-out demo than zeros and it
     # never succeeded, while sample-DP learned (numbers: docs/measurements.md).
     "cpu": Profile(
         "cpu",
-        training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5),
+        training=TrainingConfig(num_epochs=21, batch_size=64, lr=3e-4, lr_warmup_steps=50, checkpoint_every=5, precision="bf16"),
         eval=EvalConfig(rollout_every=10, episodes=10, video_episodes=2),
         dp3=DP3Config(unet=_CPU_UNET),
-        dp=DPConfig(image_size=64, crop_size=58, unet=_CPU_UNET,
+        dp=DPConfig(image_size=48, crop_size=44, unet=_CPU_UNET,
                     scheduler=SchedulerConfig(prediction_type="sample", num_inference_steps=10)),
     ),
     # Seconds: tiny widths, 2 epochs, 2 episodes of 16 steps.
