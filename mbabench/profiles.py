@@ -128,8 +128,9 @@ PROFILES: dict[str, Profile] = {
     # episodes at epochs 0, 10, 20 (the last = the final checkpoint), the first 2 of each also written as
     # rollout videos (one more render per step of those episodes, then encoding); run times per policy are in
     # docs/measurements.md (DP is ResNet-18 bound, hence its longer runs).
-    # bf16 autocast: on this AMX CPU the training step is 2.2-2.6x faster than fp32 eager (`mbabench
-    # bench policy`), and drawer-open success held (docs/measurements.md).
+    # bf16 autocast: on this AMX CPU the training step with the fast path is 1.1-2.0x faster than
+    # fp32 eager (`mbabench bench policy`; DP3 most), and success held within 10-episode noise
+    # (README "Status"); inference at batch 1 is slower in bf16 here, a few seconds per evaluation.
     # DP resizes the 84x84 renders to 48 and crops 44 (about the 76/84 ratio) to keep ResNet-18
     # affordable: it reached the same drawer-open success as 64/58 at about 0.74x the run time;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.
