@@ -260,8 +260,23 @@ def profile_to_dict(profile: Profile) -> dict:
     return dataclasses.asdict(profile)
 
 
+# Fields added after v0.1.0 whose default changes what a run does, with the value every run written
+# before the field existed behaved as. A config.json that lacks one of them is read with this value,
+# not today's default, so that re-evaluating an old run (`eval --video`, the motion error) or resuming
+# it does not silently switch its object targets, precision or demo actions; a plain `train` of such a
+# run's key then says "different configuration" instead of continuing under new settings.
+LEGACY_DEFAULTS: dict[str, Any] = {
+    "mba.motion_window": "observed",   # v0.1.0 read object_motion at the observed frames
+    "training.precision": "fp32",
+    "training.fast_path": False,       # the plain eager path (the fast one matches it within tolerance)
+    "training.clip_actions": False,
+    "eval.video_episodes": 0,
+}
+
+
 def profile_from_dict(raw: dict) -> Profile:
-    """Rebuild a profile from its config.json form (values re-checked through the override parser)."""
+    """Rebuild a profile from its config.json form (values re-checked through the override parser);
+    fields the stored profile predates take their `LEGACY_DEFAULTS` value."""
     base = resolve_profile(raw["name"])
     flat: dict[str, Any] = {}
 
@@ -273,6 +288,8 @@ def profile_from_dict(raw: dict) -> Profile:
                 flat[f"{prefix}{k}"] = v
 
     walk({k: v for k, v in raw.items() if k != "name"}, "")
+    for key, value in LEGACY_DEFAULTS.items():
+        flat.setdefault(key, value)
     return resolve_profile(base.name, flat)
 
 

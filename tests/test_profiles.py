@@ -49,3 +49,15 @@ def test_fields_validated_together_can_change_together_in_any_order():
     a = resolve_profile("cpu", {"dp.image_size": "16", "dp.crop_size": "16"})
     b = resolve_profile("cpu", {"dp.crop_size": "16", "dp.image_size": "16"})
     assert a == b and (a.dp.image_size, a.dp.crop_size) == (16, 16)
+
+
+def test_a_config_written_before_a_behaviour_field_existed_loads_with_the_old_behaviour():
+    """A v0.1.0 run's config.json has no mba.motion_window / training.precision / ...: re-evaluating or
+    resuming it must keep the targets and arithmetic it was trained with, not today's defaults."""
+    stored = json.loads(profile_json(PROFILES["cpu"]))
+    del stored["mba"]["motion_window"], stored["training"]["precision"], stored["eval"]["video_episodes"]
+    old = profile_from_dict(stored)
+    assert old.mba.motion_window == "observed" and old.training.precision == "fp32" and old.eval.video_episodes == 0
+    assert old != PROFILES["cpu"]  # so `train` refuses to resume it under the new settings
+    # a config written today keeps what it says
+    assert profile_from_dict(json.loads(profile_json(PROFILES["cpu"]))) == PROFILES["cpu"]
