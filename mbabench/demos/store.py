@@ -45,15 +45,21 @@ def integrity_record(arr: np.ndarray, stored) -> dict[str, int]:
     return {"chunks": int(stored.nchunks_initialized), "crc32": array_crc32(arr)}
 
 
+def _regenerate_hint(path: Path) -> str:
+    """The command that replaces a damaged store (`generate-demos` skips a complete one without --force)."""
+    path = Path(path)
+    return f"regenerate it: mbabench generate-demos --tasks {path.parent.name}/{path.stem} --force"
+
+
 def verify_array(path: Path, name: str, arr: np.ndarray, stored, record: dict) -> None:
     """Refuse an array whose chunk files or contents differ from what was written (names the array)."""
     found = int(stored.nchunks_initialized)
     if found != int(record["chunks"]):
         raise MbabenchError(f"{path}: {name} is damaged: {found} of its {record['chunks']} chunk files are present "
-                            "(missing chunks would read as zeros); regenerate the store")
+                            f"(missing chunks would read as zeros); {_regenerate_hint(path)}")
     if array_crc32(arr) != int(record["crc32"]):
         raise MbabenchError(f"{path}: {name} does not match the checksum recorded when the store was written "
-                            "(its contents changed); regenerate the store")
+                            f"(its contents changed); {_regenerate_hint(path)}")
 
 
 def store_path(out: Path | str, task_id: str) -> Path:

@@ -35,8 +35,10 @@ def test_every_chunk_is_written_and_recorded_even_all_zero_ones(tmp_path):
 def test_a_deleted_chunk_is_refused_naming_the_array(tmp_path):
     path = write_store(tmp_path / "s.zarr", _episodes(), {})
     _chunk_files(path, "action")[1].unlink()
-    with pytest.raises(MbabenchError, match=r"data/action is damaged: 2 of its 3 chunk files are present"):
+    with pytest.raises(MbabenchError, match=r"data/action is damaged: 2 of its 3 chunk files are present") as err:
         DemoStore(path)
+    # the message names the command that replaces it (generate-demos skips a complete store without --force)
+    assert "generate-demos --tasks" in str(err.value) and "--force" in str(err.value)
     DemoStore(path, keys=("state",))  # the arrays a reader does not load are not its concern
 
 
