@@ -2,7 +2,9 @@
 #   mbabench sweep --study mba-cpu --workers 2          # resumable: run it again after any stop
 #   mbabench report --study mba-cpu --format latex,markdown
 #
-# SCHEDULE NOT YET PILOTED. The epochs / evaluation schedule below is an estimate written before the
+# PILOT SO FAR (results/README.md): disassemble DP3 seed 0 under this schedule: 0/0/15/30/20/20%,
+# top-5 17%, 31 min on a shared core (off the floor); its DP3+MBA pilot has not finished yet.
+# SCHEDULE NOT YET FULLY PILOTED. The epochs / evaluation schedule below is an estimate written before the
 # sped-up `cpu` profile (issue 11) had landed; no training run of this study has been made. Pilot it
 # first, one seed per task, into a separate folder (the pilot's schedule may change, and a run folder
 # of the study must never hold a run trained under another schedule):
