@@ -3,7 +3,8 @@
 #   mbabench report --study mba-cpu --format latex,markdown
 #
 # PILOT SO FAR (results/README.md): disassemble DP3 seed 0 under this schedule: 0/0/15/30/20/20%,
-# top-5 17%, 31 min on a shared core (off the floor); its DP3+MBA pilot has not finished yet.
+# top-5 17%, 31 min on a shared core (off the floor); its DP3+MBA pilot stopped at epoch 22 (~24 s/epoch
+# on a shared core, projecting ~42 min: possibly over budget; finish it before the study).
 # SCHEDULE NOT YET FULLY PILOTED. The epochs / evaluation schedule below is an estimate written before the
 # sped-up `cpu` profile (issue 11) had landed; no training run of this study has been made. Pilot it
 # first, one seed per task, into a separate folder (the pilot's schedule may change, and a run folder
