@@ -42,6 +42,10 @@ profile: cpu
 out: results/mba-cpu
 overrides:
   eval.episodes: 20
+  # No rollout videos in the study (the cpu profile writes 2 per evaluation, ~1/3 of an evaluation's
+  # time); scores are identical with and without (tests/test_evaluate_video.py). For a run's videos afterwards:
+  #   mbabench eval --run results/mba-cpu/<task>/<policy>/cpu/seed<k> --video --episodes 2
+  eval.video_episodes: 0
 grids:
   - tasks: [metaworld/disassemble, metaworld/bin-picking, metaworld/sweep-into, metaworld/dial-turn,
             metaworld/box-close, metaworld/drawer-open, metaworld/coffee-push]
