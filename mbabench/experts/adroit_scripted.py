@@ -23,10 +23,17 @@ its palm to face the lever (ARRz), puts the grasp site on the now vertical lever
 round it and pulls the handle along the door's arc; at 0.9 rad it lets go and the door swings on
 past the 1.4 rad goal (the arm's reach ends near 1.3 rad).
 
+Hammer (`HammerExpert`): the hammer always starts at the same pose (only the board's height is
+randomised), so the grasp is open-loop: the arm pitches the palm down onto the handle, the fingers
+and thumb close round it and the arm pitches back up, lifting the hammer. Its arm has only the two
+forearm rotations, so from there the controller treats the head's striking face as a point fixed in
+the palm (the grasp is rigid enough) and moves it by IK on ARRx/ARRy: ulnar deviation (WRJ1 at its
+limit) turns the face toward the nail's axis, the face goes behind the nail head, then pushes
+through it along the nail's axis, in one stroke, to past the goal (VRL3's agents learn their own
+swing; the task, its success rule and the nail's 2.5 N friction are untouched).
+
 Pen (`PenExpert`): sampling-based MPC, the route the issue suggested for in-hand reorientation (see
-the class). Hammer: none yet. Its arm has only the two forearm rotations, so the palm cannot move
-toward the board (world y); a grasp of the handle from above with the fingers' curl pushes the
-hammer back toward the wrist (explored, not solved).
+the class).
 """
 
 from __future__ import annotations
@@ -76,8 +83,10 @@ class _Arm:
         a = self.actuator[j]
         self.ctrl[a] = (-self.m.actuator_biasprm[a, 1] * q - self.m.actuator_biasprm[a, 0]) / self.m.actuator_gainprm[a, 0]
 
-    def solve(self, target: np.ndarray, iters: int = 8, damping: float = 1e-4) -> np.ndarray:
-        """Arm joint values that put the site at `target` (3,), from the current state (other joints fixed)."""
+    def solve(self, target: np.ndarray, iters: int = 8, damping: float = 1e-4,
+              held: tuple[int, np.ndarray] | None = None) -> np.ndarray:
+        """Arm joint values that put the site at `target` (3,), from the current state (other joints fixed).
+        `held` = (body, point in the body's frame) moves that point instead of the site (a held tool's tip)."""
         import mujoco
 
         m, s = self.m, self.scratch
@@ -86,15 +95,21 @@ class _Arm:
         for _ in range(iters):
             mujoco.mj_kinematics(m, s)
             mujoco.mj_comPos(m, s)
-            mujoco.mj_jacSite(m, s, jac, None, self.site)
+            if held is None:
+                point = s.site_xpos[self.site]
+                mujoco.mj_jacSite(m, s, jac, None, self.site)
+            else:
+                body, local = held
+                point = s.xpos[body] + s.xmat[body].reshape(3, 3) @ local
+                mujoco.mj_jac(m, s, jac, None, point, body)
             J = jac[:, self.dof]
-            dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(3), target - s.site_xpos[self.site])
+            dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(3), target - point)
             s.qpos[self.qadr] = np.clip(s.qpos[self.qadr] + dq, self.lo, self.hi)
         return s.qpos[self.qadr].copy()
 
-    def reach(self, target: np.ndarray) -> None:
+    def reach(self, target: np.ndarray, held: tuple[int, np.ndarray] | None = None) -> None:
         """Servo the arm toward the IK solution for `target`, rate-limited, with gravity compensation."""
-        q = self.solve(target)
+        q = self.solve(target, held=held)
         self.q_cmd = self.q_cmd + np.clip(q - self.q_cmd, -self.rate, self.rate)
         d = self.d
         q = self.q_cmd + self.kp * (self.q_cmd - d.qpos[self.qadr]) - self.kd * d.qvel[self.dof]
@@ -238,6 +253,65 @@ class DoorExpert(_AdroitScripted):
         arm.reach(target)
 
 
+class HammerExpert(_AdroitScripted):
+    """Grasp the handle from above, lift, turn the head's face toward the nail and drive it in (module docstring)."""
+
+    arm_joints = ("ARRx", "ARRy")  # IK on the hammer's face; the wrist is set directly
+    rate = 0.08
+    DOWN, LIFT = 0.2, -0.2  # ARRx: palm onto the handle (the hammer always starts at the same pose), lifted
+    FLEX = 1.2  # finger curl round the handle
+    THUMB = {"THJ4": 0.5, "THJ3": 1.0, "THJ1": 0.3, "THJ0": -0.5}
+    ULNAR = -0.52  # WRJ1 at its limit: turns the face toward +x, along the nail
+    FACE = np.array([-0.24, 0.0, -0.04])  # centre of the head's striking face, in the hammer's frame
+    FLEXION = 0.0  # WRJ0
+    BACK, THROUGH = 0.1, 0.08  # pre-strike distance behind the nail head; how far past the goal to drive
+
+    def __init__(self, spec: TaskSpec):
+        super().__init__(spec)
+        m, sim = self.m, self.sim
+        self.palm = m.body("palm").id
+        self.hammer = sim.obj_body_id
+        self.nail_head, self.goal = sim.target_obj_site_id, sim.goal_site_id
+        self.board = sim.target_body_id
+
+    def control(self) -> None:
+        d, arm, t = self.d, self.arm, self.t
+        since = t - self.t_phase
+        for j in FINGER_FLEX:
+            arm.set_joint_target(j, self.FLEX * float(np.clip((t - 10) / 6, 0.0, 1.0)))
+        if t >= 10:
+            for j, v in self.THUMB.items():
+                arm.set_joint_target(j, v)
+        if self.phase == 0:  # palm down onto the handle, then the fingers close
+            arm.set_joint_target("ARRx", self.DOWN * min(t / 8, 1.0))
+            if t >= 20:
+                self._next(1)
+            return
+        if self.phase == 1:  # lift
+            arm.set_joint_target("ARRx", self.DOWN + (self.LIFT - self.DOWN) * min(since / 10, 1.0))
+            if since >= 15:
+                arm.start()  # IK from here on starts from the measured arm joints
+                self.arm.set_joint_target("WRJ1", 0.0)
+                self._next(2)
+            return
+        # the face centre, as a point fixed in the palm's frame (the grasp is rigid enough)
+        R_h = d.xmat[self.hammer].reshape(3, 3)
+        face = d.xpos[self.hammer] + R_h @ self.FACE
+        R_p = d.xmat[self.palm].reshape(3, 3)
+        held = (self.palm, R_p.T @ (face - d.xpos[self.palm]))
+        push = -d.xmat[self.board].reshape(3, 3)[:, 2]  # into the board, along the nail
+        head = d.site_xpos[self.nail_head]
+        self.arm.set_joint_target("WRJ1", self.ULNAR * min(since / 8, 1.0) if self.phase == 2 else self.ULNAR)
+        self.arm.set_joint_target("WRJ0", self.FLEXION)
+        if self.phase == 2:  # face behind the nail head
+            target = head - self.BACK * push
+            if (since > 8 and np.linalg.norm(face - target) < 0.015) or since > 25:
+                self._next(3)
+        else:  # drive it in
+            target = d.site_xpos[self.goal] + self.THROUGH * push
+        arm.reach(target, held=held)
+
+
 class PenExpert(_AdroitScripted):
     """Sampling-based MPC (MPPI over `samples` open-loop action sequences of `horizon` policy steps) on
     the pen task's own model, through `mujoco.rollout`; cost per policy step: 1 - cos(pen axis, target
@@ -307,7 +381,7 @@ class PenExpert(_AdroitScripted):
         return plan[0].astype(np.float32)
 
 
-EXPERTS = {"door": DoorExpert, "pen": PenExpert}
+EXPERTS = {"door": DoorExpert, "hammer": HammerExpert, "pen": PenExpert}
 
 
 def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> _AdroitScripted:
@@ -315,7 +389,4 @@ def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> _AdroitScript
         raise MbabenchError(f"{spec.id}: the Adroit scripted expert is for Adroit tasks")
     if checkpoint is not None:
         raise MbabenchError(f"{spec.id}: the scripted expert takes no checkpoint (got {checkpoint})")
-    if spec.name not in EXPERTS:
-        raise MbabenchError(f"{spec.id}: no scripted Adroit expert for {spec.name} yet (have: {', '.join(EXPERTS)}); "
-                            f"its demos need a VRL3 checkpoint (`mbabench train-expert --task {spec.id} --profile paper`)")
     return EXPERTS[spec.name](spec)

@@ -1,5 +1,7 @@
 """Adroit scripted experts succeed on a fixed seed; their state comes from obs["sim_state"]."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from mbabench.suites.adroit import set_sim_state
 from mbabench.tasks import get_task
 
 
-@pytest.mark.parametrize("task", ["adroit/door"])
+@pytest.mark.parametrize("task", ["adroit/door", "adroit/hammer"])
 def test_scripted_expert_succeeds_on_a_fixed_seed(task):
     res = evaluate_expert(get_task(task), "adroit_scripted", episodes=1, seed=0)
     (ep,) = res.episodes
@@ -34,11 +36,32 @@ def test_sim_state_round_trips_into_a_copy_of_the_env():
     np.testing.assert_allclose(copy.data.site_xpos, env.data.site_xpos, atol=1e-9)
 
 
-def test_hammer_has_no_scripted_expert_yet():
+def test_scripted_expert_refuses_a_checkpoint():
+    from mbabench.experts.adroit_scripted import load_expert
+
+    with pytest.raises(MbabenchError, match="takes no checkpoint"):
+        load_expert(get_task("adroit/hammer"), Path("some/checkpoint.pt"))
+
+
+def test_hammer_expert_drives_the_nail_in_on_every_board_height():
+    """The board's height is the hammer task's only randomness: the lowest and highest boards both succeed."""
+    spec = get_task("adroit/hammer")
+    env = make_env(spec, render=False)
     from mbabench.experts import resolve_expert
 
-    with pytest.raises(MbabenchError, match="no scripted Adroit expert for hammer"):
-        resolve_expert(get_task("adroit/hammer"), "adroit_scripted")
+    _, expert = resolve_expert(spec, "adroit_scripted")
+    init = env.get_env_state()
+    for z in (0.1, 0.25):  # the ends of the reset's U(0.1, 0.25)
+        board = init["board_pos"].copy()
+        board[2] = z
+        state = {"qpos": init["qpos"], "qvel": init["qvel"], "board_pos": board}
+        obs, _ = env.reset(seed=0, options={"initial_state_dict": state})
+        assert env.get_env_state()["board_pos"][2] == z
+        expert.reset()
+        for _ in range(spec.episode_length):
+            obs, _, _, _, info = env.step(expert.act(obs))
+        assert info["success"], z
+    env.close()
 
 
 # Attempt 13 of seed 0 (eval-expert episode 13): succeeds from step 5 to the end and passes DP3's filter.
