@@ -29,7 +29,10 @@ suites:
     success: any_step
   adroit:
     expert: vrl3
-    fallback_expert: adroit_scripted  # privileged-state controllers when no VRL3 checkpoint exists (README deviations)
+    # privileged-state experts when no VRL3 checkpoint exists (README deviations): door and hammer are
+    # scripted controllers, pen is sampling-based MPC (mbabench/experts/adroit_scripted.py); their
+    # eval-expert scores are in the README's status table
+    fallback_expert: adroit_scripted
     num_demos: 10
     action_repeat: 2
     agent_pos_dim: 24

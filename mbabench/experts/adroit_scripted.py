@@ -317,11 +317,22 @@ class PenExpert(_AdroitScripted):
     the pen task's own model, through `mujoco.rollout`; cost per policy step: 1 - cos(pen axis, target
     axis) + distance from the hand's ball + a penalty below `Z_MIN` (the pen falling off the hand)."""
 
-    # Chosen on 8 episodes each (seed 0): (16, 6) 1/8, (12, 10) 2/8, W_DIST 4 + W_VEL 0.3 2/8, sigma 0.2 0/8.
-    samples, horizon, sigma, temperature = 12, 10, 0.3, 0.02
+    # Chosen on attempts 0-9 of seed 0 (successes that end with the pen dropped not counted): the old
+    # (12 samples, 10 steps, sigma 0.3, full-rate model) 4/10; with the planning model at twice the
+    # timestep, 24 samples 5/10, 36 samples 4/10, 24 samples + sigma 0.4 5/10, 48 samples + sigma 0.4
+    # 7/10; worse: smooth (knot-interpolated) noise 3/10, horizon 16-20 2-3/10, an alignment hinge cost
+    # + pen angular-velocity cost 1/10, W_DIST 8 3/10, W_VEL 1 at most 3/10. Earlier (8 episodes, full-rate
+    # model): (16, 6) 1/8, (12, 10) 2/8, sigma 0.2 0/8.
+    samples, horizon, sigma, temperature = 48, 10, 0.4, 0.02
+    # The planning model's timestep is `coarsen` x the env's (5 instead of 10 physics steps per policy
+    # step): half the cost per rollout, close enough to the env's contacts to plan with; the episode
+    # itself always runs the env's own model.
+    coarsen = 2
     W_DIST, Z_MIN, W_LOW, W_DROP, W_VEL = 4.0, 0.18, 20.0, 10.0, 0.3
 
     def __init__(self, spec: TaskSpec):
+        import copy
+
         import mujoco
 
         super().__init__(spec)
@@ -329,6 +340,8 @@ class PenExpert(_AdroitScripted):
         self.rollout_data, self.fk = mujoco.MjData(m), mujoco.MjData(m)
         self.state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.substeps = spec.action_repeat * sim.frame_skip
+        self.plan_model = copy.copy(m)  # physics only: the costs read positions through `fk` on the synced model
+        self.plan_model.opt.timestep = m.opt.timestep * self.coarsen
         self.pen_dof = [m.jnt_dofadr[m.joint(j).id] for j in ("OBJTx", "OBJTy", "OBJTz")]
 
     def reset(self) -> None:
@@ -369,9 +382,10 @@ class PenExpert(_AdroitScripted):
         noise = self.rng.standard_normal((self.samples, self.horizon, m.nu)) * self.sigma
         noise[0] = 0.0  # the nominal itself
         plans = np.clip(self.nominal[None] + noise, -1.0, 1.0)
-        ctrl = np.repeat(sim.act_mean + plans * sim.act_rng, self.substeps, axis=1)
-        states, _ = mujoco.rollout.rollout(m, self.rollout_data, state, ctrl)
-        ends = states[:, self.substeps - 1::self.substeps]  # the state after each policy step
+        sub = self.substeps // self.coarsen
+        ctrl = np.repeat(sim.act_mean + plans * sim.act_rng, sub, axis=1)
+        states, _ = mujoco.rollout.rollout(self.plan_model, self.rollout_data, state, ctrl)
+        ends = states[:, sub - 1::sub]  # the state after each policy step
         cost = self._costs(ends.reshape(-1, ends.shape[-1])).reshape(self.samples, self.horizon)
         total = cost @ np.linspace(0.5, 1.5, self.horizon)  # later steps weigh more
         weights = np.exp(-(total - total.min()) / self.temperature)

@@ -64,7 +64,7 @@ def test_hammer_expert_drives_the_nail_in_on_every_board_height():
     env.close()
 
 
-# Attempt 13 of seed 0 (eval-expert episode 13): succeeds from step 5 to the end and passes DP3's filter.
+# Attempt 13 of seed 0 (eval-expert episode 13): first aligned at step 6, aligned at the end, passes DP3's filter.
 PEN_SUCCESS_ATTEMPT = 13
 
 
@@ -89,7 +89,7 @@ def _episode(task: str, seed: int) -> dict:
 
 
 def test_pen_mpc_succeeds_on_a_fixed_seed():
-    """Pen's MPC succeeds on a known seed (about 12 s on one core); its rate is measured with eval-expert."""
+    """Pen's MPC succeeds on a known seed (about 20 s on a shared core); its rate is measured with eval-expert."""
     from mbabench.demos.generate import episode_seed
 
     ep = _episode("adroit/pen", episode_seed(0, "adroit/pen", PEN_SUCCESS_ATTEMPT))
