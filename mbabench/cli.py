@@ -106,6 +106,12 @@ def train_expert_cmd(
     demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
                                          "store (data/adroit/<task>.zarr from generate-demos) or DAPG-style paths (.npz)"),
     stage2_updates: Optional[int] = typer.Option(None, help="VRL3: offline updates on --demos (default: the profile's)"),
+    stage2_bc_weight: Optional[float] = typer.Option(None, help="VRL3: weight of a behaviour-cloning term in the actor "
+                                                     "loss of those updates (VRL3's stage2_bc_weight; default 0)"),
+    eval_every: Optional[int] = typer.Option(None, help="VRL3: frames between evaluations (default: the profile's)"),
+    snapshots: bool = typer.Option(False, "--snapshots", help="VRL3: keep the checkpoint of every evaluation as "
+                                   "<out>/<suite>/<task>/snapshots/frame<N>.pt (the first right after stage 2), "
+                                   "for eval-expert"),
     warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
                                              "(default: the profile's; 0 = from scratch, as DexArt)"),
 ) -> None:
@@ -118,15 +124,22 @@ def train_expert_cmd(
         raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
     if warm_start is not None and spec.suite != "dexart":
         raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
-    if (stage2_updates is not None or demos is not None) and spec.suite != "adroit":
-        raise MbabenchError(f"--demos and --stage2-updates are for Adroit's VRL3 expert, not {spec.id}")
+    vrl3_only = {"--demos": demos, "--stage2-updates": stage2_updates, "--stage2-bc-weight": stage2_bc_weight,
+                 "--eval-every": eval_every, "--snapshots": snapshots or None, "--encoder": encoder,
+                 "--frames": frames}
+    given = [name for name, value in vrl3_only.items() if value is not None]
+    if given and spec.suite != "adroit":
+        raise MbabenchError(f"{', '.join(given)}: for Adroit's VRL3 expert, not {spec.id}")
+    if timesteps is not None and spec.suite != "dexart":
+        raise MbabenchError(f"--timesteps is for DexArt's PPO expert, not {spec.id} (VRL3 takes --frames)")
     if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
         from mbabench.demos.store import episode_actions
 
         demos = episode_actions(demos, spec.id)
     ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
                         device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start,
-                        stage2_updates=stage2_updates)
+                        stage2_updates=stage2_updates, stage2_bc_weight=stage2_bc_weight, eval_every_frames=eval_every,
+                        snapshots=snapshots or None)
     console.print(f"expert checkpoint: {ckpt}")
 
 

@@ -41,7 +41,7 @@ def test_eval_expert_of_a_do_nothing_expert_scores_zero(monkeypatch):
 
 
 @pytest.mark.parametrize("expert, message", [("nonsense", "unknown expert 'nonsense'"),
-                                             ("ppo", "the ppo expert is a dexart expert, not a adroit one"),
+                                             ("ppo", "the ppo expert is for dexart tasks, not adroit ones"),
                                              ("scripted", "metaworld expert")])
 def test_bad_expert_is_a_one_line_error(expert, message):
     with pytest.raises(MbabenchError, match=message):
@@ -55,4 +55,4 @@ def test_bad_expert_through_the_cli_exits_non_zero():
     proc = subprocess.run([sys.executable, "-m", "mbabench", "eval-expert", "--task", "adroit/door", "--expert", "ppo"],
                           capture_output=True, text=True)
     assert proc.returncode != 0
-    assert "dexart expert" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "for dexart tasks" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -93,7 +93,7 @@ def resolve_expert(spec: TaskSpec, expert: str | Path | None = None) -> tuple[st
         raise MbabenchError(f"unknown expert {str(expert)!r}: neither an expert kind ({', '.join(KINDS)}) nor an "
                             "existing checkpoint path")
     if KINDS[kind][1] != spec.suite:
-        raise MbabenchError(f"{spec.id}: the {kind} expert is a {KINDS[kind][1]} expert, not a {spec.suite} one")
+        raise MbabenchError(f"{spec.id}: the {kind} expert is for {KINDS[kind][1]} tasks, not {spec.suite} ones")
     return kind, _module(spec, kind).load_expert(spec, checkpoint)
 
 

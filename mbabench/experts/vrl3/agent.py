@@ -58,7 +58,8 @@ class VRL3Agent(nn.Module):
             next_h = self.features(next_image, batch["next_sensor"])  # no target encoder (§4.2)
         metrics = self._update_critic(h, batch["action"], batch["reward"], batch["discount"], next_h, std,
                                       conservative=stage == 2)
-        metrics.update(self._update_actor(h.detach(), std))
+        bc_weight = p.stage2_bc_weight if stage == 2 else 0.0
+        metrics.update(self._update_actor(h.detach(), std, batch["action"], bc_weight))
         with torch.no_grad():
             for tp, op in zip(self.critic_target.parameters(), self.critic.parameters()):
                 tp.lerp_(op, p.critic_target_tau)
@@ -113,13 +114,15 @@ class VRL3Agent(nn.Module):
             loss = loss + p.cql_weight * (lse - dq.mean())
         return loss
 
-    def _update_actor(self, h, std) -> dict[str, float]:
+    def _update_actor(self, h, std, data_action=None, bc_weight: float = 0.0) -> dict[str, float]:
         p = self.profile
         mu, pre_tanh = self.actor(h)
         action = sample_action(mu, std, p.stddev_clip)
         q1, q2 = self.critic(h, action)
         loss = -torch.min(q1, q2).mean()
         loss = loss + p.pretanh_penalty * (pre_tanh.abs() - p.pretanh_threshold).clamp(min=0).pow(2).mean()
+        if bc_weight > 0:  # VRL3's BC term: MSE of the (tanh) mean to the batch's actions, demo data only in stage 2
+            loss = loss + bc_weight * F.mse_loss(mu, data_action)
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.actor_opt.step()

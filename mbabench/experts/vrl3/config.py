@@ -44,6 +44,9 @@ class VRL3Profile:
     cql_weight: float = 1.0
     cql_temp: float = 1.0
     cql_n_random: int = 10
+    stage2_bc_weight: float = 0.0
+    """stage 2 only: + this x MSE(actor mean, demo action) in the actor loss (VRL3's `stage2_bc_weight`, 0 in its
+    released config; docs/vrl3.md §6)"""
     safe_q_threshold: float = 200.0
     safe_q_factor: float = 0.5
     pretanh_threshold: float = 5.0

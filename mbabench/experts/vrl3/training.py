@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -17,25 +18,31 @@ from mbabench.experts.vrl3.agent import VRL3Agent
 from mbabench.experts.vrl3.config import CHECKPOINT, LOG, PROFILE_FILE, SUCCESS_SUBSTEPS, get_profile
 from mbabench.experts.vrl3.replay import ReplayBuffer
 from mbabench.experts.vrl3.rollout import _make_env, _pixels, demo_episodes, evaluate
-from mbabench.io import append_parquet, torch_load, torch_save, write_json
+from mbabench.io import append_parquet, atomic_path, torch_load, torch_save, write_json
 from mbabench.tasks import TaskSpec
 
 
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
           resume: bool = True, encoder_weights: str | Path | None = None, demos: str | Path | list[dict] | None = None,
-          seed: int = 1, console=None, stage2_updates: int | None = None) -> Path:
+          seed: int = 1, console=None, stage2_updates: int | None = None, stage2_bc_weight: float | None = None,
+          eval_every_frames: int | None = None, snapshots: bool = False) -> Path:
     """Train VRL3 on one Adroit task; returns `<out>/checkpoint.pt`. `budget` overrides the profile's frames,
-    `stage2_updates` its offline updates on the demos.
+    `stage2_updates` its offline updates on the demos, `stage2_bc_weight` the BC term of those updates,
+    `eval_every_frames` its evaluation period.
+    `snapshots` keeps a copy of the checkpoint at every evaluation (`<out>/snapshots/frame<N>.pt`, the
+    first one right after stage 2), so `eval-expert` can score the agent along the way.
 
     Resumable: the checkpoint (every `checkpoint_every_frames` and at the end) holds networks,
-    optimisers, counters and RNG states; the replay buffer is refilled online after a resume.
+    optimisers, counters and RNG states; after a resume the demos (if given) go back into the replay
+    buffer, which is otherwise refilled online.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     if spec.suite != "adroit":
         raise MbabenchError(f"{spec.id}: VRL3 is the Adroit expert")
     prof = get_profile(profile, frames=budget, encoder_weights=str(encoder_weights) if encoder_weights else None,
-                       stage2_updates=stage2_updates)
+                       stage2_updates=stage2_updates, stage2_bc_weight=stage2_bc_weight,
+                       eval_every_frames=eval_every_frames)
     dev = resolve_device(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -68,6 +75,13 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
         torch_save({"task": spec.id, "profile": dataclasses.asdict(prof), "agent": agent.state(),
                     "counters": counters, "rng": rng_state(numpy_rng=rng)}, ckpt_path)
 
+    def snapshot() -> None:
+        """The current checkpoint, kept as `snapshots/frame<N>.pt` (VRL3's `save_models`, at every eval)."""
+        if snapshots:
+            save()
+            with atomic_path(out / "snapshots" / f"frame{counters['frame']:08d}.pt") as tmp:
+                shutil.copyfile(ckpt_path, tmp)
+
     log_rows: list[dict] = []
 
     def log(kind: str, **values) -> None:
@@ -85,9 +99,11 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     train_env = _make_env(spec)
     eval_env = _make_env(spec)
     try:
-        if demos is not None and not counters["stage2_done"]:
+        if demos is not None:
+            # On a resume too: VRL3 keeps the demos in the replay buffer through stage 3 (until FIFO eviction).
             for ep in demo_episodes(demos if isinstance(demos, list) else Path(demos), spec, seed):
                 replay.add_episode(ep)
+        if demos is not None and not counters["stage2_done"]:
             for i in range(prof.stage2_updates):
                 metrics = agent.update(replay.sample(prof.batch_size, agent.device), stage=2)
             if prof.stage2_updates:
@@ -104,6 +120,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
             if counters["frame"] == 0:
                 res = evaluate(eval_env, agent, spec, prof.eval_episodes, seed=10_000)
                 log("eval", **res)
+                snapshot()
             metrics: dict[str, float] = {}
             while counters["frame"] < prof.frames:
                 obs, _ = train_env.reset(seed=int(rng.integers(2**31)))
@@ -136,6 +153,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                     res = evaluate(eval_env, agent, spec, prof.eval_episodes, seed=10_000 + counters["frame"])
                     log("eval", **res)
                     progress.update(bar, status=f"eval success {res['success_rate']:.2f} return {res['return']:.2f}")
+                    snapshot()
                     flush()
                 if counters["frame"] // prof.checkpoint_every_frames > last_ckpt:
                     last_ckpt = counters["frame"] // prof.checkpoint_every_frames

@@ -12,7 +12,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from mbabench.errors import MbabenchError  # noqa: E402
 from mbabench.experts import load_expert, train_expert  # noqa: E402
-from mbabench.experts.vrl3 import CHECKPOINT, LOG, load_demo_paths  # noqa: E402
+from mbabench.experts.vrl3 import CHECKPOINT, LOG, ReplayBuffer, load_demo_paths  # noqa: E402
 from mbabench.io import torch_load  # noqa: E402
 from mbabench.suites import make_env  # noqa: E402
 from mbabench.tasks import get_task  # noqa: E402
@@ -35,19 +35,31 @@ def _demo_file(tmp_path, spec):
     return path
 
 
-def test_smoke_training_with_demos_resumes_and_loads(tmp_path):
+def test_smoke_training_with_demos_resumes_and_loads(tmp_path, monkeypatch):
     # 20-step episodes keep the test fast; everything else is the registry's door task
     spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)
     demos = _demo_file(tmp_path, spec)
     assert len(load_demo_paths(demos, spec)) == 2
-    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=200, device="cpu", demos=demos)
+    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=200, device="cpu", demos=demos,
+                        stage2_bc_weight=1.0, eval_every_frames=100, snapshots=True)
     assert ckpt.name == CHECKPOINT and ckpt.is_file()
+    # a snapshot right after stage 2 (frame 0) and one per evaluation (at the end of the 40-frame episode
+    # that crosses each 100 frames, and at the end), each loadable as an expert
+    snaps = sorted(p.name for p in (ckpt.parent / "snapshots").glob("*.pt"))
+    assert snaps == ["frame00000000.pt", "frame00000120.pt", "frame00000200.pt"]
+    assert torch_load(ckpt.parent / "snapshots" / snaps[0])["counters"] == {"frame": 0, "step": 0, "episode": 0,
+                                                                            "stage2_done": True}
+    load_expert(spec, ckpt.parent / "snapshots" / snaps[0])
     log = pd.read_parquet(ckpt.parent / LOG)
     assert {"stage2", "train", "eval"} <= set(log["kind"])
     assert log.loc[log.kind == "train", "critic_loss"].notna().any()  # stage 3 updated the critic
     assert torch_load(ckpt)["counters"]["frame"] == 200
-    # resume to a larger budget: continues from frame 200, stage 2 is not redone
+    # resume to a larger budget: continues from frame 200, stage 2 is not redone, the demos are back in replay
+    added = []
+    monkeypatch.setattr("mbabench.experts.vrl3.training.ReplayBuffer.add_episode",
+                        lambda self, ep, _orig=ReplayBuffer.add_episode: (added.append(len(ep["action"])), _orig(self, ep)))
     train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=280, device="cpu", demos=demos)
+    assert added[:2] == [6, 6]  # the two 6-step demos first, then online episodes
     log2 = pd.read_parquet(ckpt.parent / LOG)
     assert torch_load(ckpt)["counters"]["frame"] == 280 and (log2.kind == "stage2").sum() == 1
     expert = load_expert(spec, tmp_path / "experts")
