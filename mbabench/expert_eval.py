@@ -55,6 +55,7 @@ def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: 
 
     if episodes <= 0:
         raise MbabenchError(f"--episodes must be positive, got {episodes}")
+    episode_seed(seed, spec.id, 0)  # a bad --seed fails before the expert and the env are built
     kind, agent = resolve_expert(spec, expert)
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
     score = SCORING[(success_rule(spec, "mbabench"), "mbabench")]

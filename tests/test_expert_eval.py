@@ -42,7 +42,7 @@ def test_eval_expert_of_a_do_nothing_expert_scores_zero(monkeypatch):
 
 @pytest.mark.parametrize("expert, message", [("nonsense", "unknown expert 'nonsense'"),
                                              ("ppo", "the ppo expert is for dexart tasks, not adroit ones"),
-                                             ("scripted", "metaworld expert")])
+                                             ("scripted", "for metaworld tasks")])
 def test_bad_expert_is_a_one_line_error(expert, message):
     with pytest.raises(MbabenchError, match=message):
         resolve_expert(get_task("adroit/door"), expert)
@@ -56,3 +56,11 @@ def test_bad_expert_through_the_cli_exits_non_zero():
                           capture_output=True, text=True)
     assert proc.returncode != 0
     assert "for dexart tasks" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_negative_seed_is_a_one_line_error_before_anything_is_built():
+    runner = CliRunner()
+    for args in (["eval-expert", "--task", "dexart/laptop", "--expert", "dexart_scripted", "--seed", "-1"],
+                 ["generate-demos", "--tasks", "adroit/door", "--seed", "-1", "--out", "unused"]):
+        res = runner.invoke(app, args)
+        assert isinstance(res.exception, MbabenchError) and str(res.exception) == "--seed must be >= 0, got -1"

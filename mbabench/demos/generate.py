@@ -65,6 +65,8 @@ class TaskReport:
 
 def episode_seed(seed: int, task_id: str, attempt: int) -> int:
     """A 31-bit seed that depends only on (base seed, task, attempt)."""
+    if int(seed) < 0:
+        raise MbabenchError(f"--seed must be >= 0, got {seed}")
     ss = np.random.SeedSequence([int(seed), zlib.crc32(task_id.encode()), int(attempt)])
     return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
@@ -249,6 +251,7 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
     expert = Path(expert) if expert is not None else None
     if episodes is not None and episodes <= 0:
         raise MbabenchError(f"--episodes must be positive, got {episodes}")
+    episode_seed(seed, "", 0)  # a bad --seed fails before any env is built
     if workers <= 0:
         raise MbabenchError(f"--workers must be positive, got {workers}")
     if dexart_expert not in DEXART_EXPERTS:
