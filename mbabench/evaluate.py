@@ -16,6 +16,16 @@ Two protocols:
   chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
   the score is the mean of the last 2 flags (0, 0.5 or 1, `mean_of_last_two`), as DP3's Adroit runner.
 
+Frames nobody reads are not rendered: the policy reads the last `n_obs_steps` observations before
+each chunk, so of a chunk's `n_action_steps` env steps only the last `n_obs_steps` need the camera
+(2 of 8 in DP and DP3), and only the keys the policy reads (no point cloud for DP). The other steps
+ask the env (`observe_keys`, suite contract) to skip them; everything else (state, object pose,
+success, rewards, videos, the motion log) is computed every step as before, and the policy gets the
+same observations (`tests/test_evaluate_skip.py`). This holds under the dp3 protocol too: DP3's
+deque quirk is about the *success flags* it inspects; its MultiStepWrapper also stacks only the last
+`n_obs_steps` observations. DexArt renders every frame (its cloud sampling draws from the env's random
+stream, which a skipped frame would shift).
+
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
 gymnasium vector env with one batched policy call per chunk (same episodes, far faster:
 `mbabench bench eval` measures both on one checkpoint, README "Status").
@@ -116,6 +126,15 @@ def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
     return gymnasium.vector.SyncVectorEnv(fns)
 
 
+def _observe_keys(env, keys) -> bool:
+    """Tell every sub-env of `env` which camera keys its next steps compute (None = all); False
+    where the suite cannot skip frames (DexArt, test envs), so the caller renders every frame."""
+    if not all(env.call("has_wrapper_attr", "observe_keys")):
+        return False
+    env.call("observe_keys", keys)
+    return True
+
+
 def _video_frames(env, which: list[int], size: int) -> dict:
     """The suite's `video_frame` of the listed sub-envs of a vector env."""
     try:
@@ -161,13 +180,15 @@ class EvalEnvs:
 @torch.no_grad()
 def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
              use_pc_color: bool = False, video_episodes: int | None = None, video_dir=None,
-             video_prefix: str = "", precision: str = "fp32", envs: "EvalEnvs | None" = None) -> EvalOutcome:
+             video_prefix: str = "", precision: str = "fp32", envs: "EvalEnvs | None" = None,
+             skip_unread_frames: bool = True) -> EvalOutcome:
     """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel.
 
     With `video_episodes` (default config.video_episodes) > 0 and a `video_dir`, the first
     episodes are also written to `<video_dir>/<video_prefix>episode<k>.mp4`. `precision` is the
     profile's `training.precision` (already resolved); `envs` keeps the vector env between calls
-    (the trainer's evaluations), else one is built and closed here.
+    (the trainer's evaluations), else one is built and closed here. `skip_unread_frames=False`
+    renders every step's observation (the same results, slower; for tests and `bench eval`).
     """
     from pathlib import Path
 
@@ -191,6 +212,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     lead = motion_lead(policy)  # the frames the object head's targets are shifted by (dataset alignment)
     recorders = [EpisodeRecorder(To, lead) for _ in range(n_video)]
     env = _make_vector_env(spec, n, config) if envs is None else envs.get(n)
+    # The steps of a chunk whose observations the next chunk reads: its last To (all if Ta <= To).
+    read_from = max(0, Ta - To)
+    observed = None  # what the envs compute now (None = every key)
+    skipping = skip_unread_frames and read_from > 0 and _observe_keys(env, None)
     try:
         obs, _ = env.reset(seed=None if dp3 else seeds)
         missing = [k for k in policy.obs_keys if k not in obs]
@@ -223,6 +248,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
             for j in range(Ta):
                 if not active.any():
                     break
+                wanted = tuple(policy.obs_keys) if j >= read_from else ()
+                if skipping and wanted != observed:
+                    _observe_keys(env, wanted)
+                    observed = wanted
                 obs, reward, terminated, truncated, info = env.step(chunk[:, j])
                 ok = np.asarray(info.get("success", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
                 # frames of the recorded episodes still running, taken before autoreset can move them
@@ -248,6 +277,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     finally:
         if envs is None:
             env.close()
+        elif skipping and observed is not None:
+            _observe_keys(env, None)  # a kept env starts its next evaluation complete
     score = SCORING[(success_rule(spec, config.protocol), config.protocol)]
     success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
     rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}

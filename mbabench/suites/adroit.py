@@ -55,7 +55,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
-from mbabench.suites.base import VideoFrame
+from mbabench.suites.base import ObservedKeys, VideoFrame
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 
 PROTOCOLS = ("mbabench", "dp3")
@@ -156,6 +156,7 @@ class AdroitEnv(gym.Env):
         self.object_id = self.model.body(spec.object).id
         self._camera = OffscreenCamera(self.model, spec.camera, self.image_size) if render else None
         self._video_camera = None  # built on the first video_frame call
+        self._observed = ObservedKeys()
         if self.with_point_cloud and spec.depth_size != self.image_size:
             # One render pass gives colours and depth; DP3's Adroit uses 84x84 for both.
             raise MbabenchError(f"{spec.id}: depth_size {spec.depth_size} must equal image_size {self.image_size}")
@@ -191,7 +192,7 @@ class AdroitEnv(gym.Env):
         state = self.sim.get_env_state()
         return np.concatenate([state["qpos"], state["qvel"], state[_SIM_EXTRA[self.task_spec.name]]]).astype(np.float64)
 
-    def _obs(self) -> dict:
+    def _obs(self, every_key: bool = False) -> dict:
         d = self.data
         obs = {
             C.AGENT_POS: d.qpos[self.task.hand_qpos].astype(np.float32),
@@ -199,17 +200,21 @@ class AdroitEnv(gym.Env):
             C.FULL_STATE: self.sim._get_obs().astype(np.float32),
             C.SIM_STATE: self.sim_state(),
         }
-        if self._camera is not None:
+        if self._camera is None:
+            return obs
+        wants = self._observed
+        if wants.any_wanted(every_key):  # else no render at all (a frame nobody reads)
             cam = self._camera
             cam.render(d)
             obs[C.IMAGE] = cam.rgb[::-1].copy()  # OpenGL's bottom-up rows -> upright
             if self.with_point_cloud:
                 depth = cam.depth()
-                world = cam.world_points(d, depth).reshape(cam.size, cam.size, 3)[::-1]  # rows top-down like the image
                 obs[C.DEPTH] = depth[::-1].copy()
-                obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
-                                                     self.task_spec.crop_min, self.task_spec.crop_max, self.num_points)
-        return obs
+                if wants.wants(C.POINT_CLOUD, every_key):  # crop + FPS, unread by image policies
+                    world = cam.world_points(d, depth).reshape(cam.size, cam.size, 3)[::-1]  # rows top-down like the image
+                    obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
+                                                         self.task_spec.crop_min, self.task_spec.crop_max, self.num_points)
+        return wants.complete(obs)
 
     # ------------------------------------------------------------------ v0 task semantics
     def _goal_and_reward(self) -> tuple[bool, float]:
@@ -239,7 +244,7 @@ class AdroitEnv(gym.Env):
         self.sim.reset(seed=seed, options=options)
         self._steps = 0
         self._recent.clear()
-        return self._obs(), {"success": False, "goal_achieved_substeps": 0, "episode_score": 0.0}
+        return self._obs(every_key=True), {"success": False, "goal_achieved_substeps": 0, "episode_score": 0.0}
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
@@ -274,6 +279,10 @@ class AdroitEnv(gym.Env):
         cam.render(self.data)
         K, T = cam.opencv_matrices(self.data)
         return VideoFrame(cam.rgb[::-1].copy(), K, T)
+
+    def observe_keys(self, keys=None) -> None:
+        """The camera keys the next steps compute (suite contract, `mbabench.suites.base`); None = all."""
+        self._observed.set(keys)
 
     def close(self) -> None:
         for cam in (self._camera, self._video_camera):

@@ -17,6 +17,13 @@ image_size=None, render=True, protocol="mbabench") -> gymnasium.Env` whose
 * optionally `video_frame(size) -> VideoFrame`: the suite's camera rendered at `size` x `size` for
   rollout videos, with the matrices that project point-cloud-frame points (object poses) into it.
   It must not change the simulation or the observations (a separate render of the same camera).
+* optionally `observe_keys(keys)`: which camera-derived keys (`point_cloud`, `image`, `depth`) the
+  following `step()` calls compute; `None` (the default) = all of them. A key left out repeats its
+  last computed value, and with none wanted the camera is not rendered at all. `reset()` always
+  computes every key. The evaluator uses it to skip the frames the policy never reads (between two
+  chunks it reads only the last `n_obs_steps`); it must change neither the simulation nor any value
+  a computed key takes, so a suite whose observations draw from a random stream (DexArt's cloud
+  sampling) does not offer it.
 
 Policies never import a suite and suites never import a policy: this dict is the whole interface.
 """
@@ -30,6 +37,37 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
+
+CAMERA_KEYS = (C.POINT_CLOUD, C.IMAGE, C.DEPTH)
+"""the observation keys computed from the observation camera (what `observe_keys` can skip)"""
+
+
+class ObservedKeys:
+    """A suite env's `observe_keys` state: which camera keys its next step computes, and the last
+    value of each (what a skipped key repeats, so the vector env's observation keeps every key)."""
+
+    def __init__(self):
+        self.wanted: frozenset[str] | None = None  # None = every key
+        self._last: dict[str, np.ndarray] = {}
+
+    def set(self, keys) -> None:
+        """`keys`: the keys to compute (others, such as agent_pos, are always computed), or None for all."""
+        self.wanted = None if keys is None else frozenset(keys) & frozenset(CAMERA_KEYS)
+
+    def wants(self, key: str, every_key: bool = False) -> bool:
+        return every_key or self.wanted is None or key in self.wanted
+
+    def any_wanted(self, every_key: bool = False) -> bool:
+        return every_key or self.wanted is None or bool(self.wanted)
+
+    def complete(self, obs: dict) -> dict:
+        """Remember the camera keys `obs` has; give the ones it lacks their last value."""
+        for key in CAMERA_KEYS:
+            if key in obs:
+                self._last[key] = obs[key]
+            elif key in self._last:
+                obs[key] = self._last[key]
+        return obs
 
 
 @dataclasses.dataclass

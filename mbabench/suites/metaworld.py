@@ -40,7 +40,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: offscree
 import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 
-from mbabench.suites.base import VideoFrame  # noqa: E402
+from mbabench.suites.base import ObservedKeys, VideoFrame  # noqa: E402
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample  # noqa: E402
 
 # DP3 moves corner2 closer to the table and sets the clip planes (docs/protocol.md §1.1).
@@ -143,6 +143,7 @@ class MetaWorldEnv(gym.Env):
         self._crop_hi = np.asarray(spec.crop_max, dtype=np.float64)
         self._camera = None
         self._video_camera = None  # built on the first video_frame call
+        self._observed = ObservedKeys()
         if render:
             self._camera = OffscreenCamera(model, spec.camera, spec.depth_size, znear=ZNEAR, zfar=ZFAR)
             model.cam_pos[self._camera.cam_id] = CAMERA_POS
@@ -177,7 +178,7 @@ class MetaWorldEnv(gym.Env):
         mujoco.mj_forward(self._env.model, self._env.data)
         self._env._prev_obs = self._env._get_curr_obs_combined_no_goal()
         state = self._env._get_obs()
-        return self._observe(state), {"success": False}
+        return self._observe(state, every_key=True), {"success": False}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
         # MetaWorld clips the xyz delta itself; we clip the gripper command too, as DP3's policies' outputs are.
@@ -187,6 +188,10 @@ class MetaWorldEnv(gym.Env):
         info = {**info, "success": bool(info.get("success", 0.0))}
         truncated = self._steps >= self.task_spec.episode_length
         return self._observe(state), float(reward), False, truncated, info
+
+    def observe_keys(self, keys=None) -> None:
+        """The camera keys the next steps compute (suite contract, `mbabench.suites.base`); None = all."""
+        self._observed.set(keys)
 
     def close(self) -> None:
         for cam in (self._camera, self._video_camera):
@@ -221,22 +226,26 @@ class MetaWorldEnv(gym.Env):
         return np.concatenate([env.get_endeff_pos(), env._get_site_pos("rightEndEffector"),
                                env._get_site_pos("leftEndEffector")]).astype(np.float32)
 
-    def _observe(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def _observe(self, state: np.ndarray, every_key: bool = False) -> dict[str, np.ndarray]:
         obs = {
             C.AGENT_POS: self.agent_pos(),
             C.FULL_STATE: np.asarray(state, dtype=np.float32),
             C.OBJECT_POSE: self.object_pose(),
         }
-        if self._camera is not None:
+        if self._camera is None:
+            return obs
+        wants = self._observed
+        if wants.any_wanted(every_key):  # else no render at all (a frame nobody reads)
             cam, data = self._camera, self._env.data
             cam.render(data)
             depth = cam.depth()
-            points = cam.world_points(data, depth)
-            obs[C.POINT_CLOUD] = crop_and_sample(points, cam.rgb.reshape(-1, 3), self._crop_lo, self._crop_hi, self.num_points)
+            if wants.wants(C.POINT_CLOUD, every_key):  # crop + FPS: 3-4 ms a frame, unread by image policies
+                points = cam.world_points(data, depth)
+                obs[C.POINT_CLOUD] = crop_and_sample(points, cam.rgb.reshape(-1, 3), self._crop_lo, self._crop_hi, self.num_points)
             # Images are stored top-down and upright; the cloud was built from the raw buffers.
             obs[C.DEPTH] = upright(depth)
             obs[C.IMAGE] = upright(downsample(cam.rgb, self.image_size))
-        return obs
+        return wants.complete(obs)
 
     @property
     def unwrapped_metaworld(self):
