@@ -288,7 +288,7 @@ def bench_train_cmd(
 def bench_eval_cmd(
     run: Path = typer.Option(..., help="a run folder with a checkpoint"),
     episodes: int = typer.Option(20, help="episodes (seeds seed_base + k)"),
-    modes: str = typer.Option("batched,sequential,async", help="comma-separated: batched, sequential, async"),
+    modes: str = typer.Option("batched,sequential,async", help="comma-separated: batched, every_frame, sequential, async"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
     out: Optional[Path] = typer.Option(None, help="JSON output (default runs/bench/eval.json)"),
 ) -> None:

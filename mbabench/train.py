@@ -128,7 +128,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                                          num_workers=t.num_workers, collate_fn=DemoDataset.collate,
                                          pin_memory=dev.type == "cuda" and dataset.device.type == "cpu",
                                          persistent_workers=t.num_workers > 0)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps, weight_decay=t.weight_decay)
+    # foreach: one multi-tensor update instead of a Python loop over ~100 parameters (CPU's default);
+    # bitwise the same parameters here, ~10% of the optimizer step (`fused` was 3x faster but not exact)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps, weight_decay=t.weight_decay, foreach=True)
     from diffusers.optimization import get_scheduler
 
     steps_per_epoch = len(loader) if t.max_steps_per_epoch is None else min(len(loader), t.max_steps_per_epoch)

@@ -1,6 +1,8 @@
 """`mbabench bench eval`: one run's checkpoint evaluated three ways, same episodes and seeds:
 
 * `batched`: the episodes side by side in a synchronous vector env, one policy call per chunk (ours);
+* `every_frame`: batched, but every step's observation rendered (before the evaluator skipped the
+  frames the policy never reads);
 * `sequential`: the same episodes one after another in one env, one policy call per episode and
   chunk, as DP3's runner does;
 * `async`: batched, with the envs stepped (and rendered) in one process each (`eval.vector=async`),
@@ -19,7 +21,7 @@ from pathlib import Path
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 
-MODES = ("batched", "sequential", "async")
+MODES = ("batched", "every_frame", "sequential", "async")
 
 
 def bench_eval(run: Path, episodes: int = 20, modes: tuple[str, ...] = MODES, device: str = "auto") -> dict:
@@ -49,7 +51,7 @@ def bench_eval(run: Path, episodes: int = 20, modes: tuple[str, ...] = MODES, de
                     successes.append(o.episodes[0]["success"])
         else:
             cfg = dataclasses.replace(base, vector="async" if mode == "async" else "sync")
-            successes = [r["success"] for r in evaluate(policy, spec, cfg, **kw).episodes]
+            successes = [r["success"] for r in evaluate(policy, spec, cfg, skip_unread_frames=mode != "every_frame", **kw).episodes]
         out["modes"][mode] = {"wall_s": time.perf_counter() - t0, "success_rate": sum(successes) / episodes, "successes": successes}
     m = out["modes"]
     if "batched" in m:

@@ -67,8 +67,9 @@ class DiffusionHead(nn.Module):
         return F.mse_loss(pred, target)
 
     @torch.no_grad()
-    def sample(self, cond: torch.Tensor, generator: torch.Generator | list[torch.Generator] | None = None) -> torch.Tensor:
-        """cond (B, C) -> (B, T, D) by `num_inference_steps` DDIM steps (eta 0) from Gaussian noise.
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | list[torch.Generator] | None = None,
+               num_steps: int | None = None) -> torch.Tensor:
+        """cond (B, C) -> (B, T, D) by `num_steps` (default `num_inference_steps`) DDIM steps (eta 0) from Gaussian noise.
 
         `generator` may be a list of B generators, one per row: row b's noise then depends on its own
         generator only, so an episode samples the same actions whether it runs alone or in a batch.
@@ -82,7 +83,7 @@ class DiffusionHead(nn.Module):
             x = torch.randn((cond.shape[0], *shape), generator=generator, device=cond.device if generator is None else generator.device)
         x = x.to(cond.device)
         # A scheduler instance carries the timestep list, so the head owns one and resets it per call.
-        self.scheduler.set_timesteps(self.scheduler_config.num_inference_steps, device=cond.device)
+        self.scheduler.set_timesteps(num_steps or self.scheduler_config.num_inference_steps, device=cond.device)
         for t in self.scheduler.timesteps:
             out = self.model(x, t.to(cond.device), cond).float()  # the scheduler's arithmetic stays fp32
             x = self.scheduler.step(out, t, x).prev_sample

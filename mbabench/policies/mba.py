@@ -19,6 +19,9 @@ MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host `Dif
 * **training as the official code**: the action head is conditioned on motion *sampled* from the
   object head under `no_grad` (so training matches inference); `teacher_forcing=True` conditions on
   the ground truth instead, skipping the sampling chain (cheaper; see the report for the measured cost).
+  The chain is ~30% of a `cpu` DP3+MBA training step (10 DDIM steps at batch 64, docs/measurements.md);
+  `train_sampling_steps` shortens it (a different model: the action head then trains on motion
+  sampled with fewer steps than inference uses), default the inference count as the official code.
   Deviation: the official code steps two AdamW optimizers per batch (object loss, then action loss,
   each over all parameters). We back-propagate the sum `loss_object + loss_action` through one
   optimizer, so one training loop, LR schedule and checkpoint serve all four policies; the gradients
@@ -51,6 +54,9 @@ class MBAConfig:
     """width of the paper fusion MLP (the paper's (T_m*9, 32, 32))"""
     teacher_forcing: bool = False
     """condition the action head on ground-truth motion in training instead of sampled motion"""
+    train_sampling_steps: int | None = None
+    """DDIM steps of the object-motion chain sampled in training (not teacher forcing); None = the
+    scheduler's `num_inference_steps`, as the official code (which calls its inference sampler)"""
     motion_window: str = "future"
     """`future` (the released code): motion[k] = the object pose at frame k+1, the frame action[k] leads
     to; `observed` (mbabench 0.1.0): the pose at the observation time of action[k] (demos/dataset.py)"""
@@ -58,6 +64,8 @@ class MBAConfig:
     def __post_init__(self):
         if self.fusion not in FUSIONS:
             raise MbabenchError(f"mba.fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
+        if self.train_sampling_steps is not None and self.train_sampling_steps < 1:
+            raise MbabenchError(f"mba.train_sampling_steps must be >= 1 or none, got {self.train_sampling_steps}")
         if self.motion_window not in MOTION_WINDOWS:
             raise MbabenchError(f"mba.motion_window must be one of {', '.join(MOTION_WINDOWS)}, got {self.motion_window!r}")
 
@@ -105,7 +113,7 @@ class MotionBeforeAction(nn.Module):
             motion = gt_motion
         else:
             with torch.no_grad():  # as the official code: sample, no gradient through the chain
-                motion = self.object_head.sample(obs_feat.detach())
+                motion = self.object_head.sample(obs_feat.detach(), num_steps=self.config.train_sampling_steps)
         naction = self.host.normalizer.normalize(C.ACTION, batch[C.ACTION])
         loss_action = self.host.action_head.loss(naction, self.action_condition(obs_feat, motion))
         return {"loss": loss_action + loss_object, "loss_action": loss_action, "loss_object": loss_object}

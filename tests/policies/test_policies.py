@@ -137,6 +137,20 @@ def test_mba_training_conditions_on_sampled_motion_unless_teacher_forced():
         assert bool(sampled) == expect_sampling
 
 
+def test_mba_training_chain_takes_train_sampling_steps_else_the_inference_count():
+    # smoke: 3 inference steps; the training chain runs the object UNet once per DDIM step
+    for steps, expect in ((None, 3), (1, 1), (2, 2)):
+        policy = make("dp3_mba", **{"mba.train_sampling_steps": str(steps)})
+        calls = []
+        policy.object_head.model.register_forward_hook(lambda *a: calls.append(1))
+        policy.compute_loss(fixed_batch())
+        assert len(calls) == 1 + expect  # the object loss's forward + the chain
+        calls.clear()
+        with torch.no_grad():
+            policy.predict_action({k: v[:, :2] for k, v in fixed_batch().items() if k in policy.obs_keys})
+        assert len(calls) == 3  # inference keeps the scheduler's count
+
+
 def test_fusion_widths():
     paper = make("dp3_mba")
     official = make("dp3_mba", **{"mba.fusion": "official"})
