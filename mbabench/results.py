@@ -165,14 +165,31 @@ def read_table(folder: Path | str, name: str):
 
 
 def code_version() -> str:
-    """Package version plus the git commit when run from a checkout (every results row carries it)."""
+    """Package version plus the git commit when run from a checkout (every results row carries it),
+    with `.dirty` when tracked files differ from that commit: such a result cannot be re-made from it."""
     import subprocess
 
     from mbabench import __version__
 
+    here = Path(__file__).parent
     try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
                              capture_output=True, text=True, timeout=5).stdout.strip()
+        if sha and subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."], cwd=here,
+                                  capture_output=True, text=True, timeout=10).stdout.strip():
+            sha += ".dirty"
     except Exception:
         sha = ""
     return f"{__version__}+{sha}" if sha else __version__
+
+
+def run_code_version(folder: Path | str) -> str:
+    """The code a run was trained with, for its result.json: the version recorded in config.json when
+    the run started, and `<start>..<now>` when it was resumed under other code (a study must be able
+    to tell a run that straddled a code change)."""
+    now = code_version()
+    try:
+        started = read_json(Path(folder) / C.RUN_CONFIG).get("code_version", now)
+    except (OSError, ValueError, MbabenchError):
+        return now
+    return started if started == now else f"{started}..{now.split('+', 1)[-1]}"

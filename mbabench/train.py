@@ -104,6 +104,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         if profile_from_dict(saved["profile"]) != prof:
             raise MbabenchError(f"{folder}: the existing run used a different configuration; "
                                 "resume without overrides that change it, or pass --no-resume to start over")
+        # config.json keeps the code the run started with; result.json says if it finished under other code.
+        config["code_version"] = saved.get("code_version", config["code_version"])
     if not resume:  # start over: the user asked to discard this run's progress
         for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT):
             (folder / name).unlink(missing_ok=True)
@@ -230,7 +232,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                       top5_success=results.top_k_mean(evals["success_rate"], 5),
                       final_success=float(evals["success_rate"].iloc[-1]), best_success=float(evals["success_rate"].max()),
                       best_epoch=int(evals["epoch"].iloc[best]), n_evals=len(evals), epochs=t.num_epochs,
-                      wall_time_s=wall, code_version=results.code_version(),
+                      wall_time_s=wall, code_version=results.run_code_version(folder),
                       suite_version=C.SUITE_VERSION[spec.suite]).write(folder)
     return folder
 

@@ -25,9 +25,11 @@ def test_resume_reproduces_the_exact_next_losses(toy_demos, toy_env, tmp_path, m
             raise KeyboardInterrupt  # killed right after the epoch-1 checkpoint
 
     monkeypatch.setattr(mbabench.train, "_save_checkpoint", crash_after_second_save)
+    monkeypatch.setattr(results, "code_version", lambda: "0.1.0+aaaaaaa")  # started under one commit ...
     with pytest.raises(KeyboardInterrupt):
         train_run("metaworld/drawer-open", "dp3_mba", 0, "smoke", out=tmp_path / "b", demos=toy_demos, overrides=FAST, progress=False)
     monkeypatch.setattr(mbabench.train, "_save_checkpoint", real_save)
+    monkeypatch.setattr(results, "code_version", lambda: "0.1.0+bbbbbbb")  # ... resumed under another
     interrupted = results.run_dir(tmp_path / "b", "metaworld/drawer-open", "dp3_mba", "smoke", 0)
     assert not results.is_done(interrupted)
     resumed = train_run("metaworld/drawer-open", "dp3_mba", 0, "smoke", out=tmp_path / "b", demos=toy_demos, overrides=FAST, progress=False)
@@ -42,6 +44,10 @@ def test_resume_reproduces_the_exact_next_losses(toy_demos, toy_env, tmp_path, m
     r = results.RunResult.read(resumed)
     assert r.n_evals == 2 and r.epochs == 3
     assert r.top5_success == pytest.approx(ea["success_rate"].mean())
+    # The run says which code made it: config.json keeps the start, result.json names both.
+    assert r.code_version == "0.1.0+aaaaaaa..bbbbbbb"
+    assert results.read_json(resumed / C.RUN_CONFIG)["code_version"] == "0.1.0+aaaaaaa"
+    assert results.RunResult.read(full).code_version == results.read_json(full / C.RUN_CONFIG)["code_version"]
 
 
 def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_path):
