@@ -2,31 +2,28 @@
 #   mbabench sweep --study mba-cpu --workers 2          # resumable: run it again after any stop
 #   mbabench report --study mba-cpu --format latex,markdown
 #
-# PILOT SO FAR (results/README.md): disassemble DP3 seed 0 under this schedule: 0/0/15/30/20/20%,
-# top-5 17%, 31 min on a shared core (off the floor); its DP3+MBA pilot stopped at epoch 22 (~24 s/epoch
-# on a shared core, projecting ~42 min: possibly over budget; finish it before the study).
-# SCHEDULE NOT YET FULLY PILOTED. The epochs / evaluation schedule below is an estimate written before the
-# sped-up `cpu` profile (issue 11) had landed; no training run of this study has been made. Pilot it
-# first, one seed per task, into a separate folder (the pilot's schedule may change, and a run folder
-# of the study must never hold a run trained under another schedule):
-#   mbabench sweep --study mba-cpu --seeds 0 --policies dp3,dp3_mba --out runs/mba-cpu-pilot --workers 2
-# and check (a) DP3 off the floor (top-5 > 0) on most of the seven tasks, (b) a DP3+MBA run at most
-# ~30 core-minutes (wall_time_s in result.json, one run per core). If (b) fails, lower the DP3 grid to
-# training.num_epochs 61 with eval.rollout_every 12 (same 6 evaluations); if (a) fails at 30 min, say
-# so in results/README.md rather than stretch the budget.
+# PILOTED BY SEED 0 (results/README.md): the study runs seed 0 of every task first, and those runs are
+# the pilot. Measured on a dedicated core: DP3 21-22 min, DP3+MBA 37.5 min per run (bin-picking), i.e.
+# DP3+MBA ~25% over the ~30 core-minute budget; DP3 just off the floor on the very-hard tasks (top-5
+# 10-17% on disassemble and bin-picking). The schedule below was kept (the 61-epoch fallback would put
+# DP3 back near 0%); evaluations got 2.25x cheaper instead (code 786f8c0: unread frames not rendered).
+# Do not change the schedule or the overrides while the study has runs: a run folder of the study must
+# never hold a run trained under another schedule (`train` refuses to resume one: "different
+# configuration").
 #
-# Why this estimate: the `cpu` profile trains 21 epochs (~590 steps on 9 demos) with 3 evaluations of
-# 10 episodes; there DP3 sat at 0 / 0 / 0% on two very-hard tasks while DP3+MBA's held-out action error
-# still fell, i.e. 21 epochs is too short for the base policy. Issue 11's targets for a whole cpu run on
-# one core are DP3 <= 4 min and DP3+MBA <= 7 min; taking ~0.25 min per DP3+MBA epoch and ~1 min per
-# 20-episode evaluation, 81 epochs (~2,300 steps, ~4x today's) with 6 evaluations is ~20 + 6 = ~26 min
-# per DP3+MBA run. Evaluations at epochs 0, 16, 32, 48, 64, 80: six of them, so top-5 (DP3's metric,
-# the mean of the 5 best) can leave out the untrained epoch-0 one. 20 episodes each (the protocol's
-# count; fixed evaluation seeds, so the paired runs of a task and seed see the same 20 scenes).
-# DP and DP+MBA cost ~2.3x DP3+MBA per epoch (ResNet-18 on images; issue 11's targets 12 and 16 min),
-# so their grid gets 41 epochs with the same six evaluations (0, 8, ..., 40), ~30-35 min per DP+MBA run.
-# Estimated compute: 21 DP3 runs x ~15 min + 21 DP3+MBA x ~26 min + 6 DP x ~25 min + 6 DP+MBA x ~33 min
-# = ~17 core-hours (~8.5 h on 2 cores), unmeasured.
+# Why this schedule (written before the pilot; the pilot's times are above): the `cpu` profile trains 21
+# epochs (~590 steps on 9 demos) with 3 evaluations of 10 episodes; there DP3 sat at 0 / 0 / 0% on two
+# very-hard tasks while DP3+MBA's held-out action error still fell, i.e. 21 epochs is too short for the
+# base policy. Issue 11's targets for a whole cpu run on one core are DP3 <= 4 min and DP3+MBA <= 7 min;
+# taking ~0.25 min per DP3+MBA epoch and ~1 min per 20-episode evaluation, 81 epochs (~2,300 steps, ~4x
+# today's) with 6 evaluations is ~20 + 6 = ~26 min per DP3+MBA run. Evaluations at epochs 0, 16, 32, 48,
+# 64, 80: six of them, so top-5 (DP3's metric, the mean of the 5 best) can leave out the untrained
+# epoch-0 one. 20 episodes each (the protocol's count; fixed evaluation seeds, so the paired runs of a
+# task and seed see the same 20 scenes). DP and DP+MBA cost ~2.3x DP3+MBA per epoch (ResNet-18 on
+# images; issue 11's targets 12 and 16 min), so their grid gets 41 epochs with the same six evaluations
+# (0, 8, ..., 40), ~30-35 min per DP+MBA run. Estimated compute: 21 DP3 runs x ~15 min + 21 DP3+MBA x
+# ~26 min + 6 DP x ~25 min + 6 DP+MBA x ~33 min = ~17 core-hours (~8.5 h on 2 cores), unmeasured; with
+# the pilot's times it is ~24 core-hours.
 #
 # Tasks: the five where the paper's DP3 -> DP3+MBA gain is +14 to +29 points (disassemble +29,
 # bin-picking +20, sweep-into +19, dial-turn +19, box-close +14), and two where the paper shows no gain,
@@ -37,7 +34,7 @@
 name: mba-cpu
 description: >
   DP3 vs DP3+MBA on seven MetaWorld tasks (five with the paper's largest DP3 gains, two without a gain)
-  and DP vs DP+MBA on two of them, seeds 0, 1, 2, cpu profile, 20-episode evaluations. Schedule unpiloted.
+  and DP vs DP+MBA on two of them, seeds 0, 1, 2, cpu profile, 20-episode evaluations.
 profile: cpu
 out: results/mba-cpu
 overrides:
