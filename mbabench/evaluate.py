@@ -122,7 +122,9 @@ def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
     kwargs = {"num_points": config.num_points}
     fns = [lambda: make_env(spec, **kwargs) for _ in range(n)]
     if config.vector == "async":
-        return gymnasium.vector.AsyncVectorEnv(fns)
+        # spawn, not fork: a forked child inherits the parent's EGL and OpenMP state and hangs building its
+        # GL context (measured: no step in 100 s); spawned children start clean (cloudpickle carries fns).
+        return gymnasium.vector.AsyncVectorEnv(fns, context="spawn")
     return gymnasium.vector.SyncVectorEnv(fns)
 
 

@@ -73,3 +73,22 @@ def test_skipping_unread_frames_on_metaworld_changes_no_observation_score_or_mot
     # per env: reset + every step (20) vs reset + the 2 read steps of each whole chunk (the cut
     # chunk's 4 steps come before the last 2 of its 8, so none of them is rendered)
     assert counts == [2 * 21, 2 * (1 + 2 + 2)]
+
+
+def test_async_vector_env_evaluates_the_same_episodes_as_sync():
+    """`eval.vector=async` (one process per env, frames skipped there too) must score exactly like
+    sync; it used to hang forever building its GL contexts in forked children."""
+    pytest.importorskip("metaworld")
+    import dataclasses
+
+    spec = get_task("metaworld/drawer-open")
+    sync = EvalConfig(episodes=2, max_steps=20)
+    outcomes, inputs = [], []
+    for config in (sync, dataclasses.replace(sync, vector="async")):
+        policy, seen = _recording_smoke_policy("dp3")
+        outcomes.append(evaluate(policy, spec, config))
+        inputs.append(seen)
+    assert outcomes[1].episodes == outcomes[0].episodes
+    for a, b in zip(*inputs, strict=True):
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
