@@ -395,17 +395,35 @@ def sweep_cmd(
 def _print_plan(plan, est, missing, demos: Path, workers) -> None:
     import collections
 
-    todo = set(plan.pending())
-    table = Table(title=f"{len(plan)} runs planned, {len(todo)} to do, under {plan.out}")
-    for col in ("task", "policies", "seeds", "to do"):
+    from mbabench.sweep.progress import plan_progress
+
+    progress = plan_progress(plan.runs, plan.out)
+    todo = sum(p.status != "done" for p in progress)
+    table = Table(title=f"{len(plan)} runs planned, {todo} to do, under {plan.out}")
+    for col in ("task", "policies", "seeds", "done", "running", "to do"):
         table.add_column(col)
     by_task = collections.defaultdict(list)
-    for key in plan.runs:
-        by_task[key.task].append(key)
-    for task, keys in by_task.items():
-        table.add_row(task, ",".join(dict.fromkeys(k.policy for k in keys)),
-                      ",".join(str(s) for s in dict.fromkeys(k.seed for k in keys)), str(sum(k in todo for k in keys)))
+    for p in progress:
+        by_task[p.key.task].append(p)
+    for task, rows in by_task.items():
+        table.add_row(task, ",".join(dict.fromkeys(p.key.policy for p in rows)),
+                      ",".join(str(s) for s in dict.fromkeys(p.key.seed for p in rows)),
+                      str(sum(p.status == "done" for p in rows)), str(sum(p.status == "running" for p in rows)),
+                      str(sum(p.status != "done" for p in rows)))
     console.print(table)
+    started = [p for p in progress if p.status in ("running", "interrupted", "failed")]
+    if started:
+        # The runs a user asks about between sittings: where each stands and what re-running does to it.
+        runs = Table(title="started, not done")
+        for col in ("run", "state", "epochs", "last evaluation"):
+            runs.add_column(col)
+        for p in started:
+            state = {"running": f"running ({p.owner})", "interrupted": "interrupted: resumes from its checkpoint",
+                     "failed": f"failed: {p.error}"}[p.status]
+            epochs = f"{p.epochs_done}/{p.num_epochs}" if p.num_epochs else str(p.epochs_done)
+            last = f"{p.last_eval[1]:.0%} at epoch {p.last_eval[0]}" if p.last_eval else "-"
+            runs.add_row(str(p.key), state, epochs, last)
+        console.print(runs)
     if est.wall_seconds is None:
         console.print(f"time estimate: unknown ({est.basis}); run one task first to measure it", highlight=False)
     else:

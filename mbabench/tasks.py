@@ -189,21 +189,22 @@ def get_task(task_id: str) -> TaskSpec:
     raise MbabenchError(f"unknown task {task_id!r}; run `mbabench tasks` for the {len(reg)} valid ids")
 
 
-def _split(value: str | None) -> list[str]:
+def split_commas(value: str | None) -> list[str]:
+    """A CLI list (`a, b,,c`) -> ["a", "b", "c"]; every comma-separated filter of the CLI reads it so."""
     return [v.strip() for v in value.split(",") if v.strip()] if value else []
 
 
 def select_tasks(suite: str | None = None, group: str | None = None, tasks: str | None = None) -> list[TaskSpec]:
     """The CLI's task filter: `--suite metaworld|adroit|dexart|all`, `--group easy,hard`, `--tasks a,b`."""
-    suites = _split(suite)
+    suites = split_commas(suite)
     for s in suites:
         if s != "all" and s not in SUITES:
             raise MbabenchError(f"unknown suite {s!r}; valid: {', '.join(SUITES)}, all")
-    groups = _split(group)
+    groups = split_commas(group)
     for g in groups:
         if g not in GROUPS:
             raise MbabenchError(f"unknown group {g!r}; valid: {', '.join(GROUPS)}")
-    chosen = [get_task(t) for t in _split(tasks)] if tasks else all_tasks()
+    chosen = [get_task(t) for t in split_commas(tasks)] if tasks else all_tasks()
     if suites and "all" not in suites:
         chosen = [t for t in chosen if t.suite in suites]
     if groups:

@@ -1,6 +1,7 @@
 """Sweeps: a plan of independent runs (tasks x policies x seeds), executed locally or on Ray, resumable.
 
     plan.py          filters -> RunKey list; remaining-time estimate for --dry-run
+    progress.py      how far each run has got (state, epochs, last evaluation) for --dry-run and the estimate
     state.py         per-run state on disk (pending / running / done / failed) and the resume rules
     worker.py        one run in its own process (calls the trainer with resume=True)
     local.py         up to K worker processes on this machine, retries, live progress

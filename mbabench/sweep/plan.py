@@ -14,7 +14,7 @@ from pathlib import Path
 
 from mbabench.errors import MbabenchError
 from mbabench.results import POLICIES, RunKey, RunResult, is_done
-from mbabench.tasks import TaskSpec, select_tasks
+from mbabench.tasks import TaskSpec, select_tasks, split_commas
 
 # Profiles the trainer knows; `mbabench.profiles` is the authority when it is importable.
 FALLBACK_PROFILES = ("paper", "cpu", "smoke")
@@ -39,13 +39,9 @@ class Plan:
         return [k for k in self.runs if not is_done(self.folder(k))]
 
 
-def _split(value: str | None) -> list[str]:
-    return [v.strip() for v in value.split(",") if v.strip()] if value else []
-
-
 def parse_policies(value: str | None) -> list[str]:
     """`dp3,dp3_mba` -> ["dp3", "dp3_mba"]; `all` or None -> every policy."""
-    names = _split(value) or ["all"]
+    names = split_commas(value) or ["all"]
     if names == ["all"]:
         return list(POLICIES)
     for n in names:
@@ -59,7 +55,7 @@ def parse_seeds(value: str | None) -> list[int]:
     if value is None:
         return [0, 1, 2]
     seeds: list[int] = []
-    for part in _split(value):
+    for part in split_commas(value):
         lo, sep, hi = part.partition("-")
         try:
             chunk = list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
@@ -137,8 +133,11 @@ def estimate(plan: Plan, workers: int = 1) -> Estimate:
     """Estimate the remaining wall time from finished runs of the same profile (same suite and policy first).
 
     Run time depends on the machine far more than on anything in the profile, so the estimate is
-    measured, never guessed: with no finished run of this profile yet, it says so.
+    measured, never guessed: with no finished run of this profile yet, it says so. A started run
+    counts only its epochs still to train (`progress.RunProgress.fraction_done`).
     """
+    from mbabench.sweep.progress import run_progress
+
     todo = plan.pending()
     if not todo:
         return Estimate(0, None, 0.0, "nothing left to run")
@@ -148,10 +147,16 @@ def estimate(plan: Plan, workers: int = 1) -> Estimate:
     if not every:
         return Estimate(len(todo), None, None, f"no finished '{profile}' run under {plan.out} to measure from")
     total = 0.0
+    started = 0
     for key in todo:
         own = times.get((key.task.split("/")[0], key.policy))
-        total += statistics.median(own) if own else statistics.median(every)
+        left = 1.0 - run_progress(key, plan.out).fraction_done
+        started += left < 1.0
+        total += (statistics.median(own) if own else statistics.median(every)) * left
     per_run = total / len(todo)
     # Runs are independent and similar in size: they go in waves of `workers` at a time.
     wall = per_run * math.ceil(len(todo) / max(1, workers))
-    return Estimate(len(todo), per_run, wall, f"median of {len(every)} finished '{profile}' run(s) under {plan.out}")
+    basis = f"median of {len(every)} finished '{profile}' run(s) under {plan.out}"
+    if started:
+        basis += f"; only the epochs left of {started} started run(s)"
+    return Estimate(len(todo), per_run, wall, basis)
