@@ -30,7 +30,7 @@ from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas, 
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell,
-                                    Table, appendix, by_key, format_number, motion_table, paired_table, protocol_note,
+                                    Table, appendix, by_key, format_number, motion_table, paired_table, protocol_note, runs_table,
                                     stats_table, table1, table2, task_title)
 
 FORMATS = ("latex", "markdown", "csv", "html")
@@ -64,7 +64,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     With `paper_only`, the same from the paper's per-task numbers alone, the Parquet (the paper's aggregate and
     paired statistics) into `out`.
 
-    MBA runs add the `motion` table: their predicted-motion error beside their success. `html` writes
+    MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
+    every finished run with its learning curve. `html` writes
     one self-contained page, `<out>/report.html`, with every table, the figures and the rollout videos.
     """
     import pandas as pd
@@ -108,6 +109,9 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     motion = motion_table(summary)
     if motion is not None:
         tables.append(motion)
+    runs = runs_table(summary, ours_note) if summary is not None else None
+    if runs is not None:
+        tables.append(runs)
     out.mkdir(parents=True, exist_ok=True)
     for t in tables:
         if fmt == "html":
@@ -115,6 +119,9 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         if t.name == "motion" and fmt == "csv":
             path, text = out / "motion.csv", summary[summary["motion_translation_cm"].notna()].to_csv(
                 index=False, float_format="%.4g")
+        elif t.name == "runs" and fmt == "csv":  # the summary itself, its learning curves as "a/b/c"
+            joined = {c: summary[c].map(lambda xs: "/".join(f"{x:g}" for x in xs)) for c in ("eval_epochs", "eval_success_pct")}
+            path, text = out / "runs.csv", summary.assign(**joined).to_csv(index=False, float_format="%.4g")
         elif fmt == "latex":
             path, text = out / f"{t.name}.tex", to_latex(t)
         elif fmt == "markdown":

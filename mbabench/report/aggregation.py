@@ -38,7 +38,8 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "best_pct",
                    "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "eval_set",
-                   "motion_translation_cm", "motion_rotation_deg", "protocol")
+                   "motion_translation_cm", "motion_rotation_deg", "protocol", "eval_epochs", "eval_success_pct")
+# eval_*: the run's learning curve (every evaluation's epoch and success %), for the per-run table.
 # motion_*: MBA runs, the final evaluation's mean error of the predicted object motion (mbabench.motion); NaN otherwise
 TOP_K = 5  # a run with fewer evaluations has a top-5 of fewer values: the tables mark it
 
@@ -68,10 +69,12 @@ def summarize_run(folder: Path) -> dict:
         last = evals.iloc[-1]
         motion_cm = 100 * float(last.get("motion_translation_error", np.nan))
         motion_deg = float(last.get("motion_rotation_error_deg", np.nan))
+        curve_epochs, curve_pct = [int(e) for e in evals["epoch"]], [100 * float(r) for r in rates]
     else:  # a run without its log (copied result.json only): trust the result file
         top5, final, best = result.top5_success, result.final_success, result.best_success
         best_epoch, n_evals = result.best_epoch, result.n_evals
         motion_cm = motion_deg = float("nan")
+        curve_epochs, curve_pct = [], []
     suite = result.task.split("/")[0]
     group = _task_groups().get(result.task, suite)
     protocol = _run_protocol(folder, evals)
@@ -80,7 +83,8 @@ def summarize_run(folder: Path) -> dict:
                 best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
                 suite_version=int(result.suite_version), eval_set=eval_set(folder),
-                motion_translation_cm=motion_cm, motion_rotation_deg=motion_deg, protocol=protocol)
+                motion_translation_cm=motion_cm, motion_rotation_deg=motion_deg, protocol=protocol,
+                eval_epochs=curve_epochs, eval_success_pct=curve_pct)
 
 
 def eval_set(folder: Path) -> str:

@@ -295,3 +295,32 @@ def motion_table(summary) -> Table | None:
              Cell(mean=r.final_pct), Cell(mean=r.top5_pct), Cell(mean=r.motion_translation_cm, decimals=2),
              Cell(mean=r.motion_rotation_deg)] for r in runs.itertuples()]
     return Table("motion", f"Predicted object motion vs success. {MOTION_NOTE[0].upper()}{MOTION_NOTE[1:]}.", header, rows)
+
+
+def _epochs_text(epochs: list[int]) -> str:
+    """0, 16, 32, 48, 64, 80 -> "0, 16, …, 80": the schedule, short when it is evenly spaced."""
+    if len(epochs) > 3 and len({b - a for a, b in zip(epochs, epochs[1:])}) == 1:
+        return f"{epochs[0]}, {epochs[1]}, …, {epochs[-1]}"
+    return ", ".join(map(str, epochs))
+
+
+def runs_table(summary, note: str) -> Table | None:
+    """One row per finished run, the pairs of a task and seed side by side: its learning curve, top-5,
+    final, best epoch, wall time and code version. What a reader checks a study's aggregate against."""
+    if summary is None or summary.empty or "eval_success_pct" not in summary:
+        return None
+    order = {p: i for i, p in enumerate(METHODS)}
+    runs = summary.assign(_p=summary["policy"].map(order)).sort_values(["task", "seed", "_p"], kind="stable")
+    header = [[("Task", 1), ("Seed", 1), ("Method", 1), ("Success (%) at each evaluation", 1), ("Epochs", 1),
+               ("Top-5 (%)", 1), ("Final (%)", 1), ("Best epoch", 1), ("Wall (min)", 1), ("Code", 1)]]
+    rows, previous = [], None
+    for r in runs.itertuples():
+        if previous is not None and (r.task, r.seed) != previous:
+            rows.append("rule")
+        previous = (r.task, r.seed)
+        curve = " / ".join(format_number(x, 0) for x in r.eval_success_pct)
+        rows.append([Cell(label=task_title(r.task)), Cell(label=str(r.seed)), Cell(label=METHODS.get(r.policy, r.policy)),
+                     Cell(label=curve or "—"), Cell(label=_epochs_text(list(r.eval_epochs)) or "—"),
+                     Cell(mean=r.top5_pct), Cell(mean=r.final_pct), Cell(label=str(r.best_epoch)),
+                     Cell(mean=r.wall_time_s / 60), Cell(label=str(r.code_version))])
+    return Table("runs", f"Every finished run. {note}; wall = the run's own training and evaluation time.", header, rows)

@@ -70,3 +70,15 @@ def test_csv_tables_hold_the_numbers(results, tmp_path):
     assert len(t2) == 11 * 4 and set(t2.key) == set(report.SHOWCASE)
     row = t2[(t2.key == "metaworld/disassemble") & (t2.policy == "dp3")].iloc[0]
     assert (row.ours_mean, row.ours_std, row.paper_mean, row.delta) == (58, 8, 69, -11)
+
+
+def test_runs_table_lists_every_run_with_its_curve_pairs_side_by_side(results, tmp_path):
+    report.build(results, tmp_path / "r", fmt="markdown", figures=False)
+    lines = [ln for ln in (tmp_path / "r" / "runs.md").read_text().splitlines() if ln.startswith("| Disassemble | 0 |")]
+    # disassemble seed 0: DP3 then DP3+MBA, next to each other; the curve is every evaluation in order
+    assert lines == ["| Disassemble | 0 | DP3 | 0 / 20 / 40 / 60 / 80 / 100 / 50 | 0, 10, …, 60 | 66.0 | 50.0 | 50 | 1.0 | v-test |",
+                     "| Disassemble | 0 | DP3+MBA | 90 / 90 / 90 / 90 / 90 | 0, 10, …, 40 | 90.0 | 90.0 | 0 | 1.0 | v-test |"]
+    assert sum(ln.startswith("| ") for ln in (tmp_path / "r" / "runs.md").read_text().splitlines()) == 1 + 6  # header + runs
+    report.build(results, tmp_path / "c", fmt="csv", figures=False)
+    runs = pd.read_csv(tmp_path / "c" / "runs.csv")
+    assert runs.loc[(runs.task == "metaworld/shelf-place") & (runs.seed == 1), "eval_success_pct"].item() == "60/60"
