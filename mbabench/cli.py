@@ -445,7 +445,8 @@ def report_cmd(
     profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
     paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),
     no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),
-    study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder and profile"),
+    study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder (unless --results) "
+                                        "and profile; the captions say how many of its runs have finished"),
 ) -> None:
     """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side,
     and compare each +MBA policy with its base (paired Δ, bootstrap CIs, wins/ties/losses, Wilcoxon)."""
@@ -454,12 +455,21 @@ def report_cmd(
     if study is not None:
         from mbabench.sweep.study import load_study
 
-        if paper_only or results is not None:
-            raise MbabenchError("--study names the results folder: drop --results/--paper-only")
+        if paper_only:
+            raise MbabenchError("--study reports the study's runs: drop --paper-only")
         st = load_study(study)
         if profile is not None and profile != st.profile:
             raise MbabenchError(f"study {st.name!r} is profile {st.profile!r}, not {profile!r}")
-        results, profile = st.out, st.profile
+        # --results: the study's run folders moved elsewhere (as `sweep --study --out`)
+        results, profile = results if results is not None else st.out, st.profile
+        from mbabench.results import is_done
+
+        study_runs = [k for p, _ in st.plans() for k in p.runs]
+        finished = sum(is_done(k.folder(results)) for k in study_runs)
+        scope = (f"study {st.name}, all {finished} runs" if finished == len(study_runs)
+                 else f"study {st.name}: INTERIM, {finished} of its {len(study_runs)} runs finished")
+    else:
+        scope = ""
     formats = [f.strip() for f in fmt.split(",") if f.strip()] or [fmt]
     for f in formats:
         if f not in report.FORMATS:
@@ -467,7 +477,7 @@ def report_cmd(
     files: list = []
     for i, f in enumerate(formats):  # the Parquet files and figures are the same for every format: drawn once
         rep = report.build(None if paper_only else (results or Path("results")), out, fmt=f, paper_only=paper_only,
-                           profile=profile, compare_paper=not no_paper, figures=i == 0)
+                           profile=profile, compare_paper=not no_paper, figures=i == 0, scope=scope)
         files += [p for p in rep.files if p not in files]
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),
@@ -476,6 +486,9 @@ def report_cmd(
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
     if rep.paired_summary is not None:
         _print_paired(rep.paired_summary)
+    if scope:
+        console.print(scope + ("" if "INTERIM" not in scope else
+                               f" (`mbabench sweep --study {study} --dry-run` shows the others)"), highlight=False)
     for line in rep.unpaired:
         console.print(f"[yellow]not paired (different evaluation episodes):[/] {line}", highlight=False)
     for path in files:

@@ -58,11 +58,14 @@ class Report:
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
-          figures: bool = True, tie: float = TIE_POINTS) -> Report:
+          figures: bool = True, tie: float = TIE_POINTS, scope: str = "") -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt`, the forest plot and the learning curves (into `out`).
     With `paper_only`, the same from the paper's per-task numbers alone, the Parquet (the paper's aggregate and
     paired statistics) into `out`.
+
+    `scope` (e.g. "study mba-cpu: 6 of its 54 runs finished") goes into every caption of ours, so a
+    table of an unfinished study says it is one.
 
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
     every finished run with its learning curve. `html` writes
@@ -92,7 +95,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         files += [results / "summary.parquet", results / "aggregate.parquet"]
         ours, paper = agg, paper_aggregate(like=summary)
         prof = summary["profile"].iloc[0]
-        ours_note = (f"Ours: profile '{prof}', {summary['seed'].nunique()} seed(s), "
+        ours_note = (f"Ours{f' ({scope})' if scope else ''}: profile '{prof}', {summary['seed'].nunique()} seed(s), "
                      f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}")
         note = (f"{ours_note}; {STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others, "
                 f"'k/n tasks' = a group with missing tasks; {FEW_EVALS_NOTE}")

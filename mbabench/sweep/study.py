@@ -28,6 +28,7 @@ from pathlib import Path
 
 from mbabench.errors import MbabenchError
 from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_policies, parse_seeds
+from mbabench.tasks import split_commas
 
 STUDY_DIR = "studies"
 REPO_STUDIES = Path(__file__).resolve().parents[2] / STUDY_DIR  # the repository's studies/ (editable install)
@@ -57,7 +58,7 @@ class Study:
         """(plan, overrides) per grid, as `make_plan` builds them for the equivalent plain sweep; `tasks`,
         `policies`, `seeds` (CLI syntax) keep only those runs (a pilot: `--seeds 0`), `extra_overrides`
         (--set) go on top of the study's. Grids the filters empty are left out."""
-        keep_tasks = set(tasks.split(",")) if tasks else None
+        keep_tasks = set(split_commas(tasks)) if tasks else None
         keep_policies = set(parse_policies(policies)) if policies else None
         keep_seeds = set(parse_seeds(seeds)) if seeds else None
         if keep_tasks is not None:

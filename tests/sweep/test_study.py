@@ -140,3 +140,19 @@ def test_study_filters_keep_a_subset_and_the_dry_run_shows_it(monkeypatch, capsy
     cli.main()
     out = capsys.readouterr().out
     assert "5 runs planned, 5 to do" in out and not (tmp_path / "s").exists()
+
+
+def test_report_of_an_unfinished_study_says_so_in_every_caption(monkeypatch, capsys, tmp_path):
+    fake_trainer.importable_in_workers(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    moved = tmp_path / "elsewhere"  # the run folders live outside the study's `out`: report --study --results
+    _write(tmp_path, STUDY.format(out=tmp_path / "s"))
+    for plan, overrides in load_study("pilot").plans(seeds="0", out=moved):  # 4 of the study's 9 runs
+        assert run_local(plan, demos=Path("unused"), trainer=fake_trainer.TRAINER, console=QUIET, poll_s=0.05,
+                         retries=0, overrides=overrides).ok
+    monkeypatch.setattr(sys, "argv", ["mbabench", "report", "--study", "pilot", "--results", str(moved),
+                                      "--format", "markdown", "--out", str(tmp_path / "rep")])
+    cli.main()
+    assert "study pilot: INTERIM, 4 of its 9 runs finished" in capsys.readouterr().out.replace("\n", " ")
+    for name in ("table1", "appendix", "runs", "stats"):
+        assert "(study pilot: INTERIM, 4 of its 9 runs finished)" in (tmp_path / "rep" / f"{name}.md").read_text(), name
