@@ -5,7 +5,7 @@ The package, along its seams: `aggregation` (run folders -> summary -> per task 
 the paper's numbers in the same layout), `stats` (the statistics themselves: intervals, bootstrap,
 wins / ties / losses, signed-rank test), `paired` (MBA against its base policy per (task, seed), per task
 and over tasks, ours and the paper's), `tables` (the table model: cells, Table 1, Table 2, the appendix,
-the statistics tables), `render` (LaTeX, Markdown, CSV), `figures` (learning curves, the forest plot),
+the statistics tables), `render` (LaTeX, Markdown, CSV), `figures` (learning curves per group and per task, the forest plot),
 and `build` (here), which ties them together for `mbabench report`.
 
 Everything is computed from the results schema (mbabench.results) only; the statistics are stated in
@@ -25,7 +25,7 @@ from mbabench.io import write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
                                          SUMMARY_COLUMNS, aggregate, group_members, paper_aggregate, paper_results,
                                          run_folders, summarize, summarize_run)
-from mbabench.report.figures import forest_plot, learning_curves
+from mbabench.report.figures import forest_plot, learning_curves, task_curves
 from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas, unpaired
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
@@ -38,6 +38,7 @@ _EXT = {"latex": "tex", "markdown": "md", "csv": "csv"}
 __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", "SHOWCASE", "SUITE_NAMES",
            "SUMMARY_COLUMNS", "TIE_POINTS", "Cell", "Report", "Table", "aggregate", "appendix", "bootstrap_ci",
            "build", "by_key", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
+           "task_curves",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
            "paper_results", "protocol_note", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run",
            "table1", "table2", "task_title", "to_csv", "to_html", "to_latex", "to_markdown", "unpaired",
@@ -172,6 +173,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         missing = grid - len(summary)
         if figures:
             files += learning_curves(results, summary, out / "learning_curves")
+            files += task_curves(results, summary, out / "task_curves")
     if fmt == "html":
         from mbabench.report.html import PAGE, page
 

@@ -6,15 +6,15 @@ from pathlib import Path
 
 from mbabench import constants as C
 from mbabench.report.aggregation import GROUPS, METHODS, PAIRS, SUITE_NAMES
+from mbabench.report.tables import task_title
 from mbabench.results import read_table
 
 
-def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
-    """Success rate vs epoch (mean over seeds, then over the group's tasks), one panel per group, base vs +MBA."""
-    import matplotlib
+COLORS = {"dp3": "tab:blue", "dp3_mba": "tab:red", "dp": "tab:green", "dp_mba": "tab:orange"}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def _eval_curves(results: Path, summary):
+    """Every evaluation of every finished run: group, task, policy, seed, epoch, success (%)."""
     import pandas as pd
 
     from mbabench.results import RunKey
@@ -25,30 +25,95 @@ def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
         if len(ev):
             frames.append(pd.DataFrame({"group": r.group, "task": r.task, "policy": r.policy, "seed": r.seed,
                                         "epoch": ev["epoch"].to_numpy(), "success": 100 * ev["success_rate"].to_numpy()}))
-    if not frames:
+    return pd.concat(frames, ignore_index=True) if frames else None
+
+
+def _plot_policy(ax, c, policy: str) -> None:
+    ax.plot(c["epoch"], c["success"], color=COLORS[policy], linestyle="-" if "mba" in policy else "--",
+            marker="o", markersize=2.5, label=METHODS[policy])
+
+
+def _finish(fig, axes, out_stem: Path) -> list[Path]:
+    for ax in axes[:, 0]:
+        ax.set_ylabel("success rate (%)")
+    handles, labels = {}, {}
+    for ax in axes.flat:  # the legend names every policy drawn in any panel
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    labels = [m for m in METHODS.values() if m in handles]
+    fig.legend([handles[lab] for lab in labels], labels, fontsize=7, loc="upper center", ncol=4, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # the legend above the panels, hiding no point
+    return _save(fig, out_stem)
+
+
+def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
+    """Success rate vs epoch (mean over seeds, then over the group's tasks), one panel per group, base vs +MBA.
+
+    A panel's title gives each policy's task count when they differ: a group mean over different
+    tasks is not a comparison, and `task_curves` shows the tasks one by one."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = _eval_curves(results, summary)
+    if df is None:
         return []
-    df = pd.concat(frames, ignore_index=True)
     per_task = df.groupby(["group", "policy", "task", "epoch"], as_index=False)["success"].mean()
     curves = per_task.groupby(["group", "policy", "epoch"], as_index=False)["success"].mean()
     groups = [g for g in GROUPS if g in set(curves["group"])]
     fig, axes = plt.subplots(1, len(groups), figsize=(3.2 * len(groups), 2.8), squeeze=False)
-    colors = {"dp3": "tab:blue", "dp3_mba": "tab:red", "dp": "tab:green", "dp_mba": "tab:orange"}
     for ax, g in zip(axes[0], groups):
         for policy in METHODS:
             c = curves[(curves["group"] == g) & (curves["policy"] == policy)]
             if len(c):
-                ax.plot(c["epoch"], c["success"], color=colors[policy], linestyle="-" if "mba" in policy else "--",
-                        marker="o", markersize=2.5, label=METHODS[policy])
-        n = per_task[per_task["group"] == g]["task"].nunique()
-        ax.set_title(f"{GROUPS[g]} ({n} task{'s' if n != 1 else ''})", fontsize=9)
+                _plot_policy(ax, c, policy)
+        counts = per_task[per_task["group"] == g].groupby("policy")["task"].nunique()
+        counts = {METHODS[p]: int(counts[p]) for p in METHODS if p in counts}
+        if len(set(counts.values())) == 1:
+            n = next(iter(counts.values()))
+            ax.set_title(f"{GROUPS[g]} ({n} task{'s' if n != 1 else ''})", fontsize=9)
+        else:
+            ax.set_title(f"{GROUPS[g]}\n(tasks: {', '.join(f'{m} {n}' for m, n in counts.items())})", fontsize=8)
         ax.set_xlabel("epoch")
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("success rate (%)")
-    handles, labels = axes[0][-1].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="upper center", ncol=2, frameon=False)  # above the panels, hiding no point
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
-    return _save(fig, out_stem)
+    return _finish(fig, axes, out_stem)
+
+
+def task_curves(results: Path, summary, out_stem: Path, columns: int | None = None) -> list[Path]:
+    """Success rate vs epoch per task: each policy's mean over seeds, shaded between the lowest and the
+    highest seed, so a reader sees where along training +MBA and its base part (or do not)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = _eval_curves(results, summary)
+    if df is None:
+        return []
+    tasks = sorted(set(df["task"]))
+    cols = min(columns or (4 if len(tasks) <= 16 else 8), len(tasks))
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 2.4 * rows + 0.4), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        seeds = []
+        for policy in METHODS:
+            runs = df[(df["task"] == task) & (df["policy"] == policy)]
+            if runs.empty:
+                continue
+            c = runs.groupby("epoch", as_index=False)["success"].agg(success="mean", low="min", high="max")
+            _plot_policy(ax, c, policy)
+            if runs["seed"].nunique() > 1:
+                ax.fill_between(c["epoch"], c["low"], c["high"], color=COLORS[policy], alpha=0.15, linewidth=0)
+            seeds.append(f"{METHODS[policy]} {runs['seed'].nunique()}")
+        ax.set_title(f"{task_title(task)} (seeds: {', '.join(seeds)})", fontsize=8)
+        ax.set_xlabel("epoch", fontsize=8)
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.set_visible(False)
+    return _finish(fig, axes, out_stem)
 
 
 def _save(fig, out_stem: Path) -> list[Path]:

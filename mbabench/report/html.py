@@ -114,7 +114,7 @@ def page(title: str, tables: list[Table], results: Path | None, summary, figures
         add_table(name)
     if results is not None and summary is not None:
         sections.append(("s-videos", "Rollout videos", gallery(Path(results), summary)))
-    titles = {"learning_curves": "Learning curves", "forest": "Paired differences (forest plot)"}
+    titles = {"learning_curves": "Learning curves", "task_curves": "Learning curves per task", "forest": "Paired differences (forest plot)"}
     for fig in sorted(map(Path, figures), key=lambda f: list(titles).index(f.stem) if f.stem in titles else len(titles)):
         sections.append((f"s-{fig.stem}", titles.get(fig.stem, fig.stem),
                          f'<img class=curves alt="{escape(fig.stem)}" src="{_data_uri(fig, "image/png")}">'))

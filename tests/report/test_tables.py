@@ -82,3 +82,20 @@ def test_runs_table_lists_every_run_with_its_curve_pairs_side_by_side(results, t
     report.build(results, tmp_path / "c", fmt="csv", figures=False)
     runs = pd.read_csv(tmp_path / "c" / "runs.csv")
     assert runs.loc[(runs.task == "metaworld/shelf-place") & (runs.seed == 1), "eval_success_pct"].item() == "60/60"
+
+
+def test_curves_name_each_policys_tasks_and_seeds(results, tmp_path, monkeypatch):
+    """A group mean over different task sets must not pass for a comparison; per task, the seeds are named."""
+    from mbabench.report import figures
+
+    drawn = {}
+    monkeypatch.setattr(figures, "_save", lambda fig, stem: drawn.setdefault(stem.name, fig) and [stem])
+    summary = report.summarize(results)
+    figures.learning_curves(results, summary, tmp_path / "learning_curves")
+    figures.task_curves(results, summary, tmp_path / "task_curves")
+    groups = [ax.get_title() for ax in drawn["learning_curves"].axes if ax.get_visible()]
+    assert groups == ["MetaWorld Very Hard\n(tasks: DP3 2, DP3+MBA 1)"]  # DP3: disassemble + shelf-place
+    tasks = [ax.get_title() for ax in drawn["task_curves"].axes if ax.get_visible()]
+    assert tasks == ["Disassemble (seeds: DP3 3, DP3+MBA 1)", "Shelf Place (seeds: DP3 2)"]
+    lines = {ln.get_label(): ln.get_ydata().tolist() for ln in drawn["task_curves"].axes[0].get_lines()}
+    assert lines["DP3+MBA"] == [90.0] * 5  # seed 0's constant curve, the mean over its one seed
