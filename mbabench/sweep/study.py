@@ -3,7 +3,8 @@
 `mbabench sweep --study mba-cpu` reads `studies/mba-cpu.yaml` and runs exactly what the equivalent
 plain sweeps would (`sweep --tasks … --policies … --seeds … --profile … --set …` per grid, `--out`
 the study's folder): a study is only a name for those commands, so its runs land in the same run
-folders (the key has no study in it) and resume the same way. The format:
+folders (the key has no study in it) and resume the same way. Only the order differs: grid by grid,
+each grid seed by seed (`seed_major`). The format:
 
     name: mba-cpu                 # must match the file name
     description: free text
@@ -76,10 +77,18 @@ class Study:
             plan = make_plan(tasks=",".join(ts), policies=",".join(ps), seeds=",".join(map(str, ss)),
                              profile=self.profile, out=Path(out) if out is not None else self.out,
                              overrides=overrides or None)
-            out_plans.append((plan, overrides))
+            out_plans.append((seed_major(plan), overrides))
         if not out_plans:
             raise MbabenchError(f"the filters leave no run of study {self.name!r}")
         return out_plans
+
+
+def seed_major(plan: Plan) -> Plan:
+    """The same runs, seed by seed: every task and policy of seed 0 first (the study's pilot, usable
+    as soon as it is done), and the base and +MBA runs of a task and seed next to each other, so
+    complete pairs accumulate while the study runs. A plain sweep keeps (task, policy, seed) order."""
+    order = sorted(range(len(plan.runs)), key=lambda i: (plan.runs[i].seed, i))
+    return dataclasses.replace(plan, runs=tuple(plan.runs[i] for i in order))
 
 
 def available() -> list[str]:

@@ -114,7 +114,10 @@ def test_a_study_lands_in_the_same_run_folders_as_the_equivalent_plain_sweeps(mo
               parse_overrides(["eval.episodes=3", "training.num_epochs=2", "dp3.unet.down_dims=8,16"])),
              (make_plan(tasks="metaworld/reach", policies="dp", seeds="1", profile="smoke", out=plain_out,
                         overrides=parse_overrides(["eval.episodes=3"])), parse_overrides(["eval.episodes=3"]))]
-    assert [(p.runs, o) for p, o in grids] == [(p.runs, o) for p, o in plain]  # same keys, same --set strings
+    assert [(set(p.runs), o) for p, o in grids] == [(set(p.runs), o) for p, o in plain]  # same keys, same --set strings
+    # Only the order differs: seed 0 of every task and policy first, the pair of a task and seed together.
+    assert [str(k) for k in grids[0][0].runs[:4]] == ["metaworld/reach/dp3/smoke/seed0", "metaworld/reach/dp3_mba/smoke/seed0",
+                                                       "metaworld/push/dp3/smoke/seed0", "metaworld/push/dp3_mba/smoke/seed0"]
     for plans in (grids, plain):
         for plan, overrides in plans:
             outcome = run_local(plan, demos=Path("unused"), trainer=fake_trainer.TRAINER, console=QUIET, poll_s=0.05,
