@@ -164,8 +164,10 @@ def eval_expert_cmd(
     from mbabench.expert_eval import write_episodes
 
     write_episodes(res.episodes, path)
+    dp3 = res.mean("success_dp3")  # DP3's rule differs on Adroit: the mean of the last two flags
+    dp3_rule = "" if dp3 == res.success_rate else f"; {100 * dp3:.0f}% under DP3's rule"
     console.print(f"{spec.id} {res.expert} expert: success {100 * res.success_rate:.0f}% "
-                  f"({sum(e['success'] for e in res.episodes):.0f}/{len(res.episodes)}, seed {seed}), "
+                  f"({sum(e['success'] for e in res.episodes):.0f}/{len(res.episodes)}, seed {seed}{dp3_rule}), "
                   f"mean return {res.mean('return'):.2f}, first success at step "
                   f"{res.mean('first_success_step', successful_only=True):.1f}, demo filter {100 * res.mean('passes_filter'):.0f}%, "
                   f"{res.mean('wall_s'):.2f} s/episode -> {path}",

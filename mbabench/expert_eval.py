@@ -6,7 +6,9 @@ seed demo generation gives its k-th attempt, so an expert always gets the same s
 describes exactly the attempts `generate-demos --seed S` will make. An episode runs the task's full
 `episode_length` (the demo length) and is scored by the task's success rule under the `mbabench`
 protocol (`evaluate.SCORING`: MetaWorld any step, Adroit and DexArt the flag at the episode's end);
-`passes_filter` says whether the suite's demo filter (`keep_demo`) would keep it.
+`passes_filter` says whether the suite's demo filter (`keep_demo`) would keep it, and `success_dp3`
+is the same episode under DP3's rule (`tasks.yaml` `success_dp3`: on Adroit the mean of the last two
+flags, so an episode whose flag flips on its last step scores 0.5).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
 
 EPISODE_COLUMNS = {"task": "string", "expert": "string", "episode": "int64", "seed": "int64", "success": "float64",
-                   "success_any_step": "bool", "first_success_step": "int64", "return": "float64", "steps": "int64",
+                   "success_dp3": "float64", "success_any_step": "bool", "first_success_step": "int64", "return": "float64", "steps": "int64",
                    "passes_filter": "bool", "wall_s": "float64"}
 
 
@@ -59,6 +61,7 @@ def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: 
     kind, agent = resolve_expert(spec, expert)
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
     score = SCORING[(success_rule(spec, "mbabench"), "mbabench")]
+    score_dp3 = SCORING[(success_rule(spec, "dp3"), "dp3")]
     env = make_env(spec, render=getattr(agent, "needs_render", True))
     rows = []
     try:
@@ -76,7 +79,8 @@ def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: 
                     break
             flags = [bool(i.get("success", False)) for i in infos]
             rows.append({"task": spec.id, "expert": kind, "episode": k, "seed": s,
-                         "success": float(score(any(flags), flags[-2:])), "success_any_step": any(flags),
+                         "success": float(score(any(flags), flags[-2:])),
+                         "success_dp3": float(score_dp3(any(flags), flags[-2:])), "success_any_step": any(flags),
                          "first_success_step": flags.index(True) if any(flags) else -1, "return": ret,
                          "steps": len(infos), "passes_filter": bool(suite.keep_demo(infos)),
                          "wall_s": time.perf_counter() - t0})

@@ -64,3 +64,35 @@ def test_negative_seed_is_a_one_line_error_before_anything_is_built():
                  ["generate-demos", "--tasks", "adroit/door", "--seed", "-1", "--out", "unused"]):
         res = runner.invoke(app, args)
         assert isinstance(res.exception, MbabenchError) and str(res.exception) == "--seed must be >= 0, got -1"
+
+
+def test_dp3_rule_scores_a_last_step_success_half_on_adroit(monkeypatch):
+    """An episode whose flag turns on at its very last step: success under our end-of-episode rule,
+    0.5 under DP3's Adroit rule (the mean of the last two flags)."""
+    spec = get_task("adroit/door")
+
+    class LastStepEnv:
+        def reset(self, seed=None):
+            self.t = 0
+            return {}, {}
+
+        def step(self, action):
+            self.t += 1
+            return {}, 0.0, False, False, {"success": self.t == spec.episode_length}
+
+        def close(self):
+            pass
+
+    class Idle:
+        def reset(self):
+            pass
+
+        def act(self, obs):
+            return np.zeros(28, np.float32)
+
+    monkeypatch.setattr("mbabench.experts.resolve_expert", lambda spec, expert=None: ("idle", Idle()))
+    monkeypatch.setattr("mbabench.suites.make_env", lambda spec, render=True: LastStepEnv())
+    res = evaluate_expert(spec, episodes=2, seed=0)
+    assert [e["success"] for e in res.episodes] == [1.0, 1.0]
+    assert [e["success_dp3"] for e in res.episodes] == [0.5, 0.5]
+    assert evaluate_expert(get_task("metaworld/reach"), episodes=1, seed=0).episodes[0]["success_dp3"] == 1.0  # any step
