@@ -499,6 +499,7 @@ def report_cmd(
 
 def _print_paired(rows) -> None:
     from mbabench.report.paired import SAME_TASKS, pair_name
+    from mbabench.report.tables import delta_text  # the files' half-up rounding: console and tables agree
 
     table = Table(title="+MBA − base over tasks (points): mean Δ [95% bootstrap CI], wins / ties / losses, Wilcoxon")
     for col in ("pair", "source", "tasks", "mean Δ [95% CI]", "W/T/L (Δ≠0)", "W/T/L (|Δ|≤tie)", "Wilcoxon p (n)"):
@@ -506,7 +507,7 @@ def _print_paired(rows) -> None:
     for r in rows.to_dict("records"):
         source = r["source"] + (" (our tasks)" if r["scope"] == SAME_TASKS else "")
         table.add_row(pair_name(r["base"], r["mba"]), source, str(r["n_tasks"]),
-                      f"{r['delta_mean']:+.1f} [{r['ci95_low']:+.1f}, {r['ci95_high']:+.1f}]",
+                      delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"]),
                       f"{r['wins']}/{r['ties']}/{r['losses']}",
                       f"{r['wins_tol']}/{r['ties_tol']}/{r['losses_tol']} (tie ≤ {r['tie_points']:g})",
                       "—" if r["wilcoxon_p"] != r["wilcoxon_p"] else f"{r['wilcoxon_p']:.2g} (n={r['wilcoxon_n']})")

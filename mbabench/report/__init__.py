@@ -26,11 +26,12 @@ from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS
                                          SUMMARY_COLUMNS, aggregate, group_members, paper_aggregate, paper_results,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves
-from mbabench.report.paired import paired_deltas, paired_summary, paper_deltas, unpaired
+from mbabench.report.paired import metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell,
                                     Table, appendix, by_key, format_number, motion_table, paired_table, protocol_note, runs_table,
+                                    sensitivity_table,
                                     stats_table, table1, table2, task_title)
 
 FORMATS = ("latex", "markdown", "csv", "html")
@@ -165,6 +166,18 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
                 path, text = out / f"{t.name}.{_EXT[fmt]}", (to_latex if fmt == "latex" else to_markdown)(t)
             write_text(path, text)
             files.append(path)
+        if not paper_only:  # does the finding depend on top-5? The same statistics on two other run metrics
+            sens = metric_sensitivity(summary, tie)
+            write_parquet(sens, results / "sensitivity.parquet")
+            files.append(results / "sensitivity.parquet")
+            t = sensitivity_table(sens.to_dict("records"), tie, stats_note)
+            tables.append(t)
+            if fmt != "html":
+                path = out / f"sensitivity.{_EXT[fmt]}"
+                text = (sens.to_csv(index=False, float_format="%.6g") if fmt == "csv"
+                        else (to_latex if fmt == "latex" else to_markdown)(t))
+                write_text(path, text)
+                files.append(path)
         if figures:
             files += forest_plot(deltas, records, out / "forest", tie)
     missing = 0

@@ -36,9 +36,11 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
             "metaworld/box-close", "metaworld/hammer", "metaworld/peg-insert-side", "metaworld/disassemble",
             "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
-SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "best_pct",
+SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "trained_mean_pct", "best_pct",
                    "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "eval_set",
                    "motion_translation_cm", "motion_rotation_deg", "protocol", "eval_epochs", "eval_success_pct")
+# trained_mean_pct: mean success over the evaluations after epoch 0 (the untrained policy's score left out):
+# a less noisy metric than top-5 when a run has few evaluations (the paired statistics' sensitivity check).
 # eval_*: the run's learning curve (every evaluation's epoch and success %), for the per-run table.
 # motion_*: MBA runs, the final evaluation's mean error of the predicted object motion (mbabench.motion); NaN otherwise
 TOP_K = 5  # a run with fewer evaluations has a top-5 of fewer values: the tables mark it
@@ -70,16 +72,19 @@ def summarize_run(folder: Path) -> dict:
         motion_cm = 100 * float(last.get("motion_translation_error", np.nan))
         motion_deg = float(last.get("motion_rotation_error_deg", np.nan))
         curve_epochs, curve_pct = [int(e) for e in evals["epoch"]], [100 * float(r) for r in rates]
+        trained = [p for e, p in zip(curve_epochs, curve_pct) if e > 0]
+        trained_mean = float(np.mean(trained)) if trained else float("nan")
     else:  # a run without its log (copied result.json only): trust the result file
         top5, final, best = result.top5_success, result.final_success, result.best_success
         best_epoch, n_evals = result.best_epoch, result.n_evals
         motion_cm = motion_deg = float("nan")
-        curve_epochs, curve_pct = [], []
+        curve_epochs, curve_pct, trained_mean = [], [], float("nan")
     suite = result.task.split("/")[0]
     group = _task_groups().get(result.task, suite)
     protocol = _run_protocol(folder, evals)
     return dict(task=result.task, suite=suite, group=group, policy=result.policy, profile=result.profile,
-                seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, best_pct=100 * best,
+                seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, trained_mean_pct=trained_mean,
+                best_pct=100 * best,
                 best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
                 suite_version=int(result.suite_version), eval_set=eval_set(folder),

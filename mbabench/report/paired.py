@@ -21,6 +21,10 @@ from mbabench.report.stats import TIE_POINTS, bootstrap_ci, outcome, over_tasks
 
 PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
                   "outcome", "outcome_tol")
+# The run metric Δ is taken on: DP3's top-5 (the paper's), and two checks that it is not an artifact of it.
+METRICS = {"top5_pct": "top-5 (DP3's metric)", "final_pct": "final evaluation",
+           "trained_mean_pct": "mean over the evaluations after epoch 0"}
+PRIMARY_METRIC = "top5_pct"
 PAIRED_SUMMARY_COLUMNS = ("source", "base", "mba", "scope", "n_tasks", "delta_mean", "ci95_low", "ci95_high", "wins",
                           "ties", "losses", "tie_points", "wins_tol", "ties_tol", "losses_tol", "wilcoxon_stat",
                           "wilcoxon_p", "wilcoxon_n")
@@ -32,15 +36,16 @@ def pair_name(base: str, mba: str) -> str:
     return f"{METHODS[base]} → {METHODS[mba]}"
 
 
-def paired_deltas(summary, tie: float = TIE_POINTS):
-    """Ours, per task and pair: Δ over the seeds both policies finished (tasks where one is missing are left out)."""
+def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC):
+    """Ours, per task and pair: Δ of `metric` (a summary column, METRICS) over the seeds both policies
+    finished (tasks where one is missing are left out)."""
     import numpy as np
     import pandas as pd
 
     rows = []
     for base, mba in PAIRS:
-        both = _pairs(summary, base, mba)
-        both = both[both["same_eval"].astype(bool)]
+        both = _pairs(summary, base, mba, metric)
+        both = both[both["same_eval"].astype(bool)].dropna(subset=["base", "mba"])
         if both.empty:
             continue
         groups = summary.drop_duplicates("task").set_index("task")["group"]
@@ -54,15 +59,15 @@ def paired_deltas(summary, tie: float = TIE_POINTS):
     return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
 
 
-def _pairs(summary, base: str, mba: str):
-    """(task, seed) -> base and +MBA top-5, their evaluation sets, and whether those match (unknown counts as a match)."""
+def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
+    """(task, seed) -> base and +MBA `metric`, their evaluation sets, and whether those match (unknown counts as a match)."""
     import pandas as pd
 
-    cols = ["top5_pct", "eval_set"]
+    cols = [metric, "eval_set"]
     a = summary[summary["policy"] == base].set_index(["task", "seed"])[cols]
     b = summary[summary["policy"] == mba].set_index(["task", "seed"])[cols]
     both = a.add_suffix("_base").join(b.add_suffix("_mba"), how="inner").rename(
-        columns={"top5_pct_base": "base", "top5_pct_mba": "mba"})
+        columns={f"{metric}_base": "base", f"{metric}_mba": "mba"})
     sa, sb = both["eval_set_base"].fillna(""), both["eval_set_mba"].fillna("")
     both["same_eval"] = (sa == sb) | (sa == "") | (sb == "")
     return both if len(both) else pd.DataFrame(columns=["base", "mba", "eval_set_base", "eval_set_mba", "same_eval"])
@@ -109,3 +114,21 @@ def paired_summary(deltas, tie: float = TIE_POINTS, same_tasks_as=None):
                 sub = g[g["task"].isin(set(ours["task"]))]
                 rows.append(dict(source=source, base=base, mba=mba, scope=SAME_TASKS, **over_tasks(sub["delta"], tie)))
     return pd.DataFrame(rows, columns=list(PAIRED_SUMMARY_COLUMNS))
+
+
+SENSITIVITY_COLUMNS = ("metric", *PAIRED_SUMMARY_COLUMNS)
+
+
+def metric_sensitivity(summary, tie: float = TIE_POINTS):
+    """Ours over tasks, per pair, with Δ taken on each of METRICS: whether the finding depends on
+    DP3's top-5 (which, with few evaluations, can pick the untrained policy's epoch-0 score)."""
+    import pandas as pd
+
+    frames = []
+    for metric in METRICS:
+        rows = paired_summary(paired_deltas(summary, tie, metric), tie)
+        if len(rows):
+            frames.append(rows.assign(metric=metric))
+    if not frames:
+        return pd.DataFrame(columns=list(SENSITIVITY_COLUMNS))
+    return pd.concat(frames, ignore_index=True)[list(SENSITIVITY_COLUMNS)]

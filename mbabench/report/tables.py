@@ -209,7 +209,7 @@ SUMMARY_NOTE = ("Over tasks: the mean of the per-task Δ with a 95% percentile-b
                 "test (two-sided, scipy) on the per-task Δ, zero differences dropped, n = the non-zero ones")
 
 
-def _delta_text(d: float, low: float = math.nan, high: float = math.nan) -> str:
+def delta_text(d: float, low: float = math.nan, high: float = math.nan) -> str:
     if math.isnan(d):
         return "—"
     text = format_number(d, 1, signed=True)
@@ -238,12 +238,37 @@ def stats_table(summary_rows, tie: float, note: str) -> Table:
         for r in block:
             source = "ours" if r["source"] == "ours" else ("paper, our tasks" if r["scope"] == SAME_TASKS else "paper")
             rows.append([Cell(label=pair_name(base, mba)), Cell(label=source), Cell(label=str(r["n_tasks"])),
-                         Cell(label=_delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"])),
+                         Cell(label=delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"])),
                          Cell(label=f"{r['wins']} / {r['ties']} / {r['losses']}"),
                          Cell(label=f"{r['wins_tol']} / {r['ties_tol']} / {r['losses_tol']}"),
                          Cell(label=_p_text(r["wilcoxon_p"], r["wilcoxon_n"]))])
     caption = f"MBA against its base policy over tasks. {SUMMARY_NOTE.format(tie=tie)}. {note}."
     return Table("stats", caption, header, rows)
+
+
+def sensitivity_table(rows, tie: float, note: str) -> Table:
+    """Ours over tasks with Δ taken on each run metric (paired.METRICS): does the finding hold without top-5?"""
+    from mbabench.report.paired import METRICS, pair_name
+
+    header = [[("Pair", 1), ("Metric", 1), ("Tasks", 1), ("mean Δ [95% CI]", 1), ("W / T / L (Δ ≠ 0)", 1),
+               (f"W / T / L (|Δ| ≤ {tie:g})", 1), ("Wilcoxon p (n)", 1)]]
+    body: list = []
+    for base, mba in PAIRS:
+        block = [r for r in rows if (r["base"], r["mba"]) == (base, mba)]
+        if not block:
+            continue
+        if body:
+            body.append("rule")
+        for r in block:
+            body.append([Cell(label=pair_name(base, mba)), Cell(label=METRICS[r["metric"]]), Cell(label=str(r["n_tasks"])),
+                         Cell(label=delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"])),
+                         Cell(label=f"{r['wins']} / {r['ties']} / {r['losses']}"),
+                         Cell(label=f"{r['wins_tol']} / {r['ties_tol']} / {r['losses_tol']}"),
+                         Cell(label=_p_text(r["wilcoxon_p"], r["wilcoxon_n"]))])
+    caption = (f"Sensitivity of ours to the run metric: Δ (+MBA − base, points, per task the mean over paired seeds) "
+               f"taken on DP3's top-5 (the primary metric, as in `stats`), on the final evaluation, and on the mean "
+               f"over the evaluations after epoch 0. {SUMMARY_NOTE.format(tie=tie)}. {note}.")
+    return Table("sensitivity", caption, header, body)
 
 
 def paired_table(deltas, note: str) -> Table:
@@ -272,7 +297,7 @@ def paired_table(deltas, note: str) -> Table:
             for base, _ in pairs:
                 for s in sources:
                     r = idx.get((s, base, task))
-                    row.append(Cell(label=_delta_text(r["delta"], r["ci95_low"], r["ci95_high"]) if r else "—"))
+                    row.append(Cell(label=delta_text(r["delta"], r["ci95_low"], r["ci95_high"]) if r else "—"))
             rows.append(row)
     caption = f"Per-task paired differences. {PAIRED_NOTE}. {note}."
     return Table("paired", caption, header, rows, rules)

@@ -141,3 +141,26 @@ def test_runs_scored_on_different_evaluation_episodes_are_not_paired(tree, tmp_p
     assert paired.unpaired(summary) == ["metaworld/disassemble seed 0: dp3 on mbabench:100000+20, "
                                         "dp3_mba on mbabench:100000+10"]
     assert report.build(tree, tmp_path / "r", fmt="csv", figures=False).unpaired == paired.unpaired(summary)
+
+
+def test_sensitivity_repeats_the_statistics_on_other_run_metrics(tmp_path):
+    """Δ on top-5, on the final evaluation and on the mean after epoch 0 can disagree: a run whose
+    untrained epoch-0 score is its best gets a high top-5, which the other two metrics do not credit."""
+    out = tmp_path / "results"
+    # Evaluations at epochs 0, 10, 20 (report_tree: epoch = 10 x index). Base: lucky at epoch 0, flat after.
+    for task in ("metaworld/disassemble", "metaworld/bin-picking"):
+        make_run(out, task, "dp3", 0, [0.6, 0.1, 0.1])  # top-5 26.7, final 10, trained mean 10
+        make_run(out, task, "dp3_mba", 0, [0.0, 0.2, 0.4])  # top-5 20, final 40, trained mean 30
+    rep = report.build(out, tmp_path / "r", fmt="markdown", figures=False)
+    sens = pd.read_parquet(out / "sensitivity.parquet").set_index("metric")
+    assert list(sens.index) == ["top5_pct", "final_pct", "trained_mean_pct"]
+    assert sens.loc["top5_pct", "delta_mean"] == pytest.approx(20 - 80 / 3)
+    assert sens.loc["final_pct", "delta_mean"] == pytest.approx(30.0)
+    assert sens.loc["trained_mean_pct", "delta_mean"] == pytest.approx(20.0)
+    assert (sens.loc["top5_pct", "losses"], sens.loc["final_pct", "wins"]) == (2, 2)
+    # The primary metric's row is the stats table's ours row.
+    primary = pd.read_parquet(out / "paired_summary.parquet").iloc[0]
+    assert primary["delta_mean"] == pytest.approx(sens.loc["top5_pct", "delta_mean"])
+    table = (tmp_path / "r" / "sensitivity.md").read_text()
+    assert "| DP3 → DP3+MBA | final evaluation | 2 | +30.0 [+30.0, +30.0] |" in table
+    assert "sensitivity" in {t.name for t in rep.tables}
