@@ -103,7 +103,11 @@ def truncate_log(path: Path, column: str, last: int) -> None:
 
 
 def make_ema(policy, profile):
-    """DP3's EMA of the policy weights (diffusers `EMAModel` with warmup; `profile.training.ema_*`)."""
+    """DP3's EMA of the policy weights (diffusers `EMAModel` with warmup; `profile.training.ema_*`).
+
+    diffusers bumps its step counter before computing the decay, DP3's own EMAModel after it, so each
+    decay here is the one DP3 uses a step later: (1 + step / inv_gamma) ** -power differs by one step
+    in thousands, negligible, and the same for every policy."""
     from diffusers.training_utils import EMAModel
 
     t = profile.training

@@ -11,8 +11,9 @@ Two protocols:
 * `mbabench` (default): episode k resets with seed `seed_base + k` and the policy's sampling noise
   comes from its own generator seeded with `seed_base + k`, so the same checkpoint always gets the
   same score, and an episode plays out the same alone or in a batch; every env step is inspected.
-* `dp3`: DP3's behaviour. Resets are unseeded (the suite draws from its global RNG, as DP3's
-  MetaWorld does), the policy noise comes from torch's global RNG, and only the last 2 steps of each
+* `dp3`: DP3's behaviour. Resets are unseeded (each env's own `np_random`, seeded by gymnasium from
+  OS entropy; DP3's MetaWorld draws from the global `np.random` seeded by the training seed instead:
+  statistically the same scenes, not the same ones), the policy noise comes from torch's global RNG, and only the last 2 steps of each
   chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
   the score is the mean of the last 2 flags (0, 0.5 or 1, `mean_of_last_two`), as DP3's Adroit runner.
 

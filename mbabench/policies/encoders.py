@@ -166,8 +166,11 @@ class ImageEncoder(nn.Module):
 
     The image is resized to `image_size` (if it differs), then randomly cropped to `crop_size`
     (per sample) in training and center-cropped in eval, then ImageNet-normalized.
-    DP crops 76 of 84 (docs/protocol.md §3); MetaWorld images are 128, so the crop is a
-    profile field (the paper's DP setting here is [open], protocol.md §10).
+    DP crops 76 of 84 (docs/protocol.md §3); every suite renders 84x84 (tasks.yaml `image_size`), and
+    the size and crop are profile fields (`cpu`: resized to 48, cropped to 44; the paper's DP setting
+    is [open], protocol.md §10). Official DP maps images to [-1, 1] before ImageNet normalisation; we
+    normalise [0, 1] directly, a fixed affine change of the input that the first convolution absorbs
+    and that both DP arms share.
     """
 
     fast: bool = True
