@@ -43,6 +43,7 @@ from mbabench.policies.policy import DiffusionPolicy
 
 FUSIONS = ("paper", "official")
 MOTION_WINDOWS = ("future", "observed")
+ROTATION_NORMALIZATIONS = ("limits", "raw")
 MOTION_DIM = 9  # translation (3) + 6D rotation (first two rows of the rotation matrix)
 
 
@@ -60,12 +61,20 @@ class MBAConfig:
     motion_window: str = "future"
     """`future` (the released code): motion[k] = the object pose at frame k+1, the frame action[k] leads
     to; `observed` (mbabench 0.1.0): the pose at the observation time of action[k] (demos/dataset.py)"""
+    rotation_normalization: str = "limits"
+    """`limits`: DP3's min-max normaliser on all 9 motion dims (ours); `raw`: the 6D rotation left as it
+    is, translation min-maxed, as the released MBA code. protocol.md §4 leaves it open. With `limits` a
+    rotation entry that barely varies in the demos is stretched to [-1, 1] (bin-picking's first entry:
+    range 0.0015, x1319), and one below the normaliser's 1e-4 range counts as constant"""
 
     def __post_init__(self):
         if self.fusion not in FUSIONS:
             raise MbabenchError(f"mba.fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
         if self.train_sampling_steps is not None and self.train_sampling_steps < 1:
             raise MbabenchError(f"mba.train_sampling_steps must be >= 1 or none, got {self.train_sampling_steps}")
+        if self.rotation_normalization not in ROTATION_NORMALIZATIONS:
+            raise MbabenchError(f"mba.rotation_normalization must be one of {', '.join(ROTATION_NORMALIZATIONS)}, "
+                                f"got {self.rotation_normalization!r}")
         if self.motion_window not in MOTION_WINDOWS:
             raise MbabenchError(f"mba.motion_window must be one of {', '.join(MOTION_WINDOWS)}, got {self.motion_window!r}")
 
@@ -97,6 +106,8 @@ class MotionBeforeAction(nn.Module):
     def fit_normalizer(self, arrays: dict) -> None:
         self.host.fit_normalizer(arrays)
         self.motion_normalizer.fit(arrays)
+        if self.config.rotation_normalization == "raw":
+            self.motion_normalizer.keep_raw(C.OBJECT_MOTION, range(3, MOTION_DIM))
 
     def action_condition(self, obs_feat: torch.Tensor, nmotion: torch.Tensor) -> torch.Tensor:
         """obs_feat (B, Do), normalized motion (B, T, 9) -> the action head's condition."""

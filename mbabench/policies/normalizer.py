@@ -47,6 +47,12 @@ class LinearNormalizer(nn.Module):
         self.fitted.fill_(True)
         return self
 
+    def keep_raw(self, key: str, channels) -> None:
+        """Leave these channels of `key` unnormalised (scale 1, offset 0), e.g. a 6D rotation already in [-1, 1]."""
+        idx = torch.as_tensor(list(channels), dtype=torch.long)
+        getattr(self, f"{key}_scale")[idx] = 1.0
+        getattr(self, f"{key}_offset")[idx] = 0.0
+
     def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
         return x * getattr(self, f"{key}_scale") + getattr(self, f"{key}_offset")
 

@@ -173,3 +173,29 @@ def test_normalizer_limits_and_constant_channels():
     m = LinearNormalizer({"x": 3})
     m.load_state_dict(state)
     assert torch.equal(m.normalize("x", torch.from_numpy(data)), out)
+
+
+@pytest.mark.parametrize("mode", ["limits", "raw"])
+def test_motion_rotation_normalization(mode):
+    """`limits` min-maxes all 9 motion dims (a nearly constant rotation entry is stretched to [-1, 1]);
+    `raw` (the released MBA code) leaves the 6D rotation as it is and min-maxes the translation only."""
+    policy = build_policy("dp3_mba", A, S, resolve_profile("smoke", {"mba.rotation_normalization": mode}))
+    motion = np.zeros((2, 9), np.float32)
+    motion[:, :3] = [[0.0, 0.1, 0.2], [0.4, 0.3, 0.6]]
+    motion[:, 3:] = [[1.0, 0.0, 0.0, 0.0, 1.0, 0.0], [0.9985, 0.05, 0.02, -0.05, 0.99, 0.1]]
+    fit = unit_fit() | {C.OBJECT_MOTION: motion}
+    policy.fit_normalizer(fit)
+    out = policy.motion_normalizer.normalize(C.OBJECT_MOTION, torch.from_numpy(motion))
+    assert torch.allclose(out[:, :3], torch.tensor([[-1.0] * 3, [1.0] * 3]))  # translation: min-max either way
+    if mode == "raw":
+        assert torch.equal(out[:, 3:], torch.from_numpy(motion[:, 3:]))
+    else:
+        assert torch.allclose(out[:, 3:], torch.tensor([[1.0, -1, -1, 1, 1, -1], [-1.0, 1, 1, -1, -1, 1]]))
+    assert torch.allclose(policy.motion_normalizer.unnormalize(C.OBJECT_MOTION, out), torch.from_numpy(motion), atol=1e-6)
+
+
+def test_bad_rotation_normalization_is_one_line():
+    from mbabench.errors import MbabenchError
+
+    with pytest.raises(MbabenchError, match="mba.rotation_normalization must be one of limits, raw, got 'zscore'"):
+        resolve_profile("smoke", {"mba.rotation_normalization": "zscore"})
