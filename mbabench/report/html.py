@@ -101,7 +101,8 @@ def page(title: str, tables: list[Table], results: Path | None, summary, figures
     """
     names = {"table1": "Table 1: success rates by difficulty group", "table2": "Table 2: showcased tasks",
              "appendix": "Appendix: every task", "motion": "Predicted object motion (MBA runs)",
-             "stats": "MBA against its base policy, over tasks", "paired": "MBA against its base policy, per task"}
+             "stats": "MBA against its base policy, over tasks", "paired": "MBA against its base policy, per task",
+             "sensitivity": "The same statistics on other run metrics", "runs": "Every run"}
     by_name = {t.name: t for t in tables}
     sections: list[tuple[str, str, str]] = []  # (anchor, heading, body)
 
