@@ -119,7 +119,9 @@ def page(title: str, tables: list[Table], results: Path | None, summary, figures
     for fig in sorted(map(Path, figures), key=lambda f: list(titles).index(f.stem) if f.stem in titles else len(titles)):
         sections.append((f"s-{fig.stem}", titles.get(fig.stem, fig.stem),
                          f'<img class=curves alt="{escape(fig.stem)}" src="{_data_uri(fig, "image/png")}">'))
-    for name in [n for n in by_name if n != "appendix"] + ["appendix"]:
+    for name in ("stats", "paired", "sensitivity"):  # the comparison, then the per-run and per-task detail
+        add_table(name)
+    for name in [n for n in by_name if n not in ("runs", "appendix")] + ["runs", "appendix"]:
         add_table(name)
     nav = " · ".join(f'<a href="#{a}">{escape(h)}</a>' for a, h, _ in sections)
     body = "".join(f'<h2 id="{a}">{escape(h)}</h2>{b}' for a, h, b in sections)
