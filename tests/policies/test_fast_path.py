@@ -85,7 +85,7 @@ def test_bf16_loss_close_to_fp32(pid):
         with autocast("cpu", precision):
             out = fast.compute_loss(batch)
         assert out["loss"].dtype == torch.float32  # the loss is reduced in fp32
-        losses.append(float(out["loss"]))
+        losses.append(float(out["loss"].detach()))
     assert abs(losses[1] - losses[0]) / losses[0] < 0.05
 
 
