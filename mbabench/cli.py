@@ -351,7 +351,7 @@ def sweep_cmd(
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
-    from mbabench.sweep import Plan, SweepOutcome, estimate, make_plan, missing_demos, run_sweep
+    from mbabench.sweep import Plan, estimate, make_plan, missing_demos, run_grids
 
     overrides = parse_overrides(set_) or None
     if study is not None:
@@ -373,15 +373,9 @@ def sweep_cmd(
         _print_plan(plan, estimate(plan, workers=workers if executor == "local" else 1),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
-    outcome = SweepOutcome()
-    for grid_plan, grid_overrides in grids:  # a plain sweep is one grid; a study's grids may differ in overrides
-        o = run_sweep(grid_plan, executor=executor, demos=demos, generate=not no_generate, workers=workers,
-                      retries=retries, device=device, overrides=grid_overrides or None, address=address,
-                      cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, console=console, logger=logger)
-        outcome.done += o.done
-        outcome.ran += o.ran
-        outcome.failed.update(o.failed)
-        outcome.busy += o.busy
+    outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
+                        retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
+                        gpus_per_run=gpus_per_run, console=console, logger=logger)
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
                   f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {plan.out}")
     from rich.markup import escape

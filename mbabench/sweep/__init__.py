@@ -7,7 +7,7 @@
     local.py         up to K worker processes on this machine, retries, live progress
     ray_executor.py  the same plan as Ray tasks (one GPU per run when the cluster has GPUs)
 
-`run_sweep` is what the `mbabench sweep` verb calls.
+`run_grids` (one or several grids, a study's) is what the `mbabench sweep` verb calls; `run_sweep` runs one.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
 
 EXECUTORS = ("local", "ray")
 
-__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "ensure_demos", "estimate", "make_plan", "run_sweep"]
+__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "ensure_demos", "estimate", "make_plan", "run_grids",
+           "run_sweep"]
 
 
 def missing_demos(plan: Plan, demos: Path | str) -> list:
@@ -56,8 +57,11 @@ def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: 
 def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("data"), generate: bool = True,
               workers: int = 1, retries: int = 1, device: str = "auto", overrides: dict | None = None,
               address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
-              trainer: str | None = None, console: Console | None = None, logger: str = "none") -> SweepOutcome:
-    """Bring every run of the plan to done (or failed after its retries); safe to call again after any crash."""
+              trainer: str | None = None, console: Console | None = None, logger: str = "none",
+              wait_for_others: bool = True) -> SweepOutcome:
+    """Bring every run of the plan to done (or failed after its retries); safe to call again after any crash.
+    `wait_for_others=False` (local executor): return once nothing is left to start, leaving runs another
+    live sweep owns as `busy` instead of watching them (Ray never waits for them)."""
     from mbabench.tracking import check_logger
 
     check_logger(logger)
@@ -83,4 +87,32 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
                        address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, trainer=trainer,
                        console=console, logger=logger)
     return run_local(plan, demos=Path(demos), workers=workers, retries=retries, device=device,
+                     wait_for_others=wait_for_others,
                      overrides=overrides, trainer=trainer, console=console, logger=logger)
+
+
+def run_grids(grids, *, executor: str = "local", **kwargs) -> SweepOutcome:
+    """Run several (plan, overrides) grids, a study's, as one sweep; `kwargs` as `run_sweep`'s.
+
+    With several grids the local executor first starts every run no other sweep owns, grid after grid,
+    without waiting on the runs others own (a worker would sit idle while a later grid has work), then
+    waits for those (taking over any whose owner dies). Each run gets its retries once either way."""
+    import dataclasses
+
+    outcome = SweepOutcome()
+    wait_now = len(grids) == 1 or executor != "local"
+
+    def sweep(selected, wait: bool) -> None:
+        for plan, overrides in selected:
+            o = run_sweep(plan, executor=executor, overrides=overrides or None, wait_for_others=wait, **kwargs)
+            outcome.done += o.done
+            outcome.ran += o.ran
+            outcome.failed.update(o.failed)
+            outcome.busy += o.busy
+
+    sweep(grids, wait_now)
+    if outcome.busy and not wait_now:
+        busy, outcome.busy = set(outcome.busy), []
+        sweep([(dataclasses.replace(p, runs=tuple(k for k in p.runs if k in busy)), o)
+               for p, o in grids if any(k in busy for k in p.runs)], True)
+    return outcome

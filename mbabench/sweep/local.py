@@ -81,11 +81,14 @@ class LocalExecutor:
 
     def __init__(self, plan: Plan, *, demos: Path, workers: int = 1, retries: int = 1, device: str = "auto",
                  overrides: dict | None = None, trainer: str | None = None, console: Console | None = None,
-                 poll_s: float = 0.5, logger: str = "none"):
+                 poll_s: float = 0.5, logger: str = "none", wait_for_others: bool = True):
         self.plan, self.demos, self.workers, self.retries = plan, Path(demos), max(1, workers), max(0, retries)
         self.device, self.overrides, self.trainer, self.logger = device, overrides, trainer, logger
         self.console = console or Console()
         self.poll_s = poll_s
+        # Runs another live sweep owns: watch them until done (and take over one whose owner dies), or,
+        # with False, leave them as `busy` once this sweep has nothing else to run (a study's next grid).
+        self.wait_for_others = wait_for_others
         self.gpus = _gpu_count() if device in ("auto", "cuda") else 0
         self.outcome = SweepOutcome()
         self._attempts: collections.Counter[RunKey] = collections.Counter()
@@ -176,11 +179,12 @@ class LocalExecutor:
                 self._queue.append(key)
         try:
             with Live(self._view(), console=self.console, refresh_per_second=2, transient=False) as live:
-                while self._queue or self._running or self._waiting:
+                while self._queue or self._running or (self._waiting and self.wait_for_others):
                     self._step()
                     live.update(self._view())
                     time.sleep(self.poll_s)
                 live.update(self._view())
+            self.outcome.busy += self._waiting
             if not self.console.is_terminal:
                 self.console.line()  # a piped Live leaves its last frame without a newline
         except BaseException:

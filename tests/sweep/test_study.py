@@ -159,3 +159,33 @@ def test_report_of_an_unfinished_study_says_so_in_every_caption(monkeypatch, cap
     assert "study pilot: INTERIM, 4 of its 9 runs finished" in capsys.readouterr().out.replace("\n", " ")
     for name in ("table1", "appendix", "runs", "stats"):
         assert "(study pilot: INTERIM, 4 of its 9 runs finished)" in (tmp_path / "rep" / f"{name}.md").read_text(), name
+
+
+def test_a_run_owned_by_another_sweep_does_not_hold_up_the_next_grid(monkeypatch, tmp_path):
+    """Two sweeps share a study: the one that finds a run of grid 1 owned by the other goes on with
+    grid 2 first, then waits for that run and takes it over when its owner dies."""
+    import json
+    import subprocess
+
+    from mbabench.sweep import run_grids
+    from mbabench.sweep import state as S
+
+    fake_trainer.importable_in_workers(monkeypatch)
+    monkeypatch.setattr("mbabench.sweep.ensure_demos", lambda *a, **k: None)  # the fake trainer reads no demos
+    _write(tmp_path, STUDY.format(out=tmp_path / "s"))
+    grids = load_study(str(tmp_path / "studies" / "pilot.yaml")).plans(seeds="1", policies="dp3,dp")
+    (g1, _), (g2, _) = grids  # grid 1: reach, push (dp3, seed 1); grid 2: reach (dp, seed 1)
+    owned = g1.runs[0]
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(4)"])  # the other sweep
+    S.mark_running(g1.folder(owned), other.pid)
+    outcome = run_grids(grids, demos=Path("unused"), generate=False, trainer=fake_trainer.TRAINER, console=QUIET,
+                        retries=0)
+    other.wait()
+    assert outcome.ok and len(outcome.ran) == 3 and not outcome.busy
+
+    def finished(key, plan):
+        return json.loads((plan.folder(key) / "sweep_state.json").read_text())["finished_at"]
+
+    # grid 2's run was done before the run the other sweep held was taken over and finished
+    assert finished(g2.runs[0], g2) < finished(owned, g1)
+    assert S.read_state(g1.folder(owned)).attempts == 2  # the dead owner's attempt, then ours
