@@ -222,35 +222,12 @@ def _p_text(p: float, n: int) -> str:
     return "—" if math.isnan(p) else f"{p:.2g} (n={n})"
 
 
-def stats_table(summary_rows, tie: float, note: str) -> Table:
-    """One row per (pair, source, scope): tasks, mean Δ [CI], W/T/L under both tie rules, Wilcoxon p (n)."""
-    from mbabench.report.paired import SAME_TASKS, pair_name
+def _over_tasks_table(name: str, caption: str, rows, second: tuple[str, object], tie: float) -> Table:
+    """The over-tasks statistics, one row per record of `rows` grouped by pair; `second` = (header, record ->
+    label) for the column after the pair (the source in `stats`, the run metric in `sensitivity`)."""
+    from mbabench.report.paired import pair_name
 
-    header = [[("Pair", 1), ("Source", 1), ("Tasks", 1), ("mean Δ [95% CI]", 1), ("W / T / L (Δ ≠ 0)", 1),
-               (f"W / T / L (|Δ| ≤ {tie:g})", 1), ("Wilcoxon p (n)", 1)]]
-    rows: list = []
-    for i, (base, mba) in enumerate(PAIRS):
-        block = [r for r in summary_rows if (r["base"], r["mba"]) == (base, mba)]
-        if not block:
-            continue
-        if rows:
-            rows.append("rule")
-        for r in block:
-            source = "ours" if r["source"] == "ours" else ("paper, our tasks" if r["scope"] == SAME_TASKS else "paper")
-            rows.append([Cell(label=pair_name(base, mba)), Cell(label=source), Cell(label=str(r["n_tasks"])),
-                         Cell(label=delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"])),
-                         Cell(label=f"{r['wins']} / {r['ties']} / {r['losses']}"),
-                         Cell(label=f"{r['wins_tol']} / {r['ties_tol']} / {r['losses_tol']}"),
-                         Cell(label=_p_text(r["wilcoxon_p"], r["wilcoxon_n"]))])
-    caption = f"MBA against its base policy over tasks. {SUMMARY_NOTE.format(tie=tie)}. {note}."
-    return Table("stats", caption, header, rows)
-
-
-def sensitivity_table(rows, tie: float, note: str) -> Table:
-    """Ours over tasks with Δ taken on each run metric (paired.METRICS): does the finding hold without top-5?"""
-    from mbabench.report.paired import METRICS, pair_name
-
-    header = [[("Pair", 1), ("Metric", 1), ("Tasks", 1), ("mean Δ [95% CI]", 1), ("W / T / L (Δ ≠ 0)", 1),
+    header = [[("Pair", 1), (second[0], 1), ("Tasks", 1), ("mean Δ [95% CI]", 1), ("W / T / L (Δ ≠ 0)", 1),
                (f"W / T / L (|Δ| ≤ {tie:g})", 1), ("Wilcoxon p (n)", 1)]]
     body: list = []
     for base, mba in PAIRS:
@@ -260,15 +237,33 @@ def sensitivity_table(rows, tie: float, note: str) -> Table:
         if body:
             body.append("rule")
         for r in block:
-            body.append([Cell(label=pair_name(base, mba)), Cell(label=METRICS[r["metric"]]), Cell(label=str(r["n_tasks"])),
+            body.append([Cell(label=pair_name(base, mba)), Cell(label=second[1](r)), Cell(label=str(r["n_tasks"])),
                          Cell(label=delta_text(r["delta_mean"], r["ci95_low"], r["ci95_high"])),
                          Cell(label=f"{r['wins']} / {r['ties']} / {r['losses']}"),
                          Cell(label=f"{r['wins_tol']} / {r['ties_tol']} / {r['losses_tol']}"),
                          Cell(label=_p_text(r["wilcoxon_p"], r["wilcoxon_n"]))])
+    return Table(name, caption, header, body)
+
+
+def stats_table(summary_rows, tie: float, note: str) -> Table:
+    """One row per (pair, source, scope): tasks, mean Δ [CI], W/T/L under both tie rules, Wilcoxon p (n)."""
+    from mbabench.report.paired import SAME_TASKS
+
+    def source(r) -> str:
+        return "ours" if r["source"] == "ours" else ("paper, our tasks" if r["scope"] == SAME_TASKS else "paper")
+
+    caption = f"MBA against its base policy over tasks. {SUMMARY_NOTE.format(tie=tie)}. {note}."
+    return _over_tasks_table("stats", caption, summary_rows, ("Source", source), tie)
+
+
+def sensitivity_table(rows, tie: float, note: str) -> Table:
+    """Ours over tasks with Δ taken on each run metric (paired.METRICS): does the finding hold without top-5?"""
+    from mbabench.report.paired import METRICS
+
     caption = (f"Sensitivity of ours to the run metric: Δ (+MBA − base, points, per task the mean over paired seeds) "
                f"taken on DP3's top-5 (the primary metric, as in `stats`), on the final evaluation, and on the mean "
                f"over the evaluations after epoch 0. {SUMMARY_NOTE.format(tie=tie)}. {note}.")
-    return Table("sensitivity", caption, header, body)
+    return _over_tasks_table("sensitivity", caption, rows, ("Metric", lambda r: METRICS[r["metric"]]), tie)
 
 
 def paired_table(deltas, note: str) -> Table:
