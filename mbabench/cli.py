@@ -370,7 +370,10 @@ def sweep_cmd(
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
                 tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
     if dry_run:
-        _print_plan(plan, estimate(plan, workers=workers if executor == "local" else 1),
+        from mbabench.sweep.progress import plan_progress
+
+        progress = plan_progress(plan.runs, plan.out)  # read once: the table and the estimate both use it
+        _print_plan(plan, progress, estimate(plan, workers=workers if executor == "local" else 1, progress=progress),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
@@ -388,12 +391,9 @@ def sweep_cmd(
         raise typer.Exit(1)
 
 
-def _print_plan(plan, est, missing, demos: Path, workers) -> None:
+def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
     import collections
 
-    from mbabench.sweep.progress import plan_progress
-
-    progress = plan_progress(plan.runs, plan.out)
     todo = sum(p.status != "done" for p in progress)
     table = Table(title=f"{len(plan)} runs planned, {todo} to do, under {plan.out}")
     for col in ("task", "policies", "seeds", "done", "running", "to do"):
@@ -466,7 +466,9 @@ def report_cmd(
                  else f"study {st.name}: INTERIM, {finished} of its {len(study_runs)} runs finished")
     else:
         scope = ""
-    formats = [f.strip() for f in fmt.split(",") if f.strip()] or [fmt]
+    from mbabench.tasks import split_commas
+
+    formats = split_commas(fmt) or [fmt]
     for f in formats:
         if f not in report.FORMATS:
             raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")

@@ -114,7 +114,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     motion = motion_table(summary)
     if motion is not None:
         tables.append(motion)
-    runs = runs_table(summary, ours_note) if summary is not None else None
+    runs = runs_table(summary, ours_note)
     if runs is not None:
         tables.append(runs)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,32 +152,27 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         stats_note, parquet_dir = ours_note + ("; paper = MBA's published per-task numbers" if compare_paper else ""), results
     if len(stats_rows):
         records = stats_rows.to_dict("records")
-        for name, df in (("paired", deltas), ("paired_summary", stats_rows)):
+        parquets = {"paired": deltas, "paired_summary": stats_rows}
+        # (table, the frame its CSV holds): over tasks, per task, and (ours) the same over tasks on two
+        # other run metrics: does the finding depend on top-5?
+        outputs = [(stats_table(records, tie, stats_note), stats_rows), (paired_table(deltas, stats_note), deltas)]
+        if not paper_only:
+            sens = metric_sensitivity(summary, tie)
+            parquets["sensitivity"] = sens
+            outputs.append((sensitivity_table(sens.to_dict("records"), tie, stats_note), sens))
+        for name, df in parquets.items():
             write_parquet(df, parquet_dir / f"{name}.parquet")
             files.append(parquet_dir / f"{name}.parquet")
-        for t in (stats_table(records, tie, stats_note), paired_table(deltas, stats_note)):
+        for t, frame in outputs:
             tables.append(t)
             if fmt == "html":
                 continue
             if fmt == "csv":
-                path, text = out / f"{t.name}.csv", (stats_rows if t.name == "stats" else deltas).to_csv(
-                    index=False, float_format="%.6g")
+                path, text = out / f"{t.name}.csv", frame.to_csv(index=False, float_format="%.6g")
             else:
                 path, text = out / f"{t.name}.{_EXT[fmt]}", (to_latex if fmt == "latex" else to_markdown)(t)
             write_text(path, text)
             files.append(path)
-        if not paper_only:  # does the finding depend on top-5? The same statistics on two other run metrics
-            sens = metric_sensitivity(summary, tie)
-            write_parquet(sens, results / "sensitivity.parquet")
-            files.append(results / "sensitivity.parquet")
-            t = sensitivity_table(sens.to_dict("records"), tie, stats_note)
-            tables.append(t)
-            if fmt != "html":
-                path = out / f"sensitivity.{_EXT[fmt]}"
-                text = (sens.to_csv(index=False, float_format="%.6g") if fmt == "csv"
-                        else (to_latex if fmt == "latex" else to_markdown)(t))
-                write_text(path, text)
-                files.append(path)
         if figures:
             files += forest_plot(deltas, records, out / "forest", tie)
     missing = 0

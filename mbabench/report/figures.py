@@ -36,7 +36,7 @@ def _plot_policy(ax, c, policy: str) -> None:
 def _finish(fig, axes, out_stem: Path) -> list[Path]:
     for ax in axes[:, 0]:
         ax.set_ylabel("success rate (%)")
-    handles, labels = {}, {}
+    handles = {}
     for ax in axes.flat:  # the legend names every policy drawn in any panel
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)

@@ -129,16 +129,18 @@ def _finished_wall_times(out: Path, profile: str) -> dict[tuple[str, str], list[
     return times
 
 
-def estimate(plan: Plan, workers: int = 1) -> Estimate:
+def estimate(plan: Plan, workers: int = 1, progress=None) -> Estimate:
     """Estimate the remaining wall time from finished runs of the same profile (same suite and policy first).
 
     Run time depends on the machine far more than on anything in the profile, so the estimate is
     measured, never guessed: with no finished run of this profile yet, it says so. A started run
-    counts only its epochs still to train (`progress.RunProgress.fraction_done`).
+    counts only its epochs still to train (`progress.RunProgress.fraction_done`); `progress` is the
+    plan's `progress.plan_progress` when the caller has read it already (the dry run shows it too).
     """
-    from mbabench.sweep.progress import run_progress
+    from mbabench.sweep.progress import plan_progress
 
-    todo = plan.pending()
+    progress = {p.key: p for p in (progress if progress is not None else plan_progress(plan.runs, plan.out))}
+    todo = [k for k in plan.runs if progress[k].status != "done"]
     if not todo:
         return Estimate(0, None, 0.0, "nothing left to run")
     profile = todo[0].profile
@@ -150,7 +152,7 @@ def estimate(plan: Plan, workers: int = 1) -> Estimate:
     started = 0
     for key in todo:
         own = times.get((key.task.split("/")[0], key.policy))
-        left = 1.0 - run_progress(key, plan.out).fraction_done
+        left = 1.0 - progress[key].fraction_done
         started += left < 1.0
         total += (statistics.median(own) if own else statistics.median(every)) * left
     per_run = total / len(todo)

@@ -20,14 +20,11 @@ from mbabench.io import read_json
 from mbabench.results import RunKey, read_table
 from mbabench.sweep.state import read_state
 
-# What a user is told about a run, in the order the dry run counts them.
-PROGRESS_STATUSES = ("done", "running", "interrupted", "failed", "pending")
-
 
 @dataclasses.dataclass(frozen=True)
 class RunProgress:
     key: RunKey
-    status: str  # one of PROGRESS_STATUSES; "interrupted" = its owner died, it resumes from its checkpoint
+    status: str  # done, running, interrupted (its owner died: it resumes from its checkpoint), failed or pending
     epochs_done: int = 0  # epochs in train_log.parquet
     num_epochs: int | None = None  # from config.json (None before the run first started)
     last_eval: tuple[int, float] | None = None  # (epoch, success rate) of its latest evaluation
