@@ -482,6 +482,9 @@ def report_cmd(
                        report.protocol_note(rep.summary["protocol"]))
         if rep.missing:
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
+        total = rep.compute.iloc[-1]  # the "all" row
+        console.print(f"compute: {total['hours']:.2f} h of run time over {total['runs']} finished run(s) "
+                      "(per policy: the report's compute table)", highlight=False)
     if rep.paired_summary is not None:
         _print_paired(rep.paired_summary)
     if scope:

@@ -23,14 +23,14 @@ from pathlib import Path
 from mbabench.errors import MbabenchError
 from mbabench.io import write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
-                                         SUMMARY_COLUMNS, aggregate, group_members, paper_aggregate, paper_results,
+                                         SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves
 from mbabench.report.paired import metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell,
-                                    Table, appendix, by_key, format_number, motion_table, paired_table, protocol_note, runs_table,
+                                    Table, appendix, by_key, compute_table, format_number, motion_table, paired_table, protocol_note, runs_table,
                                     sensitivity_table,
                                     stats_table, table1, table2, task_title)
 
@@ -38,7 +38,7 @@ FORMATS = ("latex", "markdown", "csv", "html")
 _EXT = {"latex": "tex", "markdown": "md", "csv": "csv"}
 __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", "SHOWCASE", "SUITE_NAMES",
            "SUMMARY_COLUMNS", "TIE_POINTS", "Cell", "Report", "Table", "aggregate", "appendix", "bootstrap_ci",
-           "build", "by_key", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
+           "build", "by_key", "compute", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
            "task_curves",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
            "paper_results", "protocol_note", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run",
@@ -56,6 +56,7 @@ class Report:
     paired: object | None = None  # per-task paired Δ (mbabench.report.paired), ours and the paper's
     paired_summary: object | None = None  # the same over tasks: mean Δ, CI, W/T/L, Wilcoxon
     unpaired: list[str] = dataclasses.field(default_factory=list)  # pairs left out: evaluated on different episodes
+    compute: object | None = None  # run time per policy and in all (aggregation.compute); None with --paper-only
 
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str = "latex",
@@ -70,7 +71,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     table of an unfinished study says it is one.
 
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
-    every finished run with its learning curve. `html` writes
+    every finished run with its learning curve, `compute` what the runs cost (hours per policy). `html` writes
     one self-contained page, `<out>/report.html`, with every table, the figures and the rollout videos.
     """
     import pandas as pd
@@ -117,6 +118,9 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     runs = runs_table(summary, ours_note)
     if runs is not None:
         tables.append(runs)
+    cost = compute(summary) if summary is not None else None
+    if cost is not None:
+        tables.append(compute_table(cost, ours_note))
     out.mkdir(parents=True, exist_ok=True)
     for t in tables:
         if fmt == "html":
@@ -127,6 +131,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         elif t.name == "runs" and fmt == "csv":  # the summary itself, its learning curves as "a/b/c"
             joined = {c: summary[c].map(lambda xs: "/".join(f"{x:g}" for x in xs)) for c in ("eval_epochs", "eval_success_pct")}
             path, text = out / "runs.csv", summary.assign(**joined).to_csv(index=False, float_format="%.4g")
+        elif t.name == "compute" and fmt == "csv":
+            path, text = out / "compute.csv", cost.to_csv(index=False, float_format="%.6g")
         elif fmt == "latex":
             path, text = out / f"{t.name}.tex", to_latex(t)
         elif fmt == "markdown":
@@ -191,4 +197,4 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         files.append(out / PAGE)
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
                   paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None,
-                  unpaired=unpaired(summary) if summary is not None else [])
+                  unpaired=unpaired(summary) if summary is not None else [], compute=cost)

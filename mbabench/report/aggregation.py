@@ -221,3 +221,27 @@ def paper_aggregate(like=None):
                              ci95_high=math.nan, n_tasks=len(g), n_tasks_expected=len(members), boot95_low=math.nan,
                              boot95_high=math.nan, min_evals=15))
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
+
+
+COMPUTE_COLUMNS = ("policy", "runs", "hours", "minutes_median", "minutes_min", "minutes_max")
+
+
+def compute(summary):
+    """Run time per policy and over all runs (policy "all"): what a set of results cost to make.
+
+    Hours are the finished runs' own `wall_time_s` (training + evaluations, summed over sittings when a
+    run was resumed) added up; demo generation, unfinished runs and the time between sittings are not in
+    it. They are core-hours only when every run had one core (say so where it is quoted). The median
+    and range per run show what one more run costs, and which runs shared their machine (the outliers).
+    """
+    import pandas as pd
+
+    order = {p: i for i, p in enumerate(METHODS)}
+    rows = []
+    groups = sorted(summary.groupby("policy"), key=lambda pg: (order.get(pg[0], len(order)), pg[0]))
+    for policy, g in [*groups, (ALL, summary)]:
+        minutes = g["wall_time_s"] / 60
+        rows.append(dict(policy=policy, runs=len(g), hours=float(g["wall_time_s"].sum() / 3600),
+                         minutes_median=float(minutes.median()), minutes_min=float(minutes.min()),
+                         minutes_max=float(minutes.max())))
+    return pd.DataFrame(rows, columns=list(COMPUTE_COLUMNS))

@@ -344,3 +344,20 @@ def runs_table(summary, note: str) -> Table | None:
                      Cell(mean=r.top5_pct), Cell(mean=r.final_pct), Cell(label=str(r.best_epoch)),
                      Cell(mean=r.wall_time_s / 60), Cell(label=str(r.code_version))])
     return Table("runs", f"Every finished run. {note}; wall = the run's own training and evaluation time.", header, rows)
+
+
+COMPUTE_NOTE = ("hours = the finished runs' own training and evaluation wall time, summed (core-hours when each run "
+                "had one core); demo generation and unfinished runs are not counted")
+
+
+def compute_table(frame, note: str) -> Table:
+    """What the results cost: runs, hours, and minutes per run (median and range) per policy and in all."""
+    header = [[("Method", 1), ("Runs", 1), ("Hours", 1), ("Minutes per run, median", 1), ("Minutes per run, range", 1)]]
+    rows = []
+    for r in frame.itertuples():
+        if r.policy == ALL:
+            rows.append("rule")
+        rows.append([Cell(label="All" if r.policy == ALL else METHODS.get(r.policy, r.policy)), Cell(label=str(r.runs)),
+                     Cell(mean=r.hours, decimals=2), Cell(mean=r.minutes_median),
+                     Cell(label=f"{format_number(r.minutes_min, 1)}–{format_number(r.minutes_max, 1)}")])
+    return Table("compute", f"Compute. {note}; {COMPUTE_NOTE}.", header, rows)

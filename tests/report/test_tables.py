@@ -99,3 +99,24 @@ def test_curves_name_each_policys_tasks_and_seeds(results, tmp_path, monkeypatch
     assert tasks == ["Disassemble (seeds: DP3 3, DP3+MBA 1)", "Shelf Place (seeds: DP3 2)"]
     lines = {ln.get_label(): ln.get_ydata().tolist() for ln in drawn["task_curves"].axes[0].get_lines()}
     assert lines["DP3+MBA"] == [90.0] * 5  # seed 0's constant curve, the mean over its one seed
+
+
+def test_compute_table_sums_each_policys_run_time(results, tmp_path):
+    """What a study cost is quoted from the report: hours per policy and in all, minutes per run."""
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+
+    # the fixture's runs took 60 s + seed: DP3 60, 61, 62 (disassemble), 60, 61 (shelf-place); DP3+MBA 60
+    report.build(results, tmp_path / "c", fmt="csv", figures=False)
+    cost = pd.read_csv(tmp_path / "c" / "compute.csv").set_index("policy")
+    assert list(cost.index) == ["dp3", "dp3_mba", "all"]
+    assert cost.loc["dp3", "runs"] == 5 and cost.loc["dp3", "hours"] == pytest.approx(304 / 3600, rel=1e-5)
+    assert (cost.loc["dp3", "minutes_median"], cost.loc["dp3", "minutes_max"]) == pytest.approx((61 / 60, 62 / 60), rel=1e-5)
+    assert cost.loc["all", "runs"] == 6 and cost.loc["all", "hours"] == pytest.approx(364 / 3600, rel=1e-5)
+    report.build(results, tmp_path / "m", fmt="markdown", figures=False)
+    assert "| All | 6 | 0.10 | 1.0 | 1.0–1.0 |" in (tmp_path / "m" / "compute.md").read_text()
+    res = CliRunner().invoke(app, ["report", "--results", str(results), "--format", "markdown", "--out",
+                                   str(tmp_path / "cli")], env={"COLUMNS": "250"})
+    assert res.exit_code == 0, res.output
+    assert "compute: 0.10 h of run time over 6 finished run(s)" in res.output
