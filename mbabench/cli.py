@@ -424,7 +424,12 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
         console.print(f"time estimate: unknown ({est.basis}); run one task first to measure it", highlight=False)
     else:
         slots = f" on {workers} worker(s)" if workers else " (ray: divide by the runs the cluster holds at once)"
-        console.print(f"time estimate: {est.wall_seconds / 3600:.2f} h{slots}, "
+        # Other sweeps (another core, another machine on shared storage) may be running the plan's runs:
+        # the time left at that many runs at a time is what their user asks for.
+        in_flight = sum(p.status == "running" for p in progress)
+        also = (f"; {est.wall_at(in_flight) / 3600:.2f} h at the {in_flight} runs in flight now"
+                if in_flight > 1 and in_flight != workers else "")
+        console.print(f"time estimate: {est.wall_seconds / 3600:.2f} h{slots}{also}, "
                       f"{(est.seconds_per_run or 0) / 60:.1f} min per run ({est.basis})", highlight=False)
     if missing:
         console.print(f"demos missing for {len(missing)} task(s): generated first, or run "

@@ -114,6 +114,13 @@ class Estimate:
     wall_seconds: float | None
     basis: str  # human-readable: which finished runs the figure is measured on
 
+    def wall_at(self, slots: int) -> float | None:
+        """The wall time with `slots` runs at a time: runs are independent and similar in size, so they
+        go in waves (e.g. the runs other sweeps have in flight now, next to --workers)."""
+        if self.seconds_per_run is None:
+            return None
+        return self.seconds_per_run * math.ceil(self.runs_todo / max(1, slots))
+
 
 def _finished_wall_times(out: Path, profile: str) -> dict[tuple[str, str], list[float]]:
     """(suite, policy) -> wall times of finished runs of `profile` found under `out`."""
@@ -156,9 +163,8 @@ def estimate(plan: Plan, workers: int = 1, progress=None) -> Estimate:
         started += left < 1.0
         total += (statistics.median(own) if own else statistics.median(every)) * left
     per_run = total / len(todo)
-    # Runs are independent and similar in size: they go in waves of `workers` at a time.
-    wall = per_run * math.ceil(len(todo) / max(1, workers))
     basis = f"median of {len(every)} finished '{profile}' run(s) under {plan.out}"
     if started:
         basis += f"; only the epochs left of {started} started run(s)"
-    return Estimate(len(todo), per_run, wall, basis)
+    est = Estimate(len(todo), per_run, None, basis)
+    return dataclasses.replace(est, wall_seconds=est.wall_at(workers))

@@ -72,3 +72,16 @@ def test_dry_run_lists_started_runs(monkeypatch, capsys, study_folder):
     assert "metaworld/reach/dp3_mba/smoke/seed0" in out and "30/40" in out and "35% at epoch 16" in out
     assert "metaworld/push/dp3/smoke/seed0" in out and "interrupted: resumes from its checkpoint" in out
     assert "metaworld/push/dp3_mba/smoke/seed0" not in out  # never started: counted, not listed
+
+
+def test_dry_run_estimates_at_the_runs_in_flight(monkeypatch, capsys, study_folder):
+    """Two sweeps (one per core) run the plan: the dry run also gives the time left at two runs at a time."""
+    _, _, interrupted, _ = study_folder.runs
+    S.mark_running(study_folder.folder(interrupted), os.getpid())  # now a second run in flight
+    monkeypatch.setenv("COLUMNS", "250")
+    monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--tasks", "metaworld/reach,metaworld/push", "--policies",
+                                      "dp3,dp3_mba", "--seeds", "0", "--dry-run", "--out", str(study_folder.out)])
+    cli.main()
+    out = " ".join(capsys.readouterr().out.split())
+    # 800 s left over 3 runs: 0.22 h one at a time, 2 waves of 266.7 s = 0.15 h at two at a time
+    assert "time estimate: 0.22 h on 1 worker(s); 0.15 h at the 2 runs in flight now," in out
