@@ -106,8 +106,13 @@ def task_curves(results: Path, summary, out_stem: Path, columns: int | None = No
             _plot_policy(ax, c, policy)
             if runs["seed"].nunique() > 1:
                 ax.fill_between(c["epoch"], c["low"], c["high"], color=COLORS[policy], alpha=0.15, linewidth=0)
-            seeds.append(f"{METHODS[policy]} {runs['seed'].nunique()}")
-        ax.set_title(f"{task_title(task)} (seeds: {', '.join(seeds)})", fontsize=8)
+            seeds.append((METHODS[policy], runs["seed"].nunique()))
+        counts = {n for _, n in seeds}
+        if len(seeds) > 1 and len(counts) == 1:  # the usual case: one short title
+            n = counts.pop()
+            ax.set_title(f"{task_title(task)} ({n} seed{'s' if n != 1 else ''} each)", fontsize=8)
+        else:  # a second line: four policies' counts do not fit beside the task's name
+            ax.set_title(f"{task_title(task)}\n(seeds: {', '.join(f'{m} {n}' for m, n in seeds)})", fontsize=8)
         ax.set_xlabel("epoch", fontsize=8)
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)

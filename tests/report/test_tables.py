@@ -7,6 +7,7 @@ import pytest
 
 from mbabench import report
 from mbabench.tasks import all_tasks
+from report_tree import make_run
 
 
 def _latex_rows(tex: str) -> list[str]:
@@ -96,9 +97,14 @@ def test_curves_name_each_policys_tasks_and_seeds(results, tmp_path, monkeypatch
     groups = [ax.get_title() for ax in drawn["learning_curves"].axes if ax.get_visible()]
     assert groups == ["MetaWorld Very Hard\n(tasks: DP3 2, DP3+MBA 1)"]  # DP3: disassemble + shelf-place
     tasks = [ax.get_title() for ax in drawn["task_curves"].axes if ax.get_visible()]
-    assert tasks == ["Disassemble (seeds: DP3 3, DP3+MBA 1)", "Shelf Place (seeds: DP3 2)"]
+    assert tasks == ["Disassemble\n(seeds: DP3 3, DP3+MBA 1)", "Shelf Place\n(seeds: DP3 2)"]
     lines = {ln.get_label(): ln.get_ydata().tolist() for ln in drawn["task_curves"].axes[0].get_lines()}
     assert lines["DP3+MBA"] == [90.0] * 5  # seed 0's constant curve, the mean over its one seed
+    # every policy with the same number of seeds: one short line
+    make_run(results, "metaworld/shelf-place", "dp3_mba", 0, [0.5])
+    make_run(results, "metaworld/shelf-place", "dp3_mba", 1, [0.5])
+    figures.task_curves(results, report.summarize(results), tmp_path / "task_curves2")
+    assert [ax.get_title() for ax in drawn["task_curves2"].axes if ax.get_visible()][1] == "Shelf Place (2 seeds each)"
 
 
 def test_compute_table_sums_each_policys_run_time(results, tmp_path):
