@@ -448,11 +448,16 @@ def report_cmd(
     no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),
     study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder (unless --results) "
                                         "and profile; the captions say how many of its runs have finished"),
+    from_summary: Optional[Path] = typer.Option(None, "--from-summary", help="re-make every table, statistic and "
+                                                "figure from a summary.parquet (e.g. the one committed in results/), "
+                                                "without the run folders"),
 ) -> None:
     """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side,
     and compare each +MBA policy with its base (paired Δ, bootstrap CIs, wins/ties/losses, Wilcoxon)."""
     from mbabench import report
 
+    if from_summary is not None and (paper_only or results is not None):
+        raise MbabenchError("--from-summary replaces --results and the run folders: drop --results / --paper-only")
     if study is not None:
         from mbabench.sweep.study import load_study
 
@@ -466,7 +471,14 @@ def report_cmd(
         from mbabench.results import is_done
 
         study_runs = [k for p, _ in st.plans() for k in p.runs]
-        finished = sum(is_done(k.folder(results)) for k in study_runs)
+        if from_summary is not None:  # the runs the summary holds
+            from mbabench.report import read_summary
+            from mbabench.results import RunKey
+
+            held = {RunKey(r.task, r.policy, r.profile, int(r.seed)) for r in read_summary(from_summary, profile).itertuples()}
+            finished = sum(k in held for k in study_runs)
+        else:
+            finished = sum(is_done(k.folder(results)) for k in study_runs)
         scope = (f"study {st.name}, all {finished} runs" if finished == len(study_runs)
                  else f"study {st.name}: INTERIM, {finished} of its {len(study_runs)} runs finished")
     else:
@@ -480,7 +492,8 @@ def report_cmd(
     files: list = []
     for i, f in enumerate(formats):  # the Parquet files and figures are the same for every format: drawn once
         rep = report.build(None if paper_only else (results or Path("results")), out, fmt=f, paper_only=paper_only,
-                           profile=profile, compare_paper=not no_paper, figures=i == 0, scope=scope)
+                           profile=profile, compare_paper=not no_paper, figures=i == 0, scope=scope,
+                           from_summary=from_summary)
         files += [p for p in rep.files if p not in files]
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),

@@ -23,7 +23,7 @@ from pathlib import Path
 from mbabench.errors import MbabenchError
 from mbabench.io import write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
-                                         SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results,
+                                         SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results, read_summary,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves
 from mbabench.report.paired import metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
@@ -41,7 +41,7 @@ __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", 
            "build", "by_key", "compute", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
            "task_curves",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
-           "paper_results", "protocol_note", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run",
+           "paper_results", "protocol_note", "read_summary", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run",
            "table1", "table2", "task_title", "to_csv", "to_html", "to_latex", "to_markdown", "unpaired",
            "wins_ties_losses"]
 
@@ -61,7 +61,7 @@ class Report:
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
-          figures: bool = True, tie: float = TIE_POINTS, scope: str = "") -> Report:
+          figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None) -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt`, the forest plot and the learning curves (into `out`).
     With `paper_only`, the same from the paper's per-task numbers alone, the Parquet (the paper's aggregate and
@@ -69,6 +69,10 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
 
     `scope` (e.g. "study mba-cpu: 6 of its 54 runs finished") goes into every caption of ours, so a
     table of an unfinished study says it is one.
+
+    `from_summary` (a summary.parquet this function wrote, e.g. the one committed in results/) replaces
+    the run folders: everything is re-made from it, the Parquet outputs next to it (it is not rewritten),
+    the tables into `out` (default: its folder's report/); the html page then has no videos.
 
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
     every finished run with its learning curve, `compute` what the runs cost (hours per policy). `html` writes
@@ -87,15 +91,20 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         write_parquet(paper, out / "aggregate.parquet")  # the paper's numbers in our aggregate layout
         files.append(out / "aggregate.parquet")
     else:
-        if results is None:
+        if from_summary is not None:
+            summary = read_summary(from_summary, profile)
+            results = Path(from_summary).parent
+        elif results is None:
             raise MbabenchError("give --results (the sweep's --out folder) or --paper-only")
-        results = Path(results)
-        summary = summarize(results, profile)
+        else:
+            results = Path(results)
+            summary = summarize(results, profile)
+            write_parquet(summary, results / "summary.parquet")
+            files.append(results / "summary.parquet")
         agg = aggregate(summary)
         out = Path(out) if out is not None else results / "report"
-        write_parquet(summary, results / "summary.parquet")
         write_parquet(agg, results / "aggregate.parquet")
-        files += [results / "summary.parquet", results / "aggregate.parquet"]
+        files.append(results / "aggregate.parquet")
         ours, paper = agg, paper_aggregate(like=summary)
         prof = summary["profile"].iloc[0]
         ours_note = (f"Ours{f' ({scope})' if scope else ''}: profile '{prof}', {summary['seed'].nunique()} seed(s), "
@@ -186,14 +195,15 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         grid = summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()
         missing = grid - len(summary)
         if figures:
-            files += learning_curves(results, summary, out / "learning_curves")
-            files += task_curves(results, summary, out / "task_curves")
+            files += learning_curves(summary, out / "learning_curves")
+            files += task_curves(summary, out / "task_curves")
     if fmt == "html":
         from mbabench.report.html import PAGE, page
 
         pngs = [p for p in files if p.suffix == ".png"]
         title = "MBA: the paper's tables" if paper_only else f"mbabench report: {results}"
-        write_text(out / PAGE, page(title, tables, None if paper_only else results, summary, pngs))
+        videos = None if paper_only or from_summary is not None else results  # the videos live in the run folders
+        write_text(out / PAGE, page(title, tables, videos, summary, pngs))
         files.append(out / PAGE)
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
                   paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None,

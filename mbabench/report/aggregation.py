@@ -139,14 +139,41 @@ def summarize(results: Path | str, profile: str | None = None):
     rows = [summarize_run(f) for f in run_folders(results)]
     if not rows:
         raise MbabenchError(f"no finished run (result.json) under {results}")
-    df = pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS))
+    return _one_profile(pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS)), profile, results)
+
+
+def read_summary(path: Path | str, profile: str | None = None):
+    """A summary.parquet written by `summarize` (e.g. the one committed in results/), read back as the
+    summary of its runs: every table, statistic and figure can be re-made from it without the run folders."""
+    import pandas as pd
+
+    path = Path(path)
+    if not path.is_file():
+        raise MbabenchError(f"summary file not found: {path}")
+    try:
+        df = pd.read_parquet(path)
+    except Exception as e:  # pyarrow's errors are long and many-typed: one line for the user
+        raise MbabenchError(f"{path}: not a readable Parquet file ({type(e).__name__})") from None
+    missing = [c for c in SUMMARY_COLUMNS if c not in df.columns]
+    if missing:
+        raise MbabenchError(f"{path}: not a report summary (missing column(s) {', '.join(missing)})")
+    if df.empty:
+        raise MbabenchError(f"{path}: no runs in it")
+    df = pd.DataFrame(df, columns=list(SUMMARY_COLUMNS))
+    for col in ("eval_epochs", "eval_success_pct"):  # Parquet gives arrays back; the summary holds lists
+        df[col] = df[col].map(list)
+    return _one_profile(df, profile, path)
+
+
+def _one_profile(df, profile: str | None, where: Path):
+    """The summary of one profile, sorted: a report never mixes profiles (they train different budgets)."""
     profiles = sorted(df["profile"].unique())
     if profile is not None:
         df = df[df["profile"] == profile]
         if df.empty:
-            raise MbabenchError(f"no finished '{profile}' run under {results}; found profile(s) {', '.join(profiles)}")
+            raise MbabenchError(f"no finished '{profile}' run in {where}; found profile(s) {', '.join(profiles)}")
     elif len(profiles) > 1:
-        raise MbabenchError(f"{results} holds runs of several profiles ({', '.join(profiles)}): pick one with --profile")
+        raise MbabenchError(f"{where} holds runs of several profiles ({', '.join(profiles)}): pick one with --profile")
     return df.sort_values(["task", "policy", "seed"]).reset_index(drop=True)
 
 

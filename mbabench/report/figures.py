@@ -4,27 +4,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mbabench import constants as C
 from mbabench.report.aggregation import GROUPS, METHODS, PAIRS, SUITE_NAMES
 from mbabench.report.tables import task_title
-from mbabench.results import read_table
 
 
 COLORS = {"dp3": "tab:blue", "dp3_mba": "tab:red", "dp": "tab:green", "dp_mba": "tab:orange"}
 
 
-def _eval_curves(results: Path, summary):
-    """Every evaluation of every finished run: group, task, policy, seed, epoch, success (%)."""
+def _eval_curves(summary):
+    """Every evaluation of every finished run: group, task, policy, seed, epoch, success (%).
+
+    From the summary's learning-curve columns (`eval_epochs`, `eval_success_pct`), so the figures are
+    re-made from a committed summary.parquet as well as from the run folders."""
     import pandas as pd
 
-    from mbabench.results import RunKey
-
-    frames = []
-    for r in summary.itertuples():
-        ev = read_table(RunKey(r.task, r.policy, r.profile, int(r.seed)).folder(results), C.RUN_EVALS)
-        if len(ev):
-            frames.append(pd.DataFrame({"group": r.group, "task": r.task, "policy": r.policy, "seed": r.seed,
-                                        "epoch": ev["epoch"].to_numpy(), "success": 100 * ev["success_rate"].to_numpy()}))
+    frames = [pd.DataFrame({"group": r.group, "task": r.task, "policy": r.policy, "seed": r.seed,
+                            "epoch": [int(e) for e in r.eval_epochs], "success": [float(x) for x in r.eval_success_pct]})
+              for r in summary.itertuples() if len(r.eval_epochs)]
     return pd.concat(frames, ignore_index=True) if frames else None
 
 
@@ -46,7 +42,7 @@ def _finish(fig, axes, out_stem: Path) -> list[Path]:
     return _save(fig, out_stem)
 
 
-def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
+def learning_curves(summary, out_stem: Path) -> list[Path]:
     """Success rate vs epoch (mean over seeds, then over the group's tasks), one panel per group, base vs +MBA.
 
     A panel's title gives each policy's task count when they differ: a group mean over different
@@ -56,7 +52,7 @@ def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    df = _eval_curves(results, summary)
+    df = _eval_curves(summary)
     if df is None:
         return []
     per_task = df.groupby(["group", "policy", "task", "epoch"], as_index=False)["success"].mean()
@@ -81,7 +77,7 @@ def learning_curves(results: Path, summary, out_stem: Path) -> list[Path]:
     return _finish(fig, axes, out_stem)
 
 
-def task_curves(results: Path, summary, out_stem: Path, columns: int | None = None) -> list[Path]:
+def task_curves(summary, out_stem: Path, columns: int | None = None) -> list[Path]:
     """Success rate vs epoch per task: each policy's mean over seeds, shaded between the lowest and the
     highest seed, so a reader sees where along training +MBA and its base part (or do not)."""
     import matplotlib
@@ -89,7 +85,7 @@ def task_curves(results: Path, summary, out_stem: Path, columns: int | None = No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    df = _eval_curves(results, summary)
+    df = _eval_curves(summary)
     if df is None:
         return []
     tasks = sorted(set(df["task"]))

@@ -92,8 +92,8 @@ def test_curves_name_each_policys_tasks_and_seeds(results, tmp_path, monkeypatch
     drawn = {}
     monkeypatch.setattr(figures, "_save", lambda fig, stem: drawn.setdefault(stem.name, fig) and [stem])
     summary = report.summarize(results)
-    figures.learning_curves(results, summary, tmp_path / "learning_curves")
-    figures.task_curves(results, summary, tmp_path / "task_curves")
+    figures.learning_curves(summary, tmp_path / "learning_curves")
+    figures.task_curves(summary, tmp_path / "task_curves")
     groups = [ax.get_title() for ax in drawn["learning_curves"].axes if ax.get_visible()]
     assert groups == ["MetaWorld Very Hard\n(tasks: DP3 2, DP3+MBA 1)"]  # DP3: disassemble + shelf-place
     tasks = [ax.get_title() for ax in drawn["task_curves"].axes if ax.get_visible()]
@@ -103,7 +103,7 @@ def test_curves_name_each_policys_tasks_and_seeds(results, tmp_path, monkeypatch
     # every policy with the same number of seeds: one short line
     make_run(results, "metaworld/shelf-place", "dp3_mba", 0, [0.5])
     make_run(results, "metaworld/shelf-place", "dp3_mba", 1, [0.5])
-    figures.task_curves(results, report.summarize(results), tmp_path / "task_curves2")
+    figures.task_curves(report.summarize(results), tmp_path / "task_curves2")
     assert [ax.get_title() for ax in drawn["task_curves2"].axes if ax.get_visible()][1] == "Shelf Place (2 seeds each)"
 
 
