@@ -313,11 +313,11 @@ def bench_eval_cmd(
 
     res = bench_eval(run, episodes, tuple(m.strip() for m in modes.split(",") if m.strip()), device)
     table = Table(title=f"bench eval ({res['task']} {res['policy']}, {episodes} episodes)")
-    for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched"):
+    for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched", "max |Δ return|"):
         table.add_column(col)
     for mode, r in res["modes"].items():
         table.add_row(mode, f"{r['wall_s']:.1f}", f"{r.get('wall_vs_batched', float('nan')):.2f}x", f"{r['success_rate']:.0%}",
-                      str(r.get("same_episodes_as_batched", "")))
+                      str(r.get("same_episodes_as_batched", "")), f"{r.get('max_return_diff_vs_batched', float('nan')):.3g}")
     console.print(table)
     path = out or Path("runs/bench") / "eval.json"
     write_json(path, res)

@@ -24,6 +24,12 @@ def test_top5_on_a_known_sequence():
         top_k_mean([])
 
 
+def test_running_top5_on_a_known_sequence():
+    """DP3's LargestKRecorder after each evaluation: the mean of the (up to) 5 best so far."""
+    rates = [0.1, 0.5, 0.3, 0.9, 0.2, 0.4, 0.8]
+    assert running_top_k(rates, 5) == pytest.approx([0.1, 0.3, 0.3, 0.45, 0.4, 0.46, 0.58])
+
+
 def test_eval_log_appends_and_validates_columns(tmp_path):
     row = dict(epoch=0, step=10, success_rate=0.5, n_episodes=2, mean_return=1.0, top5_so_far=0.5, eval_time_s=1.0, protocol="mbabench", val_action_mse=0.01)
     append_evals(tmp_path, [row])

@@ -36,7 +36,10 @@ def test_tensorboard_event_file_has_the_scalars_and_the_video(tmp_path):
 def test_unknown_logger_is_a_one_line_error(tmp_path):
     with pytest.raises(MbabenchError, match="unknown logger 'mlflow'"):
         make_tracker("mlflow", tmp_path)
-    make_tracker("none", tmp_path).log_scalars("train", {"loss": 1.0}, 0)  # the no-op logger
+    quiet = tmp_path / "quiet"
+    quiet.mkdir()
+    make_tracker("none", quiet).log_scalars("train", {"loss": 1.0}, 0)  # the no-op logger
+    assert list(quiet.iterdir()) == []  # writes nothing into the run folder
 
 
 def test_wandb_runs_offline_without_an_account(tmp_path, monkeypatch):

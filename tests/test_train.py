@@ -41,6 +41,9 @@ def test_resume_reproduces_the_exact_next_losses(toy_demos, toy_env, tmp_path, m
         assert a[col].tolist() == b[col].tolist(), col
     ea, eb = results.read_table(full, C.RUN_EVALS), results.read_table(resumed, C.RUN_EVALS)
     assert ea["success_rate"].tolist() == eb["success_rate"].tolist() and ea["epoch"].tolist() == [0, 2]
+    # continuous evaluation numbers too (an untrained toy policy's success is 0 either way)
+    for col in ("mean_return", "val_action_mse"):
+        assert ea[col].tolist() == eb[col].tolist(), col
     r = results.RunResult.read(resumed)
     assert r.n_evals == 2 and r.epochs == 3
     assert r.top5_success == pytest.approx(ea["success_rate"].mean())
@@ -78,11 +81,6 @@ def test_unknown_policy_and_bad_override(tmp_path):
         train_run("metaworld/hammer", "dp4", 0, "smoke", out=tmp_path, demos=tmp_path)
     with pytest.raises(MbabenchError, match="unknown field"):
         train_run("metaworld/hammer", "dp3", 0, "smoke", out=tmp_path, demos=tmp_path, overrides={"training.epochs": "3"})
-
-
-def test_top5_on_a_known_sequence():
-    rates = [0.1, 0.5, 0.3, 0.9, 0.2, 0.4, 0.8]
-    assert results.running_top_k(rates, 5) == pytest.approx([0.1, 0.3, 0.3, 0.45, 0.4, 0.46, 0.58])
 
 
 def test_cli_train_without_demos_exits_2_with_one_line(tmp_path, monkeypatch, capsys):

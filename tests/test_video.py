@@ -57,7 +57,9 @@ def test_video_frame_projects_the_point_cloud_onto_its_own_colours(task, module)
 
     try:
         env = make_env(task)
-    except MbabenchError as e:  # SAPIEN without a Vulkan device (scripts/install-vulkan.sh)
+    except MbabenchError as e:  # SAPIEN without a Vulkan device (scripts/install-vulkan.sh); any other error fails
+        if "found no Vulkan device" not in str(e):
+            raise
         pytest.skip(str(e))
     try:
         obs, _ = env.reset(seed=0)

@@ -44,18 +44,25 @@ def bench_eval(run: Path, episodes: int = 20, modes: tuple[str, ...] = MODES, de
     for mode in modes:
         t0 = time.perf_counter()
         if mode == "sequential":
-            successes = []
+            rows = []
             with EvalEnvs(spec, base) as envs:  # one env for all episodes, as DP3
                 for k in range(episodes):
                     o = evaluate(policy, spec, dataclasses.replace(base, seed_base=base.seed_base + k), episodes=1, envs=envs, **kw)
-                    successes.append(o.episodes[0]["success"])
+                    rows.append(o.episodes[0])
         else:
             cfg = dataclasses.replace(base, vector="async" if mode == "async" else "sync")
-            successes = [r["success"] for r in evaluate(policy, spec, cfg, skip_unread_frames=mode != "every_frame", **kw).episodes]
-        out["modes"][mode] = {"wall_s": time.perf_counter() - t0, "success_rate": sum(successes) / episodes, "successes": successes}
+            rows = evaluate(policy, spec, cfg, skip_unread_frames=mode != "every_frame", **kw).episodes
+        successes = [bool(r["success"]) for r in rows]
+        out["modes"][mode] = {"wall_s": time.perf_counter() - t0, "success_rate": sum(successes) / episodes,
+                              "successes": successes, "returns": [float(r["return"]) for r in rows],
+                              "steps": [int(r["steps"]) for r in rows]}
     m = out["modes"]
     if "batched" in m:
         for mode in m:
             m[mode]["wall_vs_batched"] = m[mode]["wall_s"] / m["batched"]["wall_s"]
-            m[mode]["same_episodes_as_batched"] = m[mode]["successes"] == m["batched"]["successes"]
+            # The same episodes: each one's outcome, length and return (a continuous check: two modes
+            # that played different scenes or actions would not agree on it even when nothing succeeds).
+            m[mode]["same_episodes_as_batched"] = (m[mode]["successes"] == m["batched"]["successes"]
+                                                   and m[mode]["steps"] == m["batched"]["steps"])
+            m[mode]["max_return_diff_vs_batched"] = max(abs(a - b) for a, b in zip(m[mode]["returns"], m["batched"]["returns"]))
     return out

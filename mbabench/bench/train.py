@@ -16,6 +16,7 @@ from pathlib import Path
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
+from mbabench.io import read_json
 
 PATH_OVERRIDES = {"plain": {"training.precision": "fp32", "training.fast_path": "false", "training.compile": "false"}, "fast": {}}
 
@@ -45,8 +46,12 @@ def bench_train(task: str = "metaworld/drawer-open", policies: tuple[str, ...] =
                 wall = time.perf_counter() - t0
                 log, evals = results.read_table(folder, C.RUN_TRAIN_LOG), results.read_table(folder, C.RUN_EVALS)
                 train_s, eval_s = float(log["epoch_time_s"].sum()), float(evals["eval_time_s"].sum())
+                trained = int(log["step"].iloc[-1])  # optimizer steps the run took (fewer if the demos are short)
+                used = read_json(folder / C.RUN_CONFIG)["profile"]["training"]  # what the run was trained with
                 row |= {f"wall_s_{path}": wall, f"train_s_{path}": train_s, f"eval_s_{path}": eval_s,
-                        f"s_per_step_{path}": train_s / steps, f"success_{path}": float(evals["success_rate"].iloc[-1])}
+                        f"steps_{path}": trained, f"s_per_step_{path}": train_s / max(trained, 1),
+                        f"precision_{path}": used["precision"], f"fast_path_{path}": used["fast_path"],
+                        f"success_{path}": float(evals["success_rate"].iloc[-1])}
             if {"plain", "fast"} <= set(paths):
                 row |= {f"{k}_speedup": row[f"{k}_plain"] / row[f"{k}_fast"] for k in ("wall_s", "train_s", "eval_s")}
             rows.append(row)

@@ -20,4 +20,13 @@ def test_gpu_check_tiny_runs_on_cpu(tmp_path):
     res = json.loads(out.read_text())
     rows = res["variants"]["fp32"]["rows"]
     assert [r["policy"] for r in rows] == ["dp", "dp_mba", "dp3", "dp3_mba"]
-    assert all(r["train_step_ms_fast"] > 0 and r["parameters"] == r["parameters_plain"] for r in rows)
+    # the check measured the policies the smoke profile builds for its task (not some other size)
+    from mbabench.policies import build_policy
+    from mbabench.profiles import resolve_profile
+    from mbabench.tasks import get_task
+
+    spec, profile = get_task("metaworld/drawer-open"), resolve_profile("smoke", {"dp.image_size": "16", "dp.crop_size": "14"})
+    built = {pid: sum(p.numel() for p in build_policy(pid, spec.action_dim, spec.agent_pos_dim, profile).parameters())
+             for pid in ("dp", "dp_mba", "dp3", "dp3_mba")}
+    assert {r["policy"]: r["parameters"] for r in rows} == built
+    assert res["evaluation"]["episodes"] == 2 and res["evaluation"]["steps"] > 0

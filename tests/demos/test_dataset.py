@@ -29,11 +29,13 @@ def test_window_and_split_counts_match_dp3(tmp_path):
     val = train.split_view("val")
     # 10 demos: DP3 holds one out (seed 42) and trains on 9 x (200 - 7) = 1737 windows (protocol.md §2).
     assert len(train.episodes) == 9 and len(train) == 9 * 193 == 1737
-    assert val.episodes.tolist() == [int(np.flatnonzero(val_episode_mask(10))[0])] and len(val) == 193
+    # DP3's get_val_mask draws the held-out episodes with np.random.default_rng(42).choice: episode 0 of 10,
+    # episodes 8 and 77 of 100 (pinned here, so a change of seed or rule fails instead of moving both sides)
+    assert val.episodes.tolist() == [0] and len(val) == 193
     assert set(train.episodes) | set(val.episodes) == set(range(10)) and not set(train.episodes) & set(val.episodes)
     # 100 demos: 2 held out, 98 left, DexArt's max_train_episodes=90 keeps 90.
     mask = val_episode_mask(100)
-    assert mask.sum() == 2 and downsample_mask(~mask, 90).sum() == 90 and not (downsample_mask(~mask, 90) & mask).any()
+    assert np.flatnonzero(mask).tolist() == [8, 77] and downsample_mask(~mask, 90).sum() == 90 and not (downsample_mask(~mask, 90) & mask).any()
     # First and last window of an episode: DP3 pads one frame before and seven after.
     w = window_indices(np.array([200]), np.array([0]), 16, 1, 7)
     assert w.shape == (193, 16) and w[0].tolist() == [0] + list(range(15)) and w[-1].tolist() == list(range(191, 200)) + [199] * 7

@@ -22,6 +22,8 @@ def _rendering_task(task_id: str):
     try:
         make_env(spec, render=True).close()
     except MbabenchError as e:
+        if "found no Vulkan device" not in str(e):  # only a machine without Vulkan skips; any other error fails
+            raise
         pytest.skip(f"no Vulkan device for SAPIEN rendering: {e}")
     return spec
 

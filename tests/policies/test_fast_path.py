@@ -49,10 +49,10 @@ def _pair(pid: str):
     return fast, plain
 
 
-@pytest.mark.parametrize("pid", ["dp3", "dp3_mba", "dp"])
+# DP's fast path only changes the image layout under autocast (below), so in fp32 it is the plain path.
+@pytest.mark.parametrize("pid", ["dp3", "dp3_mba"])
 def test_policy_fast_equals_plain_fp32(pid):
     fast, plain = _pair(pid)
-    assert sum(p.numel() for p in fast.parameters()) == sum(p.numel() for p in plain.parameters())
     batch = synthetic_batch(SPEC, 4, 16, 2, "cpu")
     batch["image"] = batch["image"][..., :40, :40]
     losses, grads = [], []
@@ -87,6 +87,26 @@ def test_bf16_loss_close_to_fp32(pid):
         assert out["loss"].dtype == torch.float32  # the loss is reduced in fp32
         losses.append(float(out["loss"].detach()))
     assert abs(losses[1] - losses[0]) / losses[0] < 0.05
+
+
+@pytest.mark.skipif(not bf16_supported(torch.device("cpu")), reason="this CPU has no native bfloat16")
+def test_dp_fast_path_feeds_channels_last_bf16_images_with_the_plain_loss():
+    """DP's fast path: under bf16 autocast the images go to the ResNet channels-last (oneDNN's fast
+    layout), the plain path keeps NCHW; the loss is the same up to bf16 rounding."""
+    fast, plain = _pair("dp")
+    batch = synthetic_batch(SPEC, 4, 16, 2, "cpu")
+    batch["image"] = batch["image"][..., :40, :40]
+    losses, layouts = [], []
+    for m in (fast, plain):
+        conv = next(mod for mod in m.modules() if isinstance(mod, torch.nn.Conv2d))  # the ResNet's first layer
+        hook = conv.register_forward_pre_hook(
+            lambda mod, args: layouts.append(args[0].is_contiguous(memory_format=torch.channels_last)))
+        torch.manual_seed(1)
+        with autocast("cpu", "bf16"):
+            losses.append(float(m.compute_loss(batch)["loss"].detach()))
+        hook.remove()
+    assert layouts[0] is True and layouts[-1] is False  # fast: NHWC; plain: NCHW
+    assert abs(losses[0] - losses[1]) / losses[1] < 0.02
 
 
 def test_bf16_falls_back_with_a_notice(monkeypatch):

@@ -3,6 +3,8 @@ rounds half-up in the console as in the files, and names a truncated result.json
 
 import re
 
+import pytest
+
 from report_tree import make_run
 
 from mbabench import report
@@ -64,9 +66,8 @@ def test_console_rounds_half_up_like_the_files(tmp_path):
 def test_a_truncated_result_json_is_one_clean_line(results):
     path = next(results.rglob("result.json"))
     path.write_text(path.read_text()[:25])
-    try:
+    with pytest.raises(MbabenchError) as err:
         report.build(results, results / "rep", fmt="markdown", figures=False)
-    except MbabenchError as e:
-        msg = str(e)
+    msg = str(err.value)
     assert msg.startswith(f"{path}: corrupt JSON (") and "at at" not in msg
     assert re.search(r"\(Unterminated string starting at: line \d+, column \d+\)$", msg), msg

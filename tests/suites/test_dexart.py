@@ -27,6 +27,8 @@ def laptop_render():
     try:
         env = make_env(get_task("dexart/laptop"), seed=0, render=True)
     except MbabenchError as e:
+        if "found no Vulkan device" not in str(e):  # only a machine without Vulkan skips; any other error fails
+            raise
         pytest.skip(f"no Vulkan device for SAPIEN rendering (run scripts/install-vulkan.sh): {e}")
     yield env
     env.close()

@@ -95,7 +95,10 @@ def test_a_result_the_killed_sweep_never_recorded_is_recorded_by_the_next(tmp_pa
               overrides={"epochs": 1}, console=QUIET)
     raw = json.loads((done / S.STATE_FILE).read_text())
     assert raw["status"] == "done" and raw["pid"] is None and raw["finished_at"] is not None
-    assert json.loads((gone / S.STATE_FILE).read_text())["status"] == "done"  # reconciled, then re-run
+    # "done" without a result.json is reconciled to not done, then re-run: the trainer ran it once more
+    assert (gone / "fake_attempts").read_text() == "1" and (gone / C.RUN_RESULT).exists()
+    assert S.read_state(gone).status == "done" and S.read_state(gone).attempts == 2
+    assert not (done / "fake_attempts").exists()  # the finished one is recorded, never re-trained
 
 
 def test_reconcile_leaves_consistent_states_alone(tmp_path):
