@@ -2,12 +2,14 @@
 without the run folders (which stay out of git)."""
 
 import shutil
+import sys
 
 import pandas as pd
+import pytest
 from report_tree import make_run
 from typer.testing import CliRunner
 
-from mbabench import report
+from mbabench import cli, report
 from mbabench.cli import app
 
 
@@ -39,12 +41,6 @@ def test_study_captions_count_the_runs_the_summary_holds(tmp_path):
 
 
 def test_bad_summary_files_are_one_line_errors(results, tmp_path, monkeypatch, capsys):
-    import sys
-
-    import pytest
-
-    from mbabench import cli
-
     not_parquet = tmp_path / "summary.parquet"
     not_parquet.write_text("task,policy\n")
     report.build(results, tmp_path / "a", fmt="markdown", figures=False)
