@@ -1,9 +1,9 @@
 """What every trainer (policies in `train.py`, the VRL3 and PPO experts) needs to checkpoint and resume.
 
-One home for: the `--device` rule and what a sitting ran on, saving and restoring every RNG state
-(so a resumed run draws the numbers the uninterrupted run would have), dropping log rows written
-after the checkpoint a run resumes from, the EMA of a policy's weights (DP3's `EMAModel` settings), and rebuilding a run's EMA
-policy from its folder. Checkpoints themselves are plain state dicts written atomically and loaded
+One home for: saving and restoring every RNG state (so a resumed run draws the numbers the
+uninterrupted run would have), dropping log rows written after the checkpoint a run resumes from,
+the EMA of a policy's weights (DP3's `EMAModel` settings), and rebuilding a run's EMA policy from its
+folder (the `--device` rule is `mbabench.devices`). Checkpoints themselves are plain state dicts written atomically and loaded
 with `weights_only=True` (`mbabench.io.torch_save` / `torch_load`).
 """
 
@@ -18,33 +18,6 @@ import torch
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load
-
-
-def resolve_device(device: str, auto: str = "cuda") -> torch.device:
-    """`auto` -> the `auto` device if it is available, else cpu; any other name must be a torch device.
-
-    The policies and VRL3 prefer a GPU (`auto="cuda"`); SB3's PPO runs its MLP faster on the CPU
-    (its own warning says so), so the PPO expert passes `auto="cpu"`.
-    """
-    if device == "auto":
-        return torch.device("cuda" if auto == "cuda" and torch.cuda.is_available() else "cpu")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise MbabenchError(f"device {device!r} requested but CUDA is not available")
-    try:
-        return torch.device(device)
-    except RuntimeError:
-        raise MbabenchError(f"unknown device {device!r}; use auto, cpu or cuda[:k]") from None
-
-
-def hardware_label(device: torch.device) -> str:
-    """What one sitting of a run computed on, kept in its result so that its hours read as GPU-hours or
-    CPU core-hours: the GPU's name, or the CPU with torch's thread count (core-hours only at one thread)."""
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    if device.type == "cpu":
-        n = torch.get_num_threads()
-        return f"cpu, {n} thread{'' if n == 1 else 's'}"
-    return device.type
 
 
 def seed_everything(seed: int) -> None:

@@ -306,7 +306,8 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     import dataclasses as dc
     from pathlib import Path
 
-    from mbabench.checkpoint import load_ema_policy, resolve_device
+    from mbabench.checkpoint import load_ema_policy
+    from mbabench.devices import resolve_device
 
     from mbabench.profiles import override_profile
 

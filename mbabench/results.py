@@ -89,7 +89,7 @@ class RunResult:
     wall_time_s: float
     code_version: str
     suite_version: int
-    # what it computed on (checkpoint.hardware_label), "; "-joined when its sittings differed; ""
+    # what it computed on (devices.hardware_label), "; "-joined when its sittings differed; ""
     # in results written before it was recorded (shown as HARDWARE_NOT_RECORDED)
     hardware: str = ""
 

@@ -22,7 +22,8 @@ import torch
 
 from mbabench import constants as C
 from mbabench import results
-from mbabench.checkpoint import hardware_label, make_ema, resolve_device, rng_state, seed_everything, set_rng_state, truncate_log
+from mbabench.checkpoint import make_ema, rng_state, seed_everything, set_rng_state, truncate_log
+from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError

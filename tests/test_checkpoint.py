@@ -1,14 +1,12 @@
-"""What the trainers share: the device rule, RNG states that survive a checkpoint, log truncation."""
+"""What the trainers share: RNG states that survive a checkpoint, log truncation."""
 
 import random
 
 import numpy as np
 import pandas as pd
-import pytest
 import torch
 
-from mbabench.checkpoint import resolve_device, rng_state, set_rng_state, truncate_log
-from mbabench.errors import MbabenchError
+from mbabench.checkpoint import rng_state, set_rng_state, truncate_log
 from mbabench.io import torch_load, torch_save, write_parquet
 
 
@@ -43,14 +41,3 @@ def test_truncate_log_drops_rows_past_the_checkpoint(tmp_path):
     write_parquet(pd.DataFrame({"epoch": [0, 1, 2, 3], "loss": [4.0, 3.0, 2.0, 1.0]}), path)
     truncate_log(path, "epoch", last=1)
     assert pd.read_parquet(path)["epoch"].tolist() == [0, 1]
-
-
-def test_resolve_device():
-    assert resolve_device("cpu") == torch.device("cpu")
-    assert resolve_device("auto", auto="cpu") == torch.device("cpu")
-    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    with pytest.raises(MbabenchError, match="unknown device"):
-        resolve_device("gpu0")
-    if not torch.cuda.is_available():
-        with pytest.raises(MbabenchError, match="CUDA is not available"):
-            resolve_device("cuda")

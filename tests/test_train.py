@@ -56,7 +56,7 @@ def test_resume_reproduces_the_exact_next_losses(toy_demos, toy_env, tmp_path, m
     assert results.RunResult.read(full).code_version == results.read_json(full / C.RUN_CONFIG)["code_version"]
     # ... and what it ran on, every sitting (its wall time sums over them)
     assert r.hardware == "GPU A; GPU B"
-    from mbabench.checkpoint import hardware_label, resolve_device
+    from mbabench.devices import hardware_label, resolve_device
 
     assert results.RunResult.read(full).hardware == hardware_label(resolve_device("auto"))
     assert hardware_label(torch.device("cpu")) == f"cpu, {torch.get_num_threads()} thread" + ("" if torch.get_num_threads() == 1 else "s")

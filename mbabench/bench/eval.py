@@ -25,7 +25,8 @@ MODES = ("batched", "every_frame", "sequential", "async")
 
 
 def bench_eval(run: Path, episodes: int = 20, modes: tuple[str, ...] = MODES, device: str = "auto") -> dict:
-    from mbabench.checkpoint import load_ema_policy, resolve_device
+    from mbabench.checkpoint import load_ema_policy
+    from mbabench.devices import resolve_device
     from mbabench.evaluate import EvalEnvs, evaluate
     from mbabench.precision import resolve_precision
 

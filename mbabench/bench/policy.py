@@ -116,7 +116,7 @@ def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metawor
                  repeats: int = 5, policies: tuple[str, ...] = tuple(POLICIES), overrides: dict | None = None) -> dict:
     """Measure every policy on both paths, side by side in one process (the two paths alternate
     within each measurement, so machine load hits both alike); returns {'rows': [...], 'ratios': {...}, ...}."""
-    from mbabench.checkpoint import resolve_device
+    from mbabench.devices import resolve_device
     from mbabench.policies.encoders import compile_hot_path, set_fast_path
     from mbabench.precision import autocast, resolve_precision
 

@@ -206,7 +206,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     import torch
     from stable_baselines3 import PPO
 
-    from mbabench.checkpoint import resolve_device
+    from mbabench.devices import resolve_device
 
     if spec.suite != "dexart":
         raise MbabenchError(f"{spec.id}: the PPO expert is for DexArt tasks")

@@ -71,12 +71,10 @@ def check_sweep_args(*, executor: str = "local", workers: int = 1, retries: int 
     if gpus_per_run is not None and not 0 <= gpus_per_run <= 1:
         # a run trains on one device: more would sit idle; a fraction packs runs onto a GPU
         raise MbabenchError(f"--gpus-per-run must be between 0 and 1 (a run trains on one GPU), got {gpus_per_run:g}")
-    base = device.split(":")[0]
-    if base not in ("auto", "cpu", "cuda") or (":" in device and not device.split(":", 1)[1].isdigit()):
-        raise MbabenchError(f"unknown device {device!r}; use auto, cpu or cuda[:k]")
-    if executor == "local" and base == "cuda":  # a Ray driver need not have the GPUs its workers have
-        from mbabench.checkpoint import resolve_device
+    from mbabench.devices import check_device_name, resolve_device
 
+    check_device_name(device)
+    if executor == "local":  # a Ray driver need not have the GPUs its workers have
         resolve_device(device)
 
 

@@ -12,7 +12,8 @@ import numpy as np
 import torch
 
 from mbabench import constants as C
-from mbabench.checkpoint import resolve_device, rng_state, set_rng_state, truncate_log
+from mbabench.checkpoint import rng_state, set_rng_state, truncate_log
+from mbabench.devices import resolve_device
 from mbabench.errors import MbabenchError
 from mbabench.experts.vrl3.agent import VRL3Agent
 from mbabench.experts.vrl3.config import CHECKPOINT, LOG, PROFILE_FILE, SUCCESS_SUBSTEPS, get_profile

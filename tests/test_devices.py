@@ -1,0 +1,50 @@
+"""The `--device` rule every verb and the sweep share: which names are accepted, and when a GPU must exist."""
+
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from mbabench.devices import check_device_name, resolve_device
+from mbabench.errors import MbabenchError
+
+
+def test_cpu_and_auto_resolve_without_a_gpu():
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto", auto="cpu") == torch.device("cpu")
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+@pytest.mark.parametrize("name", ["gpu0", "tpu", "mps", "meta", "cpu:0", "cuda:", "cuda:x", "cuda:-1", "auto:1", ""])
+def test_only_the_documented_names_are_accepted(name):
+    """torch.device would take mps or meta, which no trainer here is run or tested on."""
+    with pytest.raises(MbabenchError, match=r"unknown device .*; use auto, cpu or cuda\[:k\]"):
+        resolve_device(name)
+    with pytest.raises(MbabenchError, match="unknown device"):
+        check_device_name(name)
+
+
+def test_cuda_needs_cuda(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    check_device_name("cuda:1")  # the syntax alone: a Ray driver without GPUs names its workers' device
+    for name in ("cuda", "cuda:0"):
+        with pytest.raises(MbabenchError, match=f"device '{name}' requested but CUDA is not available"):
+            resolve_device(name)
+
+
+def test_a_gpu_index_beyond_the_visible_ones_is_refused(monkeypatch):
+    """cuda:3 on a node with two visible GPUs used to fail inside CUDA, after a trainer had begun."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    assert resolve_device("cuda") == torch.device("cuda")
+    assert resolve_device("cuda:1") == torch.device("cuda:1")
+    with pytest.raises(MbabenchError, match=r"'cuda:2' requested but this process sees 2 GPU\(s\) \(cuda:0 to cuda:1"):
+        resolve_device("cuda:2")
+
+
+def test_checking_a_device_name_does_not_load_torch():
+    """A sweep driver checks its workers' --device; it stays light (and a Ray driver needs no GPU)."""
+    code = ("import sys; from mbabench.sweep import check_sweep_args; "
+            "check_sweep_args(executor='ray', device='cuda:1'); print('torch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
