@@ -10,8 +10,10 @@ Truth order, which makes a kill -9 at any moment harmless:
   4. otherwise the recorded status (pending, or failed with its error text).
 Owner liveness: on the same host the pid is checked, with the boot it ran in and its start time (so
 neither a reboot nor a new process that got the same pid keeps a dead claim alive); across hosts
-(Ray), the owner's heartbeat must be younger than `STALE_AFTER_S` (hosts' clocks must agree to well
-within that).
+(Ray), the owner's heartbeat must be younger than `STALE_AFTER_S`. That age is read off the storage's
+own clock (the state file's mtime against a file touched now beside it), so hosts whose clocks
+disagree still agree on it where the storage stamps files itself (NFS, local disks); only a folder
+we cannot write to falls back to comparing the owner's clock with ours.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ from mbabench.results import is_done
 
 STATE_FILE = "sweep_state.json"
 LOCK_FILE = ".sweep.lock"  # flock held while an executor checks and claims a run
+# touched to read the storage's clock (storage_age); not the lock file: NFS emulates flock with POSIX
+# locks, which closing any descriptor of the locked file would drop
+CLOCK_PROBE = ".sweep.clock"
 WORKER_LOG = "worker.log"  # the run's stdout/stderr when a sweep runs it
 STATUSES = ("pending", "running", "done", "failed")
 HEARTBEAT_S = 15.0
@@ -90,13 +95,29 @@ def _pid_start(pid: int) -> int | None:
         return None
 
 
-def owner_alive(state: RunState, now: float | None = None) -> bool:
+def storage_age(path: Path) -> float | None:
+    """Seconds since `path` was last written, by the storage's clock: a probe file beside it, touched
+    now, against its mtime (NFS stamps both with the server's clock, whichever host wrote). None when
+    either cannot be read or touched (a read-only mount)."""
+    probe = path.parent / CLOCK_PROBE
+    try:
+        probe.touch()  # "now", which NFS asks the server for
+        return probe.stat().st_mtime - path.stat().st_mtime
+    except OSError:
+        return None
+
+
+def owner_alive(state: RunState, now: float | None = None, age: float | None = None) -> bool:
+    """Is the attempt `state` records still running? `age`: seconds since its owner last wrote the
+    state (storage_age); without it, our clock against the heartbeat the owner stamped with its own."""
     if state.pid is not None and state.host == hostname():
         if state.boot_id and state.boot_id != _boot_id():
             return False  # claimed before a reboot
         if state.pid_start is not None and _pid_start(state.pid) not in (None, state.pid_start):
             return False  # the pid now belongs to another process
         return _pid_alive(state.pid)
+    if age is not None:
+        return age < STALE_AFTER_S
     now = time.time() if now is None else now
     return state.heartbeat is not None and now - state.heartbeat < STALE_AFTER_S
 
@@ -114,7 +135,7 @@ def read_state(folder: Path | str) -> RunState:
             raise MbabenchError(f"{path}: unknown status {state.status!r}")
     if is_done(folder):
         state.status = "done"
-    elif state.status == "running" and not owner_alive(state):
+    elif state.status == "running" and not owner_alive(state, age=None if state.host == hostname() else storage_age(path)):
         state.status, state.stale = "pending", True
     elif state.status == "done":
         # A state file says done but result.json is gone (deleted by hand): run it again.

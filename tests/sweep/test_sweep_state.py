@@ -51,11 +51,32 @@ def test_a_claim_from_before_a_reboot_or_by_a_reused_pid_is_stale(tmp_path):
     assert S.read_state(tmp_path).status == "running"
 
 
-def test_other_hosts_are_judged_by_heartbeat(tmp_path):
+def test_other_hosts_are_judged_by_how_long_ago_they_wrote_the_state(tmp_path):
     st = S.RunState(status="running", attempts=1, pid=1, host="another-node", heartbeat=time.time())
     S.write_state(tmp_path, st)
     assert S.read_state(tmp_path).status == "running"
-    S.write_state(tmp_path, S.RunState(status="running", attempts=1, pid=1, host="another-node",
+    stamp = time.time() - 2 * S.STALE_AFTER_S  # the owner stopped writing four minutes ago
+    os.utime(tmp_path / S.STATE_FILE, (stamp, stamp))
+    assert S.read_state(tmp_path).stale
+
+
+def test_a_skewed_clock_on_the_owners_host_neither_kills_nor_keeps_its_run(tmp_path):
+    """The age comes from the storage's clock, not from the heartbeat the owner stamps with its own."""
+    behind = S.RunState(status="running", attempts=1, pid=1, host="node-b", heartbeat=time.time() - 600)
+    S.write_state(tmp_path, behind)  # node-b's clock is 10 minutes slow, but it has just written
+    assert S.read_state(tmp_path).status == "running"
+    ahead = dataclasses.replace(behind, heartbeat=time.time() + 600)  # a fast clock, last written 4 min ago
+    S.write_state(tmp_path, ahead)
+    stamp = time.time() - 2 * S.STALE_AFTER_S
+    os.utime(tmp_path / S.STATE_FILE, (stamp, stamp))
+    assert S.read_state(tmp_path).stale
+
+
+def test_a_read_only_results_folder_falls_back_to_the_owners_heartbeat(tmp_path, monkeypatch):
+    monkeypatch.setattr(S, "storage_age", lambda path: None)  # the probe cannot be touched
+    S.write_state(tmp_path, S.RunState(status="running", attempts=1, pid=1, host="node-b", heartbeat=time.time()))
+    assert S.read_state(tmp_path).status == "running"
+    S.write_state(tmp_path, S.RunState(status="running", attempts=1, pid=1, host="node-b",
                                        heartbeat=time.time() - 2 * S.STALE_AFTER_S))
     assert S.read_state(tmp_path).stale
 
