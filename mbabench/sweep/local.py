@@ -92,8 +92,9 @@ def _gpu_count() -> int:
 
 
 class _Running:
-    def __init__(self, key: RunKey, proc: subprocess.Popen, log: Path, started: float):
+    def __init__(self, key: RunKey, proc: subprocess.Popen, log: Path, started: float, attempt: S.RunState):
         self.key, self.proc, self.log, self.started = key, proc, log, started
+        self.attempt = attempt  # the claim mark_running wrote: only it may record this attempt's end
 
 
 class LocalExecutor:
@@ -146,14 +147,18 @@ class LocalExecutor:
                 proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job.to_json()],
                                         stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                         preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-            S.mark_running(folder, proc.pid)
-        return _Running(key, proc, log, time.time())
+            attempt = S.mark_running(folder, proc.pid)
+        return _Running(key, proc, log, time.time(), attempt)
 
     def _reap(self, run: _Running, rc: int) -> None:
         folder = self.plan.folder(run.key)
-        st = S.mark_finished(folder, S.attempt_error(rc, run.log))
+        st = S.mark_finished(folder, S.attempt_error(rc, run.log), run.attempt)
         label = str(run.key)
-        if st.status == "done":
+        if st.status == "running":  # judged dead before we noticed its end: another sweep runs it now
+            self._attempts[run.key] -= 1
+            self._waiting.append(run.key)
+            self.console.print(f"[yellow]busy[/]    {label}: taken over by another sweep", highlight=False)
+        elif st.status == "done":
             self._durations.append(time.time() - run.started)
             self.outcome.ran.append(run.key)
             self.console.print(f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)", highlight=False)
@@ -245,8 +250,8 @@ class LocalExecutor:
         now = time.time()
         if now - self._last_beat > S.HEARTBEAT_S:
             self._last_beat = now
-            for key in self._running:
-                S.heartbeat(self.plan.folder(key))
+            for key, run in self._running.items():
+                S.heartbeat(self.plan.folder(key), run.attempt)
 
     def _stop_all(self) -> None:
         """Interrupted (Ctrl-C, an exception): stop the workers; their runs resume next time."""

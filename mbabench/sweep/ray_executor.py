@@ -57,29 +57,45 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True) -> tuple[str, 
         st = S.read_state(folder)
         if st.status in ("done", "running"):
             return st.status, ""
-        S.mark_running(folder, os.getpid(), token=token)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
-    if not gpu:
-        env["CUDA_VISIBLE_DEVICES"] = ""
-    log = folder / S.WORKER_LOG
-    with open(log, "a") as f:
-        f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} (ray) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
-        f.flush()
-        # the trainer dies with this Ray worker (a worker killed for memory must not leave it writing)
-        proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=f,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        attempt = S.mark_running(folder, os.getpid(), token=token)
+    # From here on every way out records this attempt's end: a pooled Ray worker outlives it, so a
+    # "running" left behind under its pid would block the run on this node until the worker exits.
+    error = None
+    try:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
+        if not gpu:
+            env["CUDA_VISIBLE_DEVICES"] = ""
+        log = folder / S.WORKER_LOG
+        with open(log, "a") as f:
+            f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} (ray) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
+            f.flush()
+            # the trainer dies with this Ray worker (a worker killed for memory must not leave it writing)
+            proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=f,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
         try:
+            last_beat = time.monotonic()
             while proc.poll() is None:
                 time.sleep(1.0)
-                S.heartbeat(folder)  # cross-host liveness for a sweep driver on another node
+                if time.monotonic() - last_beat >= S.HEARTBEAT_S:  # cross-host liveness for other drivers
+                    S.heartbeat(folder, attempt)
+                    last_beat = time.monotonic()
         except BaseException:  # the task was cancelled: stop the run and say so; it resumes next time
+            error = "attempt cancelled: the sweep was stopped"
             proc.terminate()
-            proc.wait()
-            S.mark_finished(folder, "attempt cancelled: the sweep was stopped")
+            try:
+                proc.wait(timeout=30)
+            except BaseException:
+                proc.kill()
+                proc.wait()
             raise
-    st = S.mark_finished(folder, S.attempt_error(proc.returncode, log))
+        error = S.attempt_error(proc.returncode, log)
+    except BaseException as e:
+        error = error or f"the attempt could not run: {type(e).__name__}: {e}"[:300]
+        raise
+    finally:
+        st = S.mark_finished(folder, error, attempt)
     return st.status, st.error
 
 

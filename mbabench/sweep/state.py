@@ -8,12 +8,17 @@ Truth order, which makes a kill -9 at any moment harmless:
   2. state "running" and its owner is alive -> running (another sweep or worker has it: leave it alone);
   3. state "running" and its owner is gone   -> stale: resumable, counted as an interrupted attempt;
   4. otherwise the recorded status (pending, or failed with its error text).
-Owner liveness: on the same host the pid is checked, with the boot it ran in and its start time (so
-neither a reboot nor a new process that got the same pid keeps a dead claim alive); across hosts
-(Ray), the owner's heartbeat must be younger than `STALE_AFTER_S`. That age is read off the storage's
-own clock (the state file's mtime against a file touched now beside it), so hosts whose clocks
-disagree still agree on it where the storage stamps files itself (NFS, local disks); only a folder
-we cannot write to falls back to comparing the owner's clock with ours.
+Owner liveness: on the same machine (hostname, boot and pid namespace all ours) the pid is checked,
+with its start time (a new process that got the same pid does not keep a dead claim alive);
+otherwise (Ray, another node, a container, a claim from before a reboot) the owner's heartbeat must
+be younger than `STALE_AFTER_S`. That age is read off the storage's own clock (the state file's
+mtime against a file created now beside it), so hosts whose clocks disagree still agree on it where
+the storage stamps files itself (NFS, local disks); only a folder we cannot write to falls back to
+comparing the owner's clock with ours.
+
+Only the attempt that owns a run writes its end or its heartbeat (under the claim lock, checked
+against the attempt `mark_running` returned): a sweep that was slow to notice its worker's end
+never overwrites the claim of a sweep that has since taken the run over.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import fcntl
 import os
 import socket
 import time
+import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -34,9 +40,7 @@ from mbabench.results import is_done
 
 STATE_FILE = "sweep_state.json"
 LOCK_FILE = ".sweep.lock"  # flock held while an executor checks and claims a run
-# touched to read the storage's clock (storage_age); not the lock file: NFS emulates flock with POSIX
-# locks, which closing any descriptor of the locked file would drop
-CLOCK_PROBE = ".sweep.clock"
+CLOCK_PROBE = ".sweep.clock."  # prefix of the file storage_age creates and removes
 WORKER_LOG = "worker.log"  # the run's stdout/stderr when a sweep runs it
 STATUSES = ("pending", "running", "done", "failed")
 HEARTBEAT_S = 15.0
@@ -56,7 +60,12 @@ class RunState:
     boot_id: str = ""  # the owner host's boot (Linux), with pid_start: the pid is still that process
     pid_start: int | None = None
     token: str = ""  # which attempt owns it (the Ray driver's id of the task it submitted): see release()
+    pid_ns: str = ""  # the owner's pid namespace: a container on this host is another machine for its pid
     stale: bool = False  # derived on load: was "running" but its owner is gone (not stored)
+
+    def same_attempt(self, other: "RunState") -> bool:
+        """Is `other` the record of the attempt this one is? (the owner, started at the same instant)"""
+        return (self.host, self.pid, self.started_at, self.token) == (other.host, other.pid, other.started_at, other.token)
 
 
 def hostname() -> str:
@@ -86,6 +95,20 @@ def _boot_id() -> str:
         return ""  # not Linux: the pid check alone
 
 
+def _pid_ns() -> str:
+    try:
+        return os.readlink("/proc/self/ns/pid")
+    except OSError:
+        return ""
+
+
+def _same_machine(state: RunState) -> bool:
+    """Does the owner's pid mean something here? Same hostname, and the same boot and pid namespace
+    where the owner recorded them (hostnames repeat across cloned nodes and host-network containers)."""
+    return (state.pid is not None and state.host == hostname() and (not state.boot_id or state.boot_id == _boot_id())
+            and (not state.pid_ns or state.pid_ns == _pid_ns()))
+
+
 def _pid_start(pid: int) -> int | None:
     """The process's start time (clock ticks after boot, /proc/<pid>/stat field 22); None if unknown."""
     try:
@@ -96,23 +119,28 @@ def _pid_start(pid: int) -> int | None:
 
 
 def storage_age(path: Path) -> float | None:
-    """Seconds since `path` was last written, by the storage's clock: a probe file beside it, touched
-    now, against its mtime (NFS stamps both with the server's clock, whichever host wrote). None when
-    either cannot be read or touched (a read-only mount)."""
-    probe = path.parent / CLOCK_PROBE
+    """Seconds since `path` was last written, by the storage's clock: a file created now beside it
+    against its mtime (NFS stamps both with the server's clock, whichever host wrote). A fresh file
+    each time (not O_EXCL, whose NFS create parks a verifier in the times), so any user who may write
+    the folder can read the clock. None when the folder is read-only or `path` is gone."""
+    probe = path.parent / f"{CLOCK_PROBE}{uuid.uuid4().hex}"
     try:
-        probe.touch()  # "now", which NFS asks the server for
-        return probe.stat().st_mtime - path.stat().st_mtime
+        with open(probe, "w") as f:
+            now = os.fstat(f.fileno()).st_mtime
+        return now - path.stat().st_mtime
     except OSError:
         return None
+    finally:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
 
 
 def owner_alive(state: RunState, now: float | None = None, age: float | None = None) -> bool:
     """Is the attempt `state` records still running? `age`: seconds since its owner last wrote the
     state (storage_age); without it, our clock against the heartbeat the owner stamped with its own."""
-    if state.pid is not None and state.host == hostname():
-        if state.boot_id and state.boot_id != _boot_id():
-            return False  # claimed before a reboot
+    if _same_machine(state):
         if state.pid_start is not None and _pid_start(state.pid) not in (None, state.pid_start):
             return False  # the pid now belongs to another process
         return _pid_alive(state.pid)
@@ -122,20 +150,27 @@ def owner_alive(state: RunState, now: float | None = None, age: float | None = N
     return state.heartbeat is not None and now - state.heartbeat < STALE_AFTER_S
 
 
+def _recorded(folder: Path) -> RunState | None:
+    """The state file as written (no truth order applied), None when there is none."""
+    path = folder / STATE_FILE
+    if not path.exists():
+        return None
+    raw = read_json(path)
+    fields = {f.name for f in dataclasses.fields(RunState)} - {"stale"}
+    state = RunState(**{k: v for k, v in raw.items() if k in fields})
+    if state.status not in STATUSES:
+        raise MbabenchError(f"{path}: unknown status {state.status!r}")
+    return state
+
+
 def read_state(folder: Path | str) -> RunState:
     """The run's current state, with the truth order of the module docstring applied."""
     folder = Path(folder)
     path = folder / STATE_FILE
-    state = RunState()
-    if path.exists():
-        raw = read_json(path)
-        fields = {f.name for f in dataclasses.fields(RunState)} - {"stale"}
-        state = RunState(**{k: v for k, v in raw.items() if k in fields})
-        if state.status not in STATUSES:
-            raise MbabenchError(f"{path}: unknown status {state.status!r}")
+    state = _recorded(folder) or RunState()
     if is_done(folder):
         state.status = "done"
-    elif state.status == "running" and not owner_alive(state, age=None if state.host == hostname() else storage_age(path)):
+    elif state.status == "running" and not owner_alive(state, age=None if _same_machine(state) else storage_age(path)):
         state.status, state.stale = "pending", True
     elif state.status == "done":
         # A state file says done but result.json is gone (deleted by hand): run it again.
@@ -197,25 +232,21 @@ def mark_running(folder: Path | str, pid: int, host: str | None = None, token: s
     state = dataclasses.replace(state, status="running", attempts=state.attempts + 1, pid=pid,
                                 host=host or hostname(), started_at=now, heartbeat=now, finished_at=None, token=token,
                                 boot_id=_boot_id() if host is None else "", pid_start=_pid_start(pid) if host is None else None,
-                                stale=False)
+                                pid_ns=_pid_ns() if host is None else "", stale=False)
     write_state(folder, state)
     return state
 
 
-def heartbeat(folder: Path | str) -> None:
-    """Refresh the owner's heartbeat (cross-host liveness); a no-op once the run is no longer running."""
-    path = Path(folder) / STATE_FILE
-    if not path.exists():
-        return
-    raw = read_json(path)
-    if raw.get("status") == "running":
-        raw["heartbeat"] = time.time()
-        write_json(path, raw)
-
-
-def mark_finished(folder: Path | str, error: str | None) -> RunState:
-    """Record the end of an attempt: done when result.json exists, else failed with `error`."""
+def heartbeat(folder: Path | str, attempt: RunState) -> None:
+    """Refresh the heartbeat of `attempt` (what mark_running returned), while it still owns the run."""
     folder = Path(folder)
+    with claim_lock(folder):
+        recorded = _recorded(folder)
+        if recorded is not None and recorded.status == "running" and recorded.same_attempt(attempt):
+            write_state(folder, dataclasses.replace(recorded, heartbeat=time.time()))
+
+
+def _finish(folder: Path, error: str | None) -> RunState:
     state = read_state(folder)
     done = (folder / C.RUN_RESULT).exists()
     state = dataclasses.replace(state, status="done" if done else "failed",
@@ -225,15 +256,28 @@ def mark_finished(folder: Path | str, error: str | None) -> RunState:
     return state
 
 
+def mark_finished(folder: Path | str, error: str | None, attempt: RunState | None = None) -> RunState:
+    """Record the end of `attempt` (what mark_running returned; None: whatever attempt is recorded):
+    done when result.json exists, else failed with `error`. When another attempt owns the run by now
+    (a sweep took it over from one it judged dead), nothing is written and its state comes back."""
+    folder = Path(folder)
+    with claim_lock(folder):
+        recorded = _recorded(folder)
+        if attempt is not None and recorded is not None and recorded.status == "running" \
+                and not recorded.same_attempt(attempt):
+            return read_state(folder)
+        return _finish(folder, error)
+
+
 def release(folder: Path | str, token: str, error: str) -> bool:
     """Record the end of the attempt `token` (one whose process died without recording it): only while
     that attempt still owns the run, so a late report never overwrites another sweep's live run. -> released."""
+    folder = Path(folder)
     with claim_lock(folder):
-        path = Path(folder) / STATE_FILE
-        raw = read_json(path) if path.exists() else {}
-        if raw.get("status") != "running" or raw.get("token") != token:
+        recorded = _recorded(folder)
+        if recorded is None or recorded.status != "running" or recorded.token != token:
             return False
-        mark_finished(folder, error)
+        _finish(folder, error)
         return True
 
 

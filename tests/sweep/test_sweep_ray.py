@@ -109,7 +109,7 @@ def test_a_cancelled_task_stops_its_run_and_records_it(tmp_path, monkeypatch):
 
     import types
 
-    monkeypatch.setattr(ray_executor, "time", types.SimpleNamespace(sleep=sleep, strftime=time.strftime))  # this module only
+    monkeypatch.setattr(ray_executor, "time", types.SimpleNamespace(sleep=sleep, strftime=time.strftime, monotonic=time.monotonic))  # this module only
     try:
         with pytest.raises(KeyboardInterrupt):
             ray_executor.run_attempt(job.to_json(), "t1")

@@ -6,8 +6,16 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from mbabench.results import RunResult
 from mbabench.sweep import state as S
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
 
 
 def _finish(folder):
@@ -29,6 +37,24 @@ def test_lifecycle_and_truth_order(tmp_path):
     assert S.read_state(tmp_path).status == "pending"  # a deleted result is run again
 
 
+def test_only_the_attempt_that_owns_a_run_records_its_end_or_its_heartbeat(tmp_path):
+    """Sweep A is slow to notice its worker's end; sweep B has judged the worker dead and taken the run
+    over. A's late report and heartbeat must leave B's claim alone (they used to overwrite it: B's
+    trainer then ran unclaimed, and a third sweep started another beside it)."""
+    a = S.mark_running(tmp_path, _dead_pid())
+    b = S.mark_running(tmp_path, os.getpid())  # B's claim, made under the lock after A's worker died
+    st = S.mark_finished(tmp_path, "RuntimeError: boom", a)
+    assert (st.status, st.pid) == ("running", os.getpid())  # B's run, untouched
+    before = S.read_state(tmp_path).heartbeat
+    time.sleep(0.01)
+    S.heartbeat(tmp_path, a)
+    assert S.read_state(tmp_path).heartbeat == before
+    S.heartbeat(tmp_path, b)
+    assert S.read_state(tmp_path).heartbeat > before
+    st = S.mark_finished(tmp_path, "RuntimeError: boom", b)
+    assert (st.status, st.error, st.pid) == ("failed", "RuntimeError: boom", None)
+
+
 def test_running_state_of_a_dead_process_is_stale(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     proc.wait()
@@ -38,25 +64,37 @@ def test_running_state_of_a_dead_process_is_stale(tmp_path):
     assert S.mark_running(tmp_path, os.getpid()).attempts == 2  # the resumed attempt is counted
 
 
-def test_a_claim_from_before_a_reboot_or_by_a_reused_pid_is_stale(tmp_path):
-    """After a reboot, or once the owner's pid belongs to some other process, a run is resumable."""
-    S.mark_running(tmp_path, os.getpid())
-    st = S.read_state(tmp_path)
-    assert st.status == "running" and st.boot_id and st.pid_start is not None
-    S.write_state(tmp_path, dataclasses.replace(st, boot_id="a-previous-boot"))
-    assert S.read_state(tmp_path).stale
+def _age(folder, seconds):
+    stamp = time.time() - seconds
+    os.utime(folder / S.STATE_FILE, (stamp, stamp))
+
+
+def test_a_claim_by_a_reused_pid_is_stale(tmp_path):
+    """Once the owner's pid belongs to some other process, the run is resumable at once."""
+    st = S.mark_running(tmp_path, os.getpid())
+    assert S.read_state(tmp_path).status == "running" and st.boot_id and st.pid_start is not None and st.pid_ns
     S.write_state(tmp_path, dataclasses.replace(st, pid_start=st.pid_start - 1))  # same pid, another process
     assert S.read_state(tmp_path).stale
     S.write_state(tmp_path, st)
     assert S.read_state(tmp_path).status == "running"
 
 
+@pytest.mark.parametrize("elsewhere", [{"boot_id": "a-previous-boot"}, {"pid_ns": "pid:[4026530000]"}])
+def test_our_hostname_with_another_boot_or_pid_namespace_is_another_machine(tmp_path, elsewhere):
+    """A claim from before a reboot, from a cloned node with our hostname, or from a container on this
+    host: its pid means nothing here, so it is judged like another host's, by its heartbeat's age."""
+    st = S.mark_running(tmp_path, _dead_pid())  # a pid that is free here
+    S.write_state(tmp_path, dataclasses.replace(st, **elsewhere))
+    assert S.read_state(tmp_path).status == "running"  # it wrote a moment ago: alive
+    _age(tmp_path, 2 * S.STALE_AFTER_S)
+    assert S.read_state(tmp_path).stale
+
+
 def test_other_hosts_are_judged_by_how_long_ago_they_wrote_the_state(tmp_path):
     st = S.RunState(status="running", attempts=1, pid=1, host="another-node", heartbeat=time.time())
     S.write_state(tmp_path, st)
     assert S.read_state(tmp_path).status == "running"
-    stamp = time.time() - 2 * S.STALE_AFTER_S  # the owner stopped writing four minutes ago
-    os.utime(tmp_path / S.STATE_FILE, (stamp, stamp))
+    _age(tmp_path, 2 * S.STALE_AFTER_S)  # the owner stopped writing four minutes ago
     assert S.read_state(tmp_path).stale
 
 
@@ -67,8 +105,7 @@ def test_a_skewed_clock_on_the_owners_host_neither_kills_nor_keeps_its_run(tmp_p
     assert S.read_state(tmp_path).status == "running"
     ahead = dataclasses.replace(behind, heartbeat=time.time() + 600)  # a fast clock, last written 4 min ago
     S.write_state(tmp_path, ahead)
-    stamp = time.time() - 2 * S.STALE_AFTER_S
-    os.utime(tmp_path / S.STATE_FILE, (stamp, stamp))
+    _age(tmp_path, 2 * S.STALE_AFTER_S)
     assert S.read_state(tmp_path).stale
 
 
