@@ -106,7 +106,7 @@ def train_expert_cmd(
     frames: Optional[int] = typer.Option(None, help="VRL3 (Adroit): environment frames to train for"),
     timesteps: Optional[int] = typer.Option(None, help="PPO (DexArt): environment timesteps to train for"),
     out: Path = typer.Option(Path("data/experts"), help="folder for <suite>/<task>/ expert checkpoints"),
-    device: str = typer.Option("auto", help="auto, cpu or cuda"),
+    device: str = typer.Option("auto", help="auto (VRL3: a GPU if any; PPO: the CPU), cpu or cuda[:k]"),
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
     demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
@@ -340,7 +340,7 @@ def sweep_cmd(
     group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
     policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
-    profile: Optional[str] = typer.Option(None, help="paper, cpu or smoke (default smoke)"),
+    profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
     out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
                                         "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
@@ -348,7 +348,8 @@ def sweep_cmd(
     executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
     workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
     retries: int = typer.Option(1, help="extra attempts for a run that fails, per invocation"),
-    device: str = typer.Option("auto", help="auto, cpu or cuda (passed to every run)"),
+    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:k (passed to every run; auto and cuda give each "
+                               "local worker its own GPU)"),
     address: Optional[str] = typer.Option(None, help="ray executor: cluster address ('auto' = the running cluster)"),
     cpus_per_run: float = typer.Option(1.0, help="ray executor: CPUs reserved per run"),
     gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs)"),
@@ -359,7 +360,7 @@ def sweep_cmd(
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
-    from mbabench.sweep import Plan, check_sweep_args, estimate, make_plan, missing_demos, run_grids
+    from mbabench.sweep import Plan, check_settings, check_sweep_args, estimate, make_plan, missing_demos, run_grids
 
     check_sweep_args(executor=executor, workers=workers, retries=retries, device=device, cpus_per_run=cpus_per_run,
                      gpus_per_run=gpus_per_run, logger=logger)  # a dry run checks what the real one would
@@ -375,12 +376,15 @@ def sweep_cmd(
         console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}", highlight=False)
     else:
         grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
-                            profile=profile or "smoke", out=out or Path("results"), overrides=overrides), overrides)]
+                            profile=profile or "cpu", out=out or Path("results"), overrides=overrides), overrides)]
     first = grids[0][0]
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
                 tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
     if dry_run:
         from mbabench.sweep.progress import plan_progress
+
+        for p, o in grids:  # what the real sweep would refuse
+            check_settings(p, o)
 
         progress = plan_progress(plan.runs, plan.out)  # read once: the table and the estimate both use it
         _print_plan(plan, progress, estimate(plan, workers=workers if executor == "local" else 1, progress=progress),

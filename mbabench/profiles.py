@@ -9,7 +9,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import typing
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from mbabench.errors import MbabenchError
 from mbabench.policies.diffusion_head import SchedulerConfig
@@ -17,6 +18,9 @@ from mbabench.policies.dp import DPConfig
 from mbabench.policies.dp3 import DP3Config
 from mbabench.policies.mba import MBAConfig
 from mbabench.policies.unet1d import UNetConfig
+
+if TYPE_CHECKING:
+    from mbabench.tasks import TaskSpec
 
 PROTOCOLS = ("mbabench", "dp3")
 
@@ -265,7 +269,7 @@ def profile_to_dict(profile: Profile) -> dict:
 # before the field existed behaved as. A config.json that lacks one of them is read with this value,
 # not today's default, so that re-evaluating an old run (`eval --video`, the motion error) or resuming
 # it does not silently switch its object targets, precision or demo actions; a plain `train` of such a
-# run's key then says "different configuration" instead of continuing under new settings.
+# run's key then says "other settings" instead of continuing under, or reusing, new settings.
 LEGACY_DEFAULTS: dict[str, Any] = {
     "mba.motion_window": "observed",   # v0.1.0 read object_motion at the observed frames
     "training.precision": "fp32",
@@ -292,6 +296,40 @@ def profile_from_dict(raw: dict) -> Profile:
     for key, value in LEGACY_DEFAULTS.items():
         flat.setdefault(key, value)
     return resolve_profile(base.name, flat)
+
+
+def task_profile(spec: "TaskSpec", profile: str, overrides: dict | None = None) -> Profile:
+    """The profile a run of `spec` trains with: the task's own training options (tasks.yaml, e.g.
+    DexArt's 90 training demos) over the named profile, the user's overrides over both."""
+    return resolve_profile(profile, {**spec.training_overrides, **(overrides or {})})
+
+
+def profile_differences(saved: Profile, wanted: Profile) -> list[str]:
+    """The fields where two profiles differ, as 'field: saved -> wanted' (what a refused resume names)."""
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(profile_to_dict(saved)), flat(profile_to_dict(wanted))
+    return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)]
+
+
+def stored_profile_differences(folder: Path | str, wanted: Profile) -> list[str]:
+    """How the profile a run folder was made with (its config.json) differs from `wanted`; [] when it
+    does not, or when the folder has no config.json yet. A run folder is named by task, policy, profile
+    and seed, not by overrides: this is what keeps `--set` from silently reusing runs of other settings."""
+    from mbabench import constants as C
+    from mbabench.io import read_json
+
+    path = Path(folder) / C.RUN_CONFIG
+    if not path.exists():
+        return []
+    saved = read_json(path)
+    if not isinstance(saved, dict) or not isinstance(saved.get("profile"), dict):
+        raise MbabenchError(f"{path}: not a run configuration (no profile); pass --no-resume to start the run over")
+    return profile_differences(profile_from_dict(saved["profile"]), wanted)
 
 
 def profile_json(profile: Profile) -> str:

@@ -31,14 +31,8 @@ from mbabench.io import read_json, torch_load, torch_save, write_json
 from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
-from mbabench.profiles import Profile, profile_from_dict, profile_to_dict, resolve_profile
+from mbabench.profiles import Profile, profile_to_dict, stored_profile_differences, task_profile
 from mbabench.tasks import TaskSpec, get_task
-
-
-def task_profile(spec: TaskSpec, profile: str, overrides: dict | None = None) -> Profile:
-    """The profile a run of `spec` trains with: the task's own training options (tasks.yaml, e.g.
-    DexArt's 90 training demos) over the named profile, the user's overrides over both."""
-    return resolve_profile(profile, {**spec.training_overrides, **(overrides or {})})
 
 
 def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
@@ -96,22 +90,23 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     check_logger(logger)
     folder = results.run_dir(out, spec.id, policy, profile, seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
-    if resume and results.is_done(folder):
-        return folder
+    done = results.is_done(folder)
     config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
+    # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
+    # is named by task, policy, profile and seed only, so other --set values must not reuse or extend it.
     # Without a checkpoint a run restarts at epoch 0 (its log rows are dropped below), so a config.json
     # left by a run that died or was refused before checkpointing never blocks a new configuration.
-    if resume and ckpt_path.exists() and (folder / C.RUN_CONFIG).exists():
-        saved = read_json(folder / C.RUN_CONFIG)
-        if not isinstance(saved, dict) or "profile" not in saved:
-            raise MbabenchError(f"{folder / C.RUN_CONFIG}: not a run configuration (no profile); "
-                                "pass --no-resume to start the run over")
-        if profile_from_dict(saved["profile"]) != prof:
-            raise MbabenchError(f"{folder}: the existing run used a different configuration; "
-                                "resume without overrides that change it, or pass --no-resume to start over")
-        # config.json keeps the code the run started with; result.json says if it finished under other code.
-        config["code_version"] = saved.get("code_version", config["code_version"])
+    if resume and (done or ckpt_path.exists()):
+        differences = stored_profile_differences(folder, prof)
+        if differences:
+            shown = "; ".join(differences[:3]) + (f"; and {len(differences) - 3} more" if len(differences) > 3 else "")
+            raise MbabenchError(f"{folder}: the {'finished' if done else 'existing'} run used other settings ({shown}): "
+                                "give another --out for these settings, or pass --no-resume to train this run over")
+        if done:
+            return folder
+        if (folder / C.RUN_CONFIG).exists():  # config.json keeps the code the run started with
+            config["code_version"] = read_json(folder / C.RUN_CONFIG).get("code_version", config["code_version"])
     seed_everything(seed)
     model = build_task_policy(policy, spec, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)

@@ -66,3 +66,14 @@ def test_bad_entries_are_named(tmp_path, row, message):
     p.write_text(head + "\ntasks:\n  - " + row + "\n")
     with pytest.raises(MbabenchError, match=message):
         load_registry(p)
+
+
+def test_the_package_ships_the_registry_it_reads_in_a_clone():
+    """A wheel (`pip install .`, not -e) has no repository tasks.yaml beside it: it reads the copy in
+    the package data, which is a link to the repository's file, so the two cannot drift apart."""
+    from pathlib import Path
+
+    import mbabench
+
+    shipped = Path(mbabench.__file__).parent / "data" / "tasks.yaml"
+    assert shipped.is_symlink() and shipped.resolve() == (Path(mbabench.__file__).parents[1] / "tasks.yaml").resolve()

@@ -74,8 +74,12 @@ def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_pat
     mtime = (folder / C.RUN_RESULT).stat().st_mtime
     assert train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False) == folder
     assert (folder / C.RUN_RESULT).stat().st_mtime == mtime
-    (folder / C.RUN_RESULT).unlink()  # an unfinished run: resuming it with another config is refused
-    with pytest.raises(MbabenchError, match="different configuration"):
+    # The folder is named without the overrides: other settings must neither reuse the finished run...
+    with pytest.raises(MbabenchError, match=r"the finished run used other settings \(training.lr: 0.0001 -> 0.1\)"):
+        train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos,
+                  overrides={**FAST, "training.lr": "0.1"}, progress=False)
+    (folder / C.RUN_RESULT).unlink()  # ...nor resume an unfinished one
+    with pytest.raises(MbabenchError, match=r"the existing run used other settings \(training.lr: 0.0001 -> 0.1\)"):
         train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos,
                   overrides={**FAST, "training.lr": "0.1"}, progress=False)
 

@@ -22,7 +22,7 @@ from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
 
 EXECUTORS = ("local", "ray")
 
-__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_sweep_args", "ensure_demos", "estimate", "make_plan", "run_grids",
+__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "ensure_demos", "estimate", "make_plan", "run_grids",
            "run_sweep"]
 
 
@@ -52,6 +52,29 @@ def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: 
     still = missing_demos(plan, demos)
     if still:
         raise MbabenchError(f"demo generation left {len(still)} store(s) incomplete: {','.join(t.id for t in still)}")
+
+
+def check_settings(plan: Plan, overrides: dict | None) -> None:
+    """Refuse a sweep whose settings differ from those its finished or checkpointed runs were made with.
+
+    Run folders are named by task, policy, profile and seed, not by `--set` values: without this a
+    sweep with other overrides (`--set mba.fusion=official`) into the same `--out` counted the runs
+    made with the old ones as done and reported them as its own."""
+    from mbabench import constants as C
+
+    started = [k for k in plan.runs if (plan.folder(k) / C.RUN_CONFIG).exists()
+               and ((plan.folder(k) / C.RUN_RESULT).exists() or (plan.folder(k) / C.RUN_CHECKPOINT).exists())]
+    if not started:
+        return
+    from mbabench.profiles import stored_profile_differences, task_profile
+
+    specs = {t.id: t for t in plan.tasks}
+    conflicts = [(k, d) for k in started
+                 if (d := stored_profile_differences(plan.folder(k), task_profile(specs[k.task], k.profile, overrides)))]
+    if conflicts:
+        key, differences = conflicts[0]
+        raise MbabenchError(f"{len(conflicts)} run(s) under {plan.out} were made with other settings than this sweep's "
+                            f"(e.g. {key}: {'; '.join(differences[:2])}): give another --out for these settings")
 
 
 def check_sweep_args(*, executor: str = "local", workers: int = 1, retries: int = 1, device: str = "auto",
@@ -91,6 +114,7 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
     console = console or Console()
     from mbabench.sweep.state import claim_lock, reconcile
 
+    check_settings(plan, overrides)
     for key in plan.runs:  # state files a killed sweep left behind now say what the folders hold
         folder = plan.folder(key)
         if folder.is_dir():

@@ -11,7 +11,7 @@ from mbabench.errors import MbabenchError
 from mbabench.policies import build_task_policy
 from mbabench.profiles import resolve_profile
 from mbabench.tasks import get_task, load_registry
-from mbabench.train import task_profile
+from mbabench.profiles import task_profile
 
 B, To = 2, 2
 

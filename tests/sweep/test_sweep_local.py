@@ -127,3 +127,33 @@ def test_kill_9_mid_sweep_then_same_command_completes_each_run_once(tmp_path):
     # the kill (logged, checkpoint not yet written) is trained twice.
     assert epochs.count(0) == 1 and len(epochs) <= 7
     assert S.read_state(first).attempts == 2
+
+
+def test_a_sweep_with_other_settings_does_not_count_runs_made_with_the_old_ones(tmp_path, monkeypatch, capsys):
+    """Run folders are named without the --set values: `--set mba.fusion=official` into the same --out
+    used to report the default-setting runs as its own finished results."""
+    import sys
+
+    from mbabench import cli
+    from mbabench.errors import MbabenchError
+    from mbabench.io import write_json
+    from mbabench.profiles import profile_to_dict, task_profile
+    from mbabench.sweep import run_sweep
+    from mbabench.tasks import get_task
+
+    made_with = {"training.num_epochs": "3"}
+    plan = make_plan(tasks="metaworld/reach", policies="dp3_mba", seeds="0", profile="smoke", out=tmp_path / "r")
+    key = plan.runs[0]
+    folder = fake_trainer.train_run(key.task, key.policy, key.seed, key.profile, out=plan.out)
+    write_json(folder / "config.json", {"profile": profile_to_dict(task_profile(get_task(key.task), "smoke", made_with))})
+    same = run_sweep(plan, demos=tmp_path, generate=False, overrides=made_with, console=QUIET)
+    assert same.done == [key] and same.ran == []
+    with pytest.raises(MbabenchError, match=r"1 run\(s\) under .* were made with other settings than this sweep's "
+                                            r"\(e.g. metaworld/reach/dp3_mba/smoke/seed0: mba.fusion: 'paper' -> 'official'\)"):
+        run_sweep(plan, demos=tmp_path, generate=False, overrides={**made_with, "mba.fusion": "official"}, console=QUIET)
+    monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--tasks", key.task, "--policies", key.policy, "--seeds", "0",
+                                      "--profile", "smoke", "--out", str(plan.out), "--set", "training.num_epochs=4", "--dry-run"])
+    with pytest.raises(SystemExit) as exit_:
+        cli.main()
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "training.num_epochs: 3 -> 4" in err and len(err.strip().splitlines()) == 1

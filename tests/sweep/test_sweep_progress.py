@@ -65,7 +65,7 @@ def test_estimate_counts_only_the_epochs_left(study_folder):
 def test_dry_run_lists_started_runs(monkeypatch, capsys, study_folder):
     monkeypatch.setenv("COLUMNS", "200")
     monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--tasks", "metaworld/reach,metaworld/push", "--policies",
-                                      "dp3,dp3_mba", "--seeds", "0", "--dry-run", "--out", str(study_folder.out)])
+                                      "dp3,dp3_mba", "--seeds", "0", "--profile", "smoke", "--dry-run", "--out", str(study_folder.out)])
     cli.main()
     out = capsys.readouterr().out
     assert "4 runs planned, 3 to do" in out
@@ -80,7 +80,7 @@ def test_dry_run_estimates_at_the_runs_in_flight(monkeypatch, capsys, study_fold
     S.mark_running(study_folder.folder(interrupted), os.getpid())  # now a second run in flight
     monkeypatch.setenv("COLUMNS", "250")
     monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--tasks", "metaworld/reach,metaworld/push", "--policies",
-                                      "dp3,dp3_mba", "--seeds", "0", "--dry-run", "--out", str(study_folder.out)])
+                                      "dp3,dp3_mba", "--seeds", "0", "--profile", "smoke", "--dry-run", "--out", str(study_folder.out)])
     cli.main()
     out = " ".join(capsys.readouterr().out.split())
     # 800 s left over 3 runs: 0.22 h one at a time, 2 waves of 266.7 s = 0.15 h at two at a time
