@@ -188,7 +188,7 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     """Roll out `episodes` (default config.episodes) episodes of `policy` (already in eval mode) in parallel.
 
     With `video_episodes` (default config.video_episodes) > 0 and a `video_dir`, the first
-    episodes are also written to `<video_dir>/<video_prefix>episode<k>.mp4`. `precision` is the
+    episodes are also written to `<video_dir>/<video_prefix>episode<kk>.mp4` (two digits). `precision` is the
     profile's `training.precision` (already resolved); `envs` keeps the vector env between calls
     (the trainer's evaluations), else one is built and closed here. `skip_unread_frames=False`
     renders every step's observation (the same results, slower; for tests and `bench eval`).
@@ -301,7 +301,7 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     """Evaluate a run folder's latest checkpoint (EMA weights) with its profile's eval settings,
     changed by `overrides` of `eval.*` fields (`--set eval.protocol=dp3`, as `train` and `sweep` take).
 
-    `video`: write every episode to `<run>/videos/eval_episode<k>.mp4` (replacing an earlier eval's).
+    `video`: write every episode to `<run>/videos/eval_episode<kk>.mp4` (replacing an earlier eval's).
     """
     import dataclasses as dc
     from pathlib import Path

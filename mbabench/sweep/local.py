@@ -111,6 +111,9 @@ class LocalExecutor:
         # with False, leave them as `busy` once this sweep has nothing else to run (a study's next grid).
         self.wait_for_others = wait_for_others
         self.gpus = gpu_ids() if device in ("auto", "cuda") else []
+        if device.startswith("cuda:") and self.workers > 1:
+            self.console.print(f"[yellow]all {self.workers} workers train on {device} (--device cuda gives each its "
+                               "own GPU)[/]", highlight=False)
         if len(self.gpus) > 0 and self.workers > len(self.gpus):
             self.console.print(f"[yellow]{self.workers} workers share {len(self.gpus)} GPU(s): some runs will share "
                                "a GPU (memory!)[/]", highlight=False)
