@@ -3,8 +3,8 @@
 One home for: saving and restoring every RNG state (so a resumed run draws the numbers the
 uninterrupted run would have), dropping log rows written after the checkpoint a run resumes from,
 the EMA of a policy's weights (DP3's `EMAModel` settings), and rebuilding a run's EMA policy from its
-folder (the `--device` rule is `mbabench.devices`). Checkpoints themselves are plain state dicts written atomically and loaded
-with `weights_only=True` (`mbabench.io.torch_save` / `torch_load`).
+folder (the `--device` rule is `mbabench.devices`). Checkpoints themselves are plain state dicts
+written atomically and loaded with `weights_only=True` (`mbabench.io.torch_save` / `torch_load`).
 """
 
 from __future__ import annotations

@@ -48,3 +48,9 @@ def test_checking_a_device_name_does_not_load_torch():
     code = ("import sys; from mbabench.sweep import check_sweep_args; "
             "check_sweep_args(executor='ray', device='cuda:1'); print('torch' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+def test_a_local_dry_run_on_the_cpu_does_not_load_torch():
+    code = ("import sys; from mbabench.sweep import check_sweep_args; "
+            "check_sweep_args(device='auto'); check_sweep_args(device='cpu'); print('torch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"

@@ -97,7 +97,7 @@ def check_sweep_args(*, executor: str = "local", workers: int = 1, retries: int 
     from mbabench.devices import check_device_name, resolve_device
 
     check_device_name(device)
-    if executor == "local":  # a Ray driver need not have the GPUs its workers have
+    if executor == "local" and device.startswith("cuda"):  # a Ray driver need not have its workers' GPUs
         resolve_device(device)
 
 
