@@ -121,12 +121,30 @@ def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", 
     outcome = SweepOutcome()
     attempts: dict = {}
     inflight: dict = {}
+    # Tasks that died while their trainer still looked alive (heart-beating from a node Ray lost but
+    # the storage did not): (when to look again, key, token, error). Retrying at once would start a
+    # second trainer in the run's folder.
+    dead: list = []
 
     def submit(key):
         attempts[key] = attempts.get(key, 0) + 1
         job = job_for(key, plan, demos, device, overrides, trainer, logger)
         token = f"{S.hostname()}:{os.getpid()}:{uuid.uuid4().hex[:12]}"
         inflight[task.remote(job.to_json(), token, gpus_per_run > 0)] = key, token
+
+    def record(key, status, error):
+        if status == "done":
+            outcome.ran.append(key)
+            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{total})", highlight=False)
+        elif status == "running":
+            outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
+            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False)
+        elif attempts[key] <= retries:
+            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
+            submit(key)
+        else:
+            outcome.failed[key] = error
+            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
 
     for key in plan.runs:
         st = S.read_state(plan.folder(key))
@@ -136,26 +154,33 @@ def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", 
             submit(key)
     total = len(plan)
     try:
-        while inflight:
-            ready, _ = ray.wait(list(inflight), num_returns=1)
+        while inflight or dead:
+            for entry in [d for d in dead if d[0] <= time.monotonic()]:
+                dead.remove(entry)
+                _, key, token, error = entry
+                if S.release(plan.folder(key), token, error) == "alive":
+                    record(key, "running", "its Ray task died, but its trainer is still heart-beating")
+                else:
+                    record(key, "failed", error)
+            if not inflight:
+                if dead:
+                    time.sleep(max(0.0, min(d[0] for d in dead) - time.monotonic()))
+                continue
+            timeout = max(0.0, min(d[0] for d in dead) - time.monotonic()) if dead else None
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=timeout)
+            if not ready:
+                continue
             key, token = inflight.pop(ready[0])
             try:
                 status, error = ray.get(ready[0])
             except Exception as e:  # the task itself died (node lost, worker OOM-killed)
                 status, error = "failed", f"ray task died: {type(e).__name__}"
-                S.release(plan.folder(key), token, error)  # only if that attempt still owns the run
-            if status == "done":
-                outcome.ran.append(key)
-                console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{total})", highlight=False)
-            elif status == "running":
-                outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
-                console.print(f"[yellow]busy[/]    {key}: owned by another live sweep", highlight=False)
-            elif attempts[key] <= retries:
-                console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
-                submit(key)
-            else:
-                outcome.failed[key] = error
-                console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
+                if S.release(plan.folder(key), token, error) == "alive":
+                    dead.append((time.monotonic() + S.STALE_AFTER_S + S.HEARTBEAT_S, key, token, error))
+                    console.print(f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
+                                  f"looking again in {S.STALE_AFTER_S + S.HEARTBEAT_S:.0f} s", highlight=False)
+                    continue
+            record(key, status, error)
     except BaseException:
         for ref in inflight:
             ray.cancel(ref, force=False)

@@ -269,16 +269,21 @@ def mark_finished(folder: Path | str, error: str | None, attempt: RunState | Non
         return _finish(folder, error)
 
 
-def release(folder: Path | str, token: str, error: str) -> bool:
-    """Record the end of the attempt `token` (one whose process died without recording it): only while
-    that attempt still owns the run, so a late report never overwrites another sweep's live run. -> released."""
+def release(folder: Path | str, token: str, error: str) -> str:
+    """Record the end of the attempt `token`, whose Ray task died without recording it, once its
+    trainer is gone too. -> "released"; "alive" while that attempt still owns the run and its owner
+    looks alive (a node cut off from Ray but not from the storage keeps training: look again once a
+    live one would have heart-beaten); "not ours" when another attempt owns the run, or none does.
+    A late report thus never overwrites another sweep's live run, nor frees a run still training."""
     folder = Path(folder)
     with claim_lock(folder):
         recorded = _recorded(folder)
         if recorded is None or recorded.status != "running" or recorded.token != token:
-            return False
+            return "not ours"
+        if read_state(folder).status == "running":
+            return "alive"
         _finish(folder, error)
-        return True
+        return "released"
 
 
 def attempt_error(returncode: int, log: Path | str) -> str | None:

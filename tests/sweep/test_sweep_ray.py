@@ -125,9 +125,14 @@ def test_a_cancelled_task_stops_its_run_and_records_it(tmp_path, monkeypatch):
 def test_a_dead_tasks_report_releases_only_the_attempt_it_owned(tmp_path):
     """The driver records a task that died, but never over another sweep's live attempt of the run."""
     S.mark_running(tmp_path, 1, host="node-b", token="theirs")  # a live attempt on another node
-    assert not S.release(tmp_path, "ours", "ray task died: RayTaskError")
+    assert S.release(tmp_path, "ours", "ray task died: RayTaskError") == "not ours"
     assert S.read_state(tmp_path).status == "running"
-    assert S.release(tmp_path, "theirs", "ray task died: RayTaskError")
+    # its own task died, but its trainer still heart-beats (a node Ray lost, the storage did not): not yet
+    assert S.release(tmp_path, "theirs", "ray task died: RayTaskError") == "alive"
+    assert S.read_state(tmp_path).status == "running"
+    stamp = time.time() - 2 * S.STALE_AFTER_S  # the heartbeats stopped
+    os.utime(tmp_path / S.STATE_FILE, (stamp, stamp))
+    assert S.release(tmp_path, "theirs", "ray task died: RayTaskError") == "released"
     assert (S.read_state(tmp_path).status, S.read_state(tmp_path).error) == ("failed", "ray task died: RayTaskError")
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import os
 import sys
+import threading
+import time
 
 import fake_trainer
 import pytest
@@ -58,7 +60,7 @@ class FakeRay:
 
         return wrap
 
-    def wait(self, refs, num_returns=1):
+    def wait(self, refs, num_returns=1, timeout=None):
         return refs[:num_returns], refs[num_returns:]
 
     def get(self, ref):
@@ -103,23 +105,60 @@ def test_each_run_asks_for_the_gpus_the_cluster_and_the_device_call_for(
     assert env["CUDA_VISIBLE_DEVICES"] == seen
 
 
-def test_a_task_that_dies_is_released_retried_and_finally_failed(tmp_path, monkeypatch):
-    """A node lost or a worker killed for memory: the task never records its own end. The driver marks
-    the attempt failed (it still owns the run), submits it again while retries last, then reports it."""
+@pytest.fixture
+def short_leases(monkeypatch):
+    """Heartbeats every 0.1 s, stale after 0.3 s: a dead attempt is known for dead within a second."""
+    monkeypatch.setattr(S, "HEARTBEAT_S", 0.1)
+    monkeypatch.setattr(S, "STALE_AFTER_S", 0.3)
 
-    def dies_after_claiming(fn, job_json, token, gpu):
+
+def _claims_on_node_b_then_dies(tmp_path, submitted_at, keep_beating=0.0):
+    """A task body that claims its run as a real one does (from another node), optionally leaves a
+    "trainer" heart-beating for `keep_beating` seconds, then dies."""
+
+    def body(fn, job_json, token, gpu):
+        submitted_at.append(time.monotonic())
         folder = _plan(tmp_path).folder(_plan(tmp_path).runs[0])
         with S.claim_lock(folder):
-            S.mark_running(folder, 4242, host="node-b", token=token)  # the claim a real task makes first
+            attempt = S.mark_running(folder, 4242, host="node-b", token=token)
+        if keep_beating:
+            def beat():
+                end = time.monotonic() + keep_beating
+                while time.monotonic() < end:
+                    S.heartbeat(folder, attempt)
+                    time.sleep(0.05)
+
+            threading.Thread(target=beat, daemon=True).start()
         raise RuntimeError("the node went away")
 
-    fake = _install(monkeypatch, FakeRay(behaviour=dies_after_claiming))
+    return body
+
+
+def test_a_task_that_dies_is_released_retried_and_finally_failed(tmp_path, monkeypatch, short_leases):
+    """A node lost or a worker killed for memory: the task never records its own end. Once its trainer
+    has stopped heart-beating, the driver marks the attempt failed, submits it again while retries
+    last, then reports it; never sooner, or a trainer still running would get a twin."""
+    submitted_at = []
+    fake = _install(monkeypatch, FakeRay(behaviour=_claims_on_node_b_then_dies(tmp_path, submitted_at)))
     plan = _plan(tmp_path)
     outcome = run_ray(plan, demos=tmp_path / "data", retries=1, console=QUIET)
     assert outcome.failed == {plan.runs[0]: "ray task died: RuntimeError"}
     assert len(fake.submitted) == 2 and fake.submitted[0][1] != fake.submitted[1][1]  # a fresh token per attempt
+    assert submitted_at[1] - submitted_at[0] >= S.STALE_AFTER_S  # retried only once the first was stale
     st = S.read_state(plan.folder(plan.runs[0]))
     assert (st.status, st.attempts, st.error) == ("failed", 2, "ray task died: RuntimeError")
+
+
+def test_a_dead_task_whose_trainer_still_heartbeats_is_left_running(tmp_path, monkeypatch, short_leases):
+    """Ray lost the node, the shared storage did not: the trainer keeps going. The run is reported busy
+    (rerun the sweep later), not retried beside it."""
+    submitted_at = []
+    fake = _install(monkeypatch, FakeRay(behaviour=_claims_on_node_b_then_dies(tmp_path, submitted_at, keep_beating=3.0)))
+    plan = _plan(tmp_path)
+    outcome = run_ray(plan, demos=tmp_path / "data", retries=1, console=QUIET)
+    assert outcome.busy == list(plan.runs) and not outcome.failed and len(fake.submitted) == 1
+    st = S.read_state(plan.folder(plan.runs[0]))
+    assert (st.status, st.host, st.token) == ("running", "node-b", fake.submitted[0][1])
 
 
 def test_a_task_that_dies_once_is_run_again(tmp_path, monkeypatch, workers_import_the_fake_trainer):
@@ -155,7 +194,7 @@ def test_done_runs_stay_home_and_a_run_another_sweep_owns_is_left_to_it(tmp_path
 def test_stopping_the_driver_cancels_the_tasks_in_flight(tmp_path, monkeypatch):
     fake = _install(monkeypatch, FakeRay())
 
-    def interrupted(refs, num_returns=1):
+    def interrupted(refs, num_returns=1, timeout=None):
         raise KeyboardInterrupt
 
     fake.wait = interrupted
