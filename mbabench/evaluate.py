@@ -115,12 +115,23 @@ def policy_obs(stack: dict[str, np.ndarray], keys: tuple[str, ...], device: torc
     return {key: torch.from_numpy(format_obs(key, stack[key], use_pc_color)).to(device) for key in keys}
 
 
+def env_kwargs(spec: TaskSpec, config: EvalConfig) -> dict:
+    """What an evaluation env is built with. The dp3 protocol lives mostly in the rollout loop
+    (unseeded resets, the deque quirk); what only the env can do, it does under its own `protocol`
+    argument, passed where the suite has that protocol: DexArt's relaxed thresholds and bucket early
+    stop (protocol.md §1.3), Adroit's 0 / 0.5 / 1 `episode_score`. MetaWorld has no env-side DP3 option."""
+    from mbabench.suites import env_protocols
+
+    kwargs: dict = {"num_points": config.num_points}
+    if config.protocol != "mbabench" and config.protocol in env_protocols(spec):
+        kwargs["protocol"] = config.protocol
+    return kwargs
+
+
 def _make_vector_env(spec: TaskSpec, n: int, config: EvalConfig):
     import gymnasium
 
-    # The dp3 protocol lives in this loop (unseeded resets, the deque quirk); suite-side DP3 options,
-    # where a suite has any, are its own `protocol` argument, so the suites get their default here.
-    kwargs = {"num_points": config.num_points}
+    kwargs = env_kwargs(spec, config)
     fns = [lambda: make_env(spec, **kwargs) for _ in range(n)]
     if config.vector == "async":
         # spawn, not fork: a forked child inherits the parent's EGL and OpenMP state and hangs building its
@@ -237,6 +248,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
         returns = np.zeros(n)
         success_any = np.zeros(n, dtype=bool)
         last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
+        # dp3: DP3's MultiStepWrapper keeps the info of the last 3 steps in a deque that only a reset
+        # clears and returns its last 2 after each chunk; so an episode that ends on a chunk's first
+        # step is judged on that step and the previous chunk's last one
+        tail: list[list[bool]] = [[] for _ in range(n)]
         while active.any():
             with autocast(device, precision):
                 out = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)
@@ -274,7 +289,8 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
                         active[i] = False
             for i in range(n):
                 if flags[i]:
-                    inspected = flags[i][-2:] if dp3 else flags[i]
+                    tail[i] = (tail[i] + flags[i])[-2:]
+                    inspected = tail[i] if dp3 else flags[i]
                     success_any[i] |= any(inspected)
                     last_flags[i] = inspected
     finally:

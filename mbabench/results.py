@@ -81,7 +81,7 @@ class RunResult:
     profile: str
     seed: int
     top5_success: float  # DP3's metric: mean of the 5 best evaluation success rates (fewer if <5 evals)
-    final_success: float  # success rate of the last evaluation (final checkpoint)
+    final_success: float  # success rate of the last evaluation (under `paper` epoch 2800: the last epoch is never evaluated)
     best_success: float
     best_epoch: int
     n_evals: int

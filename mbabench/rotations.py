@@ -29,7 +29,8 @@ def _normalize(v: Array, eps: float = 1e-12) -> Array:
 
 
 def quaternion_to_matrix(q: Array) -> Array:
-    """(..., 4) wxyz -> (..., 3, 3). The quaternion need not be unit; a zero quaternion is an error upstream."""
+    """(..., 4) wxyz -> (..., 3, 3). The quaternion need not be unit; a zero one comes out as the identity
+    (simulator body poses are unit; `suites.base.check_env` checks every suite's)."""
     q = _normalize(q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     rows = [

@@ -131,3 +131,40 @@ def test_end_of_episode_and_dp3_adroit_scores(monkeypatch, task, protocol, flags
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
     outcome = evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=2, protocol=protocol, max_steps=16))
     assert outcome.success_rate == expected
+
+
+class EndsAtStep9Env(FlagsAtEnv):
+    """Terminates at env step 9, the first step of the second 8-step chunk (a pen drop, say)."""
+
+    def step(self, action):
+        obs, reward, _, _, info = super().step(action)
+        return obs, reward, self.t >= 9, False, info
+
+
+@pytest.mark.parametrize("flags, expected", [
+    ({8}, 0.5),  # DP3's deque still holds step 8 when step 9 ends the episode: (True, False)
+    ({8, 9}, 1.0),
+    ({9}, 0.5),
+    ({7}, 0.0),  # two steps back: out of the window
+])
+def test_dp3_inspects_the_last_two_steps_across_a_chunk_boundary(monkeypatch, flags, expected):
+    """DP3's MultiStepWrapper keeps its info deque across chunks (only a reset clears it): an episode
+    ending on a chunk's first step is judged on that step and the previous chunk's last one."""
+    env = type("Env", (EndsAtStep9Env,), {"FLAGS": frozenset(flags)})
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
+    outcome = evaluate(AnyBatchZeroPolicy(), get_task("adroit/door"), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
+    assert [e["steps"] for e in outcome.episodes] == [9, 9] and outcome.success_rate == expected
+
+
+@pytest.mark.parametrize("task, protocol, passed", [
+    ("dexart/laptop", "dp3", "dp3"),  # DP3's relaxed thresholds and bucket early stop live in the env
+    ("adroit/door", "dp3", "dp3"),
+    ("metaworld/drawer-open", "dp3", None),  # MetaWorld has no env-side DP3 option
+    ("dexart/laptop", "mbabench", None),
+])
+def test_the_dp3_protocol_reaches_the_envs_that_implement_part_of_it(monkeypatch, task, protocol, passed):
+    """`--set eval.protocol=dp3` used to leave DexArt on upstream DexArt's stricter thresholds."""
+    built = []
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: built.append(kw) or FlagEnv())
+    evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=1, protocol=protocol, max_steps=8))
+    assert built and built[0].get("protocol") == passed

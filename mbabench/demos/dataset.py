@@ -6,12 +6,16 @@ frames repeat the first/last frame, so an episode of length L gives L-7 windows
 (docs/protocol.md §0). Observations are returned for the first `n_obs_steps` frames only (the
 policy never encodes the rest); actions and the object motion span the whole window.
 
-Motion alignment (`motion_lead`): the released MBA code predicts the object poses at the *future*
-action frames (cur+1 ... cur+T, padded with the episode's last pose; docs/protocol.md §4, the
-paper's M_{t:t+T_m}). `action[k]` is executed after observing frame k and leads to frame k+1, so
-with `motion_lead=1` (default, `mba.motion_window=future`) `object_motion[k]` is the pose at frame
-k+1, the frame `action[k]` produces. `motion_lead=0` (`mba.motion_window=observed`, mbabench 0.1.0)
-gives the pose at the observation time of `action[k]`, whose first entries are already observed.
+Motion alignment (`motion_lead`): the released MBA code predicts the object poses at the frames of
+its action window (cur+1 ... cur+T, padded with the episode's last pose; docs/protocol.md §4).
+`action[k]` is executed after observing frame k and leads to frame k+1, so with `motion_lead=1`
+(default, `mba.motion_window=future`) `object_motion[k]` is the pose at frame k+1 (clipped to the
+episode per frame), the frame `action[k]` produces. Seen from the newest observation t (window frame
+To-1 = 1) the targets are t ... t+T-1, the paper's M_{t:t+T_m}; their first entry is the observed
+frame that the window's first (never executed) action led to. The released code (one observation,
+absolute-pose actions) has all its targets after the observation, i.e. one frame later than ours
+relative to it. `motion_lead=0` (`mba.motion_window=observed`, mbabench 0.1.0) gives the pose at the
+observation time of `action[k]`, one frame earlier still (its first two entries are observed).
 """
 
 from __future__ import annotations

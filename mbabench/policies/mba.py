@@ -6,9 +6,9 @@ MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host `Dif
 * an **object head**: a diffusion head with the host's UNet and scheduler config, input 9-d
   (translation + 6D rotation), horizon = the action horizon (T_m = T_a, as the official code), and
   the host's stacked observation features as condition; trained with MSE on the ground-truth
-  `object_motion` of the window. All 9 dims are min-max normalized to [-1, 1] like DP3's other keys
-  (the official code leaves the 6D rotation raw; protocol.md §4 leaves this [open]; one limits
-  normalizer is the simpler, DP3-consistent choice);
+  `object_motion` of the window. By default (`rotation_normalization=limits`) all 9 dims are min-max
+  normalized to [-1, 1] like DP3's other keys (the official code leaves the 6D rotation raw;
+  protocol.md §4 leaves this [open]; one limits normalizer is the simpler, DP3-consistent choice);
 * a **fusion** of the motion into the action head's condition:
   - `paper` (default): flatten (T, 9) -> MLP (T*9, 32, 32) -> concatenated to the observation
     features, so the action UNet's condition is obs_feature_dim + 32. This is what the paper's
@@ -59,11 +59,13 @@ class MBAConfig:
     """DDIM steps of the object-motion chain sampled in training (not teacher forcing); None = the
     scheduler's `num_inference_steps`, as the official code (which calls its inference sampler)"""
     motion_window: str = "future"
-    """`future` (the released code): motion[k] = the object pose at frame k+1, the frame action[k] leads
-    to; `observed` (mbabench 0.1.0): the pose at the observation time of action[k] (demos/dataset.py)"""
+    """`future` (the released code's rule): motion[k] = the object pose at frame k+1, the frame action[k]
+    leads to, i.e. t ... t+T-1 from the newest observation t (the paper's M_{t:t+T_m}); `observed`
+    (mbabench 0.1.0): the pose at the observation time of action[k] (demos/dataset.py)"""
     rotation_normalization: str = "limits"
     """`limits`: DP3's min-max normaliser on all 9 motion dims (ours); `raw`: the 6D rotation left as it
-    is, translation min-maxed, as the released MBA code. protocol.md §4 leaves it open. With `limits` a
+    is, translation min-maxed on the demos (the released MBA code leaves the rotation raw too, but
+    scales translation with fixed workspace bounds). protocol.md §4 leaves it open. With `limits` a
     rotation entry that barely varies in the demos is stretched to [-1, 1] (bin-picking's first entry:
     range 0.0015, x1319), and one below the normaliser's 1e-4 range counts as constant"""
 

@@ -17,3 +17,8 @@ def make_env(task: TaskSpec | str, seed: int | None = None, **kwargs):
     load_torch_compiler_first()
     module = importlib.import_module(_MODULES[spec.suite])
     return module.make_env(spec, seed=seed, **kwargs)
+
+
+def env_protocols(spec: TaskSpec) -> tuple[str, ...]:
+    """The `protocol` values the suite's env takes (its module's `PROTOCOLS`)."""
+    return tuple(importlib.import_module(_MODULES[spec.suite]).PROTOCOLS)

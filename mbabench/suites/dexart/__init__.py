@@ -11,6 +11,10 @@ from pathlib import Path
 
 from mbabench.tasks import TaskSpec
 
+# The env's `protocol` values: "mbabench" and "dexart" keep upstream DexArt's success thresholds,
+# "dp3" takes DP3's fork's relaxed ones and its bucket early stop (env.py).
+PROTOCOLS = ("mbabench", "dexart", "dp3")
+
 # Demo generation gives up after this many attempts per demo (mbabench.demos.generate's default is
 # 20): DexArt episodes are 250 steps, and a 20% expert still passes at 5.
 MAX_ATTEMPTS_PER_DEMO = 5
