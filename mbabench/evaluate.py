@@ -231,6 +231,10 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     observed = None  # what the envs compute now (None = every key)
     skipping = skip_unread_frames and read_from > 0 and _observe_keys(env, None)
     try:
+        if dp3 and all(env.call("has_wrapper_attr", "episode_index")):
+            # DP3 runs its episodes one after another in one env, and DexArt's env steps through its
+            # object instances on each unseeded reset; fresh envs would all start at the first one
+            env.set_attr("episode_index", list(range(n)))
         obs, _ = env.reset(seed=None if dp3 else seeds)
         missing = [k for k in policy.obs_keys if k not in obs]
         if missing:

@@ -168,3 +168,25 @@ def test_the_dp3_protocol_reaches_the_envs_that_implement_part_of_it(monkeypatch
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: built.append(kw) or FlagEnv())
     evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=1, protocol=protocol, max_steps=8))
     assert built and built[0].get("protocol") == passed
+
+
+class CyclingEnv(FlagEnv):
+    """Like DexArt's env: an unseeded reset takes the episode index an evaluation handed it."""
+
+    def __init__(self):
+        self.episode_index, self.seen = None, []
+
+    def reset(self, seed=None, options=None):
+        self.seen.append(self.episode_index)
+        self.episode_index = None
+        return super().reset(seed=seed, options=options)
+
+
+@pytest.mark.parametrize("protocol, indices", [("dp3", [0, 1, 2]), ("mbabench", [None, None, None])])
+def test_an_unseeded_evaluation_hands_each_env_its_episode_index(monkeypatch, protocol, indices):
+    """Under dp3 every fresh env of the batch used to start DexArt's instance cycle at instance 0, so a
+    20-episode evaluation saw one object; DP3's one env steps through them episode by episode."""
+    built = []
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: built.append(CyclingEnv()) or built[-1])
+    evaluate(AnyBatchZeroPolicy(), get_task("dexart/faucet"), EvalConfig(episodes=3, protocol=protocol, max_steps=8))
+    assert [e.seen[0] for e in built] == indices

@@ -271,3 +271,16 @@ def test_full_state_parts_lie_where_its_layout_says(task):
     np.testing.assert_array_equal(full[part["agent_pos"]], obs[C.AGENT_POS])
     np.testing.assert_array_equal(full[part["object_pose"]], obs[C.OBJECT_POSE])
     assert full[part["stage"]].sum() == 1.0 and set(full[part["finger_contact"]]) <= {0.0, 1.0}
+
+
+def test_an_unseeded_reset_takes_the_instance_of_its_episode_index():
+    """The dp3 protocol's batched evaluation hands env k its episode index: instance k mod n, as DP3's
+    one env stepping through the list; without one the env goes on to its next instance."""
+    env = make_env(get_task("dexart/faucet"), render=False)
+    n = len(env.unwrapped.instances)
+    env.unwrapped.episode_index = n + 1
+    env.reset()
+    assert env.unwrapped.instance is env.unwrapped.instances[1] and env.unwrapped.episode_index is None
+    env.reset()
+    assert env.unwrapped.instance is env.unwrapped.instances[2 % n]
+    env.close()

@@ -16,7 +16,8 @@ from mbabench.tasks import TaskSpec
 PROTOCOLS = ("mbabench", "dexart", "dp3")
 
 # Demo generation gives up after this many attempts per demo (mbabench.demos.generate's default is
-# 20): DexArt episodes are 250 steps, and a 20% expert still passes at 5.
+# 20): DexArt episodes are long (250 steps; the bucket's 100) and slow to simulate, so a store is given
+# up on sooner; an expert below ~25% success may then fall short of its episodes.
 MAX_ATTEMPTS_PER_DEMO = 5
 
 

@@ -64,6 +64,10 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         self._contacts_stale = False
         self.instance: O.ObjectInstance | None = None
         self._cycle = -1
+        # Set by an unseeded (dp3-protocol) evaluation before its reset: which of its episodes this env
+        # runs. DP3 runs its 20 episodes in one env, which steps through the instances; a batch of fresh
+        # envs would otherwise all start at instance 0 (mbabench.evaluate).
+        self.episode_index: int | None = None
         self._rng = np.random.default_rng(seed)
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
@@ -84,8 +88,14 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         elif s.random_instance:
             index = int(rng.integers(n))
         else:
-            self._cycle = (seed % n) if seed is not None else (self._cycle + 1) % n
+            if seed is not None:
+                self._cycle = seed % n
+            elif self.episode_index is not None:  # episode k of an unseeded evaluation: DP3's one env's k-th
+                self._cycle = self.episode_index % n
+            else:
+                self._cycle = (self._cycle + 1) % n
             index = self._cycle
+        self.episode_index = None
         inst = self.instances[index]
         if inst is not self.instance:
             self._load_instance(inst)
@@ -200,27 +210,27 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
     def _contacts(self):
         """Per-group flags against the moving link, body contacts, and arm contacts (docs/dexart.md §4)."""
         moving, body = np.zeros(5), np.zeros(5)
-        impulse_moving, impulse_body = np.zeros(5), np.zeros(5)
-        arm = 0.0
+        arm_links: set[str] = set()
         for c in ([] if self._contacts_stale else self.scene.get_contacts()):
+            # DexArt's rule, per contact: the summed absolute impulse over its points >= 1e-2. SAPIEN 3
+            # reports one contact per pair of collision shapes, so a link is counted once, not per shape.
+            if sum(float(np.abs(p.impulse).sum()) for p in c.points) < CONTACT_IMPULSE:
+                continue
             n0, n1 = c.bodies[0].entity.name, c.bodies[1].entity.name
             for mine, other in ((n0, n1), (n1, n0)):
                 if other not in self.object_links:
                     continue
-                imp = sum(float(np.linalg.norm(p.impulse)) for p in c.points)
-                if mine in self._arm_links and imp >= CONTACT_IMPULSE:
-                    arm += 1
+                if mine in self._arm_links:
+                    arm_links.add(mine)
                 g = self._group_of.get(mine)
                 if g is None:
                     continue
                 if other == self.moving_name:
-                    impulse_moving[g] += imp
+                    moving[g] = 1.0
                 elif other == self.body_name or self.task == "bucket":
-                    impulse_body[g] += imp
-        moving[:] = impulse_moving >= CONTACT_IMPULSE
-        body[:] = impulse_body >= CONTACT_IMPULSE
+                    body[g] = 1.0
         self.finger_contact, self.body_contact = moving, body
-        self.arm_contact = arm  # a count (laptop-style: 0..#arm links), 1 link here
+        self.arm_contact = float(len(arm_links))  # arm links touching the object (laptop-style count; 1 link here)
 
     # ------------------------------------------------------------------ rewards (docs/dexart.md §4)
     def _penalty(self) -> float:
@@ -289,7 +299,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         from mbabench.suites.base import VideoFrame
 
         if self.camera is None:
-            raise MbabenchError(f"{self.spec_.id}: video needs the env built with render=True")
+            raise MbabenchError(f"{self.task_spec.id}: video needs the env built with render=True")
         cam = getattr(self, "_video_camera", None)
         if cam is None or cam.get_width() != size:
             cam = self._video_camera = self.scene.add_camera("video", size, size, np.deg2rad(69.4), 0.1, 10.0)

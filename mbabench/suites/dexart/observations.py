@@ -73,7 +73,7 @@ class DexArtObservations:
 
     def _agent_pos(self) -> np.ndarray:
         # docs/dexart.md §5.1: qpos 22, palm linear / angular velocity, palm position (world),
-        # [bucket: z of the palm x axis], t / horizon.
+        # [bucket: z of the back-of-hand direction, env._palm_vector_z], t / horizon.
         parts = [self.qpos, self.palm_lin_vel, self.palm_ang_vel, self.palm_pos]
         if self.task == "bucket":
             parts.append([self._palm_vector_z()])
@@ -132,11 +132,12 @@ class DexArtObservations:
             cloud = np.zeros((n, 6), dtype=np.float32)
         else:
             # Random subset without replacement, padded with the first kept index (docs/dexart.md
-            # §5.2), then DexArt's multiplicative noise 1 + 0.005·N(0, 1) on xyz.
+            # §5.2), then DexArt's multiplicative noise 1 + 0.005·N(0, 1) on xyz, one draw per point (each
+            # point moves along its ray from the robot base, as upstream's pc_processing)
             idx = self._rng.permutation(len(xyz))[:n]
             if len(idx) < n:
                 idx = np.concatenate([idx, np.full(n - len(idx), idx[0])])
-            pts = xyz[idx] * (1.0 + 0.005 * self._rng.standard_normal((n, 3)))
+            pts = xyz[idx] * (1.0 + 0.005 * self._rng.standard_normal((n, 1)))
             cloud = np.concatenate([pts, rgb[idx]], axis=1).astype(np.float32)
         return {C.POINT_CLOUD: cloud, C.IMAGE: image, C.DEPTH: depth}
 

@@ -1,8 +1,8 @@
 """The DexArt robot: the Allegro right hand of the installed `mani_skill` wheel on a 6-DoF floating base.
 
 DexArt mounts the hand on an xArm6 whose URDF is not public (docs/dexart.md §3, §9.2). We follow the
-rebuild that §9.2 recommends: six virtual joints (prismatic x, y, z, then revolute x, y, z, all about
-the robot-base axes) carry the hand, and the 22-d action keeps DexArt's meaning: a[0:6] is the
+rebuild that §9.2 recommends: six virtual joints (prismatic x, y, z along the robot-base axes, then
+revolute x, y, z in a chain: y about the axis Rx has turned, z after Rx·Ry; `base_jacobian`) carry the hand, and the 22-d action keeps DexArt's meaning: a[0:6] is the
 palm's spatial velocity (±1 m/s, ±1 rad/s, world frame), turned into virtual-joint velocities by the
 same damped least squares (λ = 0.05) and tracked by stiff PD drives; a[6:22] are absolute finger
 targets mapped onto the joint limits. A forearm capsule behind the wrist stands in for the arm, so
