@@ -35,7 +35,7 @@ ZARR_KEY = {
 
 # Version of each suite's observation semantics. Bump when camera, crop, pose frame or body choice
 # changes, so that old demos and results are never silently mixed with new ones (style.md habit 8).
-SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 3}  # dexart 2: floating base range 0.5 -> 1.0 m; 3: forearm along the arm
+SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 4}  # dexart 2: floating base range 0.5 -> 1.0 m; 3: forearm along the arm; 4: arm contacts per link, per-point cloud noise
 
 # Run folder contents (mbabench.results owns their schemas).
 RUN_CONFIG = "config.json"
