@@ -1,7 +1,7 @@
 """What every trainer (policies in `train.py`, the VRL3 and PPO experts) needs to checkpoint and resume.
 
-One home for: saving and restoring every RNG state (so a resumed run draws the numbers the
-uninterrupted run would have), dropping log rows written after the checkpoint a run resumes from,
+One home for: saving and restoring every RNG state (so a resumed policy run draws the numbers the
+uninterrupted run would have; VRL3 also loses its replay buffer, `VRL3Profile.resume_refill_steps`), dropping log rows written after the checkpoint a run resumes from,
 the EMA of a policy's weights (DP3's `EMAModel` settings), and rebuilding a run's EMA policy from its
 folder (the `--device` rule is `mbabench.devices`). Checkpoints themselves are plain state dicts
 written atomically and loaded with `weights_only=True` (`mbabench.io.torch_save` / `torch_load`).

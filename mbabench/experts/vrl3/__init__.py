@@ -5,8 +5,8 @@ What is here, by the stages of docs/vrl3.md §1:
 
 * Stage 1 (ImageNet pretraining of the encoder) cannot run here. The encoder starts from scratch
   by default; `encoder_weights` (a local `.pth`/`.pt` with a `state_dict` of VRL3's resnet6_32channel
-  classifier, or a plain state dict) loads pretrained weights, non-strict, `module.` prefix stripped,
-  the `fc` head ignored, as VRL3 does (§4.1).
+  classifier, or a plain state dict) loads pretrained weights, `module.` prefix stripped, the `fc`
+  head ignored, as VRL3 does (§4.1); matched by position, count and shapes checked.
 * Stage 2 (offline RL on demos with a conservative Q loss, §6) runs when demonstrations are given
   (`demos=`: an `.npz` of DAPG-style paths, see `load_demo_paths`). DAPG's 25 human demos per task
   are not available here, so by default stage 2 is skipped and stage 3 starts from an empty buffer:

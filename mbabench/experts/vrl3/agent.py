@@ -102,8 +102,10 @@ class VRL3Agent(nn.Module):
         h_rep = h.unsqueeze(1).expand(b, n, h.shape[-1]).reshape(b * n, -1)
         rand = torch.empty(b * n, a_dim, device=h.device).uniform_(-1, 1)
         r1, r2 = self.critic(h_rep, rand)
+        # pi(s) keeps its graph, as VRL3's update_critic_vrl3: the encoder also gets the conservative
+        # loss's gradient through the actor (the actor's own stray gradient is cleared before its step)
+        pi_now = sample_action(self.actor(h)[0], std, p.stddev_clip)
         with torch.no_grad():
-            pi_now = sample_action(self.actor(h.detach())[0], std, p.stddev_clip)
             pi_next = sample_action(self.actor(next_h)[0], std, p.stddev_clip)
         c1, c2 = self.critic(h, pi_now)
         n1, n2 = self.critic(h, pi_next)

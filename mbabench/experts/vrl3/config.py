@@ -57,6 +57,10 @@ class VRL3Profile:
     checkpoint_every_frames: int = 10_000
     min_replay_steps: int = 0
     """agent steps stored before the first update (VRL3: 0, no seed phase); small profiles warm up a little"""
+    resume_refill_steps: int = 10_000
+    """agent steps collected with the restored policy before a resumed run updates again: the replay
+    buffer is not checkpointed (tens of GB), and without a refill the resumed agent would be trained
+    on the demos and its first one or two fresh episodes (the refill's frames count toward `frames`)"""
     encoder_weights: str | None = None
     """stage 1 substitute: a local file of pretrained encoder weights; None trains the encoder from scratch"""
 
@@ -69,10 +73,12 @@ PROFILES = {
     "paper": VRL3Profile("paper", frames=4_100_000),
     # A CPU run: one task in a few hours on a shared laptop-class CPU. Same algorithm, smaller nets and batch.
     "cpu": VRL3Profile("cpu", frames=200_000, batch_size=32, replay_size=100_000, hidden_dim=256,
-                       eval_every_frames=10_000, eval_episodes=5, checkpoint_every_frames=2_000, min_replay_steps=200),
+                       eval_every_frames=10_000, eval_episodes=5, checkpoint_every_frames=2_000, min_replay_steps=200,
+                       resume_refill_steps=2_000),
     # Plumbing only: seconds.
     "smoke": VRL3Profile("smoke", frames=400, stage2_updates=2, batch_size=4, replay_size=2_000, hidden_dim=16,
-                         eval_every_frames=200, eval_episodes=1, checkpoint_every_frames=100, min_replay_steps=10),
+                         eval_every_frames=200, eval_episodes=1, checkpoint_every_frames=100, min_replay_steps=10,
+                         resume_refill_steps=30),
 }
 
 

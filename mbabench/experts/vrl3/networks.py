@@ -52,14 +52,17 @@ class ResNet6Encoder(nn.Module):
         return self.net(x).mean(dim=(2, 3))
 
     def load_pretrained(self, path: Path) -> None:
-        """Stage-1 weights from a local file: VRL3's classifier checkpoint (`state_dict` key) or a plain dict."""
+        """Stage-1 weights from a local file: VRL3's classifier checkpoint (`state_dict` key), or a plain
+        state dict (ours included). Matched by position (VRL3's conv1/bn1/layer1.. names differ from our
+        Sequential's), so the tensor count and every shape are checked; the `fc` head and the
+        normalisation buffers are not weights and are skipped."""
         state = torch_load(path)
         state = state.get("state_dict", state) if isinstance(state, dict) else state
         if not isinstance(state, dict):
             raise MbabenchError(f"{path}: expected a state dict of encoder weights")
         # VRL3's ResNet84 names its layers conv1/bn1/layer1..4; map them onto our Sequential in order.
         ours = [k for k in self.state_dict() if k.startswith("net.")]
-        theirs = [k for k in (k.removeprefix("module.") for k in state) if not k.startswith("fc.")]
+        theirs = [k for k in (k.removeprefix("module.") for k in state) if not k.startswith("fc.") and k not in ("mean", "std")]
         values = {k.removeprefix("module."): v for k, v in state.items()}
         if len(theirs) != len(ours):
             raise MbabenchError(f"{path}: {len(theirs)} encoder tensors, resnet6_32channel has {len(ours)}")

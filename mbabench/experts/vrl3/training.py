@@ -126,6 +126,8 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                 log("eval", **res)
                 snapshot()
             metrics: dict[str, float] = {}
+            # a resumed run first refills its replay buffer (not checkpointed) with the restored policy
+            min_replay = max(prof.min_replay_steps, len(replay) + min(prof.resume_refill_steps, counters["step"]))
             while counters["frame"] < prof.frames:
                 obs, _ = train_env.reset(seed=int(rng.integers(2**31)))
                 ep = {"image": [_pixels(obs)], "sensor": [obs[C.AGENT_POS]], "action": [], "reward": [], "discount": []}
@@ -145,7 +147,7 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
                     counters["frame"] += spec.action_repeat
                     # VRL3 samples only finished episodes; the first update waits for one (and min_replay_steps).
                     if (counters["step"] % prof.update_every_steps == 0 and replay.episodes
-                            and len(replay) >= prof.min_replay_steps):
+                            and len(replay) >= min_replay):
                         metrics = agent.update(replay.sample(prof.batch_size, agent.device), stage=3)
                     progress.update(bar, completed=min(counters["frame"], prof.frames))
                 replay.add_episode({k: np.asarray(v, dtype=np.uint8 if k == "image" else np.float32)

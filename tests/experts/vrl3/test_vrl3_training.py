@@ -96,3 +96,19 @@ def test_demo_store_replays_into_the_recorded_episodes(tmp_path):
     assert ep["reward"][-1] > 0  # the door is open at the end: VRL3's sparse reward is positive
     with pytest.raises(MbabenchError, match="not adroit/pen"):
         episode_actions(store_path(tmp_path, spec.id), "adroit/pen")
+
+
+def test_a_resumed_run_refills_its_replay_buffer_before_updating(tmp_path, monkeypatch):
+    """The buffer is not checkpointed: a resumed agent used to update as soon as one fresh episode was
+    in, on the demos and that episode alone."""
+    from mbabench.experts.vrl3.config import PROFILES
+
+    spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)
+    demos = _demo_file(tmp_path, spec)
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=200, device="cpu", demos=demos)
+    sampled_at = []
+    monkeypatch.setattr("mbabench.experts.vrl3.training.ReplayBuffer.sample",
+                        lambda self, *a, _orig=ReplayBuffer.sample, **k: (sampled_at.append(len(self)), _orig(self, *a, **k))[1])
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=360, device="cpu", demos=demos)
+    demo_steps, refill = 12, PROFILES["smoke"].resume_refill_steps  # two 6-step demos; 30 steps
+    assert sampled_at and min(sampled_at) >= demo_steps + refill  # the second fresh episode's end, not the first's
