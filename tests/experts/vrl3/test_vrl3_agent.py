@@ -105,3 +105,17 @@ def test_profiles():
         get_profile("gpu")
     with pytest.raises(MbabenchError):
         get_profile("cpu", batchsize=3)
+
+
+def test_pretrained_weights_load_from_our_own_encoders_state_dict(tmp_path):
+    """`--encoder` with a state dict saved from this encoder used to fail: its normalisation buffers
+    were counted as weights ("33 encoder tensors, resnet6_32channel has 31")."""
+    from mbabench.experts.vrl3.networks import ResNet6Encoder
+
+    trained, fresh = ResNet6Encoder(), ResNet6Encoder()
+    with torch.no_grad():
+        for p in trained.parameters():
+            p.add_(1.0)
+    torch_save(trained.state_dict(), tmp_path / "encoder.pt")
+    fresh.load_pretrained(tmp_path / "encoder.pt")
+    assert all(torch.equal(a, b) for a, b in zip(fresh.state_dict().values(), trained.state_dict().values()))
