@@ -11,9 +11,7 @@ from pathlib import Path
 
 from mbabench.tasks import TaskSpec
 
-# The env's `protocol` values: "mbabench" and "dexart" keep upstream DexArt's success thresholds,
-# "dp3" takes DP3's fork's relaxed ones and its bucket early stop (env.py).
-PROTOCOLS = ("mbabench", "dexart", "dp3")
+from .scene import PROTOCOLS  # the suite contract's list (scene.py needs no SAPIEN)
 
 # Demo generation gives up after this many attempts per demo (mbabench.demos.generate's default is
 # 20): DexArt episodes are long (250 steps; the bucket's 100) and slow to simulate, so a store is given

@@ -24,7 +24,9 @@ TIMESTEP = 0.004  # 250 Hz physics (docs/dexart.md §2)
 FRAME_SKIP = 10  # 0.04 s per env step, 25 Hz
 CONTROL_DT = TIMESTEP * FRAME_SKIP
 CONTACT_IMPULSE = 1e-2  # a contact counts at >= 1e-2 summed |impulse| (docs/dexart.md §4)
-from . import PROTOCOLS  # noqa: E402  (with the suite contract, so evaluation can read it without SAPIEN)
+# The env's `protocol` values: "mbabench" and "dexart" keep upstream DexArt's success thresholds,
+# "dp3" takes DP3's fork's relaxed ones and its bucket early stop (env.py).
+PROTOCOLS = ("mbabench", "dexart", "dp3")
 
 
 @dataclasses.dataclass(frozen=True)
