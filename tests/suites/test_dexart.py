@@ -284,3 +284,41 @@ def test_an_unseeded_reset_takes_the_instance_of_its_episode_index():
     env.reset()
     assert env.unwrapped.instance is env.unwrapped.instances[2 % n]
     env.close()
+
+
+def _stand_in_assets(root, task, with_positions=True):
+    """DexArt's assets/ layout with our own URDFs under the PartNet ids of `task`'s seen split."""
+    import json
+
+    seen = O.PARTNET_IDS[task][0]
+    (root / "annotation").mkdir(parents=True)
+    ann, positions = {}, {}
+    for pid, inst in zip(seen, O.procedural_instances(task) * 2):
+        folder = root / "sapien" / str(pid)
+        folder.mkdir(parents=True)
+        (folder / "mobility.urdf").write_text(inst.urdf)
+        ann[str(pid)] = {"left": inst.left, "middle": inst.middle}
+        positions[str(pid)] = list(inst.offset)
+    (root / "annotation" / f"{task}_joint_annotation.json").write_text(json.dumps(ann))
+    if with_positions:
+        name = f"{task}_allegro_hand_xarm6_wrist_mounted_face_front_relative_position.json"
+        (root / "annotation" / name).write_text(json.dumps(positions))
+
+
+def test_original_faucet_assets_take_the_switch_links_origin_as_the_handle(tmp_path, monkeypatch):
+    """DexArt's faucet handle point is the `switch` link's origin (docs/dexart.md §4.2), not the highest
+    vertex of the handle, which the original-assets path used for every task."""
+    _stand_in_assets(tmp_path, "faucet")
+    monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
+    env = make_env(get_task("dexart/faucet"), seed=0, render=False)
+    env.reset(seed=0)
+    assert env.moving_link.name == "handle" and np.allclose(env.handle_local, 0.0)
+    env.close()
+
+
+def test_original_assets_without_their_relative_positions_are_an_error(tmp_path, monkeypatch):
+    """DexArt raises for the faucet, toilet and bucket (only the laptop falls back to a default offset)."""
+    _stand_in_assets(tmp_path, "faucet", with_positions=False)
+    monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
+    with pytest.raises(MbabenchError, match="faucet_allegro_hand_xarm6_wrist_mounted_face_front_relative_position.json is missing"):
+        make_env(get_task("dexart/faucet"), seed=0, render=False)

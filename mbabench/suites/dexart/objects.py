@@ -249,7 +249,7 @@ _ORIGINAL = {  # joint, moving link, body link, density, friction  (docs/dexart.
     "laptop": (None, None, None, 500.0, 5.0),  # DexArt uses qpos[0] and the child of the hinge
     "faucet": ("switch", None, None, 7800.0, 5.0),
     "toilet": (None, None, None, 50.0, 5.0),
-    "bucket": ("handle", "link_0", "link_1", 7800.0, 0.0),
+    "bucket": ("handle", "link_0", "link_1", {"link_0": 100.0, "link_1": 7800.0}, 0.0),  # handle 100, body 7800
 }
 
 
@@ -271,6 +271,8 @@ def original_instances(task: str, split: str, root: Path) -> list[ObjectInstance
     scale_path = root / "annotation" / f"{task}_scale.json"
     scales = _read_json(scale_path) if scale_path.exists() else {}
     pos_path = root / "annotation" / f"{task}_allegro_hand_xarm6_wrist_mounted_face_front_relative_position.json"
+    if not pos_path.exists() and task != "laptop":  # DexArt's laptop alone falls back to (0, 0, 0.1) (§1)
+        raise MbabenchError(f"{ASSETS_ENV}: {pos_path} is missing")
     positions = _read_json(pos_path) if pos_path.exists() else {}
     toilet = {}
     if task == "toilet":
@@ -300,6 +302,7 @@ def original_instances(task: str, split: str, root: Path) -> list[ObjectInstance
         out.append(ObjectInstance(
             task=task, name=key, urdf="", urdf_path=str(urdf), joint=j or "", moving_link=m or "", body_link=b or "",
             left=float(ann[key]["left"]), middle=float(ann[key]["middle"]), handle_point=(np.nan, np.nan, np.nan),
-            offset=tuple(float(v) for v in off), densities={"*": density}, joint_friction=friction,
+            offset=tuple(float(v) for v in off), densities=density if isinstance(density, dict) else {"*": density},
+            joint_friction=friction,
             scale=float(scales.get(key, 1.0))))
     return out

@@ -231,16 +231,21 @@ class DexArtScene:
         return np.concatenate(verts) if verts else np.zeros((1, 3))
 
     def _handle_from_vertices(self, joint, inst) -> np.ndarray:
-        """DexArt's handle point for original meshes: at `middle`, the x, z of the moving link's
-        highest collision vertex and the mean y of its vertices, in the link frame (§4.1, §4.4)."""
-        q = self.object.get_qpos()
-        q[self.joint_index] = inst.middle
-        self.object.set_qpos(q)
+        """DexArt's handle point for original meshes, in the moving link's frame (docs/dexart.md §4):
+        the faucet's is the `switch` link's origin; the toilet's, with the lid at its default joint
+        value, is its vertex of largest world x; the laptop's and the bucket's, at `middle`, are the
+        x, z of the highest vertex. y is the mean y of the link's vertices except for the faucet."""
+        if self.task == "faucet":
+            return np.zeros(3)
+        if self.task != "toilet":
+            q = self.object.get_qpos()
+            q[self.joint_index] = inst.middle
+            self.object.set_qpos(q)
         v = self._link_vertices(self.moving_link)
         pose = self.moving_link.entity_pose
         world = v @ pose.to_transformation_matrix()[:3, :3].T + pose.p
-        top = v[np.argmax(world[:, 2])]
-        return np.array([top[0], v[:, 1].mean(), top[2]])
+        pick = v[np.argmax(world[:, 0] if self.task == "toilet" else world[:, 2])]
+        return np.array([pick[0], v[:, 1].mean(), pick[2]])
 
     def _body_bottom(self) -> float:
         """Height of the bucket body's lowest collision vertex."""
