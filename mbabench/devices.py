@@ -1,7 +1,7 @@
 """The `--device` rule, stated once for every verb and the sweep, and what a sitting ran on.
 
-Torch is imported inside the functions: a sweep driver checks its workers' `--device` without loading
-torch (or needing the GPUs a Ray cluster's workers have).
+Torch is imported inside the functions: checking a `--device` name needs neither torch nor a GPU, so a
+Ray driver on a CPU head can name its workers' `cuda`.
 """
 
 from __future__ import annotations

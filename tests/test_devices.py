@@ -43,14 +43,15 @@ def test_a_gpu_index_beyond_the_visible_ones_is_refused(monkeypatch):
         resolve_device("cuda:2")
 
 
-def test_checking_a_device_name_does_not_load_torch():
-    """A sweep driver checks its workers' --device; it stays light (and a Ray driver needs no GPU)."""
+def test_check_sweep_args_names_a_gpu_device_without_torch_or_a_gpu():
+    """A Ray driver on a CPU head names its workers' cuda device: the check needs neither torch nor CUDA."""
     code = ("import sys; from mbabench.sweep import check_sweep_args; "
             "check_sweep_args(executor='ray', device='cuda:1'); print('torch' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
 
 
-def test_a_local_dry_run_on_the_cpu_does_not_load_torch():
+def test_check_sweep_args_on_the_cpu_does_not_load_torch():
+    """Only a local cuda device asks torch (is the GPU there?); auto and cpu are a name check."""
     code = ("import sys; from mbabench.sweep import check_sweep_args; "
             "check_sweep_args(device='auto'); check_sweep_args(device='cpu'); print('torch' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"

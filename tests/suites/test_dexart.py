@@ -312,13 +312,17 @@ def test_original_faucet_assets_take_the_switch_links_origin_as_the_handle(tmp_p
     monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
     env = make_env(get_task("dexart/faucet"), seed=0, render=False)
     env.reset(seed=0)
-    assert env.moving_link.name == "handle" and np.allclose(env.handle_local, 0.0)
+    switch = next(j for j in env.object.get_active_joints() if j.name == "switch")
+    assert env.moving_link.name == switch.child_link.name and np.allclose(env.handle_local, 0.0)
+    assert np.allclose(env.handle_pos, np.asarray(switch.child_link.entity_pose.p), atol=1e-6)  # its origin, in the world
     env.close()
 
 
-def test_original_assets_without_their_relative_positions_are_an_error(tmp_path, monkeypatch):
-    """DexArt raises for the faucet, toilet and bucket (only the laptop falls back to a default offset)."""
-    _stand_in_assets(tmp_path, "faucet", with_positions=False)
+@pytest.mark.parametrize("task", ("faucet", "toilet", "bucket"))
+def test_original_assets_without_their_relative_positions_are_an_error(tmp_path, monkeypatch, task):
+    """DexArt raises for the faucet, toilet and bucket (only the laptop falls back to a default
+    offset: the laptop stand-in above has no such file and loads)."""
+    _stand_in_assets(tmp_path, task, with_positions=False)
     monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))
-    with pytest.raises(MbabenchError, match="faucet_allegro_hand_xarm6_wrist_mounted_face_front_relative_position.json is missing"):
-        make_env(get_task("dexart/faucet"), seed=0, render=False)
+    with pytest.raises(MbabenchError, match=f"{task}_allegro_hand_xarm6_wrist_mounted_face_front_relative_position.json is missing"):
+        make_env(get_task(f"dexart/{task}"), seed=0, render=False)

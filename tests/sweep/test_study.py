@@ -176,11 +176,26 @@ def test_a_run_owned_by_another_sweep_does_not_hold_up_the_next_grid(monkeypatch
     grids = load_study(str(tmp_path / "studies" / "pilot.yaml")).plans(seeds="1", policies="dp3,dp")
     (g1, _), (g2, _) = grids  # grid 1: reach, push (dp3, seed 1); grid 2: reach (dp, seed 1)
     owned = g1.runs[0]
-    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(4)"])  # the other sweep
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])  # the other sweep
     S.mark_running(g1.folder(owned), other.pid)
-    outcome = run_grids(grids, demos=Path("unused"), generate=False, trainer=fake_trainer.TRAINER, console=QUIET,
-                        retries=0)
-    other.wait()
+    import mbabench.sweep
+
+    real_run_sweep, calls = mbabench.sweep.run_sweep, []
+
+    def run_sweep(plan, **kwargs):  # the other sweep dies once grids 1 and 2 have had their first pass
+        if len(calls) == 2:
+            other.kill()
+            other.wait()
+        calls.append(plan)
+        return real_run_sweep(plan, **kwargs)
+
+    monkeypatch.setattr(mbabench.sweep, "run_sweep", run_sweep)
+    try:
+        outcome = run_grids(grids, demos=Path("unused"), generate=False, trainer=fake_trainer.TRAINER, console=QUIET,
+                            retries=0)
+    finally:
+        other.kill()
+        other.wait()
     assert outcome.ok and len(outcome.ran) == 3 and not outcome.busy
 
     def finished(key, plan):

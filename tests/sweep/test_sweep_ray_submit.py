@@ -54,14 +54,24 @@ class FakeRay:
                 @staticmethod
                 def remote(*args):
                     fake.submitted.append(args)
-                    return lambda: fake.behaviour(fn, *args)  # the object ref: calling it "runs" the task
+                    ref = lambda: fake.behaviour(fn, *args)  # noqa: E731  the object ref: calling it "runs" the task
+                    ref.ready_at = time.monotonic() + fake.task_seconds(args)
+                    return ref
 
             return Task
 
         return wrap
 
+    task_seconds = staticmethod(lambda args: 0.0)  # how long a task takes before `wait` reports it ready
+
     def wait(self, refs, num_returns=1, timeout=None):
-        return refs[:num_returns], refs[num_returns:]
+        """Ray's contract: up to `num_returns` ready refs, waiting at most `timeout` seconds for one."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            ready = [r for r in refs if r.ready_at <= time.monotonic()][:num_returns]
+            if ready or (deadline is not None and time.monotonic() >= deadline):
+                return ready, [r for r in refs if r not in ready]
+            time.sleep(0.01)
 
     def get(self, ref):
         return ref()
@@ -107,28 +117,43 @@ def test_each_run_asks_for_the_gpus_the_cluster_and_the_device_call_for(
 
 @pytest.fixture
 def short_leases(monkeypatch):
-    """Heartbeats every 0.1 s, stale after 0.3 s: a dead attempt is known for dead within a second."""
-    monkeypatch.setattr(S, "HEARTBEAT_S", 0.1)
-    monkeypatch.setattr(S, "STALE_AFTER_S", 0.3)
+    """Heartbeats every 0.2 s, stale after 1 s: a dead attempt is known for dead within 1.2 s (long
+    enough that a loaded machine's stall between claim and report does not make it stale early)."""
+    monkeypatch.setattr(S, "HEARTBEAT_S", 0.2)
+    monkeypatch.setattr(S, "STALE_AFTER_S", 1.0)
 
 
-def _claims_on_node_b_then_dies(tmp_path, submitted_at, keep_beating=0.0):
+@pytest.fixture
+def trainers():
+    """Stand-in trainers that keep heart-beating a run after its Ray task died; stopped after the test."""
+    stop, threads = threading.Event(), []
+
+    def start(folder, attempt):
+        def beat():
+            while not stop.wait(0.05):
+                S.heartbeat(folder, attempt)
+
+        threads.append(threading.Thread(target=beat, daemon=True))
+        threads[-1].start()
+
+    yield start
+    stop.set()
+    for t in threads:
+        t.join()
+
+
+def _claims_on_node_b_then_dies(tmp_path, submitted_at, keep_beating=None, seed=0):
     """A task body that claims its run as a real one does (from another node), optionally leaves a
-    "trainer" heart-beating for `keep_beating` seconds, then dies."""
+    "trainer" heart-beating it (`keep_beating`: the `trainers` fixture), then dies."""
 
     def body(fn, job_json, token, gpu):
         submitted_at.append(time.monotonic())
-        folder = _plan(tmp_path).folder(_plan(tmp_path).runs[0])
+        plan = _plan(tmp_path, seeds=str(seed))
+        folder = plan.folder(plan.runs[0])
         with S.claim_lock(folder):
             attempt = S.mark_running(folder, 4242, host="node-b", token=token)
-        if keep_beating:
-            def beat():
-                end = time.monotonic() + keep_beating
-                while time.monotonic() < end:
-                    S.heartbeat(folder, attempt)
-                    time.sleep(0.05)
-
-            threading.Thread(target=beat, daemon=True).start()
+        if keep_beating is not None:
+            keep_beating(folder, attempt)
         raise RuntimeError("the node went away")
 
     return body
@@ -149,16 +174,40 @@ def test_a_task_that_dies_is_released_retried_and_finally_failed(tmp_path, monke
     assert (st.status, st.attempts, st.error) == ("failed", 2, "ray task died: RuntimeError")
 
 
-def test_a_dead_task_whose_trainer_still_heartbeats_is_left_running(tmp_path, monkeypatch, short_leases):
+def test_a_dead_task_whose_trainer_still_heartbeats_is_left_running(tmp_path, monkeypatch, short_leases, trainers):
     """Ray lost the node, the shared storage did not: the trainer keeps going. The run is reported busy
     (rerun the sweep later), not retried beside it."""
     submitted_at = []
-    fake = _install(monkeypatch, FakeRay(behaviour=_claims_on_node_b_then_dies(tmp_path, submitted_at, keep_beating=3.0)))
+    fake = _install(monkeypatch, FakeRay(behaviour=_claims_on_node_b_then_dies(tmp_path, submitted_at, keep_beating=trainers)))
     plan = _plan(tmp_path)
     outcome = run_ray(plan, demos=tmp_path / "data", retries=1, console=QUIET)
     assert outcome.busy == list(plan.runs) and not outcome.failed and len(fake.submitted) == 1
     st = S.read_state(plan.folder(plan.runs[0]))
     assert (st.status, st.host, st.token) == ("running", "node-b", fake.submitted[0][1])
+
+
+def test_other_runs_go_on_while_a_dead_tasks_trainer_is_watched(tmp_path, monkeypatch, short_leases):
+    """One run's task dies (its trainer looked alive a moment ago), another's is still running: the
+    driver keeps collecting results, looks at the dead one again on time, and retries it then."""
+    import fake_trainer
+
+    fake_trainer.importable_in_workers(monkeypatch)
+    dies = _claims_on_node_b_then_dies(tmp_path, [], seed=0)
+    first = []
+
+    def behaviour(fn, job_json, token, gpu):
+        if json.loads(job_json)["seed"] == 0 and not first:
+            first.append(token)
+            return dies(fn, job_json, token, gpu)
+        return fn(job_json, token, gpu)
+
+    fake = _install(monkeypatch, FakeRay(behaviour=behaviour))
+    fake.task_seconds = lambda args: 2.0 if json.loads(args[0])["seed"] == 1 else 0.0  # seed 1 takes 2 s
+    plan = _plan(tmp_path, seeds="0,1")
+    outcome = run_ray(plan, demos=tmp_path / "data", retries=1, trainer=fake_trainer.TRAINER, console=QUIET)
+    assert outcome.ok and sorted(k.seed for k in outcome.ran) == [0, 1]
+    assert [json.loads(a[0])["seed"] for a in fake.submitted] == [0, 1, 0]  # seed 0 retried once stale
+    assert S.read_state(plan.folder(plan.runs[0])).attempts == 2
 
 
 def test_a_task_that_dies_once_is_run_again(tmp_path, monkeypatch, workers_import_the_fake_trainer):
