@@ -512,6 +512,10 @@ def report_cmd(
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),
                        report.protocol_note(rep.summary["protocol"]))
+        from mbabench.report.tables import suite_version_note
+
+        if mixed := suite_version_note(rep.summary):
+            console.print(f"[yellow]{mixed}[/]", highlight=False)
         if rep.missing:
             console.print(f"[yellow]{rep.missing} run(s) of the task x policy x seed grid are not finished[/]")
         total = rep.compute.iloc[-1]  # the "all" row

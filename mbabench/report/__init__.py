@@ -32,6 +32,7 @@ from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell,
                                     Table, appendix, by_key, compute_table, format_number, motion_table, paired_table, protocol_note, runs_table,
+                                    suite_version_note,
                                     sensitivity_table,
                                     stats_table, table1, table2, task_title)
 
@@ -116,7 +117,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         seeds = (f"{per_run.max()} seed(s)" if per_run.min() == per_run.max()
                  else f"{per_run.min()}–{per_run.max()} seeds per task and policy")
         ours_note = (f"Ours{f' ({scope})' if scope else ''}: profile '{prof}', {seeds}, "
-                     f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}")
+                     f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}"
+                     + (f", {mixed}" if (mixed := suite_version_note(summary)) else ""))
         note = (f"{ours_note}; {STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others, "
                 f"'k/n tasks' = a group with missing tasks; {FEW_EVALS_NOTE}")
         task_note = (f"{ours_note}; {TASK_STD_NOTE}; '—' = no finished run, 'n=k' = fewer seeds than the others; "

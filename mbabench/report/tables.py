@@ -30,6 +30,17 @@ def protocol_note(protocols) -> str:
     if len(found) == 1:
         return PROTOCOL_NOTE.get(found[0], f"evaluated with protocol '{found[0]}'")
     return f"evaluated with MIXED protocols ({', '.join(found)}): numbers are not comparable across runs"
+def suite_version_note(summary) -> str:
+    """"" unless a suite's runs were made under several suite versions (env changes that move scores,
+    constants.SUITE_VERSION): then the captions say which, as for mixed protocols."""
+    suites = summary["task"].str.split("/").str[0]
+    mixed = {s: sorted(set(v)) for s, v in summary.groupby(suites)["suite_version"] if len(set(v)) > 1}
+    if not mixed:
+        return ""
+    listed = "; ".join(f"{s} {', '.join(map(str, v))}" for s, v in sorted(mixed.items()))
+    return f"MIXED suite versions ({listed}): those runs ran in different envs and are not comparable"
+
+
 PAPER_STD_NOTE = ("Group values are means over tasks of the paper's per-task means; ± is the mean over tasks of "
                   "the per-task std, which reproduces the paper's Table 1 except DP3+MBA MetaWorld Easy and Medium, "
                   "DP+MBA MetaWorld Easy and the two +MBA averages, where the PDF differs from its own per-task numbers")

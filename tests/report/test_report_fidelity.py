@@ -71,3 +71,24 @@ def test_a_truncated_result_json_is_one_clean_line(results):
     msg = str(err.value)
     assert msg.startswith(f"{path}: corrupt JSON (") and "at at" not in msg
     assert re.search(r"\(Unterminated string starting at: line \d+, column \d+\)$", msg), msg
+
+
+def test_runs_of_one_suite_under_several_suite_versions_are_flagged(tmp_path):
+    """DexArt's env changed between suite versions 3 and 4 (contacts, point-cloud noise): a results
+    folder holding both says so in every caption and on the console, as for mixed protocols."""
+    import dataclasses
+
+    from mbabench.results import RunResult
+
+    out = tmp_path / "results"
+    make_run(out, "metaworld/disassemble", "dp3", 0, [0.5] * 5)
+    make_run(out, "dexart/laptop", "dp3", 0, [0.5] * 5)
+    report.build(out, tmp_path / "rep", fmt="markdown", figures=False)
+    assert "MIXED suite versions" not in (tmp_path / "rep" / "table1.md").read_text()
+    make_run(out, "dexart/laptop", "dp3", 1, [0.5] * 5)
+    folder = RunKey("dexart/laptop", "dp3", "smoke", 1).folder(out)
+    dataclasses.replace(RunResult.read(folder), suite_version=4).write(folder)
+    report.build(out, tmp_path / "rep2", fmt="markdown", figures=False)
+    for name in ("table1", "appendix"):
+        assert "MIXED suite versions (dexart 1, 4)" in (tmp_path / "rep2" / f"{name}.md").read_text(), name
+    assert "MIXED suite versions" in _cli(out).output
