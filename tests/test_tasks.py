@@ -68,12 +68,21 @@ def test_bad_entries_are_named(tmp_path, row, message):
         load_registry(p)
 
 
-def test_the_package_ships_the_registry_it_reads_in_a_clone():
+def test_the_package_ships_the_registry_it_reads_in_a_clone(monkeypatch):
     """A wheel (`pip install .`, not -e) has no repository tasks.yaml beside it: it reads the copy in
     the package data, which is a link to the repository's file, so the two cannot drift apart."""
     from pathlib import Path
 
     import mbabench
 
+    from mbabench import tasks
+
     shipped = Path(mbabench.__file__).parent / "data" / "tasks.yaml"
     assert shipped.is_symlink() and shipped.resolve() == (Path(mbabench.__file__).parents[1] / "tasks.yaml").resolve()
+    # an installed package: no repository file beside it, so registry_path falls back to the shipped copy
+    real_exists = Path.exists
+    monkeypatch.setattr(Path, "exists", lambda self: False if self.parent.name != "data" and self.name == "tasks.yaml"
+                        else real_exists(self))
+    monkeypatch.delenv("MBABENCH_TASKS", raising=False)
+    assert tasks.registry_path() == shipped.parent.resolve() / "tasks.yaml"
+    assert tasks.load_registry(tasks.registry_path()) == tasks.load_registry(Path(mbabench.__file__).parents[1] / "tasks.yaml")
