@@ -13,12 +13,12 @@ from mbabench.results import RunResult, read_table
 from mbabench.sweep import state as S
 from mbabench.sweep.plan import make_plan
 
-ray = pytest.importorskip("ray")
 QUIET = Console(file=open(os.devnull, "w"))
 
 
 @pytest.fixture
 def local_ray(monkeypatch):
+    ray = pytest.importorskip("ray")  # only this fixture needs Ray; the other tests here run without it
     monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
     temp = tempfile.mkdtemp(prefix="mbr", dir="/tmp")  # short: Ray's socket paths must fit in 107 bytes
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=temp)
