@@ -8,7 +8,8 @@ describes exactly the attempts `generate-demos --seed S` will make. An episode r
 protocol (`evaluate.SCORING`: MetaWorld any step, Adroit and DexArt the flag at the episode's end);
 `passes_filter` says whether the suite's demo filter (`keep_demo`) would keep it, and `success_dp3`
 is the same episode under DP3's rule (`tasks.yaml` `success_dp3`: on Adroit the mean of the last two
-flags, so an episode whose flag flips on its last step scores 0.5).
+flags, so an episode whose flag flips on its last step scores 0.5). The env is the one demo
+generation builds (`demos.generate.demo_env_kwargs`: DexArt's with DP3's fork's thresholds).
 """
 
 from __future__ import annotations
@@ -62,7 +63,9 @@ def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: 
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
     score = SCORING[(success_rule(spec, "mbabench"), "mbabench")]
     score_dp3 = SCORING[(success_rule(spec, "dp3"), "dp3")]
-    env = make_env(spec, render=getattr(agent, "needs_render", True))
+    from mbabench.demos.generate import demo_env_kwargs
+
+    env = make_env(spec, render=getattr(agent, "needs_render", True), **demo_env_kwargs(suite))  # generate-demos' env
     rows = []
     try:
         for k in range(episodes):

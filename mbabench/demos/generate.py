@@ -63,6 +63,14 @@ class TaskReport:
         return float(np.mean(self.first_success_steps)) if self.first_success_steps else float("nan")
 
 
+def demo_env_kwargs(suite) -> dict:
+    """How the env of demo generation (and of eval-expert, which scores its attempts) is built: a
+    suite's `DEMO_PROTOCOL` where it has one. DP3 made its DexArt demos in its fork of DexArt, with
+    the relaxed success thresholds and the bucket's early stop (protocol.md §1.3, §8)."""
+    protocol = getattr(suite, "DEMO_PROTOCOL", None)
+    return {"protocol": protocol} if protocol else {}
+
+
 def episode_seed(seed: int, task_id: str, attempt: int) -> int:
     """A 31-bit seed that depends only on (base seed, task, attempt)."""
     if int(seed) < 0:
@@ -150,8 +158,9 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     agent, agent_name = _load_agent(spec, expert, dexart_expert)
     # Probing without cameras only works for experts that act on state (scripted); learned experts
     # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.
-    probe_env = make_env(spec, render=False) if not getattr(agent, "needs_render", True) else None
-    env = make_env(spec, render=True)
+    env_kwargs = demo_env_kwargs(suite)
+    probe_env = make_env(spec, render=False, **env_kwargs) if not getattr(agent, "needs_render", True) else None
+    env = make_env(spec, render=True, **env_kwargs)
     report = TaskReport(task=spec.id, status="generated", expert=agent_name)
     kept: list[dict[str, np.ndarray]] = []
     kept_seeds: list[int] = []
@@ -188,7 +197,8 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     report.kept = len(kept)
     report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in kept))
     report.wall_s = time.perf_counter() - start
-    write_store(store_path(out, spec.id), kept, _store_attrs(spec, suite, seed, kept_seeds, report, filter_demos, env))
+    attrs = _store_attrs(spec, suite, seed, kept_seeds, report, filter_demos, env)
+    write_store(store_path(out, spec.id), kept, attrs | {"env_protocol": env_kwargs.get("protocol", "mbabench")})
     return report
 
 

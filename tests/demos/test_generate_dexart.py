@@ -59,6 +59,7 @@ def test_generate_demos_cli_writes_a_dexart_store_the_dataset_accepts(tmp_path):
     assert pose.shape == (steps, 7)
     np.testing.assert_allclose(np.linalg.norm(pose[:, 3:], axis=1), 1.0, atol=1e-4)
     assert store.attrs["suite_version"] == C.SUITE_VERSION["dexart"]
+    assert store.attrs["env_protocol"] == "dp3"  # made in DP3's fork of DexArt, as DP3's demos
 
     ds = DemoDataset(path, obs_keys=(C.POINT_CLOUD, C.AGENT_POS, C.IMAGINED_ROBOT), split="all", with_object_motion=True)
     item = ds[0]
@@ -106,3 +107,14 @@ def test_unknown_dexart_expert_is_a_clear_error(tmp_path):
                                       "--dexart-expert", "rl", "--out", str(tmp_path)])
     assert isinstance(result.exception, MbabenchError) and "--dexart-expert" in str(result.exception)
     assert not (tmp_path / "dexart").exists()
+
+
+def test_demos_are_made_in_dp3s_fork_of_dexart_and_metaworld_in_its_one_env():
+    """DP3 generated its DexArt demos with its fork's relaxed thresholds and bucket early stop; the
+    generation (and eval-expert, which scores its attempts) builds DexArt's env that way."""
+    import importlib
+
+    from mbabench.demos.generate import demo_env_kwargs
+
+    assert demo_env_kwargs(importlib.import_module("mbabench.suites.dexart")) == {"protocol": "dp3"}
+    assert demo_env_kwargs(importlib.import_module("mbabench.suites.metaworld")) == {}

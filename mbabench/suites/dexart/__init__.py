@@ -13,6 +13,10 @@ from mbabench.tasks import TaskSpec
 
 from .scene import PROTOCOLS  # the suite contract's list (scene.py needs no SAPIEN)
 
+# Demos are made, and experts scored for them (eval-expert), in DP3's fork of DexArt: its relaxed
+# success thresholds and the bucket's early stop (docs/protocol.md §1.3, §8). PPO trains upstream.
+DEMO_PROTOCOL = "dp3"
+
 # Demo generation gives up after this many attempts per demo (mbabench.demos.generate's default is
 # 20): DexArt episodes are long (250 steps; the bucket's 100) and slow to simulate, so a store is given
 # up on sooner; an expert below ~25% success may then fall short of its episodes.
