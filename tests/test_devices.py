@@ -10,10 +10,13 @@ from mbabench.devices import check_device_name, resolve_device
 from mbabench.errors import MbabenchError
 
 
-def test_cpu_and_auto_resolve_without_a_gpu():
+@pytest.mark.parametrize("gpu", [False, True])
+def test_auto_prefers_a_gpu_except_where_the_cpu_is_asked_for(monkeypatch, gpu):
+    """The policies and VRL3 take a GPU when there is one; SB3's PPO (`auto="cpu"`) stays on the CPU."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: gpu)
     assert resolve_device("cpu") == torch.device("cpu")
     assert resolve_device("auto", auto="cpu") == torch.device("cpu")
-    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device("auto") == torch.device("cuda" if gpu else "cpu")
 
 
 @pytest.mark.parametrize("name", ["gpu0", "tpu", "mps", "meta", "cpu:0", "cuda:", "cuda:x", "cuda:-1", "auto:1", ""])
