@@ -279,20 +279,19 @@ LEGACY_DEFAULTS: dict[str, Any] = {
 }
 
 
+def _dotted(tree: dict, prefix: str = "") -> dict[str, Any]:
+    """A profile's nested dict as {"training.lr": 1e-4, ...}, the names `--set` takes."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        out.update(_dotted(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
 def profile_from_dict(raw: dict) -> Profile:
     """Rebuild a profile from its config.json form (values re-checked through the override parser);
     fields the stored profile predates take their `LEGACY_DEFAULTS` value."""
     base = resolve_profile(raw["name"])
-    flat: dict[str, Any] = {}
-
-    def walk(d: dict, prefix: str) -> None:
-        for k, v in d.items():
-            if isinstance(v, dict):
-                walk(v, f"{prefix}{k}.")
-            else:
-                flat[f"{prefix}{k}"] = v
-
-    walk({k: v for k, v in raw.items() if k != "name"}, "")
+    flat = _dotted({k: v for k, v in raw.items() if k != "name"})
     for key, value in LEGACY_DEFAULTS.items():
         flat.setdefault(key, value)
     return resolve_profile(base.name, flat)
@@ -306,13 +305,7 @@ def task_profile(spec: "TaskSpec", profile: str, overrides: dict | None = None) 
 
 def profile_differences(saved: Profile, wanted: Profile) -> list[str]:
     """The fields where two profiles differ, as 'field: saved -> wanted' (what a refused resume names)."""
-    def flat(d: dict, prefix: str = "") -> dict:
-        out = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-        return out
-
-    a, b = flat(profile_to_dict(saved)), flat(profile_to_dict(wanted))
+    a, b = _dotted(profile_to_dict(saved)), _dotted(profile_to_dict(wanted))
     return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)]
 
 
