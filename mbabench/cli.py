@@ -528,6 +528,9 @@ def report_cmd(
                                f" (`mbabench sweep --study {study} --dry-run` shows the others)"), highlight=False)
     for line in rep.unpaired:
         console.print(f"[yellow]not paired (different evaluation episodes):[/] {line}", highlight=False)
+    for line in rep.floor:
+        console.print(f"[yellow]at the floor (neither policy above its untrained, epoch-0 score; its Δ says little):[/] "
+                      f"{line}", highlight=False)
     for path in files:
         console.print(f"wrote {path}", highlight=False)
 

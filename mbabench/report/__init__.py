@@ -27,7 +27,7 @@ from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS
                                          SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results, read_summary,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves
-from mbabench.report.paired import metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
+from mbabench.report.paired import at_floor, metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell,
@@ -58,6 +58,7 @@ class Report:
     paired: object | None = None  # per-task paired Δ (mbabench.report.paired), ours and the paper's
     paired_summary: object | None = None  # the same over tasks: mean Δ, CI, W/T/L, Wilcoxon
     unpaired: list[str] = dataclasses.field(default_factory=list)  # pairs left out: evaluated on different episodes
+    floor: list[str] = dataclasses.field(default_factory=list)  # ours' tasks where neither policy learned (paired.at_floor)
     compute: object | None = None  # run time per policy and in all (aggregation.compute); None with --paper-only
 
 
@@ -164,7 +165,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         parquets = {"paired": deltas, "paired_summary": stats_rows}
         # over tasks, per task, and (ours) the same over tasks on two other run metrics: does the finding
         # depend on top-5?
-        frames = [(stats_table(records, tie, stats_note), stats_rows), (paired_table(deltas, stats_note), deltas)]
+        frames = [(stats_table(records, tie, stats_note), stats_rows), (paired_table(deltas, stats_note, tie), deltas)]
         if not paper_only:
             sens = metric_sensitivity(summary, tie)
             parquets["sensitivity"] = sens
@@ -201,4 +202,5 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         files.append(out / PAGE)
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
                   paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None,
-                  unpaired=unpaired(summary) if summary is not None else [], compute=cost)
+                  unpaired=unpaired(summary) if summary is not None else [], compute=cost,
+                  floor=at_floor(deltas) if len(stats_rows) else [])

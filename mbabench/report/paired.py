@@ -10,6 +10,13 @@ tasks, wins / ties / losses under two tie rules (every difference counts: Δ = 0
 
 The paper publishes per-task means and stds only, not per-seed numbers, so its per-task Δ is the
 difference of the two means and has no interval; the over-tasks statistics are the same machinery.
+
+A Δ between two policies that have not learned a task says nothing about MBA, however it comes out: at
+a short budget an untrained policy can already score (the CPU study's sweep-into: 0–20% at epoch 0,
+and no policy above that later). So each task of ours also carries how far each policy's mean after
+epoch 0 is above its own epoch-0 (untrained) score, averaged over the paired seeds, and `at_floor` when
+neither is more than the tie margin above it. The statistics over tasks do not drop those tasks (that
+would choose the sample after seeing it); the tables and the console name them.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ from mbabench.report.aggregation import METHODS, PAIRS, paper_results
 from mbabench.report.stats import DECIMALS, TIE_POINTS, bootstrap_ci, outcome, over_tasks
 
 PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
-                  "outcome", "outcome_tol")
+                  "outcome", "outcome_tol", "base_over_untrained", "mba_over_untrained", "at_floor")
 # The run metric Δ is taken on: DP3's top-5 (the paper's), and two checks that it is not an artifact of it.
 METRICS = {"top5_pct": "top-5 (DP3's metric)", "final_pct": "final evaluation",
            "trained_mean_pct": "mean over the evaluations after epoch 0"}
@@ -49,14 +56,38 @@ def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC
         if both.empty:
             continue
         groups = summary.drop_duplicates("task").set_index("task")["group"]
+        learned = over_untrained(summary)
         for task, g in both.groupby(level="task", sort=True):
             d = np.round((g["mba"] - g["base"]).to_numpy(dtype=float), DECIMALS)  # 89 − 82, not 6.999999999999986
             mean = float(d.mean())
             low, high = bootstrap_ci(d)
+            gain = {p: float(np.mean([learned.get((p, *k), math.nan) for k in g.index])) for p in (base, mba)}
+            floor = None if any(math.isnan(x) for x in gain.values()) else bool(max(gain.values()) <= tie)
             rows.append(dict(source="ours", base=base, mba=mba, task=task, group=groups[task], n_seeds=len(d),
                              delta=mean, delta_std=float(np.std(d, ddof=1)) if len(d) > 1 else math.nan,
-                             ci95_low=low, ci95_high=high, outcome=outcome(mean), outcome_tol=outcome(mean, tie)))
+                             ci95_low=low, ci95_high=high, outcome=outcome(mean), outcome_tol=outcome(mean, tie),
+                             base_over_untrained=gain[base], mba_over_untrained=gain[mba], at_floor=floor))
     return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
+
+
+def over_untrained(summary) -> dict:
+    """(policy, task, seed) -> the run's mean success after epoch 0 minus its epoch-0 score, in points
+    (NaN when the run has no epoch-0 evaluation or none after it): how much training moved it at all."""
+    out = {}
+    for r in summary.itertuples():
+        epochs, pct = list(r.eval_epochs), list(r.eval_success_pct)
+        after = [p for e, p in zip(epochs, pct) if e > 0]
+        out[r.policy, r.task, int(r.seed)] = (round(float(sum(after) / len(after) - pct[epochs.index(0)]), DECIMALS)
+                                              if 0 in epochs and after else math.nan)
+    return out
+
+
+def at_floor(deltas) -> list[str]:
+    """Ours' tasks where neither policy of the pair rose above its untrained score: "DP3 → DP3+MBA: metaworld/x"."""
+    if "at_floor" not in deltas:
+        return []
+    rows = deltas[(deltas["source"] == "ours") & (deltas["at_floor"] == True)]  # noqa: E712 (None = unknown)
+    return [f"{pair_name(r.base, r.mba)}: {r.task}" for r in rows.itertuples()]
 
 
 def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
@@ -96,7 +127,8 @@ def paper_deltas(tie: float = TIE_POINTS):
             d = float(b.loc[task, "mean"] - a.loc[task, "mean"])
             rows.append(dict(source="paper", base=base, mba=mba, task=task, group=a.loc[task, "group"], n_seeds=3,
                              delta=d, delta_std=math.nan, ci95_low=math.nan, ci95_high=math.nan,
-                             outcome=outcome(d), outcome_tol=outcome(d, tie)))
+                             outcome=outcome(d), outcome_tol=outcome(d, tie), base_over_untrained=math.nan,
+                             mba_over_untrained=math.nan, at_floor=None))
     return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
 
 

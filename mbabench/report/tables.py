@@ -10,6 +10,7 @@ import math
 from decimal import ROUND_HALF_UP, Decimal
 
 from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, TOP_K, group_members
+from mbabench.report.stats import TIE_POINTS
 from mbabench.tasks import all_tasks
 
 TASK_STD_NOTE = "± is the sample std over seeds (ddof=1)"
@@ -287,9 +288,14 @@ def sensitivity_table(rows, tie: float, note: str) -> Table:
     return _over_tasks_table("sensitivity", caption, rows, ("Metric", lambda r: METRICS[r["metric"]]), tie)
 
 
-def paired_table(deltas, note: str) -> Table:
+FLOOR_NOTE = ("'floor' = neither policy's mean success after epoch 0 is more than {tie:g} points above its own "
+              "epoch-0 (untrained) score, averaged over the paired seeds: that Δ compares policies that have not "
+              "learned the task (kept in every statistic over tasks)")
+
+
+def paired_table(deltas, note: str, tie: float = TIE_POINTS) -> Table:
     """Tasks as rows (registry order, sections by group); per pair the paper's Δ and, when present, ours with its CI."""
-    from mbabench.report.paired import pair_name
+    from mbabench.report.paired import at_floor, pair_name
 
     sources = [s for s in ("ours", "paper") if s in set(deltas["source"])]
     pairs = [p for p in PAIRS if ((deltas["base"] == p[0]) & (deltas["mba"] == p[1])).any()]
@@ -317,9 +323,12 @@ def paired_table(deltas, note: str) -> Table:
                     text = delta_text(r["delta"], r["ci95_low"], r["ci95_high"]) if r else "—"
                     if r and r["n_seeds"] < most_seeds[s, base]:
                         text += f" (n={r['n_seeds']})"
+                    if r and r.get("at_floor") is True:
+                        text += " (floor)"
                     row.append(Cell(label=text))
             rows.append(row)
-    caption = f"Per-task paired differences. {PAIRED_NOTE}. {note}."
+    floor = f" {FLOOR_NOTE.format(tie=tie)}." if at_floor(deltas) else ""
+    caption = f"Per-task paired differences. {PAIRED_NOTE}.{floor} {note}."
     return Table("paired", caption, header, rows, rules)
 
 

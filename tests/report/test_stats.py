@@ -196,3 +196,32 @@ def test_paired_rows_and_captions_say_when_a_task_has_fewer_seeds(tmp_path):
     table = (tmp_path / "r" / "paired.md").read_text()
     assert "| Bin Picking | +10.0 (n=1) |" in table and "| Disassemble | +20.0 |" in table
     assert "1–2 seeds per task and policy" in table
+
+
+def test_tasks_where_neither_policy_learned_are_named_not_dropped(tmp_path):
+    """A Δ between two policies still at their untrained score says nothing about MBA (the CPU study's
+    sweep-into: 15-20% at epoch 0 and no policy above it later). The report names such a task in the
+    paired table, the forest plot's labels and the console, and still counts it over tasks."""
+    out = tmp_path / "results"
+    # Evaluations at epochs 0, 10, 20. floor: both policies' mean after epoch 0 is at or below epoch 0's
+    # (+MBA exactly 5 points above: "more than 5" is needed to count as learned). learned: the base rises.
+    for seed in (0, 1):
+        make_run(out, "metaworld/sweep-into", "dp3", seed, [0.20, 0.15, 0.15])  # −5
+        make_run(out, "metaworld/sweep-into", "dp3_mba", seed, [0.10, 0.15, 0.15])  # +5
+        make_run(out, "metaworld/dial-turn", "dp3", seed, [0.0, 0.1, 0.2])  # +15
+        make_run(out, "metaworld/dial-turn", "dp3_mba", seed, [0.0, 0.3, 0.5])  # +40
+    rep = report.build(out, tmp_path / "r", fmt="markdown", compare_paper=False)
+    d = pd.read_parquet(out / "paired.parquet").set_index("task")
+    assert d.loc["metaworld/sweep-into", ["base_over_untrained", "mba_over_untrained"]].tolist() == [-5.0, 5.0]
+    assert d.loc["metaworld/dial-turn", ["base_over_untrained", "mba_over_untrained"]].tolist() == [15.0, 40.0]
+    assert d["at_floor"].tolist() == [False, True]  # dial-turn, sweep-into (sorted by task)
+    assert rep.floor == ["DP3 → DP3+MBA: metaworld/sweep-into"]
+    table = (tmp_path / "r" / "paired.md").read_text()
+    assert "| Sweep Into | -3.3 (floor) |" in table and "| Dial Turn | +16.7 |" in table  # top-5 of 3 = their mean
+    assert "'floor' = neither policy's mean success after epoch 0 is more than 5 points above" in table
+    assert pd.read_parquet(out / "paired_summary.parquet").iloc[0]["n_tasks"] == 2  # not dropped
+    # No epoch-0 evaluation (or none after it): unknown, not "learned" and not "floor".
+    summary = rep.summary.assign(eval_epochs=[[10, 20]] * len(rep.summary))
+    assert paired.paired_deltas(summary)["at_floor"].isna().all()
+    assert math.isnan(paired.over_untrained(rep.summary.iloc[:1].assign(eval_epochs=[[0]], eval_success_pct=[[10.0]]))
+                      [rep.summary.iloc[0]["policy"], rep.summary.iloc[0]["task"], int(rep.summary.iloc[0]["seed"])])
