@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The quickstart: demos for one easy MetaWorld task -> DP3 and DP3+MBA trained side by side at the
 # `cpu` profile (seed 0, one run per core) -> the report, with the paper's numbers and each run's
-# learning curve printed to the terminal. About 13-15 minutes on 2 free cores; both policies learn
+# learning curve printed to the terminal. About 8 minutes on 2 free cores; both policies learn
 # drawer-open (README "Status"). Re-running it resumes: finished steps are skipped.
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
