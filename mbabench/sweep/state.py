@@ -190,7 +190,7 @@ def reconcile(folder: Path | str) -> RunState:
     state = read_state(folder)
     if not path.exists():
         return state
-    recorded = read_json(path).get("status")
+    recorded = _recorded(folder).status
     if state.status == "done" and recorded != "done":
         finished = (folder / C.RUN_RESULT).stat().st_mtime
         state = dataclasses.replace(state, error="", pid=None, finished_at=state.finished_at or finished)
