@@ -141,7 +141,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mbabench.report.paired import ALL_TASKS, SAME_TASKS, pair_name
+    from mbabench.report.paired import ALL_TASKS, SAME_TASKS, floor_rows, pair_name
     from mbabench.report.tables import task_title
     from mbabench.tasks import all_tasks
 
@@ -178,7 +178,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
                             linestyle="none", markersize=5, capsize=2, elinewidth=1.5,
                             **{**style[source], "label": None})
         labels = [task_title(t) if t.startswith("metaworld/") else f"{SUITE_NAMES[t.split('/')[0]]} {task_title(t)}" for t in tasks]
-        floor = set(d[(d["source"] == "ours") & (d["at_floor"] == True)]["task"]) if "at_floor" in d else set()  # noqa: E712
+        floor = set(floor_rows(d)["task"])
         labels = [f"{label} (floor)" if t in floor else label for t, label in zip(tasks, labels)]
         ax.set_yticks([0] + [y[t] for t in tasks], [f"mean ({len(tasks)} tasks)"] + labels, fontsize=6)
         ax.axhline(0.5, color="0.7", linewidth=0.6)

@@ -50,13 +50,13 @@ def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC
     import pandas as pd
 
     rows = []
+    learned = over_untrained(summary)
     for base, mba in PAIRS:
         both = _pairs(summary, base, mba, metric)
         both = both[both["same_eval"].astype(bool)].dropna(subset=["base", "mba"])
         if both.empty:
             continue
         groups = summary.drop_duplicates("task").set_index("task")["group"]
-        learned = over_untrained(summary)
         for task, g in both.groupby(level="task", sort=True):
             d = np.round((g["mba"] - g["base"]).to_numpy(dtype=float), DECIMALS)  # 89 − 82, not 6.999999999999986
             mean = float(d.mean())
@@ -71,23 +71,27 @@ def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC
 
 
 def over_untrained(summary) -> dict:
-    """(policy, task, seed) -> the run's mean success after epoch 0 minus its epoch-0 score, in points
-    (NaN when the run has no epoch-0 evaluation or none after it): how much training moved it at all."""
+    """(policy, task, seed) -> the run's mean success after epoch 0 (`trained_mean_pct`) minus its epoch-0
+    score, in points (NaN when the run has no epoch-0 evaluation or none after it): how much training
+    moved it at all."""
     out = {}
     for r in summary.itertuples():
-        epochs, pct = list(r.eval_epochs), list(r.eval_success_pct)
-        after = [p for e, p in zip(epochs, pct) if e > 0]
-        out[r.policy, r.task, int(r.seed)] = (round(float(sum(after) / len(after) - pct[epochs.index(0)]), DECIMALS)
-                                              if 0 in epochs and after else math.nan)
+        epochs = list(r.eval_epochs)
+        out[r.policy, r.task, int(r.seed)] = (round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
+                                              if 0 in epochs else math.nan)  # NaN trained mean: NaN
     return out
 
 
-def at_floor(deltas) -> list[str]:
-    """Ours' tasks where neither policy of the pair rose above its untrained score: "DP3 → DP3+MBA: metaworld/x"."""
+def floor_rows(deltas):
+    """Ours' rows (task, pair) where neither policy rose above its untrained score (`at_floor`; None = unknown)."""
     if "at_floor" not in deltas:
-        return []
-    rows = deltas[(deltas["source"] == "ours") & (deltas["at_floor"] == True)]  # noqa: E712 (None = unknown)
-    return [f"{pair_name(r.base, r.mba)}: {r.task}" for r in rows.itertuples()]
+        return deltas.iloc[:0]
+    return deltas[(deltas["source"] == "ours") & (deltas["at_floor"] == True)]  # noqa: E712
+
+
+def at_floor(deltas) -> list[str]:
+    """Ours' tasks at the floor, for the console: "DP3 → DP3+MBA: metaworld/x"."""
+    return [f"{pair_name(r.base, r.mba)}: {r.task}" for r in floor_rows(deltas).itertuples()]
 
 
 def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):

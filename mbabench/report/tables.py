@@ -295,7 +295,7 @@ FLOOR_NOTE = ("'floor' = neither policy's mean success after epoch 0 is more tha
 
 def paired_table(deltas, note: str, tie: float = TIE_POINTS) -> Table:
     """Tasks as rows (registry order, sections by group); per pair the paper's Δ and, when present, ours with its CI."""
-    from mbabench.report.paired import at_floor, pair_name
+    from mbabench.report.paired import floor_rows, pair_name
 
     sources = [s for s in ("ours", "paper") if s in set(deltas["source"])]
     pairs = [p for p in PAIRS if ((deltas["base"] == p[0]) & (deltas["mba"] == p[1])).any()]
@@ -327,7 +327,7 @@ def paired_table(deltas, note: str, tie: float = TIE_POINTS) -> Table:
                         text += " (floor)"
                     row.append(Cell(label=text))
             rows.append(row)
-    floor = f" {FLOOR_NOTE.format(tie=tie)}." if at_floor(deltas) else ""
+    floor = f" {FLOOR_NOTE.format(tie=tie)}." if len(floor_rows(deltas)) else ""
     caption = f"Per-task paired differences. {PAIRED_NOTE}.{floor} {note}."
     return Table("paired", caption, header, rows, rules)
 

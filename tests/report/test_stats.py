@@ -223,5 +223,6 @@ def test_tasks_where_neither_policy_learned_are_named_not_dropped(tmp_path):
     # No epoch-0 evaluation (or none after it): unknown, not "learned" and not "floor".
     summary = rep.summary.assign(eval_epochs=[[10, 20]] * len(rep.summary))
     assert paired.paired_deltas(summary)["at_floor"].isna().all()
-    assert math.isnan(paired.over_untrained(rep.summary.iloc[:1].assign(eval_epochs=[[0]], eval_success_pct=[[10.0]]))
+    only_epoch0 = rep.summary.iloc[:1].assign(eval_epochs=[[0]], eval_success_pct=[[10.0]], trained_mean_pct=math.nan)
+    assert math.isnan(paired.over_untrained(only_epoch0)
                       [rep.summary.iloc[0]["policy"], rep.summary.iloc[0]["task"], int(rep.summary.iloc[0]["seed"])])
