@@ -372,8 +372,13 @@ def sweep_cmd(
             raise MbabenchError("--study fixes the tasks and the profile: use --tasks/--policies/--seeds to run a subset, "
                                 "not --suite/--group/--profile")
         st = load_study(study)
-        grids = st.plans(out=out, tasks=tasks, policies=policies, seeds=seeds, extra_overrides=overrides)
-        console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}", highlight=False)
+        grids, reused = st.pending_plans(out=out, tasks=tasks, policies=policies, seeds=seeds, extra_overrides=overrides)
+        console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}"
+                      + (f"; {reused} finished run(s) taken from {', '.join(map(str, st.summaries(out)))}" if reused else ""),
+                      highlight=False)
+        if not grids:
+            console.print(f"every selected run of study {st.name} is finished", highlight=False)
+            return
     else:
         grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
                             profile=profile or "cpu", out=out or Path("results"), overrides=overrides), overrides)]
@@ -474,6 +479,7 @@ def report_cmd(
         raise MbabenchError("--from-summary replaces --results and the run folders: drop --results / --paper-only")
     if paper_only and (no_paper or profile is not None or results is not None):
         raise MbabenchError("--paper-only renders the paper's numbers alone: drop --no-paper / --profile / --results")
+    extra_summaries: list[Path] = []
     if study is not None:
         from mbabench.sweep.study import load_study
 
@@ -486,15 +492,17 @@ def report_cmd(
         results, profile = results if results is not None else st.out, st.profile
         from mbabench.results import is_done
 
-        study_runs = [k for p, _ in st.plans() for k in p.runs]
+        study_runs = st.runs()
         if from_summary is not None:  # the runs the summary holds
             from mbabench.report import read_summary
             from mbabench.results import RunKey
 
             held = {RunKey(r.task, r.policy, r.profile, int(r.seed)) for r in read_summary(from_summary, profile).itertuples()}
             finished = sum(k in held for k in study_runs)
-        else:
-            finished = sum(is_done(k.folder(results)) for k in study_runs)
+        else:  # run folders here, and the runs of the summaries the study reuses (its own committed one included)
+            reused = st.reused(results)
+            extra_summaries = sorted(set(reused.values()), key=str)
+            finished = sum(is_done(k.folder(results)) or k in reused for k in study_runs)
         scope = (f"study {st.name}, all {finished} runs" if finished == len(study_runs)
                  else f"study {st.name}: INTERIM, {finished} of its {len(study_runs)} runs finished")
     else:
@@ -507,7 +515,8 @@ def report_cmd(
             raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")
     # one build for every format: the runs are read, and the Parquet files and figures written, once
     rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
-                       profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary)
+                       profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary,
+                       extra_summaries=extra_summaries)
     files = rep.files
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),

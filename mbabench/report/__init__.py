@@ -24,7 +24,7 @@ from pathlib import Path
 from mbabench.errors import MbabenchError
 from mbabench.io import ensure_dir, write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
-                                         SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results, read_summary,
+                                         SUMMARY_COLUMNS, aggregate, compute, group_members, merge_summaries, paper_aggregate, paper_results, read_summary,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves
 from mbabench.report.paired import at_floor, metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
@@ -64,7 +64,8 @@ class Report:
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str | Sequence[str] = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
-          figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None) -> Report:
+          figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None,
+          extra_summaries: Sequence[Path | str] = ()) -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt` (one format or several: the runs are read and
     the statistics computed once), the forest plot and the learning curves (into `out`).
@@ -77,6 +78,10 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     `from_summary` (a summary.parquet this function wrote, e.g. the one committed in results/) replaces
     the run folders: everything is re-made from it, the Parquet outputs next to it (it is not rewritten),
     the tables into `out` (default: its folder's report/); the html page then has no videos.
+
+    `extra_summaries` (summary.parquet files, e.g. a study's committed one and those it reuses) add the runs
+    they hold that have no run folder under `results`; a run folder wins over a summary row of the same run.
+    The summary written into `results` then holds both, so it alone can resume the record on another machine.
 
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
     every finished run with its learning curve, `compute` what the runs cost (hours per policy). `html` writes
@@ -104,7 +109,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             raise MbabenchError("give --results (the sweep's --out folder) or --paper-only")
         else:
             results = Path(results)
-            summary = summarize(results, profile)
+            summary = merge_summaries(results, extra_summaries, profile)
         out = ensure_dir(out if out is not None else results / "report")  # before anything is written
         if from_summary is None:
             write_parquet(summary, results / "summary.parquet")

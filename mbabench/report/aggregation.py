@@ -168,6 +168,29 @@ def read_summary(path: Path | str, profile: str | None = None):
     return _one_profile(df, profile, path)
 
 
+def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str | None = None):
+    """The summary of the run folders under `results` plus the rows of `extra` summary files for runs that have
+    no finished folder there (the first file that holds a run wins). With no extra file, `summarize` exactly."""
+    import pandas as pd
+
+    if not extra:
+        return summarize(results, profile)
+    results = Path(results)
+    folders = [summarize_run(f) for f in run_folders(results)] if results.is_dir() else []
+    frames = [pd.DataFrame(folders, columns=list(SUMMARY_COLUMNS))]
+    seen = {(r["task"], r["policy"], r["profile"], int(r["seed"])) for r in folders}
+    for path in extra:
+        rows = read_summary(path)
+        keys = list(zip(rows["task"], rows["policy"], rows["profile"], rows["seed"].astype(int)))
+        new = [k not in seen for k in keys]
+        frames.append(rows[new])
+        seen.update(keys)
+    df = pd.concat([f for f in frames if len(f)], ignore_index=True)
+    if df.empty:
+        raise MbabenchError(f"no finished run under {results} nor in {', '.join(map(str, extra))}")
+    return _one_profile(df, profile, results)
+
+
 def _one_profile(df, profile: str | None, where: Path):
     """The summary of one profile, sorted: a report never mixes profiles (they train different budgets)."""
     profiles = sorted(df["profile"].unique())

@@ -10,6 +10,7 @@ each grid seed by seed (`seed_major`). The format:
     description: free text
     profile: cpu                  # paper, cpu or smoke
     out: results/mba-cpu          # the results folder (run folders, then the report's files)
+    reuse: [results/mba-cpu/summary.parquet]   # optional: summaries whose finished runs count as done
     overrides:                    # profile overrides for every grid, as --set FIELD=VALUE
       training.num_epochs: 81
     grids:                        # each one a tasks x policies x seeds grid
@@ -20,6 +21,14 @@ each grid seed by seed (`seed_major`). The format:
 
 Override values are turned into the strings `--set` would pass, so a study run and a plain-sweep run
 receive identical overrides. Any other key, a missing key or a wrong type is a one-line error.
+
+Finished runs are known from two places: a run folder with its result.json, or a row of a committed
+summary.parquet (the one `mbabench report` writes). The summaries a study reads are its `reuse` list
+(runs of the same schedule made by another study, taken over unchanged) and its own `<out>/summary.parquet`,
+so a study resumes on a machine that holds none of its earlier run folders: the runs already in a
+committed summary are never re-run, and `report --study` merges those rows with the run folders it finds.
+A reused row must have been trained and scored with the grid's schedule (its epochs and evaluation set),
+or the study is refused.
 """
 
 from __future__ import annotations
@@ -28,12 +37,14 @@ import dataclasses
 from pathlib import Path
 
 from mbabench.errors import MbabenchError
+from mbabench.results import RunKey
 from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_policies, parse_seeds
 from mbabench.tasks import split_commas
 
 STUDY_DIR = "studies"
+SUMMARY_FILE = "summary.parquet"  # what `mbabench report` writes into a results folder
 REPO_STUDIES = Path(__file__).resolve().parents[2] / STUDY_DIR  # the repository's studies/ (editable install)
-_KEYS = {"name", "description", "profile", "out", "overrides", "grids"}
+_KEYS = {"name", "description", "profile", "out", "reuse", "overrides", "grids"}
 _GRID_KEYS = {"tasks", "policies", "seeds", "overrides"}
 
 
@@ -53,6 +64,41 @@ class Study:
     profile: str
     out: Path
     grids: tuple[Grid, ...]
+    reuse: tuple[Path, ...] = ()  # summaries of earlier studies whose runs of the same schedule count as done
+
+    def summaries(self, out: Path | str | None = None) -> list[Path]:
+        """The summary files whose runs are this study's finished runs: `reuse`, then its own committed one."""
+        own = Path(out if out is not None else self.out) / SUMMARY_FILE
+        return [*self.reuse, *([own] if own.is_file() else [])]
+
+    def runs(self) -> list[RunKey]:
+        return [k for plan, _ in self.plans() for k in plan.runs]
+
+    def reused(self, out: Path | str | None = None) -> dict[RunKey, Path]:
+        """The study's runs that a summary file records as finished, with the file; checked against the grid's
+        schedule, so a run of another schedule is never counted as this study's."""
+        wanted = {k: (plan, overrides) for plan, overrides in self.plans() for k in plan.runs}
+        found: dict[RunKey, Path] = {}
+        for path in self.summaries(out):
+            for key, epochs, evals in _summary_runs(path):
+                if key not in wanted or key in found:
+                    continue
+                plan, overrides = wanted[key]
+                _check_schedule(path, key, epochs, evals, plan, overrides)
+                found[key] = path
+        return found
+
+    def pending_plans(self, out: Path | str | None = None, **filters) -> tuple[list[tuple[Plan, dict]], int]:
+        """`plans(out, **filters)` without the runs a summary file records as finished, and how many those were.
+        Grids left empty are dropped (the list is empty once every selected run is done)."""
+        done = self.reused(out)
+        kept, skipped = [], 0
+        for plan, overrides in self.plans(out=out, **filters):
+            runs = tuple(k for k in plan.runs if k not in done)
+            skipped += len(plan.runs) - len(runs)
+            if runs:
+                kept.append((dataclasses.replace(plan, runs=runs), overrides))
+        return kept, skipped
 
     def plans(self, out: Path | str | None = None, tasks: str | None = None, policies: str | None = None,
               seeds: str | None = None, extra_overrides: dict | None = None) -> list[tuple[Plan, dict]]:
@@ -89,6 +135,37 @@ def seed_major(plan: Plan) -> Plan:
     complete pairs accumulate while the study runs. A plain sweep keeps (task, policy, seed) order."""
     order = sorted(range(len(plan.runs)), key=lambda i: (plan.runs[i].seed, i))
     return dataclasses.replace(plan, runs=tuple(plan.runs[i] for i in order))
+
+
+def _summary_runs(path: Path) -> list[tuple[RunKey, int, str]]:
+    """(key, epochs, evaluation set) of every run in a summary.parquet; a file that is not one is a one-line error."""
+    import pandas as pd
+
+    if not Path(path).is_file():
+        raise MbabenchError(f"summary file not found: {path}")
+    cols = ["task", "policy", "profile", "seed", "epochs", "eval_set"]
+    try:
+        df = pd.read_parquet(path, columns=cols)
+    except Exception as e:  # pyarrow's errors are many-typed: one line for the user
+        raise MbabenchError(f"{path}: not a report summary with columns {', '.join(cols)} ({type(e).__name__})") from None
+    try:
+        return [(RunKey(str(r.task), str(r.policy), str(r.profile), int(r.seed)), int(r.epochs), str(r.eval_set))
+                for r in df.itertuples()]
+    except (TypeError, ValueError) as e:
+        raise MbabenchError(f"{path}: a run row has a value of the wrong type ({e})") from None
+
+
+def _check_schedule(path: Path, key: RunKey, epochs: int, evals: str, plan: Plan, overrides: dict) -> None:
+    """A reused run must have trained for the grid's epochs and been scored on its evaluation episodes."""
+    from mbabench.profiles import task_profile
+
+    spec = next(t for t in plan.tasks if t.id == key.task)
+    prof = task_profile(spec, key.profile, overrides or None)
+    ev = prof.eval
+    want_evals = f"{ev.protocol}:{'unseeded' if ev.protocol == 'dp3' else ev.seed_base}+{ev.episodes}"
+    if epochs != prof.training.num_epochs or evals.split(" ")[0] != want_evals:
+        raise MbabenchError(f"{path}: run {key} was made with {epochs} epochs on evaluation set {evals!r}, the study's "
+                            f"grid has {prof.training.num_epochs} epochs on {want_evals!r}; it cannot be reused")
 
 
 def available() -> list[str]:
@@ -192,5 +269,16 @@ def load_study(name: str) -> Study:
         except MbabenchError as e:
             raise MbabenchError(str(e) if str(e).startswith(where) else f"{where}: {e}") from None
         grids.append(grid)
-    return Study(name=raw["name"], path=path, description=str(raw.get("description", "")).strip(), profile=profile,
-                 out=Path(raw.get("out") or Path("results") / raw["name"]), grids=tuple(grids))
+    reuse = raw.get("reuse") or []
+    if isinstance(reuse, str):
+        reuse = [reuse]
+    if not isinstance(reuse, list) or not all(isinstance(x, str) and x for x in reuse):
+        raise MbabenchError(f"study file {path}: 'reuse' must be a list of summary.parquet paths")
+    study = Study(name=raw["name"], path=path, description=str(raw.get("description", "")).strip(), profile=profile,
+                  out=Path(raw.get("out") or Path("results") / raw["name"]), grids=tuple(grids),
+                  reuse=tuple(Path(x) for x in reuse))
+    for p in study.reuse:
+        if not p.is_file():
+            raise MbabenchError(f"study file {path}: reused summary not found: {p} (paths are relative to the "
+                                "directory the command runs in)")
+    return study
