@@ -480,12 +480,14 @@ def report_cmd(
     if paper_only and (no_paper or profile is not None or results is not None):
         raise MbabenchError("--paper-only renders the paper's numbers alone: drop --no-paper / --profile / --results")
     extra_summaries: list[Path] = []
+    task_sets: dict[str, list[str]] = {}
     if study is not None:
         from mbabench.sweep.study import load_study
 
         if paper_only:
             raise MbabenchError("--study reports the study's runs: drop --paper-only")
         st = load_study(study)
+        task_sets = st.task_sets()
         if profile is not None and profile != st.profile:
             raise MbabenchError(f"study {st.name!r} is profile {st.profile!r}, not {profile!r}")
         # --results: the study's run folders moved elsewhere (as `sweep --study --out`)
@@ -516,7 +518,8 @@ def report_cmd(
     # one build for every format: the runs are read, and the Parquet files and figures written, once
     rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
                        profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary,
-                       extra_summaries=extra_summaries)
+                       extra_summaries=extra_summaries, task_sets=task_sets,
+                       only_runs={(k.task, k.policy, k.profile, k.seed) for k in study_runs} if study is not None else None)
     files = rep.files
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),

@@ -40,8 +40,11 @@ grids:
       # hard
       metaworld/hand-insert, metaworld/pick-out-of-hole, metaworld/push,
       # very hard
-      metaworld/shelf-place, metaworld/disassemble, metaworld/stick-pull, metaworld/pick-place-wall,
-      # controls (no gain in the paper)
-      metaworld/drawer-open, metaworld/coffee-push]
+      metaworld/shelf-place, metaworld/disassemble, metaworld/stick-pull, metaworld/pick-place-wall]
     policies: [dp3, dp3_mba]
     seeds: [0, 1, 2]
+    label: headroom       # the primary endpoint's tasks
+  - tasks: [metaworld/drawer-open, metaworld/coffee-push]   # no gain in the paper; all 12 runs are mba-cpu's
+    policies: [dp3, dp3_mba]
+    seeds: [0, 1, 2]
+    label: controls

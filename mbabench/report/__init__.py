@@ -65,7 +65,8 @@ class Report:
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str | Sequence[str] = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
           figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None,
-          extra_summaries: Sequence[Path | str] = ()) -> Report:
+          extra_summaries: Sequence[Path | str] = (), task_sets: dict[str, list[str]] | None = None,
+          only_runs=None) -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt` (one format or several: the runs are read and
     the statistics computed once), the forest plot and the learning curves (into `out`).
@@ -80,8 +81,13 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     the tables into `out` (default: its folder's report/); the html page then has no videos.
 
     `extra_summaries` (summary.parquet files, e.g. a study's committed one and those it reuses) add the runs
-    they hold that have no run folder under `results`; a run folder wins over a summary row of the same run.
+    they hold that have no run folder under `results` and, with `only_runs` (a set of (task, policy, profile,
+    seed)), are among those; a run folder wins over a summary row of the same run.
     The summary written into `results` then holds both, so it alone can resume the record on another machine.
+
+    `task_sets` (a study's labelled grids, the first the primary) add its endpoints: the paired statistics
+    per set, per group within the primary and without its floor tasks (`endpoints`), Spearman's ρ between
+    our per-task Δ and the paper's (`correlation`) and their scatter (`scatter.png/pdf`).
 
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
     every finished run with its learning curve, `compute` what the runs cost (hours per policy). `html` writes
@@ -109,7 +115,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             raise MbabenchError("give --results (the sweep's --out folder) or --paper-only")
         else:
             results = Path(results)
-            summary = merge_summaries(results, extra_summaries, profile)
+            summary = merge_summaries(results, extra_summaries, profile, only=only_runs)
         out = ensure_dir(out if out is not None else results / "report")  # before anything is written
         if from_summary is None:
             write_parquet(summary, results / "summary.parquet")
@@ -175,6 +181,17 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             sens = metric_sensitivity(summary, tie)
             parquets["sensitivity"] = sens
             frames.append((sensitivity_table(sens.to_dict("records"), tie, stats_note), sens))
+        if task_sets and not paper_only and len(ours_deltas):
+            from mbabench.report.endpoints import correlation_rows, endpoint_rows
+            from mbabench.report.tables import correlation_table, endpoints_table
+
+            ends = endpoint_rows(deltas, task_sets, tie)
+            parquets["endpoints"] = ends
+            frames.append((endpoints_table(ends.to_dict("records"), tie, stats_note), ends))
+            if compare_paper:
+                corr = correlation_rows(deltas, task_sets)
+                parquets["correlation"] = corr
+                frames.append((correlation_table(corr.to_dict("records"), stats_note), corr))
         for name, df in parquets.items():
             write_parquet(df, parquet_dir / f"{name}.parquet")
             files.append(parquet_dir / f"{name}.parquet")
@@ -190,6 +207,10 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             files.append(path)
     if figures and len(stats_rows):
         files += forest_plot(deltas, records, out / "forest", tie)
+        if "correlation" in parquets:
+            from mbabench.report.figures import delta_scatter
+
+            files += delta_scatter(deltas, task_sets, parquets["correlation"], out / "scatter")
     missing = 0
     if summary is not None:
         grid = summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()

@@ -168,9 +168,10 @@ def read_summary(path: Path | str, profile: str | None = None):
     return _one_profile(df, profile, path)
 
 
-def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str | None = None):
+def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str | None = None, only=None):
     """The summary of the run folders under `results` plus the rows of `extra` summary files for runs that have
-    no finished folder there (the first file that holds a run wins). With no extra file, `summarize` exactly."""
+    no finished folder there (the first file that holds a run wins), keeping of theirs only the runs whose
+    (task, policy, profile, seed) is in `only` (a study's runs; None keeps all). With no extra file, `summarize`."""
     import pandas as pd
 
     if not extra:
@@ -182,7 +183,7 @@ def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str 
     for path in extra:
         rows = read_summary(path)
         keys = list(zip(rows["task"], rows["policy"], rows["profile"], rows["seed"].astype(int)))
-        new = [k not in seen for k in keys]
+        new = [k not in seen and (only is None or k in only) for k in keys]
         frames.append(rows[new])
         seen.update(keys)
     df = pd.concat([f for f in frames if len(f)], ignore_index=True)

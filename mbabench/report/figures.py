@@ -191,3 +191,54 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
     fig.legend(handles, labels, fontsize=7, loc="upper center", ncol=2, frameon=False)  # above the panels, hiding no point
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     return _save(fig, out_stem)
+
+
+def delta_scatter(deltas, task_sets: dict[str, list[str]], correlations, out_stem: Path) -> list[Path]:
+    """Our per-task Δ (with its CI over seeds) against the paper's, one panel per pair, coloured by group,
+    over the study's task sets; the diagonal is "ours = paper", ρ is in the title."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mbabench.report.paired import pair_name
+
+    tasks = [t for ts in task_sets.values() for t in ts]
+    ours_all = deltas[(deltas["source"] == "ours") & deltas["task"].isin(tasks)]
+    pairs = list(dict.fromkeys(zip(ours_all["base"], ours_all["mba"])))
+    if not pairs:
+        return []
+    primary = next(iter(task_sets))
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4.4 * len(pairs), 4.2), squeeze=False)
+    colours = dict(zip(GROUPS, ("tab:blue", "tab:green", "tab:orange", "tab:red", "tab:purple", "tab:brown")))
+    for ax, (base, mba) in zip(axes[0], pairs):
+        ours = ours_all[(ours_all["base"] == base) & (ours_all["mba"] == mba)].set_index("task")
+        paper = deltas[(deltas["source"] == "paper") & (deltas["base"] == base) & (deltas["mba"] == mba)].set_index("task")
+        both = ours.join(paper[["delta"]], rsuffix="_paper", how="inner")
+        lo, hi = min(both["delta"].min(), both["delta_paper"].min(), -5), max(both["delta"].max(), both["delta_paper"].max(), 5)
+        ax.plot([lo, hi], [lo, hi], color="0.6", linewidth=0.8, linestyle="--", zorder=0)
+        ax.axhline(0, color="0.8", linewidth=0.6, zorder=0)
+        for task, r in both.iterrows():
+            primary_task = task in task_sets[primary]
+            err = [[r["delta"] - r["ci95_low"]], [r["ci95_high"] - r["delta"]]] if r["ci95_low"] == r["ci95_low"] else None
+            ax.errorbar([r["delta_paper"]], [r["delta"]], yerr=err, marker="o" if primary_task else "s", markersize=4,
+                        color=colours.get(r["group"], "0.3"), mfc=None if primary_task else "none", elinewidth=0.7,
+                        linestyle="none")
+            ax.annotate(task_title(task), (r["delta_paper"], r["delta"]), fontsize=5, xytext=(2, 2),
+                        textcoords="offset points", color="0.3")
+        c = correlations[(correlations["base"] == base) & (correlations["mba"] == mba) & (correlations["scope"] == primary)]
+        rho = (f"; {primary}: ρ = {c['spearman_rho'].iloc[0]:+.2f}, p = {c['permutation_p'].iloc[0]:.2g}"
+               if len(c) and c["spearman_rho"].iloc[0] == c["spearman_rho"].iloc[0] else "")
+        ax.set_title(f"{pair_name(base, mba)}{rho}", fontsize=8)
+        ax.set_xlabel("paper's Δ (points)", fontsize=8)
+        ax.set_ylabel("our Δ top-5 (points), 95% CI over seeds", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    handles = [plt.Line2D([], [], marker="o", linestyle="none", color=colours[g], label=g.replace("_", " "))
+               for g in GROUPS if g in set(ours_all["group"])]
+    if len(task_sets) > 1:
+        handles.append(plt.Line2D([], [], marker="s", mfc="none", linestyle="none", color="0.3",
+                                  label=", ".join(list(task_sets)[1:])))
+    fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
+    return _save(fig, out_stem)

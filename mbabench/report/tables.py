@@ -288,6 +288,29 @@ def sensitivity_table(rows, tie: float, note: str) -> Table:
     return _over_tasks_table("sensitivity", caption, rows, ("Metric", lambda r: METRICS[r["metric"]]), tie)
 
 
+def endpoints_table(rows, tie: float, note: str) -> Table:
+    """A study's endpoints: over-tasks statistics per named task set (the first is the primary), per group
+    within it and without its floor tasks; ours beside the paper's Δ on the same tasks."""
+    caption = (f"A study's endpoints: MBA against its base over each of the study's task sets (the first is the "
+               f"primary), over each MetaWorld group within it, and over it without its floor tasks; the paper's "
+               f"Δ on exactly the tasks of each row. {SUMMARY_NOTE.format(tie=tie)}. {note}.")
+    return _over_tasks_table("endpoints", caption, rows, ("Tasks, source", lambda r: f"{r['scope']}, {r['source']}"), tie)
+
+
+def correlation_table(rows, note: str) -> Table:
+    """Per pair and task set: Spearman's ρ between the paper's per-task Δ and ours, with its permutation p."""
+    from mbabench.report.paired import pair_name
+
+    header = [[("Pair", 1), ("Tasks", 1), ("n", 1), ("Spearman ρ", 1), ("permutation p", 1)]]
+    body = [[Cell(label=pair_name(r["base"], r["mba"])), Cell(label=str(r["scope"])), Cell(label=str(r["n_tasks"])),
+             Cell(label="—" if math.isnan(r["spearman_rho"]) else format_number(r["spearman_rho"], 2, signed=True)),
+             Cell(label="—" if math.isnan(r["permutation_p"]) else format_p(r["permutation_p"]))] for r in rows]
+    caption = ("Does the CPU proxy rank tasks as the paper does? Spearman's rank correlation between the paper's "
+               "per-task Δ (+MBA − base) and ours, over the tasks of each set; two-sided permutation p-value "
+               f"(10,000 random pairings, fixed seed; scipy). {note}.")
+    return Table("correlation", caption, header, body)
+
+
 FLOOR_NOTE = ("'floor' = neither policy's mean success after epoch 0 is more than {tie:g} points above its own "
               "epoch-0 (untrained) score, averaged over the paired seeds: that Δ compares policies that have not "
               "learned the task (kept in every statistic over tasks)")

@@ -18,6 +18,7 @@ each grid seed by seed (`seed_major`). The format:
         policies: [dp3, dp3_mba]
         seeds: [0, 1, 2]
         overrides: {}             # optional: on top of the study's, for this grid only
+        label: primary            # optional: a task set the report analyses on its own (endpoints)
 
 Override values are turned into the strings `--set` would pass, so a study run and a plain-sweep run
 receive identical overrides. Any other key, a missing key or a wrong type is a one-line error.
@@ -45,7 +46,7 @@ STUDY_DIR = "studies"
 SUMMARY_FILE = "summary.parquet"  # what `mbabench report` writes into a results folder
 REPO_STUDIES = Path(__file__).resolve().parents[2] / STUDY_DIR  # the repository's studies/ (editable install)
 _KEYS = {"name", "description", "profile", "out", "reuse", "overrides", "grids"}
-_GRID_KEYS = {"tasks", "policies", "seeds", "overrides"}
+_GRID_KEYS = {"tasks", "policies", "seeds", "overrides", "label"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +55,7 @@ class Grid:
     policies: tuple[str, ...]
     seeds: tuple[int, ...]
     overrides: dict  # the study's overrides with this grid's on top (strings, as from --set)
+    label: str = ""  # names a task set the report analyses on its own (the first label: the primary endpoint)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +72,15 @@ class Study:
         """The summary files whose runs are this study's finished runs: `reuse`, then its own committed one."""
         own = Path(out if out is not None else self.out) / SUMMARY_FILE
         return [*self.reuse, *([own] if own.is_file() else [])]
+
+    def task_sets(self) -> dict[str, list[str]]:
+        """Labelled grids' tasks by label, in file order (the report's endpoints; {} without labels)."""
+        sets: dict[str, list[str]] = {}
+        for g in self.grids:
+            if g.label:
+                sets.setdefault(g.label, [])
+                sets[g.label] += [t for t in g.tasks if t not in sets[g.label]]
+        return sets
 
     def runs(self) -> list[RunKey]:
         return [k for plan, _ in self.plans() for k in plan.runs]
@@ -215,6 +226,23 @@ def _str_list(raw, key: str, where: str) -> list[str]:
     return raw
 
 
+def _reused_path(raw: str, study_file: Path) -> Path:
+    """A `reuse` path as written (relative to the working directory, like `out`), else relative to the folder
+    holding the study file's folder (the repository, for studies/), so a study loads from any directory."""
+    for candidate in (Path(raw), study_file.resolve().parent.parent / raw):
+        if candidate.is_file():
+            return candidate
+    raise MbabenchError(f"study file {study_file}: reused summary not found: {raw}")
+
+
+def _label(raw, where: str) -> str:
+    if raw is None:
+        return ""
+    if not isinstance(raw, str) or not raw.strip():
+        raise MbabenchError(f"{where}: 'label' must be a non-empty name (e.g. label: headroom)")
+    return raw.strip()
+
+
 def load_study(name: str) -> Study:
     """Read and check a study file; every problem is one line naming the file."""
     import yaml
@@ -255,7 +283,7 @@ def load_study(name: str) -> Study:
             raise MbabenchError(f"{where}: expected a mapping with tasks, policies, seeds")
         bad = set(g) - _GRID_KEYS
         if bad or not {"tasks", "policies", "seeds"} <= set(g):
-            raise MbabenchError(f"{where}: keys must be tasks, policies, seeds (and optionally overrides); "
+            raise MbabenchError(f"{where}: keys must be tasks, policies, seeds (and optionally overrides, label); "
                                 f"got {', '.join(sorted(map(str, g)))}")
         seeds = g["seeds"] if isinstance(g["seeds"], list) else [g["seeds"]]
         if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
@@ -263,7 +291,8 @@ def load_study(name: str) -> Study:
         try:  # unknown policies, tasks and overrides the profile cannot take fail here, before anything runs
             grid = Grid(tasks=tuple(_str_list(g["tasks"], "tasks", where)),
                         policies=tuple(parse_policies(",".join(_str_list(g["policies"], "policies", where)))),
-                        seeds=tuple(dict.fromkeys(seeds)), overrides={**base, **_overrides(g.get("overrides"), where)})
+                        seeds=tuple(dict.fromkeys(seeds)), overrides={**base, **_overrides(g.get("overrides"), where)},
+                        label=_label(g.get("label"), where))
             make_plan(tasks=",".join(grid.tasks), policies=",".join(grid.policies), seeds="0", profile=profile,
                       overrides=grid.overrides or None)
         except MbabenchError as e:
@@ -276,9 +305,5 @@ def load_study(name: str) -> Study:
         raise MbabenchError(f"study file {path}: 'reuse' must be a list of summary.parquet paths")
     study = Study(name=raw["name"], path=path, description=str(raw.get("description", "")).strip(), profile=profile,
                   out=Path(raw.get("out") or Path("results") / raw["name"]), grids=tuple(grids),
-                  reuse=tuple(Path(x) for x in reuse))
-    for p in study.reuse:
-        if not p.is_file():
-            raise MbabenchError(f"study file {path}: reused summary not found: {p} (paths are relative to the "
-                                "directory the command runs in)")
+                  reuse=tuple(_reused_path(x, path) for x in reuse))
     return study

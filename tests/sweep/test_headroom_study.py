@@ -27,18 +27,16 @@ def in_repo(monkeypatch):
 
 def test_task_list_is_the_rule_plus_the_controls(in_repo):
     study = load_study("mba-headroom")
-    (grid,) = study.grids
     rule = headroom_tasks(max_base=90, floor=10)
     assert len(rule) == 22
-    assert list(grid.tasks) == rule + CONTROLS
-    assert grid.policies == ("dp3", "dp3_mba") and grid.seeds == (0, 1, 2)
+    assert study.task_sets() == {"headroom": rule, "controls": CONTROLS}
+    assert all(g.policies == ("dp3", "dp3_mba") and g.seeds == (0, 1, 2) for g in study.grids)
 
 
 def test_schedule_is_the_first_studys_dp3_grid(in_repo):
     first = load_study("mba-cpu")
     dp3_grid = next(g for g in first.grids if "dp3" in g.policies)
-    (grid,) = load_study("mba-headroom").grids
-    assert grid.overrides == dp3_grid.overrides
+    assert all(g.overrides == dp3_grid.overrides for g in load_study("mba-headroom").grids)
     assert load_study("mba-headroom").profile == first.profile
 
 

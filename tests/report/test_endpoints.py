@@ -1,0 +1,56 @@
+"""A study's endpoints: statistics per labelled task set, per group, without floor tasks, and the rank
+correlation with the paper's per-task gains."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mbabench.report.endpoints import WITHOUT_FLOOR, correlation_rows, endpoint_rows, spearman_permutation
+
+TASKS = {"a": "easy", "b": "easy", "c": "medium", "d": "hard", "e": "medium"}
+
+
+def _deltas(ours: dict, paper: dict, floor=()):
+    rows = [dict(source="ours", base="dp3", mba="dp3_mba", task=t, group=TASKS[t], delta=d, at_floor=t in floor)
+            for t, d in ours.items()]
+    rows += [dict(source="paper", base="dp3", mba="dp3_mba", task=t, group=TASKS[t], delta=d, at_floor=None)
+             for t, d in paper.items()]
+    return pd.DataFrame(rows)
+
+
+def test_each_set_group_and_the_floor_sensitivity_get_a_row():
+    deltas = _deltas({"a": 10, "b": 20, "c": -5, "d": 0, "e": 4}, {t: 1.0 for t in TASKS}, floor={"d"})
+    rows = endpoint_rows(deltas, {"primary": ["a", "b", "c", "d"], "controls": ["e"]})
+    ours = rows[rows["source"] == "ours"].set_index("scope")
+    assert ours.loc["primary", "n_tasks"] == 4 and ours.loc["primary", "delta_mean"] == pytest.approx(25 / 4)
+    assert ours.loc["controls", "delta_mean"] == 4
+    assert ours.loc["primary: easy", "delta_mean"] == 15 and ours.loc["primary: medium", "n_tasks"] == 1
+    assert ours.loc[f"primary, {WITHOUT_FLOOR}", "n_tasks"] == 3
+    # the paper's row of a scope covers exactly the tasks ours has there
+    paper = rows[rows["source"] == "paper"].set_index("scope")
+    assert (paper["n_tasks"] == ours["n_tasks"]).all()
+
+
+def test_tasks_without_ours_are_left_out_of_both_sources():
+    deltas = _deltas({"a": 10}, {"a": 1.0, "b": 2.0})
+    rows = endpoint_rows(deltas, {"primary": ["a", "b"]})
+    assert set(rows["n_tasks"]) == {1}
+
+
+def test_spearman_permutation_sees_a_perfect_ranking_and_not_noise():
+    x = np.arange(12.0)
+    rho, p = spearman_permutation(x, 3 * x + 1)
+    assert rho == pytest.approx(1.0) and p < 0.001
+    rng = np.random.default_rng(0)
+    rho, p = spearman_permutation(x, rng.permutation(x))
+    assert -1 <= rho <= 1 and p > 0.01
+    assert all(math.isnan(v) for v in spearman_permutation([1, 2], [2, 1]))
+    assert all(math.isnan(v) for v in spearman_permutation([1, 2, 3], [5, 5, 5]))
+
+
+def test_correlation_rows_pair_ours_with_the_papers_tasks():
+    deltas = _deltas({"a": 1, "b": 2, "c": 3, "d": 4}, {"a": 10, "b": 20, "c": 30, "d": 40, "e": 50})
+    corr = correlation_rows(deltas, {"primary": ["a", "b", "c", "d", "e"]}).iloc[0]
+    assert corr["n_tasks"] == 4 and corr["spearman_rho"] == pytest.approx(1.0)
