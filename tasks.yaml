@@ -1,7 +1,7 @@
 # The 57 tasks of the MBA simulation benchmark (the one task registry).
 # Loaded by mbabench/tasks.py with yaml.safe_load; `mbabench tasks` prints the merged result.
 # Suite defaults hold everything that is the same for every task of a suite (DP3's configs are
-# identical across the 50 MetaWorld tasks apart from the name, docs/protocol.md §1.1); a task row
+# identical across the 50 MetaWorld tasks apart from the name, docs/protocol.md#metaworld); a task row
 # only carries what differs. `object` is the simulator body (MuJoCo) or link (SAPIEN) whose pose MBA
 # predicts, read from the simulator at each observation (MetaWorld: `geom:<name>` / `joint:<name>` name
 # the body owning that geom or joint, for unnamed bodies); `object_note` says why that body. Every MetaWorld body was

@@ -17,7 +17,7 @@ from rich.table import Table
 
 from mbabench.errors import MbabenchError
 
-# MuJoCo renders offscreen through EGL unless the user chose otherwise (docs/probe.md §2).
+# MuJoCo renders offscreen through EGL unless the user chose otherwise (docs/platform.md#mujoco-rendering-on-cpu).
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Benchmark harness for Motion Before Action (MBA).")

@@ -1,6 +1,6 @@
 """Names shared across modules: observation keys, zarr keys, run-folder files. Look them up here."""
 
-# Observation dict keys: the contract between suites and policies (docs/style.md habit 1).
+# Observation dict keys: the contract between suites and policies, so both sides name them from one place.
 POINT_CLOUD = "point_cloud"  # (N, 6) float32: xyz + rgb (0-255), in the suite's point-cloud frame
 IMAGE = "image"  # (H, W, 3) uint8 RGB, correctly oriented
 DEPTH = "depth"  # (H, W) float32 metric depth of the point-cloud camera
@@ -17,7 +17,7 @@ ACTION = "action"  # (horizon, A)
 ACTION_BOUNDS = (-1.0, 1.0)  # every suite's action space is the box [-1, 1]^A (suites/*: gym.spaces.Box(-1, 1))
 OBJECT_MOTION = "object_motion"  # (horizon, 9): translation + 6D rotation, aligned with the action window
 
-# Zarr layout, DP3's names (docs/protocol.md §0, §1): data/<key>, meta/episode_ends.
+# Zarr layout, DP3's names (docs/protocol.md#data-layout-and-training-windows): data/<key>, meta/episode_ends.
 ZARR_DATA = "data"
 ZARR_META = "meta"
 ZARR_EPISODE_ENDS = "episode_ends"
@@ -34,7 +34,7 @@ ZARR_KEY = {
 }
 
 # Version of each suite's observation semantics. Bump when camera, crop, pose frame or body choice
-# changes, so that old demos and results are never silently mixed with new ones (style.md habit 8).
+# changes, so that old demos and results are never silently mixed with new ones.
 SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 4}  # dexart 2: floating base range 0.5 -> 1.0 m; 3: forearm along the arm; 4: arm contacts per link, per-point cloud noise
 
 # Run folder contents (mbabench.results owns their schemas).

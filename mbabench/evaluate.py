@@ -1,6 +1,6 @@
 """One evaluation protocol for every policy: DP3's multistep rollout, with the episodes run as a batch.
 
-DP3's `MultiStepWrapper` (docs/protocol.md §0, §6): the policy sees the last `n_obs_steps` = 2
+DP3's `MultiStepWrapper` (docs/protocol.md#data-layout-and-training-windows): the policy sees the last `n_obs_steps` = 2
 observations (at reset the first is repeated), predicts a chunk and the env executes
 `n_action_steps` = 8 of it; an episode ends at the env's end or after `spec.eval_steps` env steps.
 An episode's score follows its task's success rule (`spec.success`, or `spec.success_dp3` under
@@ -119,7 +119,7 @@ def env_kwargs(spec: TaskSpec, config: EvalConfig) -> dict:
     """What an evaluation env is built with. The dp3 protocol lives mostly in the rollout loop
     (unseeded resets, the deque quirk); what only the env can do, it does under its own `protocol`
     argument, passed where the suite has that protocol: DexArt's relaxed thresholds and bucket early
-    stop (protocol.md §1.3), Adroit's 0 / 0.5 / 1 `episode_score`. MetaWorld has no env-side DP3 option."""
+    stop (docs/protocol.md#dexart-in-dp3s-fork), Adroit's 0 / 0.5 / 1 `episode_score`. MetaWorld has no env-side DP3 option."""
     from mbabench.suites import env_protocols
 
     kwargs: dict = {"num_points": config.num_points}

@@ -27,7 +27,7 @@ PROTOCOLS = ("mbabench", "dp3")
 
 @dataclasses.dataclass(frozen=True)
 class TrainingConfig:
-    """DP3's optimisation (docs/protocol.md §2)."""
+    """DP3's optimisation (docs/protocol.md#optimiser-and-schedule)."""
 
     num_epochs: int = 3000
     batch_size: int = 128

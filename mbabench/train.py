@@ -1,4 +1,4 @@
-"""One training loop for all four policies: DP3's protocol (docs/protocol.md §2), resumable.
+"""One training loop for all four policies: DP3's protocol (docs/protocol.md#optimiser-and-schedule), resumable.
 
 `train_run` builds the policy from a profile, fits its normalizer on the demo store, trains with
 AdamW + diffusers' cosine schedule (warmup) + an EMA of the weights, evaluates the EMA policy at

@@ -3,11 +3,11 @@
 A window has `horizon` frames (16) starting at index -pad_before ... L-horizon+pad_after of an
 episode, with `pad_before = n_obs_steps - 1` and `pad_after = n_action_steps - 1`; out-of-range
 frames repeat the first/last frame, so an episode of length L gives L-7 windows
-(docs/protocol.md §0). Observations are returned for the first `n_obs_steps` frames only (the
+(docs/protocol.md#data-layout-and-training-windows). Observations are returned for the first `n_obs_steps` frames only (the
 policy never encodes the rest); actions and the object motion span the whole window.
 
 Motion alignment (`motion_lead`): the released MBA code predicts the object poses at the frames of
-its action window (cur+1 ... cur+T, padded with the episode's last pose; docs/protocol.md §4).
+its action window (cur+1 ... cur+T, padded with the episode's last pose; docs/protocol.md#mba).
 `action[k]` is executed after observing frame k and leads to frame k+1, so with `motion_lead=1`
 (default, `mba.motion_window=future`) `object_motion[k]` is the pose at frame k+1 (clipped to the
 episode per frame), the frame `action[k]` produces. Seen from the newest observation t (window frame

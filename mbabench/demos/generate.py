@@ -66,7 +66,7 @@ class TaskReport:
 def demo_env_kwargs(suite) -> dict:
     """How the env of demo generation (and of eval-expert, which scores its attempts) is built: a
     suite's `DEMO_PROTOCOL` where it has one. DP3 made its DexArt demos in its fork of DexArt, with
-    the relaxed success thresholds and the bucket's early stop (protocol.md §1.3, §8)."""
+    the relaxed success thresholds and the bucket's early stop (docs/protocol.md#dexart-in-dp3s-fork)."""
     protocol = getattr(suite, "DEMO_PROTOCOL", None)
     return {"protocol": protocol} if protocol else {}
 
@@ -203,7 +203,7 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
 
 
 def _store_attrs(spec: TaskSpec, suite, seed: int, kept_seeds: list[int], report: TaskReport, filter_demos: bool, env) -> dict:
-    """Everything needed to tell whether two stores are comparable (style.md habit 8)."""
+    """Everything needed to tell whether two stores are comparable."""
     from mbabench.results import code_version
 
     obs_space = getattr(env, "observation_space", None)

@@ -1,6 +1,6 @@
 """The demo store: one zarr per task in DP3's layout, plus `data/object_pose`.
 
-Layout (docs/protocol.md §0-§1): `data/<key>` arrays concatenated over episodes along time, and
+Layout (docs/protocol.md#data-layout-and-training-windows): `data/<key>` arrays concatenated over episodes along time, and
 `meta/episode_ends` (int64 cumulative end index per episode). Keys use DP3's names: `point_cloud`
 (T,N,6), `img` (T,H,W,3) uint8, `depth` (T,H,W), `state` (T,S), `action` (T,A), `full_state` (T,D)
 where the simulator has one, and ours, `object_pose` (T,7) = xyz + wxyz quaternion read from the

@@ -1,6 +1,6 @@
 """A privileged scripted expert for the four procedural DexArt tasks.
 
-Why it exists: DexArt's demos come from PPO checkpoints that are not public (docs/dexart.md §7), and a
+Why it exists: DexArt's demos come from PPO checkpoints that are not public (docs/dexart.md#ppo-expert), and a
 PPO expert retrained on our rebuild did not succeed within the budget a CPU machine allows. A
 hand-written controller on the privileged `full_state` proves that each task is solvable with the
 env's thresholds and reward untouched, and it records demos when no PPO checkpoint exists. It is a
@@ -43,7 +43,7 @@ from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
 
 # Standard Allegro right-hand limits in the env's finger order (joint_0,4,8,12, 1,5,9,13, 2,6,10,14,
-# 3,7,11,15; mbabench.suites.dexart.robot.FINGER_JOINTS), docs/dexart.md §3.4.
+# 3,7,11,15; mbabench.suites.dexart.robot.FINGER_JOINTS), docs/dexart.md#allegro-joint-limits.
 _LIMITS = {0: (-0.47, 0.47), 1: (-0.196, 1.61), 2: (-0.174, 1.709), 3: (-0.227, 1.618),
            12: (0.263, 1.396), 13: (-0.105, 1.163), 14: (-0.189, 1.644), 15: (-0.162, 1.719)}
 _ORDER = (0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15)

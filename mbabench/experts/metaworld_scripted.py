@@ -1,6 +1,6 @@
 """MetaWorld's own scripted experts (`metaworld.policies`), acting on the raw 39-d state.
 
-DP3 generates MetaWorld demos with these policies, without action noise (docs/protocol.md §1.1).
+DP3 generates MetaWorld demos with these policies, without action noise (docs/protocol.md#metaworld).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 DexArt trains PPO with a small PointNet on the point cloud + imagined hand points + robot state,
 10 SubprocVecEnvs, 2000 steps each per iteration, minibatch 500, 10 epochs, lr 1e-4, γ 0.99,
-λ 0.95, clip 0.2 (docs/dexart.md §7). We keep SB3 and those hyperparameters (profile `paper`), with
+λ 0.95, clip 0.2 (docs/dexart.md#ppo-expert). We keep SB3 and those hyperparameters (profile `paper`), with
 two changes, both because the expert only has to produce successful demonstrations, not be a
 vision policy itself:
 * the policy is an MLP on `full_state` (robot state + object pose, joint value, handle point and
@@ -44,7 +44,7 @@ LOG = "train_log.parquet"
 
 @dataclasses.dataclass(frozen=True)
 class PPOProfile:
-    """PPO settings; `paper` is DexArt's README command (docs/dexart.md §7.2)."""
+    """PPO settings; `paper` is DexArt's README command (docs/dexart.md#ppo-hyperparameters)."""
 
     total_timesteps: int  # env steps to train for (`--timesteps` overrides)
     n_envs: int  # parallel envs (SubprocVecEnv when > 1)
@@ -171,7 +171,7 @@ def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=N
             for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
                 self.any_success[i] |= bool(info.get("success", False))
                 if done:
-                    # DexArt's success: is_eval_done at any step of the episode (docs/dexart.md §7.3).
+                    # DexArt's success: is_eval_done at any step of the episode (docs/dexart.md#ppo-evaluation).
                     self.returns.append(float(info["episode"]["r"]))
                     self.successes.append(bool(self.any_success[i]))
                     self.any_success[i] = False

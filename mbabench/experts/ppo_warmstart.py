@@ -1,8 +1,8 @@
 """Warm-start the DexArt PPO expert from the scripted expert: behaviour cloning plus a fitted critic.
 
 Why: PPO from scratch on our rebuild learned to lift a laptop lid in 300k steps but never made the
-palm-and-two-fingers contact that success needs (DexArt trains for up to 1e8 steps, docs/dexart.md
-§7). The privileged scripted expert (`dexart_scripted`) succeeds on most episodes. Cloning its
+palm-and-two-fingers contact that success needs (DexArt trains for up to 1e8 steps,
+docs/dexart.md#ppo-hyperparameters). The privileged scripted expert (`dexart_scripted`) succeeds on most episodes. Cloning its
 successful episodes into PPO's Gaussian actor, and regressing the critic on their discounted
 returns, gives PPO a starting policy that already succeeds; PPO then fine-tunes it on the env's own
 reward. This is a **deviation** from DexArt (PPO from scratch), on by profile

@@ -2,8 +2,9 @@
 
 Both DP and DP3 (and MBA's object head) are this: given a global condition (B, C), learn and sample
 sequences (B, T, D) in normalized units. The scheduler is diffusers' `DDIMScheduler` with DP3's
-settings (docs/protocol.md §2): 100 training steps, squaredcos_cap_v2, clip_sample, set_alpha_to_one,
-steps_offset 0; DP3 predicts the clean `sample`, DP the noise (`epsilon`) (§3).
+settings (docs/protocol.md#noise-scheduler): 100 training steps, squaredcos_cap_v2, clip_sample,
+set_alpha_to_one, steps_offset 0; DP3 predicts the clean `sample`, DP the noise (`epsilon`)
+(docs/protocol.md#image-diffusion-policy-dp).
 """
 
 from __future__ import annotations

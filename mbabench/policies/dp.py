@@ -1,9 +1,9 @@
 """DP (image Diffusion Policy): a ResNet-18 GroupNorm image encoder on the shared diffusion policy.
 
-DP's CNN image settings (docs/protocol.md §3): ResNet-18 from scratch with GroupNorm, random crop in
-training and center crop in eval, agent_pos concatenated (512 + S per frame), the same UNet and
-DP3's training protocol, but `epsilon` prediction. The image size and crop for MetaWorld are [open]
-(§10; DP3 stored 128x128 renders); our suites render 84x84 for every task, so DP's 76-of-84 crop applies.
+DP's CNN image settings (docs/protocol.md#image-diffusion-policy-dp): ResNet-18 from scratch with
+GroupNorm, random crop in training and center crop in eval, agent_pos concatenated (512 + S per frame), the same UNet and
+DP3's training protocol, but `epsilon` prediction. The image size and crop for MetaWorld are open
+(docs/protocol.md#open-choices; DP3 stored 128x128 renders); our suites render 84x84 for every task, so DP's 76-of-84 crop applies.
 """
 
 from __future__ import annotations

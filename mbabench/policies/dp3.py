@@ -1,12 +1,12 @@
 """DP3 (3D Diffusion Policy): the point-cloud + state encoder on the shared diffusion policy.
 
-Defaults are DP3's `dp3.yaml` (docs/protocol.md §2): xyz PointNet to 64 + agent_pos MLP (64, 64),
+Defaults are DP3's `dp3.yaml` (docs/protocol.md#dp3-policy): xyz PointNet to 64 + agent_pos MLP (64, 64),
 2 obs frames -> 256-d condition, UNet (512, 1024, 2048), DDIM 100/10 with `sample` prediction.
 `simple_dp3_unet()` is Simple-DP3's smaller denoiser (down dims (128, 256, 384), one block per level).
 
 Per-task inputs (tasks.yaml): `imagined_points` appends DexArt's 96 imagined hand points
 (`imagin_robot`, xyz) to the scene cloud before the PointNet, as DP3's DP3Encoder does for DexArt
-(1024 + 96 points; protocol.md §1.3, §2); `point_cloud_norm` is `limits` (DP3's MetaWorld and Adroit:
+(1024 + 96 points; docs/protocol.md#dexart-in-dp3s-fork); `point_cloud_norm` is `limits` (DP3's MetaWorld and Adroit:
 min-max per channel) or `identity` (DP3's DexArt dataset leaves both clouds unnormalized).
 """
 

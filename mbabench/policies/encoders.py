@@ -14,7 +14,7 @@ from mbabench import constants as C
 
 
 class PointNetEncoderXYZ(nn.Module):
-    """DP3's point branch (docs/protocol.md §2): per-point MLP 3-64-128-256 with LayerNorm+ReLU, max-pool, Linear+LayerNorm to `out_dim`."""
+    """DP3's point branch (docs/protocol.md#encoder): per-point MLP 3-64-128-256 with LayerNorm+ReLU, max-pool, Linear+LayerNorm to `out_dim`."""
 
     def __init__(self, in_channels: int = 3, out_dim: int = 64, widths: tuple[int, ...] = (64, 128, 256)):
         super().__init__()
@@ -166,9 +166,9 @@ class ImageEncoder(nn.Module):
 
     The image is resized to `image_size` (if it differs), then randomly cropped to `crop_size`
     (per sample) in training and center-cropped in eval, then ImageNet-normalized.
-    DP crops 76 of 84 (docs/protocol.md §3); every suite renders 84x84 (tasks.yaml `image_size`), and
+    DP crops 76 of 84 (docs/protocol.md#image-diffusion-policy-dp); every suite renders 84x84 (tasks.yaml `image_size`), and
     the size and crop are profile fields (`cpu`: resized to 48, cropped to 44; the paper's DP setting
-    is [open], protocol.md §10). Official DP maps images to [-1, 1] before ImageNet normalisation; we
+    is [open], docs/protocol.md#open-choices). Official DP maps images to [-1, 1] before ImageNet normalisation; we
     normalise [0, 1] directly, a fixed affine change of the input that the first convolution absorbs
     and that both DP arms share.
     """

@@ -8,14 +8,14 @@ MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host `Dif
   the host's stacked observation features as condition; trained with MSE on the ground-truth
   `object_motion` of the window. By default (`rotation_normalization=limits`) all 9 dims are min-max
   normalized to [-1, 1] like DP3's other keys (the official code leaves the 6D rotation raw;
-  protocol.md §4 leaves this [open]; one limits normalizer is the simpler, DP3-consistent choice);
+  docs/protocol.md#mba leaves this [open]; one limits normalizer is the simpler, DP3-consistent choice);
 * a **fusion** of the motion into the action head's condition:
   - `paper` (default): flatten (T, 9) -> MLP (T*9, 32, 32) -> concatenated to the observation
     features, so the action UNet's condition is obs_feature_dim + 32. This is what the paper's
     text specifies, and it keeps the host's observation condition intact (the host with MBA differs
     from the host only by an added 32-d input);
   - `official`: MLP over [obs features || flattened motion] -> obs_feature_dim -> obs_feature_dim
-    whose output *replaces* the condition, as the released real-robot code does (protocol.md §4).
+    whose output *replaces* the condition, as the released real-robot code does (docs/protocol.md#mba).
 * **training as the official code**: the action head is conditioned on motion *sampled* from the
   object head under `no_grad` (so training matches inference); `teacher_forcing=True` conditions on
   the ground truth instead, skipping the sampling chain (cheaper; see the report for the measured cost).
@@ -65,7 +65,7 @@ class MBAConfig:
     rotation_normalization: str = "limits"
     """`limits`: DP3's min-max normaliser on all 9 motion dims (ours); `raw`: the 6D rotation left as it
     is, translation min-maxed on the demos (the released MBA code leaves the rotation raw too, but
-    scales translation with fixed workspace bounds). protocol.md §4 leaves it open. With `limits` a
+    scales translation with fixed workspace bounds). docs/protocol.md#mba leaves it open. With `limits` a
     rotation entry that barely varies in the demos is stretched to [-1, 1] (bin-picking's first entry:
     range 0.0015, x1319), and one below the normaliser's 1e-4 range counts as constant"""
 

@@ -1,6 +1,6 @@
 """Per-channel min-max normalization to [-1, 1], fitted on the demo store and saved in the state dict.
 
-This is DP3's `LinearNormalizer` in `limits` mode (docs/protocol.md §2): for each key, each channel
+This is DP3's `LinearNormalizer` in `limits` mode (docs/protocol.md#normalizer): for each key, each channel
 of the last dimension maps [min, max] to [-1, 1]; a channel whose range is below `range_eps` is
 only shifted (to 0). Scale and offset are buffers, so a checkpoint restores them with the weights.
 """

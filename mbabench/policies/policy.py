@@ -72,7 +72,7 @@ class DiffusionPolicy(nn.Module):
         return {"loss": loss, "loss_action": loss}
 
     def chunk(self, naction: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Normalized (B, T, A) -> the executed slice t ... t+Ta-1 (indices To-1 ...) in env units (protocol.md §0)."""
+        """Normalized (B, T, A) -> the executed slice t ... t+Ta-1 (indices To-1 ...) in env units (docs/protocol.md#data-layout-and-training-windows)."""
         action_pred = self.normalizer.unnormalize(C.ACTION, naction)
         start = self.n_obs_steps - 1
         return {"action": action_pred[:, start : start + self.n_action_steps], "action_pred": action_pred}

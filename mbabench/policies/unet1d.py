@@ -1,6 +1,6 @@
 """The conditional 1-D temporal UNet of Diffusion Policy / DP3, with FiLM conditioning.
 
-Architecture (docs/protocol.md §2): a sinusoidal diffusion-step embedding (dim `step_embed_dim`)
+Architecture (docs/protocol.md#denoiser): a sinusoidal diffusion-step embedding (dim `step_embed_dim`)
 -> Linear(d, 4d) -> Mish -> Linear(4d, d), concatenated with the global (observation) condition;
 every residual block is Conv1d-GroupNorm-Mish twice, with FiLM (Mish -> Linear -> per-channel scale
 and bias) applied after the first conv block and a 1x1 residual conv when the width changes. Each

@@ -1,16 +1,16 @@
 """Run folders -> the summary (one row per run) and the aggregate (per task and per group x policy).
 
   per run      top-5 = mean of the 5 best evaluation success rates (DP3's final `SR_test_L5`,
-               protocol.md §6), final = the last evaluation, best epoch = the first epoch reaching the max;
+               docs/protocol.md#top-5), final = the last evaluation, best epoch = the first epoch reaching the max;
   per task     mean and std over seeds, n seeds, a 95% t-interval and a 95% percentile-bootstrap interval
                over seeds (boot95_*; every resample enumerated for n ≤ 6 seeds, see stats.bootstrap_ci);
-  per group    mean over the group's tasks of the per-task means (protocol.md §9 derives the paper's
+  per group    mean over the group's tasks of the per-task means (docs/protocol.md#the-papers-numbers derives the paper's
                Table 1 this way, and so does "Average (57)": a mean over all 57 tasks, not over groups);
                ± is the mean over tasks of the per-task std, the convention that reproduces the paper's
                Table 1 from its per-task numbers; the group's 95% CI is a t-interval over seeds of the
                per-seed group means (seed k's group score = mean over tasks of seed k's top-5), and the
                bootstrap interval over the same per-seed group means.
-Std over seeds is the sample std (ddof=1); DP3 and the paper do not say which (protocol.md §6, §10.4).
+Std over seeds is the sample std (ddof=1); DP3 and the paper do not say which (docs/protocol.md#open-choices).
 """
 
 from __future__ import annotations

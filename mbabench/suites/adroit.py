@@ -2,7 +2,8 @@
 
 DP3 (and the VRL3 expert it used) ran the mj_envs **v0** tasks on mujoco-py 2.1; we run the
 gymnasium-robotics **v1** ports and put the v0 semantics back where they differ
-(docs/vrl3.md §2.6, docs/protocol.md §1.2). Every difference, and what this module does about it:
+(docs/vrl3.md#from-v0-to-gymnasium-robotics-v1, docs/protocol.md#adroit). Every difference, and what this
+module does about it:
 
 * Cameras. The v0 XMLs add a downward `top` camera to hammer (pos (0,0,1.1)) and door (pos (0,0,1.5)),
   euler (0,0,3.14); v1 has none. We add it to the model at load time (`mujoco.MjSpec`, before the
@@ -16,7 +17,7 @@ gymnasium-robotics **v1** ports and put the v0 semantics back where they differ
 * Success per raw step: v1 uses door θ >= 1.35 and pen (dist < 0.075 and cos > 0.95). We recompute
   v0's flags from the simulator: door θ > 1.4, hammer ‖nail − goal‖ < 0.01, pen cos > 0.95 only.
 * Reward: v1's sparse reward is 10/−0.1 and its dense rewards differ from v0 (palm-distance sign). We
-  return v0's sparse rewards (docs/vrl3.md §2.3), summed over the action repeat and rescaled by VRL3's
+  return v0's sparse rewards (docs/vrl3.md#rewards-and-goal-flags), summed over the action repeat and rescaled by VRL3's
   1/100, 1/20, 1/50, because that is what the VRL3 expert was trained on. Policies never see rewards.
 * Image orientation: mujoco-py gave VRL3/DP3 an upside-down buffer; `mujoco.Renderer` returns an
   upright image, which we keep (we retrain the expert, so bit-exact images do not matter).
@@ -26,7 +27,7 @@ gymnasium-robotics **v1** ports and put the v0 semantics back where they differ
   frame** and crop there with bounds chosen to the same effect (drop the table/floor, keep hand and
   objects; tasks.yaml). The object pose is read in the same world frame, so the two agree exactly.
 * Pen demos: DP3 records pen demos for 100 policy steps, the second half at action repeat 1 after the
-  v0 time limit (protocol.md §1.2). We record 50 steps at a constant repeat of 2, like evaluation.
+  v0 time limit (docs/protocol.md#adroit). We record 50 steps at a constant repeat of 2, like evaluation.
 * Reset randomness: mj_envs seeds from OS entropy (irreproducible); we seed through gymnasium.
   DP3's generator also builds a fresh env per demo; we reuse one env with seeded resets.
 * Simulator: mujoco 3.3 instead of MuJoCo 2.1; contact details can differ slightly.
@@ -36,11 +37,11 @@ Scoring. `info["success"]` is the v0 goal flag after the policy step (its last r
 evaluation (> 25 / > 25 / > 20 per episode) and DP3's demo filter (`keep_demo`, >= 10) sum.
 `info["episode_score"]` is the score the episode gets if it ends now: under `protocol="dp3"` the mean of
 the last two policy-step flags (DP3's runner keeps the last 2 infos of its MultiStepWrapper, so an
-episode scores 0, 0.5 or 1, protocol.md §1.2); under the default `protocol="mbabench"` the plain flag
+episode scores 0, 0.5 or 1, docs/protocol.md#adroit); under the default `protocol="mbabench"` the plain flag
 at this step (end-of-episode success, 0 or 1). `mbabench.evaluate` computes the same from the
 per-step `success` flags. (Reading DP3's runner, each kept info carries the flag of its step's last
-raw sub-step; protocol.md's phrase "last 2 raw-step flags" could also mean the two sub-steps of the
-final policy step. The two readings differ only when the goal flips inside the final step.)
+raw sub-step; reading the two flags as the two raw sub-steps of the final policy step instead differs
+only when the goal flips inside that step.)
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ def _v0_env_class(spec: TaskSpec):
         if spec.name == "pen":
             mj_spec.geom("pen").rgba[3] = 1.0  # v0 draws the pen opaque
         model = mj_spec.compile()
-        model.vis.quality.offsamples = 0  # no MSAA: ~10x cheaper on llvmpipe (docs/probe.md §2)
+        model.vis.quality.offsamples = 0  # no MSAA: ~10x cheaper on llvmpipe (docs/platform.md#mujoco-rendering-on-cpu)
         return model, mujoco.MjData(model)
 
     return type(f"{base.__name__}V0Camera", (base,), {"_initialize_simulation": _initialize_simulation})
@@ -218,7 +219,7 @@ class AdroitEnv(gym.Env):
 
     # ------------------------------------------------------------------ v0 task semantics
     def _goal_and_reward(self) -> tuple[bool, float]:
-        """v0's per-raw-step goal flag and sparse reward (docs/vrl3.md §2.3), from the simulator state."""
+        """v0's per-raw-step goal flag and sparse reward (docs/vrl3.md#rewards-and-goal-flags), from the simulator state."""
         d, sim = self.data, self.sim
         name = self.task_spec.name
         if name == "hammer":
@@ -304,7 +305,7 @@ def make_env(spec: TaskSpec, seed: int | None = None, *, num_points: int | None 
 
 
 def keep_demo(step_infos: list[dict]) -> bool:
-    """DP3's Adroit demo filter: the goal was achieved on >= 10 raw sub-steps over the episode (protocol.md §1.2)."""
+    """DP3's Adroit demo filter: the goal was achieved on >= 10 raw sub-steps over the episode (docs/protocol.md#adroit)."""
     return sum(int(i.get("goal_achieved_substeps", 0)) for i in step_infos) >= MIN_GOAL_SUBSTEPS
 
 

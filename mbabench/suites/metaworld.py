@@ -11,7 +11,7 @@ Observation (see `mbabench.suites.base` for the contract):
   full_state  (39,) float32   MetaWorld's raw goal-observable observation (what the scripted expert reads)
   object_pose (7,) float32    world xyz + wxyz quaternion of body `spec.object`, read from MuJoCo
 
-Deviations from DP3 (docs/protocol.md §1.1), each explained where it happens:
+Deviations from DP3 (docs/protocol.md#metaworld), each explained where it happens:
   * the point cloud is back-projected with corner2's real pose into the world frame, and cropped by
     world-frame bounds (tasks.yaml: everything 2 mm above the table top), instead of DP3's
     camera-frame cloud with a hand-tuned rotation whose crop removes the table only roughly;
@@ -43,7 +43,7 @@ import mujoco  # noqa: E402
 from mbabench.suites.base import ObservedKeys, VideoFrame  # noqa: E402
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample  # noqa: E402
 
-# DP3 moves corner2 closer to the table and sets the clip planes (docs/protocol.md §1.1).
+# DP3 moves corner2 closer to the table and sets the clip planes (docs/protocol.md#metaworld).
 CAMERA_POS = (0.6, 0.295, 0.8)
 ZNEAR, ZFAR = 0.1, 1.5  # fractions of model.stat.extent, as MuJoCo defines them
 PROTOCOLS = ("mbabench",)
@@ -118,7 +118,7 @@ def upright(img: np.ndarray) -> np.ndarray:
     """corner2 frames as read from OpenGL, bottom-up and with corner2's 180° roll, turned upright.
 
     OpenGL rows are bottom-up (a vertical flip), and corner2 is rolled by 180° in the MetaWorld
-    scene (another flip of both axes, docs/probe.md §2), so upright = a horizontal flip.
+    scene (another flip of both axes, docs/platform.md#mujoco-rendering-on-cpu), so upright = a horizontal flip.
     """
     return np.ascontiguousarray(img[:, ::-1])
 

@@ -7,7 +7,7 @@ MetaWorld and Adroit both render this way. Written on MuJoCo's GL context + MjrC
 * one pass gives both buffers (`Renderer` renders RGB and depth in two passes): half the cost;
 * depth is read with a reversed Z buffer (`mjDEPTH_ZEROFAR`), precise at range;
 * shadows, reflections and multisampling are off: on CPU (Mesa llvmpipe) they cost ~10x and add
-  nothing the policies need (docs/probe.md §2);
+  nothing the policies need (docs/platform.md#mujoco-rendering-on-cpu);
 * `close()` frees the MjrContext with its own GL context current (`Renderer.close()` destroys the
   GL context first, so its GL objects get freed in whichever context is current, another env's).
 

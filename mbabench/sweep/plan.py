@@ -2,7 +2,7 @@
 
 A plan is data, not a process: the local and Ray executors consume the same list of `RunKey`s, and
 each key names its run folder (`results.RunKey.folder`), so re-running a command finds its runs
-again (docs/style.md habit 11).
+again.
 """
 
 from __future__ import annotations

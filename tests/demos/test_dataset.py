@@ -27,7 +27,7 @@ def test_window_and_split_counts_match_dp3(tmp_path):
     path = _store(tmp_path / "s.zarr")
     train = DemoDataset(path, with_object_motion=True)
     val = train.split_view("val")
-    # 10 demos: DP3 holds one out (seed 42) and trains on 9 x (200 - 7) = 1737 windows (protocol.md §2).
+    # 10 demos: DP3 holds one out (seed 42) and trains on 9 x (200 - 7) = 1737 windows (docs/protocol.md#data-layout-and-training-windows).
     assert len(train.episodes) == 9 and len(train) == 9 * 193 == 1737
     # DP3's get_val_mask draws the held-out episodes with np.random.default_rng(42).choice: episode 0 of 10,
     # episodes 8 and 77 of 100 (pinned here, so a change of seed or rule fails instead of moving both sides)

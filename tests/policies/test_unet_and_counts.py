@@ -1,4 +1,4 @@
-"""Parameter counts against an independent analytic count of DP3's ConditionalUnet1D (docs/protocol.md §2)."""
+"""Parameter counts against an independent analytic count of DP3's ConditionalUnet1D (docs/protocol.md#denoiser)."""
 
 import pytest
 import torch

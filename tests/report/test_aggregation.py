@@ -44,7 +44,7 @@ def test_paper_only_group_means_equal_the_csv_per_task_means(tmp_path):
             members = csv[(csv.policy == policy) & (csv.group == group if group != "all" else True)]
             assert paper.loc["group", group, policy]["mean"] == pytest.approx(members["mean"].mean())
             assert paper.loc["group", group, policy]["std"] == pytest.approx(members["std"].mean())
-    # docs/protocol.md §9, to one decimal (half-up, as the paper rounds).
+    # docs/protocol.md#the-papers-numbers, to one decimal (half-up, as the paper rounds).
     expected = {"adroit": (68.3, 79.7, 31.7, 64.0), "dexart": (53.5, 52.3, 22.8, 29.0), "easy": (90.9, 91.3, 83.6, 84.1),
                 "medium": (61.6, 75.3, 31.1, 57.8), "hard": (29.7, 36.2, 9.0, 23.8), "very_hard": (49.0, 86.8, 26.6, 79.8),
                 "all": (71.3, 78.7, 53.6, 67.4)}

@@ -306,7 +306,7 @@ def _stand_in_assets(root, task, with_positions=True):
 
 
 def test_original_faucet_assets_take_the_switch_links_origin_as_the_handle(tmp_path, monkeypatch):
-    """DexArt's faucet handle point is the `switch` link's origin (docs/dexart.md §4.2), not the highest
+    """DexArt's faucet handle point is the `switch` link's origin (docs/dexart.md#faucet), not the highest
     vertex of the handle, which the original-assets path used for every task."""
     _stand_in_assets(tmp_path, "faucet")
     monkeypatch.setenv(O.ASSETS_ENV, str(tmp_path))

@@ -1,4 +1,4 @@
-"""The VRL3 agent: encoder + actor + twin critic + target critic, with VRL3's stage-2/3 update (docs/vrl3.md §6-§8)."""
+"""The VRL3 agent: encoder + actor + twin critic + target critic, with VRL3's stage-2/3 update (docs/vrl3.md#losses)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from mbabench.experts.vrl3.networks import Actor, Critic, RandomShift, ResNet6En
 
 
 class VRL3Agent(nn.Module):
-    """Encoder + actor + twin critic + target critic, with VRL3's stage-2/3 update (docs/vrl3.md §6-§8)."""
+    """Encoder + actor + twin critic + target critic, with VRL3's stage-2/3 update (docs/vrl3.md#losses)."""
 
     def __init__(self, action_dim: int, sensor_dim: int, profile: VRL3Profile, device: str = "cpu"):
         super().__init__()
@@ -55,7 +55,7 @@ class VRL3Agent(nn.Module):
         next_image = self.aug(batch["next_image"].float())
         h = self.features(image, batch["sensor"])
         with torch.no_grad():
-            next_h = self.features(next_image, batch["next_sensor"])  # no target encoder (§4.2)
+            next_h = self.features(next_image, batch["next_sensor"])  # no target encoder (docs/vrl3.md#actor-and-critic)
         metrics = self._update_critic(h, batch["action"], batch["reward"], batch["discount"], next_h, std,
                                       conservative=stage == 2)
         bc_weight = p.stage2_bc_weight if stage == 2 else 0.0

@@ -1,4 +1,4 @@
-"""VRL3 hyperparameters (docs/vrl3.md §10): the `paper`, `cpu` and `smoke` profiles, file names, success rule."""
+"""VRL3 hyperparameters (docs/vrl3.md#hyperparameters): the `paper`, `cpu` and `smoke` profiles, file names, success rule."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from mbabench.errors import MbabenchError
 CHECKPOINT = "checkpoint.pt"
 LOG = "vrl3_log.parquet"
 PROFILE_FILE = "profile.json"
-# VRL3's evaluation success: raw sub-steps with the goal achieved must exceed this (docs/vrl3.md §2.2).
+# VRL3's evaluation success: raw sub-steps with the goal achieved must exceed this (docs/vrl3.md#the-adroit-v0-tasks).
 SUCCESS_SUBSTEPS = {"hammer": 25, "door": 25, "pen": 20}
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -17,7 +17,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 @dataclasses.dataclass(frozen=True)
 class VRL3Profile:
-    """VRL3 hyperparameters (docs/vrl3.md §10); `paper` is the released config, the others shrink it."""
+    """VRL3 hyperparameters (docs/vrl3.md#hyperparameters); `paper` is the released config, the others shrink it."""
 
     name: str
     frames: int
@@ -46,7 +46,7 @@ class VRL3Profile:
     cql_n_random: int = 10
     stage2_bc_weight: float = 0.0
     """stage 2 only: + this x MSE(actor mean, demo action) in the actor loss (VRL3's `stage2_bc_weight`, 0 in its
-    released config; docs/vrl3.md §6)"""
+    released config; docs/vrl3.md#stage-2-offline)"""
     safe_q_threshold: float = 200.0
     safe_q_factor: float = 0.5
     pretanh_threshold: float = 5.0

@@ -1,4 +1,4 @@
-"""VRL3's networks: the resnet6_32channel encoder, actor, twin critic, action noise, safe-Q and random shift (docs/vrl3.md §4-§8)."""
+"""VRL3's networks: the resnet6_32channel encoder, actor, twin critic, action noise, safe-Q and random shift (docs/vrl3.md#networks)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ class ResNet6Encoder(nn.Module):
     """VRL3's resnet6_32channel with the fc head removed: (B, 3, 84, 84) uint8-range -> (B, 256).
 
     Stem 3x3 s2 (no padding, bias) -> 41x41, then four one-conv blocks (3x3, BN, ReLU, no skip)
-    32 -> 32, 64 (s2), 128 (s2), 256 (s2) -> 6x6, global average pool (docs/vrl3.md §4.1).
+    32 -> 32, 64 (s2), 128 (s2), 256 (s2) -> 6x6, global average pool (docs/vrl3.md#encoder).
     """
 
     repr_dim = 256
@@ -119,7 +119,7 @@ def sample_action(mu: torch.Tensor, std: float, clip: float | None = None) -> to
 
 
 def safe_q_target(y: torch.Tensor, threshold: float, factor: float) -> torch.Tensor:
-    """VRL3's safe-Q: targets above threshold + 1 become threshold + (y - threshold)^factor (docs/vrl3.md §8.1)."""
+    """VRL3's safe-Q: targets above threshold + 1 become threshold + (y - threshold)^factor (docs/vrl3.md#critic-loss)."""
     over = y > threshold + 1
     soft = threshold + (y - threshold).clamp(min=1.0).pow(factor)
     return torch.where(over, soft, y)

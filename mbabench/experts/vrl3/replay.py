@@ -1,4 +1,4 @@
-"""Episode-uniform n-step replay (docs/vrl3.md §9), in memory."""
+"""Episode-uniform n-step replay (docs/vrl3.md#replay-buffer), in memory."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from mbabench.errors import MbabenchError
 
 
 class ReplayBuffer:
-    """Episode-uniform n-step replay (docs/vrl3.md §9), in memory, FIFO by episode.
+    """Episode-uniform n-step replay (docs/vrl3.md#replay-buffer), in memory, FIFO by episode.
 
     VRL3 writes episodes to files read by 4 loader workers; the sampling rule is the same: an episode
     uniformly, then a start index uniformly. Each episode holds L+1 observations and L transitions.

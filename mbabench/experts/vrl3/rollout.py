@@ -38,7 +38,7 @@ def run_episode(env, agent: VRL3Agent, seed: int, std: float | None) -> tuple[di
         sensors.append(obs[C.AGENT_POS])
         actions.append(a)
         rewards.append(r)
-        discounts.append(0.0 if terminated else 1.0)  # time-limit ends keep discount 1 (§2.4)
+        discounts.append(0.0 if terminated else 1.0)  # time-limit ends keep discount 1 (docs/vrl3.md#the-wrapper-per-agent-step)
         ret += r
         goal += info["goal_achieved_substeps"]
         done = terminated or truncated
@@ -113,7 +113,7 @@ def demo_episodes(demos: Path | list[dict], spec: TaskSpec, seed: int) -> list[d
 
 
 def replay_demos(spec: TaskSpec, paths: list[dict], seed: int) -> list[dict[str, np.ndarray]]:
-    """Render demos into replay episodes as VRL3 does: action repeat 1, reset to the demo's initial state (§2.5)."""
+    """Render demos into replay episodes as VRL3 does: action repeat 1, reset to the demo's initial state (docs/vrl3.md#human-demos)."""
     demo_spec = dataclasses.replace(spec, action_repeat=1, episode_length=10**9)
     env = _make_env(demo_spec)
     out = []

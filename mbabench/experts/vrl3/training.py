@@ -1,4 +1,4 @@
-"""The VRL3 training loop: optional stage 2 on demos, then stage 3 online, resumable (docs/vrl3.md §1)."""
+"""The VRL3 training loop: optional stage 2 on demos, then stage 3 online, resumable (docs/vrl3.md#three-stages)."""
 
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ from mbabench.tasks import TaskSpec
 from .scene import PROTOCOLS  # the suite contract's list (scene.py needs no SAPIEN)
 
 # Demos are made, and experts scored for them (eval-expert), in DP3's fork of DexArt: its relaxed
-# success thresholds and the bucket's early stop (docs/protocol.md §1.3, §8). PPO trains upstream.
+# success thresholds and the bucket's early stop (docs/protocol.md#dexart-in-dp3s-fork). PPO trains upstream.
 DEMO_PROTOCOL = "dp3"
 
 # Demo generation gives up after this many attempts per demo (mbabench.demos.generate's default is
@@ -26,7 +26,7 @@ MAX_ATTEMPTS_PER_DEMO = 5
 def use_local_lavapipe() -> None:
     """Point Vulkan at the lavapipe that scripts/install-vulkan.sh unpacks, if the user set nothing.
 
-    SAPIEN cannot render with Debian 12's own lavapipe (docs/probe.md §4). On NVIDIA machines, or
+    SAPIEN cannot render with Debian 12's own lavapipe (docs/platform.md#sapien-on-cpu). On NVIDIA machines, or
     when VK_ICD_FILENAMES is already set, this does nothing.
     """
     if os.environ.get("VK_ICD_FILENAMES") or Path("/proc/driver/nvidia").exists():
@@ -47,7 +47,7 @@ def make_env(spec: TaskSpec, seed: int | None = None, *, num_points: int | None 
 
 
 def keep_demo(step_infos: list[dict]) -> bool:
-    """DP3 keeps a DexArt episode when `is_eval_done` held at any step (docs/dexart.md §8.2)."""
+    """DP3 keeps a DexArt episode when `is_eval_done` held at any step (docs/dexart.md#how-dp3-made-its-demos)."""
     return any(bool(info.get("success")) for info in step_infos)
 
 

@@ -1,7 +1,7 @@
 """The four DexArt tasks on SAPIEN 3: randomization, physics and control, rewards, success.
 
-Follows docs/dexart.md §1-§5 (upstream DexArt) with DP3's fork changes under `protocol="dp3"`
-(docs/protocol.md §1.3). Where we deviate, the comment says so and why. One `DexArtEnv` serves all
+Follows docs/dexart.md (upstream DexArt) with DP3's fork changes under `protocol="dp3"`
+(docs/protocol.md#dexart-in-dp3s-fork). Where we deviate, the comment says so and why. One `DexArtEnv` serves all
 four tasks; the per-task facts live in `scene.TASKS` and in `objects.py`. The scene it builds
 (table, hand, camera, objects) is `scene.DexArtScene`; what it observes is
 `observations.DexArtObservations`.
@@ -45,7 +45,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         self.horizon = spec.episode_length
         self.instances = O.instances(self.task, split)
         # DP3's fork relaxes laptop/faucet/bucket thresholds and ends bucket episodes at early_done
-        # (docs/protocol.md §1.3). "mbabench" and "dexart" keep upstream DexArt's.
+        # (docs/protocol.md#dexart-in-dp3s-fork). "mbabench" and "dexart" keep upstream DexArt's.
         dp3 = protocol == "dp3"
         self.success_threshold = self.setting.success_dp3 if dp3 else self.setting.success_upstream
         self.lift_threshold = self.setting.lift_dp3 if dp3 else self.setting.lift_upstream
@@ -81,7 +81,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         rng = self._rng
         s = self.setting
         n = len(self.instances)
-        # Laptop samples its instance, the others step through the list (docs/dexart.md §1); a
+        # Laptop samples its instance, the others step through the list (docs/dexart.md#the-four-tasks); a
         # seeded reset starts the cycle at `seed mod n` so that seeded episodes are reproducible.
         if options and "instance" in options:
             index = int(options["instance"]) % n
@@ -106,7 +106,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
             j.set_drive_target(float(q))
             j.set_drive_velocity_target(0.0)
         # Object joints and pose. DexArt draws these from the global NumPy RNG; we use the env's
-        # seeded generator (docs/dexart.md §4.7) so that a seed fixes the episode.
+        # seeded generator (docs/dexart.md#reset-and-randomness) so that a seed fixes the episode.
         q = np.zeros(self.object.dof, dtype=np.float32)
         q[self.joint_index] = inst.left + s.start_offset
         self.object.set_qpos(q)
@@ -119,7 +119,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
             self.object.set_root_angular_velocity(np.zeros(3))
         if self.camera is not None:
             # DexArt's pc_noise camera jitter per reset: N(0, 0.015 m) position and N(0, 0.05 rad)
-            # per euler angle, in the camera frame (docs/dexart.md §5.2).
+            # per euler angle, in the camera frame (docs/dexart.md#point-cloud-and-camera).
             from transforms3d.euler import euler2quat
 
             jitter = self._sapien.Pose(rng.normal(0, 0.015, 3), euler2quat(*rng.normal(0, 0.05, 3)))
@@ -144,7 +144,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         if a.shape != (22,):
             raise MbabenchError(f"{self.task_spec.id}: action must have shape (22,), got {a.shape}")
-        # docs/dexart.md §3.3: a[0:6] palm spatial velocity -> damped least squares -> PD targets
+        # docs/dexart.md#actions-and-inverse-kinematics: a[0:6] palm spatial velocity -> damped least squares -> PD targets
         # q + q̇·dt with velocity target q̇; a[6:22] absolute finger targets on the joint limits.
         qpos = self.robot.get_qpos().astype(np.float64)
         v = a[:6] * R.PALM_VELOCITY_LIMIT
@@ -170,7 +170,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         success = self._success()
         terminated = self._early_done()
         truncated = self.t >= self.horizon and not terminated
-        # DexArt marks the time limit as a real terminal for SB3 (docs/dexart.md §4.6); gymnasium's
+        # DexArt marks the time limit as a real terminal for SB3 (docs/dexart.md#episode-end); gymnasium's
         # truncated flag lets SB3 bootstrap instead, the correct treatment of a time limit.
         return self._observation(), float(reward), bool(terminated), bool(truncated), self._info(success)
 
@@ -190,7 +190,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         self.joint_qd = float(self.object.get_qvel()[self.joint_index])
         s = self.setting
         if self.task == "faucet":
-            self.progress = abs(self.joint_q)  # openness o = |q| in radians (docs/dexart.md §1)
+            self.progress = abs(self.joint_q)  # openness o = |q| in radians (docs/dexart.md#the-four-tasks)
         else:
             span = abs(inst.left - inst.middle) - s.progress_margin
             self.progress = 1.0 - abs(self.joint_q - inst.middle) / span
@@ -208,7 +208,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
             self.stage = 3
 
     def _contacts(self):
-        """Per-group flags against the moving link, body contacts, and arm contacts (docs/dexart.md §4)."""
+        """Per-group flags against the moving link, body contacts, and arm contacts (docs/dexart.md#contacts-states-and-rewards)."""
         moving, body = np.zeros(5), np.zeros(5)
         arm_links: set[str] = set()
         for c in ([] if self._contacts_stale else self.scene.get_contacts()):
@@ -232,7 +232,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         self.finger_contact, self.body_contact = moving, body
         self.arm_contact = float(len(arm_links))  # arm links touching the object (laptop-style count; 1 link here)
 
-    # ------------------------------------------------------------------ rewards (docs/dexart.md §4)
+    # ------------------------------------------------------------------ rewards (docs/dexart.md#contacts-states-and-rewards)
     def _penalty(self) -> float:
         p_act = 0.01 * float(np.sum(np.clip(self.qvel, -1, 1) ** 2))
         p_ctrl = 1000.0 * self.cartesian_error**2
@@ -271,7 +271,7 @@ class DexArtEnv(DexArtScene, DexArtObservations, gym.Env):
         """z of the back-of-hand direction: DexArt's 0.2·palm_vector_z favours a palm-down hand.
 
         In the MS3 Allegro the palm faces the hand's +x (fingers curl that way), so the back of the
-        hand is -x; DexArt's `base_link` x axis is the back of the hand (docs/dexart.md §4.4).
+        hand is -x; DexArt's `base_link` x axis is the back of the hand (docs/dexart.md#bucket).
         """
         return float(-self.palm_rot[2, 0])
 

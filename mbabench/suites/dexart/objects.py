@@ -1,13 +1,13 @@
 """Articulated objects of the four DexArt tasks, written by mbabench as URDF text with primitives.
 
-DexArt's PartNet-Mobility instances come from a download that is not public (docs/dexart.md §0, §9).
-Each task here has a generator that turns a seeded draw of sizes (the ranges of docs/dexart.md §9.3)
+DexArt's PartNet-Mobility instances come from a download that is not public (docs/dexart.md#assets).
+Each task here has a generator that turns a seeded draw of sizes (the ranges of docs/dexart.md#procedural-objects)
 into one URDF; instance k of a split always has the same parameters, and the seen and unseen splits
 use different seeds with DexArt's split sizes (laptop 11/6, faucet 11/7, toilet 17/11, bucket 11/8).
 
 Every moving link has its frame origin on its joint axis, as in PartNet-Mobility URDFs, so DexArt's
 "link origin" handle points keep their meaning. `left` is the closed / folded joint value and
-`middle` the target; progress runs from 0 at the start pose to 1 at `middle` (docs/dexart.md §1).
+`middle` the target; progress runs from 0 at the start pose to 1 at `middle` (docs/dexart.md#the-four-tasks).
 
 `MBABENCH_DEXART_ASSETS=/path/to/dexart/assets` switches the instances to the original
 PartNet-Mobility objects (see `original_instances`).
@@ -27,7 +27,7 @@ from mbabench.errors import MbabenchError
 TASKS = ("laptop", "faucet", "toilet", "bucket")
 SPLIT_SIZES = {"laptop": (11, 6), "faucet": (11, 7), "toilet": (17, 11), "bucket": (11, 8)}
 _SPLIT_SEED = {"seen": 0, "unseen": 1}
-# PartNet-Mobility ids of DexArt's instances (docs/dexart.md §6), used with MBABENCH_DEXART_ASSETS.
+# PartNet-Mobility ids of DexArt's instances (docs/dexart.md#object-instances), used with MBABENCH_DEXART_ASSETS.
 PARTNET_IDS = {
     "laptop": ([11395, 11405, 11406, 11477, 11581, 11586, 9996, 10090, 10098, 10101, 10125],
                [9748, 9912, 9918, 9960, 9968, 9992]),
@@ -55,7 +55,7 @@ class ObjectInstance:
     body_link: str  # the root body (the bucket's lifted link)
     left: float  # start-side joint value (closed lid, folded handle)
     middle: float  # target joint value
-    handle_point: tuple[float, float, float]  # in the moving link's frame (docs/dexart.md §4)
+    handle_point: tuple[float, float, float]  # in the moving link's frame (docs/dexart.md#contacts-states-and-rewards)
     offset: tuple[float, float, float]  # object root position relative to the robot base
     densities: dict  # link name -> density (kg/m^3)
     joint_friction: float
@@ -88,7 +88,7 @@ def _robot(name: str, parts: list[str]) -> str:
 # is -x (laptop, faucet, bucket at yaw 0) or -y (toilet, which DexArt yaws by -90°).
 
 def _laptop(rng: np.random.Generator, name: str) -> ObjectInstance:
-    # docs/dexart.md §9.3: base 0.28-0.36 x 0.20-0.25 x 0.015-0.025 m; lid of the same footprint,
+    # docs/dexart.md#procedural-objects: base 0.28-0.36 x 0.20-0.25 x 0.015-0.025 m; lid of the same footprint,
     # 0.005-0.010 m thick; hinge on the far edge (+x), free edge toward the robot.
     depth, width = rng.uniform(0.28, 0.36), rng.uniform(0.20, 0.25)
     h, t = rng.uniform(0.015, 0.025), rng.uniform(0.005, 0.010)
@@ -105,7 +105,7 @@ def _laptop(rng: np.random.Generator, name: str) -> ObjectInstance:
         densities={"base": 500.0, "lid": 500.0}, joint_friction=5.0)
 
 
-# Deviation: DexArt sets joint friction 5 on every faucet joint (docs/dexart.md §1). In SAPIEN 3
+# Deviation: DexArt sets joint friction 5 on every faucet joint (docs/dexart.md#the-four-tasks). In SAPIEN 3
 # (PhysX 5) that coefficient scales with the joint's reaction force, so a finger pushing our short
 # (0.06-0.12 m), heavy (density 7800, ~0.7 kg) lever presses the joint harder than it turns it: the
 # lever locked (10 N·m applied for 1 s turned it 3e-4 rad; the scripted expert and PPO never moved
@@ -114,7 +114,7 @@ FAUCET_JOINT_FRICTION = 0.1
 
 
 def _faucet(rng: np.random.Generator, name: str) -> ObjectInstance:
-    # docs/dexart.md §9.3: base disc r 0.03-0.05, column 0.10-0.25 m, spout 0.10-0.20 m; lever
+    # docs/dexart.md#procedural-objects: base disc r 0.03-0.05, column 0.10-0.25 m, spout 0.10-0.20 m; lever
     # 0.06-0.12 m long, 0.015-0.025 m thick, on top of the column, vertical axis, |q| > 1.5 reachable.
     r, height, spout = rng.uniform(0.03, 0.05), rng.uniform(0.10, 0.25), rng.uniform(0.10, 0.20)
     lever, thick = rng.uniform(0.06, 0.12), rng.uniform(0.015, 0.025)
@@ -139,7 +139,7 @@ def _faucet(rng: np.random.Generator, name: str) -> ObjectInstance:
 
 
 def _toilet(rng: np.random.Generator, name: str) -> ObjectInstance:
-    # docs/dexart.md §9.3: bowl 0.35-0.45 wide, 0.45-0.60 deep, 0.35-0.45 high, tank behind; lid
+    # docs/dexart.md#procedural-objects: bowl 0.35-0.45 wide, 0.45-0.60 deep, 0.35-0.45 high, tank behind; lid
     # 0.01-0.03 m thick; lateral hinge at the back of the bowl; front along local -y.
     width, depth, height = rng.uniform(0.35, 0.45), rng.uniform(0.45, 0.60), rng.uniform(0.35, 0.45)
     thick, tank = rng.uniform(0.01, 0.03), rng.uniform(0.15, 0.20)
@@ -163,13 +163,13 @@ def _toilet(rng: np.random.Generator, name: str) -> ObjectInstance:
 
 # A folded handle lies in the rim's plane, concentric with the wall. Suite version <= 2 had 0.016 m
 # from the handle's centre line to the wall, which left 6 mm beside a 1 cm bar: no finger fits
-# between them to hook the folded handle. 0.036 m leaves room for a finger (docs/dexart.md §9.3
+# between them to hook the folded handle. 0.036 m leaves room for a finger (docs/dexart.md#procedural-objects
 # says "radius ≈ bucket radius"; real bucket handles pivot on lugs outside the rim).
 HANDLE_CLEARANCE = 0.036
 
 
 def _bucket(rng: np.random.Generator, name: str) -> ObjectInstance:
-    # docs/dexart.md §9.3: open cylinder r 0.10-0.15, h 0.15-0.25 from a bottom disc and 12-16 wall
+    # docs/dexart.md#procedural-objects: open cylinder r 0.10-0.15, h 0.15-0.25 from a bottom disc and 12-16 wall
     # boxes; a semicircular handle of the bucket's radius from 10 segments, revolute about the axis
     # through two lugs, [-pi/2, pi/2]; total mass ~0.5-1 kg.
     r, height = rng.uniform(0.10, 0.15), rng.uniform(0.15, 0.25)
@@ -203,7 +203,7 @@ def _bucket(rng: np.random.Generator, name: str) -> ObjectInstance:
     ]
     # Shell volume ≈ bottom + walls; pick the density that makes the body weigh ~0.7 kg and the
     # handle ~0.1 kg (DexArt's 7800 applied to PartNet convex pieces of unknown volume; a solid steel
-    # shell of these sizes would be several kg, beyond the 10 N finger drives, docs/dexart.md §9.3).
+    # shell of these sizes would be several kg, beyond the 10 N finger drives, docs/dexart.md#procedural-objects).
     body_volume = (1.6 * r) ** 2 * 0.01 + n_wall * wall * chord * height + 2 * (arc_r - r + 0.01) * 0.02**2
     handle_volume = n_seg * (2 * seg_r) ** 2 * (np.pi * arc_r / n_seg + seg_r)
     # left: folded down toward +x in the bucket frame, i.e. toward the robot once DexArt's 180° yaw
@@ -238,14 +238,14 @@ def instances(task: str, split: str = "seen") -> list[ObjectInstance]:
 
 
 # ----------------------------------------------------------------------------- original assets
-# DexArt's asset folder (docs/dexart.md §1, §4, §9.1): sapien/<id>/mobility.urdf (bucket:
+# DexArt's asset folder (docs/dexart.md#rebuilding-without-the-assets): sapien/<id>/mobility.urdf (bucket:
 # sapien/<id>_thick_handle/), annotation/<task>_joint_annotation.json with per-instance `left` and
 # `middle` (bucket may add `min`/`max`), <task>_scale.json, <task>_<robot>_relative_position.json and
-# toilet_joint.txt. The exact structure of those files is not public ([open] in docs/dexart.md); we
+# toilet_joint.txt. The exact structure of those files is not public ([open] in docs/dexart.md#assets); we
 # read them as {"<id>": {...}} / {"<id>": scale} / {"<id>": [x, y, z]} and toilet_joint.txt as
 # whitespace-separated lines "<id> <lid joint> <lid link> <body link> [seat link]". If a file differs,
 # the error names it.
-_ORIGINAL = {  # joint, moving link, body link, density, friction  (docs/dexart.md §1)
+_ORIGINAL = {  # joint, moving link, body link, density, friction  (docs/dexart.md#the-four-tasks)
     "laptop": (None, None, None, 500.0, 5.0),  # DexArt uses qpos[0] and the child of the hinge
     "faucet": ("switch", None, None, 7800.0, 5.0),
     "toilet": (None, None, None, 50.0, 5.0),
@@ -271,7 +271,7 @@ def original_instances(task: str, split: str, root: Path) -> list[ObjectInstance
     scale_path = root / "annotation" / f"{task}_scale.json"
     scales = _read_json(scale_path) if scale_path.exists() else {}
     pos_path = root / "annotation" / f"{task}_allegro_hand_xarm6_wrist_mounted_face_front_relative_position.json"
-    if not pos_path.exists() and task != "laptop":  # DexArt's laptop alone falls back to (0, 0, 0.1) (§1)
+    if not pos_path.exists() and task != "laptop":  # DexArt's laptop alone falls back to (0, 0, 0.1)
         raise MbabenchError(f"{ASSETS_ENV}: {pos_path} is missing")
     positions = _read_json(pos_path) if pos_path.exists() else {}
     toilet = {}

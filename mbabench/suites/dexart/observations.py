@@ -1,5 +1,5 @@
 """The DexArt observations: agent_pos, object_pose, the privileged full_state, the camera's point
-cloud / image / depth and the imagined hand points (docs/dexart.md §5, mbabench.suites.base).
+cloud / image / depth and the imagined hand points (docs/dexart.md#observations, mbabench.suites.base).
 
 `DexArtObservations` is the observation half of `env.DexArtEnv` (a base class of it, not used alone):
 it reads the scene (`scene.DexArtScene`) and the state the env caches each step (`_update_cache`).
@@ -72,7 +72,7 @@ class DexArtObservations:
         return full_state_dim(self.task_spec.agent_pos_dim)
 
     def _agent_pos(self) -> np.ndarray:
-        # docs/dexart.md §5.1: qpos 22, palm linear / angular velocity, palm position (world),
+        # docs/dexart.md#robot-state: qpos 22, palm linear / angular velocity, palm position (world),
         # [bucket: z of the back-of-hand direction, env._palm_vector_z], t / horizon.
         parts = [self.qpos, self.palm_lin_vel, self.palm_ang_vel, self.palm_pos]
         if self.task == "bucket":
@@ -81,7 +81,7 @@ class DexArtObservations:
         return np.concatenate(parts).astype(np.float32)
 
     def _object_pose(self) -> np.ndarray:
-        # protocol.md §5: the lid / handle link, the bucket body, in the robot-base frame.
+        # docs/protocol.md#object-poses: the lid / handle link, the bucket body, in the robot-base frame.
         link = self.body_link if self.task == "bucket" else self.moving_link
         pose = self._to_robot(link.entity_pose)
         return np.concatenate([pose.p, pose.q]).astype(np.float32)
@@ -102,7 +102,7 @@ class DexArtObservations:
         return np.concatenate([parts[name] for name, _ in FULL_STATE_PARTS]).astype(np.float32)
 
     def _imagined_robot(self) -> np.ndarray:
-        """(96, 7): the hand's sampled mesh points in the robot-base frame + one-hot 'hand' (§5.3)."""
+        """(96, 7): the hand's sampled mesh points in the robot-base frame + one-hot 'hand' (docs/dexart.md#imagined-hand-points)."""
         out = []
         for name in R.IMAGINED_LINKS:
             mat = self._to_robot(self.links[name].entity_pose).to_transformation_matrix()
@@ -131,8 +131,8 @@ class DexArtObservations:
         if len(xyz) == 0:
             cloud = np.zeros((n, 6), dtype=np.float32)
         else:
-            # Random subset without replacement, padded with the first kept index (docs/dexart.md
-            # §5.2), then DexArt's multiplicative noise 1 + 0.005·N(0, 1) on xyz, one draw per point (each
+            # Random subset without replacement, padded with the first kept index (docs/dexart.md#point-cloud-and-camera),
+            # then DexArt's multiplicative noise 1 + 0.005·N(0, 1) on xyz, one draw per point (each
             # point moves along its ray from the robot base, as upstream's pc_processing)
             idx = self._rng.permutation(len(xyz))[:n]
             if len(idx) < n:

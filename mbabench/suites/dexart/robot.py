@@ -1,7 +1,7 @@
 """The DexArt robot: the Allegro right hand of the installed `mani_skill` wheel on a 6-DoF floating base.
 
-DexArt mounts the hand on an xArm6 whose URDF is not public (docs/dexart.md §3, §9.2). We follow the
-rebuild that §9.2 recommends: six virtual joints (prismatic x, y, z along the robot-base axes, then
+DexArt mounts the hand on an xArm6 whose URDF is not public (docs/dexart.md#hand-on-a-floating-base). We follow the
+rebuild that note describes: six virtual joints (prismatic x, y, z along the robot-base axes, then
 revolute x, y, z in a chain: y about the axis Rx has turned, z after Rx·Ry; `base_jacobian`) carry the hand, and the 22-d action keeps DexArt's meaning: a[0:6] is the
 palm's spatial velocity (±1 m/s, ±1 rad/s, world frame), turned into virtual-joint velocities by the
 same damped least squares (λ = 0.05) and tracked by stiff PD drives; a[6:22] are absolute finger
@@ -24,13 +24,13 @@ import numpy as np
 
 from mbabench.errors import MbabenchError
 
-# SAPIEN 3.0.3 orders the Allegro's joints breadth-first (docs/dexart.md §3.3); we fix that order
+# SAPIEN 3.0.3 orders the Allegro's joints breadth-first (docs/dexart.md#actions-and-inverse-kinematics); we fix that order
 # for the 16 finger entries of the action and of the state.
 FINGER_JOINTS = tuple(f"joint_{i}.0" for i in (0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15))
 BASE_JOINTS = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
-PALM_LINK = "base_link"  # DexArt uses the hand's base_link as "the palm" (docs/dexart.md §3.1)
+PALM_LINK = "base_link"  # DexArt uses the hand's base_link as "the palm" (docs/dexart.md#hand-model-and-contact-groups)
 ARM_LINKS = ("forearm",)
-# Contact groups of docs/dexart.md §3.1, in DexArt's order: thumb, index, middle, ring, palm.
+# Contact groups of docs/dexart.md#hand-model-and-contact-groups, in DexArt's order: thumb, index, middle, ring, palm.
 FINGER_GROUPS = (
     ("link_15.0_tip", "link_15.0", "link_14.0"),
     ("link_3.0_tip", "link_3.0", "link_2.0", "link_1.0"),
@@ -38,32 +38,32 @@ FINGER_GROUPS = (
     ("link_11.0_tip", "link_11.0", "link_10.0", "link_9.0"),
     ("base_link",),
 )
-# The 12 links whose visual meshes give the 96 imagined points (docs/dexart.md §5.3).
+# The 12 links whose visual meshes give the 96 imagined points (docs/dexart.md#imagined-hand-points).
 IMAGINED_LINKS = ("link_15.0_tip", "link_3.0_tip", "link_7.0_tip", "link_11.0_tip",
                   "link_15.0", "link_3.0", "link_7.0", "link_11.0",
                   "link_14.0", "link_2.0", "link_6.0", "link_10.0")
 POINTS_PER_LINK = 8
 
-# Drives (docs/dexart.md §3.2): DexArt's arm joints 2e5 / 4e4 / 500 ("far stiffer than a real arm,
+# Drives (docs/dexart.md#drives): DexArt's arm joints 2e5 / 4e4 / 500 ("far stiffer than a real arm,
 # for stability"); fingers 200 / 60 / 10.
 BASE_DRIVE = (2e5, 4e4, 500.0)
 FINGER_DRIVE = (200.0, 60.0, 10.0)
-# Velocity limits of a[0:6] (m/s, rad/s), the IK damping and the joint-velocity clip (docs/dexart.md §3.3).
+# Velocity limits of a[0:6] (m/s, rad/s), the IK damping and the joint-velocity clip (docs/dexart.md#actions-and-inverse-kinematics).
 PALM_VELOCITY_LIMIT = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
 IK_DAMPING = 0.05
 JOINT_VELOCITY_CLIP = np.pi
 # The floating base may wander this far from its start (m / rad), keeping the hand in the workspace
-# (docs/dexart.md §9.2). Its suggested ±0.5 m was too little: an upright laptop lid (hinge up to
+# (docs/dexart.md#hand-on-a-floating-base). Its suggested ±0.5 m was too little: an upright laptop lid (hinge up to
 # 0.28 m in front of the robot with the position noise) lies ~0.65 m from the palm's start and an
 # upright toilet lid up to ~0.9 m, so the hand stopped at its prismatic limit short of the lid and the
 # tasks could not be completed (found with the scripted expert, mbabench.experts.dexart_scripted).
 BASE_TRANSLATION_RANGE = 1.0
 BASE_ROTATION_RANGE = np.pi
 # Self-collision stays on, except among these links, which DexArt puts in one ignore group (collision
-# group words (1, 1, 17, 0), docs/dexart.md §3.1): the proximal phalanges would otherwise touch the palm.
+# group words (1, 1, 17, 0), docs/dexart.md#hand-model-and-contact-groups): the proximal phalanges would otherwise touch the palm.
 NO_SELF_COLLISION_LINKS = ("link_1.0", "link_5.0", "link_9.0", "link_13.0", "base_link")
 NO_SELF_COLLISION_GROUPS = (1, 1, 17, 0)
-# Robot collision material (docs/dexart.md §3.1).
+# Robot collision material (docs/dexart.md#hand-model-and-contact-groups).
 ROBOT_FRICTION = (1.5, 1.0, 0.01)
 
 
@@ -106,7 +106,7 @@ def hand_urdf(start_xyz: np.ndarray, mount_rpy: tuple[float, float, float], visu
 
     `start_xyz` (robot-base frame) is where the palm starts; the prismatic joints move around it.
     `mount_rpy` orients the hand at zero rotation. Without `visuals` the <visual> tags are dropped,
-    because SAPIEN's CPU-only scene cannot create render components (docs/probe.md §4).
+    because SAPIEN's CPU-only scene cannot create render components (docs/platform.md#sapien-on-cpu).
     """
     src = allegro_dir()
     text = (src / "allegro_hand_right.urdf").read_text()
@@ -127,8 +127,8 @@ def hand_urdf(start_xyz: np.ndarray, mount_rpy: tuple[float, float, float], visu
                      f'<limit lower="{-lim}" upper="{lim}" effort="1000" velocity="10"/></joint>')
         parent = child
     # The forearm: a capsule (radius 0.03, 0.25 m) behind the wrist along the hand's -z, on the palm's
-    # mid-plane (x = -0.009, the palm box's centre), standing in for DexArt's xArm links (docs/dexart.md
-    # §9.2 suggests radius 0.04). Radius 0.03 keeps it within 1 cm of the palm's front face: a thicker
+    # mid-plane (x = -0.009, the palm box's centre), standing in for DexArt's xArm links (radius 0.04 was
+    # the first plan, docs/dexart.md#hand-on-a-floating-base). Radius 0.03 keeps it within 1 cm of the palm's front face: a thicker
     # arm centred on the hand axis stood 2.8 cm proud of it and jammed under a pressed toilet lid.
     # No rotation: SAPIEN's URDF loader already turns a URDF capsule (along z, URDF's convention) onto
     # its native x-axis capsule. Rotating it here as well (suite version <= 2) laid the forearm across
@@ -151,7 +151,7 @@ def base_jacobian(q_rot: np.ndarray) -> np.ndarray:
 
     The palm origin sits on the three rotation axes, so the linear part is the prismatic rates; the
     angular part stacks the world directions of the x, y, z revolute axes (x, then y after Rx, then z
-    after Rx·Ry). Analytic, so no Pinocchio joint-order pitfalls (docs/dexart.md §9.4).
+    after Rx·Ry). Analytic, so no Pinocchio joint-order pitfalls (docs/dexart.md#sapien-3-notes).
     """
     a, b = q_rot[0], q_rot[1]
     ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
@@ -165,7 +165,7 @@ def base_jacobian(q_rot: np.ndarray) -> np.ndarray:
 
 
 def palm_velocity_to_joint_velocity(v: np.ndarray, q_rot: np.ndarray) -> np.ndarray:
-    """DexArt's damped least squares q̇ = Jᵀ(JJᵀ + λ²I)⁻¹ v, clipped to ±π (docs/dexart.md §3.3 step 3)."""
+    """DexArt's damped least squares q̇ = Jᵀ(JJᵀ + λ²I)⁻¹ v, clipped to ±π (docs/dexart.md#actions-and-inverse-kinematics)."""
     jac = base_jacobian(q_rot)
     qd = jac.T @ np.linalg.solve(jac @ jac.T + IK_DAMPING**2 * np.eye(6), v)
     return np.clip(qd, -JOINT_VELOCITY_CLIP, JOINT_VELOCITY_CLIP)

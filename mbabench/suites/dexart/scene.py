@@ -1,6 +1,6 @@
 """The DexArt scene on SAPIEN 3: per-task constants, the table, the hand, the camera, the objects.
 
-docs/dexart.md §1-§3, §5.2 (upstream DexArt) with DP3's changes (§8.1). `DexArtScene` holds the
+docs/dexart.md (upstream DexArt) with DP3's changes (docs/dexart.md#dp3s-changes). `DexArtScene` holds the
 scene-building half of `env.DexArtEnv` (it is a base class of it, not used alone): it reads
 `self.setting`, `self.render_obs`, `self.image_size`, `self.task`, `self._sapien` and `self.scene`
 set by the env's `__init__`, and sets the robot, camera and object attributes the env's physics,
@@ -20,10 +20,10 @@ from mbabench.errors import MbabenchError
 from . import objects as O
 from . import robot as R
 
-TIMESTEP = 0.004  # 250 Hz physics (docs/dexart.md §2)
+TIMESTEP = 0.004  # 250 Hz physics (docs/dexart.md#scene-and-physics)
 FRAME_SKIP = 10  # 0.04 s per env step, 25 Hz
 CONTROL_DT = TIMESTEP * FRAME_SKIP
-CONTACT_IMPULSE = 1e-2  # a contact counts at >= 1e-2 summed |impulse| (docs/dexart.md §4)
+CONTACT_IMPULSE = 1e-2  # a contact counts at >= 1e-2 summed |impulse| (docs/dexart.md#contacts-states-and-rewards)
 # The env's `protocol` values: "mbabench" and "dexart" keep upstream DexArt's success thresholds,
 # "dp3" takes DP3's fork's relaxed ones and its bucket early stop (env.py).
 PROTOCOLS = ("mbabench", "dexart", "dp3")
@@ -31,7 +31,7 @@ PROTOCOLS = ("mbabench", "dexart", "dp3")
 
 @dataclasses.dataclass(frozen=True)
 class TaskSetting:
-    """Per-task constants of docs/dexart.md §1 (and DP3's changes, §8.1)."""
+    """Per-task constants of docs/dexart.md#the-four-tasks (and docs/dexart.md#dp3s-changes)."""
 
     robot_base: tuple[float, float, float]  # world position of the robot base
     pedestal: tuple[tuple[float, float, float], tuple[float, float, float]] | None  # box centre, half size
@@ -41,7 +41,7 @@ class TaskSetting:
     reach_radius: float  # state 1 while palm-handle distance exceeds this
     min_fingers: int  # "firm contact": at least this many of thumb/index/middle/ring ...
     palm_needed: bool  # ... and the palm
-    penalty: float  # w of the shared penalty terms (§4.5)
+    penalty: float  # w of the shared penalty terms (docs/dexart.md#penalty)
     success_upstream: float  # progress (openness for the faucet) threshold
     success_dp3: float
     lift_upstream: float = 0.0  # bucket: lift threshold
@@ -49,7 +49,7 @@ class TaskSetting:
     progress_margin: float = 0.0  # the -0.2 / -0.25 in the laptop/toilet progress denominator
     start_offset: float = 0.0  # start joint value = left + start_offset
     random_instance: bool = False  # laptop samples an instance, the others cycle
-    palm_start: tuple[float, float, float] = (0.15, 0.0, 0.25)  # robot-base frame; our choice (§9.2 [open])
+    palm_start: tuple[float, float, float] = (0.15, 0.0, 0.25)  # robot-base frame; our choice (DexArt's is unknown)
     camera: tuple = ("pose", (0.0, 1.0, 0.5))  # DexArt's instance_1 camera
 
 
@@ -74,7 +74,7 @@ def _camera_pose(setting: TaskSetting, sapien):
     """instance_1's pose: SAPIEN camera frame is x forward, y left, z up."""
     if setting.camera[0] == "pose":
         # DexArt: position (0, 1, 0.5), OpenCV euler (pi/2, pi, 0) -> looking along world -y, level,
-        # image-up = +z (docs/dexart.md §5.2).
+        # image-up = +z (docs/dexart.md#point-cloud-and-camera).
         forward, up = np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0])
         pos = np.array(setting.camera[1])
     else:
@@ -105,7 +105,7 @@ class DexArtScene:
         return b.build_static(name=name)
 
     def _build_static_scene(self):
-        # Table: half size (0.65, 0.65, 0.025), top at z = 0, friction 1 / 0.5 (docs/dexart.md §2).
+        # Table: half size (0.65, 0.65, 0.025), top at z = 0, friction 1 / 0.5 (docs/dexart.md#scene-and-physics).
         # DexArt's room walls and table legs are visual context only; we skip them.
         self._static_box((0, 0, -0.025), (0.65, 0.65, 0.025), (0.55, 0.45, 0.35), "table")
         if self.setting.pedestal is not None:
@@ -130,7 +130,7 @@ class DexArtScene:
         self.robot_base = sapien.Pose(list(s.robot_base))
         self._robot_base_inv = self.robot_base.inv()
         self.links = {link.name: link for link in robot.get_links()}
-        # DexArt compensates gravity with passive forces before every sub-step (§3.2); switching
+        # DexArt compensates gravity with passive forces before every sub-step (docs/dexart.md#drives); switching
         # gravity off on the hand links has the same effect on a fixed-root chain and costs nothing.
         for link in robot.get_links():
             link.disable_gravity = True
@@ -162,7 +162,7 @@ class DexArtScene:
         if not self.render_obs:
             return
         s = self.image_size
-        # fovy 69.4°, near 0.1, far 10 (docs/dexart.md §5.2); 84x84 as in DP3's fork.
+        # fovy 69.4°, near 0.1, far 10 (docs/dexart.md#point-cloud-and-camera); 84x84 as in DP3's fork.
         self.camera = self.scene.add_camera("instance_1", s, s, np.deg2rad(69.4), 0.1, 10.0)
         self._camera_base_pose = _camera_pose(self.setting, self._sapien)
         self.camera.entity.set_pose(self._camera_base_pose)
@@ -173,7 +173,7 @@ class DexArtScene:
             # The scene's contact list still points at the removed links until the next step.
             self._contacts_stale = True
         loader = self.scene.create_urdf_loader()
-        loader.fix_root_link = self.task != "bucket"  # the bucket is a free body (docs/dexart.md §1)
+        loader.fix_root_link = self.task != "bucket"  # the bucket is a free body (docs/dexart.md#the-four-tasks)
         loader.scale = inst.scale
         if self.task == "bucket":
             loader.set_material(1.0, 1.0, 0.1)
@@ -201,7 +201,7 @@ class DexArtScene:
                 raise MbabenchError(f"{inst.name}: no joint {inst.joint!r} (has {', '.join(names)})")
             self.joint_index = names.index(inst.joint)
         else:
-            self.joint_index = 0  # DexArt's laptop uses qpos[0] (docs/dexart.md §4.1)
+            self.joint_index = 0  # DexArt's laptop uses qpos[0] (docs/dexart.md#laptop)
         joint = obj_joints[self.joint_index]
         for j in obj_joints:
             j.set_friction(inst.joint_friction)
@@ -231,7 +231,7 @@ class DexArtScene:
         return np.concatenate(verts) if verts else np.zeros((1, 3))
 
     def _handle_from_vertices(self, joint, inst) -> np.ndarray:
-        """DexArt's handle point for original meshes, in the moving link's frame (docs/dexart.md §4):
+        """DexArt's handle point for original meshes, in the moving link's frame (docs/dexart.md#contacts-states-and-rewards):
         the faucet's is the `switch` link's origin; the toilet's, with the lid at its default joint
         value, is its vertex of largest world x; the laptop's and the bucket's, at `middle`, are the
         x, z of the highest vertex. y is the mean y of the link's vertices except for the faucet."""
