@@ -16,7 +16,7 @@ suites:
     action_dim: 4
     agent_pos_dim: 9
     camera: corner2              # position overridden to (0.6, 0.295, 0.8) as DP3 does
-    image_size: 84               # RGB fed to DP (DP3 stored 128x128; see README deviations)
+    image_size: 84               # RGB fed to DP (DP3 stored 128x128; see docs/deviations.md)
     depth_size: 128              # depth render that is back-projected into the point cloud
     num_points: 512              # one N for demos and eval (DP3: 1024 saved, 512 at eval)
     # World-frame crop (metres). DP3 crops x(-0.5,1) y(-1.5,-0.4) z(-0.795,100) in a hand-rotated
@@ -29,9 +29,9 @@ suites:
     success: any_step
   adroit:
     expert: vrl3
-    # privileged-state experts when no VRL3 checkpoint exists (README deviations): door and hammer are
+    # privileged-state experts when no VRL3 checkpoint exists (docs/deviations.md): door and hammer are
     # scripted controllers, pen is sampling-based MPC (mbabench/experts/adroit_scripted.py); their
-    # eval-expert scores are in the README's status table
+    # eval-expert scores are in docs/suites-and-experts.md#adroit
     fallback_expert: adroit_scripted
     num_demos: 10
     action_repeat: 2
@@ -60,7 +60,7 @@ suites:
     success: end_of_episode
 
 tasks:
-  # ---- Adroit (gymnasium-robotics v1; DP3 used mj_envs v0, see README deviations) ----
+  # ---- Adroit (gymnasium-robotics v1; DP3 used mj_envs v0, see docs/deviations.md) ----
   # Adroit point clouds are in the MuJoCo world frame (DP3: a camera-derived frame, see suites/adroit.py);
   # z > 0.005 drops the table top and the floor, keeping the hand and the objects, as DP3's crops do.
   - {id: adroit/hammer, group: adroit, env_id: AdroitHandHammer-v1, episode_length: 100, action_dim: 26, camera: top,
@@ -72,7 +72,7 @@ tasks:
   - {id: adroit/pen, group: adroit, env_id: AdroitHandPen-v1, episode_length: 50, action_dim: 24, camera: vil_camera,
      crop_min: [-10.0, -10.0, 0.005], crop_max: [10.0, 10.0, 100.0],
      object: Object, object_note: 'the pen body (free 6-DoF)'}
-  # ---- DexArt (SAPIEN 3, procedurally built objects; see README deviations) ----
+  # ---- DexArt (SAPIEN 3, procedurally built objects; see docs/deviations.md) ----
   - {id: dexart/laptop, group: dexart, env_id: dexart-laptop, episode_length: 250,
      crop_min: [0.1, -1.0, 0.0048], crop_max: [1.0, 2.0, 0.6],
      object: lid, object_note: 'the lid link, child of the revolute hinge'}

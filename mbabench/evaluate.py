@@ -29,7 +29,7 @@ stream, which a skipped frame would shift).
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
 gymnasium vector env with one batched policy call per chunk (same episodes, far faster:
-`mbabench bench eval` measures both on one checkpoint, README "Status").
+`mbabench bench eval` measures both on one checkpoint, docs/measurements.md#speed-bench-policy-bench-eval).
 
 What an evaluation shows besides its score (none of it touches what the policy observes):
 * for MBA policies, every chunk's predicted object motion next to the object's actual poses

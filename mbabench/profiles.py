@@ -55,7 +55,7 @@ class TrainingConfig:
     plain eager reference implementation (same parameters and maths; `mbabench bench` compares them)"""
     compile: bool = False
     """torch.compile the PointNet's per-point MLP (opt-in: needs a C++ compiler on CPU; pays a
-    one-off compile of tens of seconds, see README)"""
+    one-off compile of tens of seconds, see docs/measurements.md#the-cpu-profile)"""
     max_steps_per_epoch: int | None = None
     """cap on batches per epoch (Diffusion Policy's debug `max_train_steps`), so that `smoke` stays
     seconds long on a full 100-demo store; None = one full pass, DP3's epoch"""
@@ -134,7 +134,7 @@ PROFILES: dict[str, Profile] = {
     # docs/measurements.md (DP is ResNet-18 bound, hence its longer runs).
     # bf16 autocast: on this AMX CPU the training step with the fast path is 1.1-2.0x faster than
     # fp32 eager (`mbabench bench policy`; DP3 most), and success held within 10-episode noise
-    # (README "Status"); inference at batch 1 is slower in bf16 here, a few seconds per evaluation.
+    # (docs/measurements.md#speed-bench-policy-bench-eval); inference at batch 1 is slower in bf16 here, a few seconds per evaluation.
     # DP resizes the 84x84 renders to 48 and crops 44 (about the 76/84 ratio) to keep ResNet-18
     # affordable: it reached the same drawer-open success as 64/58 at about 0.74x the run time;
     # lr 3e-4 (DP3: 1e-4) because ~600 steps are 70x fewer than the protocol's 42k.

@@ -1,4 +1,4 @@
-# The CPU-scale MBA study (issue 16): does MBA's gain over its base policy show at `cpu` scale?
+# The CPU-scale MBA study: does MBA's gain over its base policy show at `cpu` scale?
 #   mbabench sweep --study mba-cpu --workers 2          # resumable: run it again after any stop
 #   mbabench report --study mba-cpu --format latex,markdown
 #
@@ -14,13 +14,13 @@
 # Why this schedule (written before the pilot; the pilot's times are above): the `cpu` profile trains 21
 # epochs (~590 steps on 9 demos) with 3 evaluations of 10 episodes; there DP3 sat at 0 / 0 / 0% on two
 # very-hard tasks while DP3+MBA's held-out action error still fell, i.e. 21 epochs is too short for the
-# base policy. Issue 11's targets for a whole cpu run on one core are DP3 <= 4 min and DP3+MBA <= 7 min;
+# base policy. The speed targets for a whole cpu run on one core were DP3 <= 4 min and DP3+MBA <= 7 min;
 # taking ~0.25 min per DP3+MBA epoch and ~1 min per 20-episode evaluation, 81 epochs (~2,300 steps, ~4x
 # today's) with 6 evaluations is ~20 + 6 = ~26 min per DP3+MBA run. Evaluations at epochs 0, 16, 32, 48,
 # 64, 80: six of them, so top-5 (DP3's metric, the mean of the 5 best) can leave out the untrained
 # epoch-0 one. 20 episodes each (the protocol's count; fixed evaluation seeds, so the paired runs of a
 # task and seed see the same 20 scenes). DP and DP+MBA cost ~2.3x DP3+MBA per epoch (ResNet-18 on
-# images; issue 11's targets 12 and 16 min), so their grid gets 41 epochs with the same six evaluations
+# images; speed targets 12 and 16 min), so their grid gets 41 epochs with the same six evaluations
 # (0, 8, ..., 40), ~30-35 min per DP+MBA run. Estimated compute: 21 DP3 runs x ~15 min + 21 DP3+MBA x
 # ~26 min + 6 DP x ~25 min + 6 DP+MBA x ~33 min = ~17 core-hours (~8.5 h on 2 cores), unmeasured; with
 # the pilot's times it is ~24 core-hours.

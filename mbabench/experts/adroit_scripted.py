@@ -1,7 +1,7 @@
 """Privileged scripted experts for Adroit (door, hammer, pen): the CPU stand-in for VRL3.
 
 Why: DP3's Adroit demos come from VRL3 agents (docs/vrl3.md) whose checkpoints need VRL3's source to
-unpickle, and VRL3 trained from scratch on a CPU stays at 0% (README). Like the DexArt scripted
+unpickle, and VRL3 trained from scratch on a CPU stays at 0% (docs/measurements.md#adroit-experts). Like the DexArt scripted
 expert, these controllers read the simulator's privileged state and act in the hand's own action
 space (normalised joint-position targets), with the env's success rules and rewards untouched. It is
 a **deviation**: VRL3's demos are RL rollouts; these are smoother and more uniform.

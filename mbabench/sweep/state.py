@@ -216,7 +216,7 @@ def claim_lock(folder: Path | str) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_EX)
         except OSError as e:  # e.g. NFS mounted `nolock`, Lustre `noflock`: sweeps cannot share this folder
             raise MbabenchError(f"file locks do not work under {folder} ({e.strerror or e}): put the results "
-                                "folder on storage with working flock (README: Ray cluster)") from None
+                                "folder on storage with working flock (docs/full-scale.md#on-a-ray-cluster)") from None
         try:
             yield
         finally:
