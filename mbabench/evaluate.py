@@ -1,6 +1,6 @@
 """One evaluation protocol for every policy: DP3's multistep rollout, with the episodes run as a batch.
 
-DP3's `MultiStepWrapper` (docs/protocol.md §0, §6): the policy sees the last `n_obs_steps` = 2
+DP3's `MultiStepWrapper` (docs/protocol.md#data-layout-and-training-windows): the policy sees the last `n_obs_steps` = 2
 observations (at reset the first is repeated), predicts a chunk and the env executes
 `n_action_steps` = 8 of it; an episode ends at the env's end or after `spec.eval_steps` env steps.
 An episode's score follows its task's success rule (`spec.success`, or `spec.success_dp3` under
@@ -29,7 +29,7 @@ stream, which a skipped frame would shift).
 
 Deviation: DP3 runs the 20 episodes one after another in one env; we run them side by side in a
 gymnasium vector env with one batched policy call per chunk (same episodes, far faster:
-`mbabench bench eval` measures both on one checkpoint, README "Status").
+`mbabench bench eval` measures both on one checkpoint, docs/measurements.md#speed-bench-policy-bench-eval).
 
 What an evaluation shows besides its score (none of it touches what the policy observes):
 * for MBA policies, every chunk's predicted object motion next to the object's actual poses
@@ -119,7 +119,7 @@ def env_kwargs(spec: TaskSpec, config: EvalConfig) -> dict:
     """What an evaluation env is built with. The dp3 protocol lives mostly in the rollout loop
     (unseeded resets, the deque quirk); what only the env can do, it does under its own `protocol`
     argument, passed where the suite has that protocol: DexArt's relaxed thresholds and bucket early
-    stop (protocol.md §1.3), Adroit's 0 / 0.5 / 1 `episode_score`. MetaWorld has no env-side DP3 option."""
+    stop (docs/protocol.md#dexart-in-dp3s-fork), Adroit's 0 / 0.5 / 1 `episode_score`. MetaWorld has no env-side DP3 option."""
     from mbabench.suites import env_protocols
 
     kwargs: dict = {"num_points": config.num_points}
