@@ -134,14 +134,11 @@ def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
         if kind != spec.expert:
             return resolve_expert(spec, kind)[1], kind
     if spec.suite == "dexart" and dexart_expert != "ppo":
-        from mbabench.experts import dexart_scripted, find_checkpoint, ppo
+        from mbabench.experts import dexart_scripted, ppo
 
         use_scripted = dexart_expert == "scripted"
         if dexart_expert == "auto":
-            try:
-                find_checkpoint(spec, _expert_checkpoint(spec, expert), ppo.CHECKPOINT, "PPO")
-            except MbabenchError:
-                use_scripted = True
+            use_scripted = not ppo.has_checkpoint(spec, _expert_checkpoint(spec, expert))
         if use_scripted:
             return dexart_scripted.load_expert(spec), DEXART_SCRIPTED
     return load_expert(spec, _expert_checkpoint(spec, expert)), spec.expert

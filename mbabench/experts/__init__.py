@@ -32,7 +32,7 @@ KINDS = {
     "adroit_scripted": ("mbabench.experts.adroit_scripted", "adroit"),
 }
 _MODULES = {kind: module for kind, (module, _) in KINDS.items()}
-LEARNED = {"vrl3": "checkpoint.pt", "ppo": "ppo.zip"}  # kinds that need a checkpoint, and its file name
+LEARNED = {"vrl3": "checkpoint.pt", "ppo": "ppo_policy.pt"}  # kinds that need a checkpoint, and its file name
 
 DEFAULT_EXPERT_DIR = Path("data/experts")
 
@@ -73,8 +73,12 @@ def default_kind(spec: TaskSpec, checkpoint: Path | None = None) -> str:
     (as `--expert` takes it: None, a file, a task folder or the experts root) holds none of it: VRL3
     stays the Adroit default wherever a VRL3 checkpoint exists."""
     if spec.expert in LEARNED and spec.fallback_expert:
+        checkpoint = Path(checkpoint) if checkpoint else None
+        module = _module(spec)
+        if hasattr(module, "has_checkpoint"):  # PPO: a folder of SB3 zips is an error, not a fallback
+            return spec.expert if module.has_checkpoint(spec, checkpoint) else spec.fallback_expert
         try:
-            find_checkpoint(spec, Path(checkpoint) if checkpoint else None, LEARNED[spec.expert], spec.expert)
+            find_checkpoint(spec, checkpoint, LEARNED[spec.expert], spec.expert)
         except MbabenchError:
             return spec.fallback_expert
     return spec.expert

@@ -15,6 +15,10 @@ normalises nothing; but our full_state mixes metres, radians, velocities and 0/1
 tasks pay a one-step success bonus of (250 − t)·1.2·p ≈ 100–300 against per-step rewards of ~0.1,
 which without reward scaling swamps the value function at the first success. The statistics are
 saved next to the checkpoint (`ppo_normalize.npz`, plain arrays) and applied when the expert acts.
+Checkpoints are ours, not SB3's zip: SB3's `PPO.load` unpickles the zip's `data` entry, so a crafted
+file would run code. `ppo_policy.pt` holds the policy's and optimiser's state dicts and the counters
+(read with `weights_only=True`), `ppo.json` the settings the model is rebuilt from; an SB3 zip
+(`ppo.zip`, what older mbabench versions wrote) is refused by name before anything reads it.
 The `cpu` profile also warm-starts PPO from the scripted expert (`ppo_warmstart`: behaviour cloning,
 then VecNormalize frozen and a small learning rate), because from scratch it found no success in
 300k steps. The demos are still recorded with full observations (point clouds, images) by
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import time
 from pathlib import Path
 
@@ -33,13 +38,18 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.experts.dexart_state import state_env
-from mbabench.io import append_parquet, atomic_path, ensure_dir, read_json, write_json
+from mbabench.io import append_parquet, atomic_path, ensure_dir, read_json, torch_load, torch_save, write_json
 from mbabench.tasks import TaskSpec
 
-CHECKPOINT = "ppo.zip"
-META = "ppo.json"
+CHECKPOINT = "ppo_policy.pt"  # state dicts + counters, loaded weights-only (module docstring)
+META = "ppo.json"  # the settings the model is rebuilt from, and what the run was
+LEGACY_CHECKPOINT = "ppo.zip"  # SB3's own format: loading it unpickles, so it is refused, never read
 NORMALIZE = "ppo_normalize.npz"  # VecNormalize statistics (profiles with normalize=True)
 LOG = "train_log.parquet"
+FORMAT = 1  # of CHECKPOINT + META; a META of another format is refused
+# The fields that shape the model and its optimisation: a resume under other values would train another model.
+MODEL_FIELDS = ("n_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
+                "ent_coef", "vf_coef", "max_grad_norm", "net_arch", "normalize")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,13 +110,10 @@ def _vec_env(spec: TaskSpec, n_envs: int, seed: int):
 
 
 # ----------------------------------------------------------------------------- training
-def _save_atomic(model, path: Path) -> None:
-    import io
-
-    buffer = io.BytesIO()  # SB3 writes a zip into any file object; we then rename it into place
-    model.save(buffer)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(buffer.getvalue())
+def _save_checkpoint(model, path: Path) -> None:
+    """Weights, Adam moments and counters as tensors and ints only: loadable with `weights_only=True`."""
+    torch_save({"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
+                "num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates)}, path)
 
 
 def _save_normalize(env, path: Path) -> None:
@@ -135,14 +142,17 @@ def _checkpoint(model, env, out: Path, spec: TaskSpec, prof: PPOProfile, warm_st
     """Checkpoint, normalisation statistics (if any), then the metadata that names both."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    _save_atomic(model, out / CHECKPOINT)
+    _save_checkpoint(model, out / CHECKPOINT)
     if isinstance(env, VecNormalize):
         _save_normalize(env, out / NORMALIZE)
     if warm_start is None and (out / META).exists():  # keep the warm-start record across checkpoints
         warm_start = read_json(out / META).get("warm_start")
-    write_json(out / META, {"task": spec.id, "timesteps": int(model.num_timesteps),
+    space = model.action_space
+    write_json(out / META, {"format": FORMAT, "task": spec.id, "timesteps": int(model.num_timesteps),
                             "suite_version": C.SUITE_VERSION["dexart"], "profile": dataclasses.asdict(prof),
-                            "normalize": isinstance(env, VecNormalize), "warm_start": warm_start})
+                            "normalize": isinstance(env, VecNormalize), "warm_start": warm_start,
+                            "observation_dim": int(model.observation_space.shape[0]),
+                            "action_low": space.low.tolist(), "action_high": space.high.tolist()})
 
 
 def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=None):
@@ -199,12 +209,11 @@ def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=N
 
 def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
           resume: bool = True, seed: int = 0, console=None, warm_start: int | None = None) -> Path:
-    """Train (or continue) the PPO expert of a DexArt task; returns `<out>/ppo.zip`.
+    """Train (or continue) the PPO expert of a DexArt task; returns `<out>/ppo_policy.pt`.
 
     `warm_start` overrides the profile's number of scripted episodes to clone first (0: none).
     """
     import torch
-    from stable_baselines3 import PPO
 
     from mbabench.devices import resolve_device
 
@@ -221,47 +230,98 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     torch_device = resolve_device(device, auto="cpu")  # before anything on disk is touched
     out = ensure_dir(out)
     ckpt = out / CHECKPOINT
+    state, meta = _resume_state(out, spec, prof) if resume else (None, None)
+    if state is not None and state["num_timesteps"] >= total:
+        return ckpt
     torch.set_num_threads(prof.torch_threads)
     env = _vec_env(spec, prof.n_envs, seed)
     if prof.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
         env = VecNormalize(env, norm_obs=True, norm_reward=True, gamma=prof.gamma)
-        if resume and ckpt.exists() and (out / NORMALIZE).exists():
+        if state is not None and (out / NORMALIZE).exists():
             _restore_normalize(env, _load_normalize(out / NORMALIZE))
-            if (out / META).exists() and read_json(out / META).get("warm_start"):
+            if meta.get("warm_start"):
                 env.training = False  # statistics stay those the warm start fitted (see _warm_start)
     try:
-        if resume and ckpt.exists():
-            try:
-                model = PPO.load(str(ckpt), env=env, device=torch_device)
-            except Exception as e:  # SB3 raises zipfile / pickle / key errors of many kinds: one line
-                raise MbabenchError(f"{ckpt}: not a loadable SB3 PPO checkpoint ({type(e).__name__}); "
-                                    "--no-resume starts over") from None
-            done = int(model.num_timesteps)
-            if done >= total:
-                return ckpt
+        model = _new_model(env, prof, seed, torch_device)
+        if state is not None:
+            _restore_model(model, state, ckpt)
         else:
-            if ckpt.exists():
-                ckpt.unlink()
-            (out / LOG).unlink(missing_ok=True)
-            (out / NORMALIZE).unlink(missing_ok=True)
-            model = PPO(
-                "MlpPolicy", env, learning_rate=prof.learning_rate, n_steps=prof.n_steps, batch_size=prof.batch_size,
-                n_epochs=prof.n_epochs, gamma=prof.gamma, gae_lambda=prof.gae_lambda, clip_range=prof.clip_range,
-                ent_coef=prof.ent_coef, vf_coef=prof.vf_coef, max_grad_norm=prof.max_grad_norm, seed=seed,
-                policy_kwargs={"net_arch": {"pi": list(prof.net_arch), "vf": list(prof.net_arch)},
-                               "activation_fn": torch.nn.ReLU},
-                device=torch_device, verbose=0)
-            done = 0
+            for name in (CHECKPOINT, LEGACY_CHECKPOINT, META, LOG, NORMALIZE):  # --no-resume: start over
+                (out / name).unlink(missing_ok=True)
             if prof.warm_start_episodes > 0:
                 _warm_start(model, env, spec, prof, seed, out, console)
-        model.learn(total_timesteps=total - done, callback=_callback(out, spec, prof, total, console),
+        model.learn(total_timesteps=total - int(model.num_timesteps), callback=_callback(out, spec, prof, total, console),
                     reset_num_timesteps=False)
         _checkpoint(model, env, out, spec, prof)
     finally:
         env.close()
     return ckpt
+
+
+def _new_model(env, prof: PPOProfile, seed: int, device):
+    """SB3's PPO as the profile says; a resume loads its state dicts into this same build."""
+    import torch
+    from stable_baselines3 import PPO
+
+    return PPO("MlpPolicy", env, learning_rate=prof.learning_rate, n_steps=prof.n_steps, batch_size=prof.batch_size,
+               n_epochs=prof.n_epochs, gamma=prof.gamma, gae_lambda=prof.gae_lambda, clip_range=prof.clip_range,
+               ent_coef=prof.ent_coef, vf_coef=prof.vf_coef, max_grad_norm=prof.max_grad_norm, seed=seed,
+               policy_kwargs={"net_arch": {"pi": list(prof.net_arch), "vf": list(prof.net_arch)},
+                              "activation_fn": torch.nn.ReLU},
+               device=device, verbose=0)
+
+
+def _resume_state(out: Path, spec: TaskSpec, prof: PPOProfile) -> tuple[dict | None, dict | None]:
+    """(checkpoint, metadata) to continue from, or (None, None) for a fresh start. Checked before any
+    env is built: an SB3 zip, another task or suite version, or other model settings are one-line errors."""
+    ckpt = out / CHECKPOINT
+    if not ckpt.exists():
+        if (out / LEGACY_CHECKPOINT).exists():
+            raise MbabenchError(_legacy_message(out / LEGACY_CHECKPOINT, spec))
+        return None, None
+    meta = _read_meta(ckpt, spec)
+    recorded, asked = meta.get("profile") or {}, json.loads(json.dumps(dataclasses.asdict(prof)))
+    changed = [f for f in MODEL_FIELDS if recorded.get(f) != asked[f]]
+    if changed:
+        raise MbabenchError(f"{ckpt} was trained with other {', '.join(changed)} than profile settings asked now; "
+                            "resume with the profile it was trained with, or start over with --no-resume")
+    state = torch_load(ckpt)
+    if not isinstance(state, dict) or not {"policy", "optimizer", "num_timesteps", "n_updates"} <= set(state):
+        raise MbabenchError(f"{ckpt}: not a mbabench PPO checkpoint (lacks policy, optimizer or counters)")
+    return state, meta
+
+
+def _restore_model(model, state: dict, path: Path) -> None:
+    try:
+        model.policy.load_state_dict(state["policy"])
+        model.policy.optimizer.load_state_dict(state["optimizer"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise MbabenchError(f"{path}: its weights do not fit the PPO model ({type(e).__name__}); "
+                            "--no-resume starts over") from None
+    model.num_timesteps, model._n_updates = int(state["num_timesteps"]), int(state["n_updates"])
+
+
+def _legacy_message(path: Path, spec: TaskSpec) -> str:
+    return (f"{path}: an SB3 zip checkpoint, which mbabench no longer reads (loading one unpickles its contents, "
+            f"which can run code); retrain it with `mbabench train-expert --task {spec.id} --no-resume`")
+
+
+def _read_meta(ckpt: Path, spec: TaskSpec) -> dict:
+    """The checkpoint's `ppo.json`: required (the model is rebuilt from it) and of this format, task and suite version."""
+    path = ckpt.with_name(META)
+    if not path.is_file():
+        raise MbabenchError(f"{ckpt}: {path.name} is missing beside it (the settings the model is rebuilt from)")
+    meta = read_json(path)
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise MbabenchError(f"{path}: not a mbabench PPO checkpoint's metadata of format {FORMAT}")
+    if meta.get("task") != spec.id:
+        raise MbabenchError(f"{ckpt} is a PPO checkpoint of {meta.get('task')}, not {spec.id}")
+    if meta.get("suite_version") != C.SUITE_VERSION["dexart"]:
+        raise MbabenchError(f"{ckpt}: trained on DexArt suite version {meta.get('suite_version')}, this is "
+                            f"version {C.SUITE_VERSION['dexart']}; retrain with `mbabench train-expert --task {spec.id}`")
+    return meta
 
 
 def _warm_start(model, env, spec: TaskSpec, prof: PPOProfile, seed: int, out: Path, console=None) -> None:
@@ -291,10 +351,34 @@ def _warm_start(model, env, spec: TaskSpec, prof: PPOProfile, seed: int, out: Pa
 
 
 # ----------------------------------------------------------------------------- loading
-def _find_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> Path:
-    from mbabench.experts import find_checkpoint
+def find_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> Path:
+    """`--expert` resolved to a `ppo_policy.pt`; an SB3 zip, or a file of any other name, is refused unread."""
+    from mbabench.experts import find_checkpoint as find
 
-    return find_checkpoint(spec, checkpoint, CHECKPOINT, "PPO")
+    if checkpoint is not None and checkpoint.is_file() and checkpoint.name != CHECKPOINT:
+        if checkpoint.name == LEGACY_CHECKPOINT or checkpoint.suffix == ".zip":
+            raise MbabenchError(_legacy_message(checkpoint, spec))
+        raise MbabenchError(f"{checkpoint}: not a mbabench PPO checkpoint (expected {CHECKPOINT} beside {META}, "
+                            "or their folder)")
+    has_checkpoint(spec, checkpoint)  # an SB3 zip where the checkpoint should be is refused by name
+    return find(spec, checkpoint, CHECKPOINT, "PPO")
+
+
+def has_checkpoint(spec: TaskSpec, checkpoint: Path | None) -> bool:
+    """Whether `--expert` (None, a file, a task folder, the experts root) holds a PPO checkpoint; one that
+    holds only an SB3 zip is an error, not a missing checkpoint (generate-demos' `auto` must not fall
+    back to the scripted expert silently)."""
+    from mbabench.experts import find_checkpoint as find
+
+    for name in (CHECKPOINT, LEGACY_CHECKPOINT):
+        try:
+            found = find(spec, checkpoint, name, "PPO")
+        except MbabenchError:
+            continue
+        if found.name == LEGACY_CHECKPOINT:
+            raise MbabenchError(_legacy_message(found, spec))
+        return True
+    return False
 
 
 class PPOExpert:
@@ -326,25 +410,37 @@ class PPOExpert:
 
 
 def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> PPOExpert:
-    from stable_baselines3 import PPO
-
-    path = _find_checkpoint(spec, checkpoint)
-    meta_path = path.with_name(META)
+    path = find_checkpoint(spec, checkpoint)
+    meta = _read_meta(path, spec)
     normalize = None
-    if meta_path.exists():
-        meta = read_json(meta_path)
-        if meta.get("normalize"):
-            if not path.with_name(NORMALIZE).exists():
-                raise MbabenchError(f"{path}: trained with VecNormalize but {path.with_name(NORMALIZE)} is missing")
-            normalize = _load_normalize(path.with_name(NORMALIZE))
-        if meta.get("suite_version") != C.SUITE_VERSION["dexart"]:
-            raise MbabenchError(f"{path}: trained on DexArt suite version {meta.get('suite_version')}, this is "
-                                f"version {C.SUITE_VERSION['dexart']}; retrain with `mbabench train-expert --task {spec.id}`")
+    if meta.get("normalize"):
+        if not path.with_name(NORMALIZE).exists():
+            raise MbabenchError(f"{path}: trained with VecNormalize but {path.with_name(NORMALIZE)} is missing")
+        normalize = _load_normalize(path.with_name(NORMALIZE))
+    policy = _policy(meta, path.with_name(META))
+    state = torch_load(path)
     try:
-        model = PPO.load(str(path), device="cpu")
-    except Exception as e:
-        raise MbabenchError(f"{path}: not a loadable SB3 PPO checkpoint ({type(e).__name__})") from None
-    return PPOExpert(model, spec, normalize)
+        policy.load_state_dict(state["policy"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise MbabenchError(f"{path}: its weights do not fit the policy {META} describes ({type(e).__name__})") from None
+    policy.set_training_mode(False)
+    return PPOExpert(policy, spec, normalize)
+
+
+def _policy(meta: dict, meta_path: Path):
+    """SB3's MlpPolicy as PPO builds it, from the spaces and network sizes the metadata records."""
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    try:
+        net = [int(n) for n in meta["profile"]["net_arch"]]
+        observation = spaces.Box(-np.inf, np.inf, (int(meta["observation_dim"]),), np.float32)
+        action = spaces.Box(np.asarray(meta["action_low"], np.float32), np.asarray(meta["action_high"], np.float32))
+    except (KeyError, TypeError, ValueError) as e:
+        raise MbabenchError(f"{meta_path}: a missing or malformed field ({type(e).__name__}: {e})") from None
+    return ActorCriticPolicy(observation, action, lambda _: 0.0, net_arch={"pi": net, "vf": net},
+                             activation_fn=torch.nn.ReLU)
 
 
 def training_log(folder: Path | str):
