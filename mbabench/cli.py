@@ -1,7 +1,8 @@
 """The `mbabench` command line: one short function per verb; the library does the work.
 
 Every verb parses its options, calls one library function and renders the result with rich.
-Library errors (`MbabenchError`) become a one-line message and exit code 2.
+Library errors (`MbabenchError`) become a one-line message and exit code 2; `main` maps every outcome
+to the exit status of docs/exit-codes.md.
 """
 
 from __future__ import annotations
@@ -589,28 +590,47 @@ def _print_results(agg, paper, protocol: str = "") -> None:
 
 
 # ---------------------------------------------------------------- entry point
+# The exit status a script can trust (docs/exit-codes.md).
+EXIT_DONE, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_EPILOG = ("Exit status: 0 done; 1 the work failed (sweep: a run failed or is held by another sweep); "
+               "2 bad input; 130 interrupted (docs/exit-codes.md).")
+RESUMABLE = ("train", "sweep", "train-expert", "generate-demos")  # verbs that continue where a killed run stopped
+for _info in (*app.registered_commands, *bench_app.registered_commands):
+    _info.epilog = _info.epilog or EXIT_EPILOG
+
+
+def _interrupted(argv: list[str]) -> None:
+    """Ctrl-C: one line saying what to do next, and 130 (128 + SIGINT, as shells report it)."""
+    verb = next((a for a in argv if not a.startswith("-")), "")
+    hint = ("run the same command again to continue from its last checkpoint" if verb in RESUMABLE
+            else "nothing was finished; run the same command again")
+    err_console.print(f"[bold red]interrupted:[/] {hint}", highlight=False, soft_wrap=True)
+    sys.exit(EXIT_INTERRUPTED)
+
+
 def main() -> None:
     try:
-        app(standalone_mode=False)
+        # standalone_mode=False: errors reach the handlers below, and typer *returns* the exit code of a
+        # `typer.Exit` (sweep's failed runs) and of a Ctrl-C inside a verb (130) instead of exiting.
+        code = app(standalone_mode=False)
     except MbabenchError as e:
         from rich.markup import escape
 
         # escape: a message like "pip install 'mbabench[ray]'" must not be read as rich markup.
         err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
-        sys.exit(2)
+        sys.exit(EXIT_BAD_INPUT)
     except typer.Exit as e:
-        sys.exit(e.exit_code)
-    except typer.Abort:
-        err_console.print("aborted")
-        sys.exit(130)
-    except KeyboardInterrupt:
-        err_console.print("interrupted")
-        sys.exit(130)
+        code = e.exit_code
+    except (typer.Abort, KeyboardInterrupt):
+        _interrupted(sys.argv[1:])
     except Exception as e:
         # Usage errors (bad option, missing argument) from the click that typer vendors: one line too,
         # pointing at the verb's --help instead of printing click's three-line usage block.
         if hasattr(e, "format_message") and hasattr(e, "exit_code"):
             from rich.markup import escape
+
+            if not e.format_message():  # a bare `mbabench` or `mbabench bench`: the help was the message
+                sys.exit(EXIT_BAD_INPUT)
 
             ctx, names = getattr(e, "ctx", None), []
             c = ctx
@@ -621,8 +641,11 @@ def main() -> None:
             what = "verbs" if ctx is None or hasattr(ctx.command, "commands") else "options"
             err_console.print(f"[bold red]error:[/] {escape(e.format_message())} (`{escape(verb)} --help` lists the {what})",
                               highlight=False, soft_wrap=True)
-            sys.exit(e.exit_code)
+            sys.exit(EXIT_BAD_INPUT)
         raise
+    if code == EXIT_INTERRUPTED:
+        _interrupted(sys.argv[1:])
+    sys.exit(code if isinstance(code, int) else EXIT_DONE)
 
 
 if __name__ == "__main__":

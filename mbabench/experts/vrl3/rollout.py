@@ -64,16 +64,18 @@ def load_demo_paths(path: Path, spec: TaskSpec) -> list[dict]:
     (DAPG ships them as a pickle; convert once with numpy so nothing is unpickled here.)"""
     extra = {"hammer": "board_pos", "door": "door_body_pos", "pen": "desired_orien"}[spec.name]
     try:
-        data = np.load(path)
+        data = np.load(path, allow_pickle=False)  # an object array (a pickle) is refused, never unpickled
     except (OSError, ValueError) as e:
         raise MbabenchError(f"{path}: not a readable .npz of demos ({e})") from None
     paths, k = [], 0
     while f"actions_{k}" in data:
         try:
             init = {key: np.asarray(data[f"{key}_{k}"], np.float64) for key in ("qpos", "qvel", extra)}
+            paths.append({"actions": np.asarray(data[f"actions_{k}"], np.float32), "init_state_dict": init})
         except KeyError as e:
             raise MbabenchError(f"{path}: demo {k} lacks {e.args[0]}") from None
-        paths.append({"actions": np.asarray(data[f"actions_{k}"], np.float32), "init_state_dict": init})
+        except ValueError as e:  # "Object arrays cannot be loaded when allow_pickle=False", a wrong dtype
+            raise MbabenchError(f"{path}: demo {k} is not plain numbers ({str(e).splitlines()[0]})") from None
         k += 1
     if not paths:
         raise MbabenchError(f"{path}: no demos (expected arrays actions_0, qpos_0, qvel_0, {extra}_0, ...)")
