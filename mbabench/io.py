@@ -120,7 +120,10 @@ def checkpoint_error_cause(e: Exception) -> str:
     text = str(e).strip()
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     if text.startswith("Weights only load failed"):
-        finding = [ln for ln in lines[1:] if not ln.startswith(("Please file", "Check the documentation", "Re-running"))]
+        # The finding is the unpickler's own line; the numbered advice around it varies across torch versions.
+        finding = [ln.removeprefix("WeightsUnpickler error: ") for ln in lines[1:]
+                   if not ln.startswith(("Please file", "Check the documentation", "Re-running", "(1)", "(2)"))]
+        finding.sort(key=lambda ln: "GLOBAL" not in ln)  # a global that would run code, first
         reason = finding[0] if finding else "not a weights-only pickle"
         if "GLOBAL" in reason:
             reason = "it would unpickle code, which mbabench never loads: " + reason

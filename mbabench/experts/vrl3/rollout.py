@@ -70,8 +70,9 @@ def load_demo_paths(path: Path, spec: TaskSpec) -> list[dict]:
     paths, k = [], 0
     while f"actions_{k}" in data:
         try:
+            actions = np.asarray(data[f"actions_{k}"], np.float32)
             init = {key: np.asarray(data[f"{key}_{k}"], np.float64) for key in ("qpos", "qvel", extra)}
-            paths.append({"actions": np.asarray(data[f"actions_{k}"], np.float32), "init_state_dict": init})
+            paths.append({"actions": actions, "init_state_dict": init})
         except KeyError as e:
             raise MbabenchError(f"{path}: demo {k} lacks {e.args[0]}") from None
         except ValueError as e:  # "Object arrays cannot be loaded when allow_pickle=False", a wrong dtype
