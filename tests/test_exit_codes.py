@@ -1,0 +1,187 @@
+"""The exit-status contract of docs/exit-codes.md, verb by verb: 0 done, 1 the work failed (a sweep with
+a failed run), 2 bad input, 130 interrupted (with one line saying what to do next).
+
+Each verb has a row: a cheap invocation that finishes (0), a bad input (2), and the library call a
+Ctrl-C interrupts (130, raised in-process). A real SIGINT to a training subprocess checks the same."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from cli_main import assert_one_line_error, run_main
+
+from mbabench import cli
+from mbabench import constants as C
+
+FAST = {"training.num_epochs": "1", "eval.episodes": "1", "eval.max_steps": "8"}
+RESUME_HINT = "run the same command again to continue from its last checkpoint"
+
+
+def _toy_run(tmp_path, toy_demos):
+    from mbabench.train import train_run
+
+    return train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
+                     overrides=FAST, progress=False)
+
+
+def _verbs() -> set[str]:
+    top = {c.name or c.callback.__name__ for c in cli.app.registered_commands}
+    return top | {f"bench {c.name}" for c in cli.bench_app.registered_commands}
+
+
+# verb -> (arguments, the one-line message)
+BAD_INPUT = {
+    "tasks": (["tasks", "--suite", "nosuchsuite"], "nosuchsuite"),
+    "generate-demos": (["generate-demos", "--episodes", "1"], "give --suite or --tasks"),
+    "train-expert": (["train-expert", "--task", "metaworld/reach"], "is scripted and needs no training"),
+    "eval-expert": (["eval-expert", "--task", "metaworld/reach", "--episodes", "0"], "--episodes must be positive"),
+    "train": (["train", "--task", "metaworld/reach", "--policy", "dp4"], "dp4"),
+    "eval": (["eval", "--run", "{tmp}/no-run"], "no-run"),
+    "bench demos": (["bench", "demos", "--tasks", "adroit/door"], "MetaWorld tasks only"),
+    "bench policy": (["bench", "policy", "--config", "smoke", "--batch", "-1", "--device", "cpu"], "--batch must be at least 1"),
+    "bench train": (["bench", "train", "--steps", "0", "--demos", "{tmp}"], "must be >= 1"),
+    "bench eval": (["bench", "eval", "--run", "{tmp}", "--episodes", "1"], "no checkpoint.pt"),
+    "sweep": (["sweep", "--tasks", "metaworld/reach", "--executor", "slurm"], "unknown executor 'slurm'"),
+    "report": (["report", "--paper-only", "--format", "pdf"], "unknown format 'pdf'"),
+}
+
+# verb -> (arguments that pass validation, the library function the CLI calls: Ctrl-C lands there)
+INTERRUPTED = {
+    "tasks": (["tasks"], "mbabench.tasks.select_tasks"),
+    "generate-demos": (["generate-demos", "--tasks", "metaworld/reach", "--out", "{tmp}"], "mbabench.demos.generate.generate"),
+    "train-expert": (["train-expert", "--task", "adroit/door", "--out", "{tmp}"], "mbabench.experts.train_expert"),
+    "eval-expert": (["eval-expert", "--task", "metaworld/reach"], "mbabench.expert_eval.evaluate_expert"),
+    "train": (["train", "--task", "metaworld/reach", "--policy", "dp3", "--out", "{tmp}"], "mbabench.train.train_run"),
+    "eval": (["eval", "--run", "{tmp}"], "mbabench.evaluate.evaluate_run"),
+    "bench demos": (["bench", "demos"], "mbabench.bench.demos.bench_demos"),
+    "bench policy": (["bench", "policy", "--device", "cpu"], "mbabench.bench.policy.bench_policy"),
+    "bench train": (["bench", "train"], "mbabench.bench.train.bench_train"),
+    "bench eval": (["bench", "eval", "--run", "{tmp}"], "mbabench.bench.eval.bench_eval"),
+    "sweep": (["sweep", "--tasks", "metaworld/reach", "--out", "{tmp}"], "mbabench.sweep.run_grids"),
+    "report": (["report", "--paper-only", "--out", "{tmp}"], "mbabench.report.build"),
+}
+
+
+def _done_args(verb, tmp_path, toy_demos) -> list[str]:
+    """A real, cheap invocation of `verb` that finishes its work."""
+    out = str(tmp_path / "out")
+    run = str(_toy_run(tmp_path, toy_demos)) if verb in ("eval", "bench eval", "train") else ""
+    return {
+        "tasks": ["tasks", "--suite", "adroit"],
+        "generate-demos": ["generate-demos", "--tasks", "metaworld/reach", "--episodes", "1", "--out", out],
+        "eval-expert": ["eval-expert", "--task", "metaworld/reach", "--episodes", "1", "--out", f"{out}/e.parquet"],
+        "train": ["train", "--task", "metaworld/drawer-open", "--policy", "dp3", "--profile", "smoke", "--out",
+                  str(tmp_path / "runs"), "--demos", str(toy_demos), "--no-progress",  # the finished run, resumed
+                  *(f"--set={k}={v}" for k, v in FAST.items())],
+        "eval": ["eval", "--run", run, "--episodes", "1", "--device", "cpu"],
+        "bench demos": ["bench", "demos", "--tasks", "metaworld/reach", "--steps", "1", "--baseline-steps", "1"],
+        "bench policy": ["bench", "policy", "--config", "smoke", "--device", "cpu", "--repeats", "1", "--out",
+                         f"{out}/p.json"],
+        "bench train": ["bench", "train", "--task", "metaworld/drawer-open", "--policies", "dp3", "--profile", "smoke",
+                        "--steps", "1", "--episodes", "1", "--demos", str(toy_demos), "--device", "cpu",
+                        "--set", "eval.max_steps=8", "--out", f"{out}/t.json"],
+        "bench eval": ["bench", "eval", "--run", run, "--episodes", "1", "--modes", "batched", "--device", "cpu",
+                       "--out", f"{out}/e.json"],
+        "sweep": ["sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds", "0", "--out", out, "--dry-run"],
+        "report": ["report", "--paper-only", "--format", "csv", "--out", out],
+    }[verb]
+
+
+DONE = [v for v in sorted(BAD_INPUT) if v != "train-expert"]  # train-expert's 0: test_train_expert_done_is_0
+
+
+def test_every_verb_has_a_row():
+    assert set(BAD_INPUT) == set(INTERRUPTED) == _verbs()
+
+
+@pytest.mark.parametrize("verb", sorted(BAD_INPUT))
+def test_bad_input_is_2(verb, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    args, message = BAD_INPUT[verb]
+    code, err = run_main(monkeypatch, capsys, *(a.format(tmp=tmp_path) for a in args))
+    assert_one_line_error(code, err, message)
+
+
+def test_a_usage_error_is_2(monkeypatch, capsys):
+    code, err = run_main(monkeypatch, capsys, "train", "--task", "metaworld/reach", "--bogus")
+    assert_one_line_error(code, err, "No such option: --bogus")
+    code, err = run_main(monkeypatch, capsys)  # a bare `mbabench`: the help, and 2 as click says
+    assert code == 2 and "error:" not in err
+
+
+@pytest.mark.parametrize("verb", sorted(INTERRUPTED))
+def test_ctrl_c_is_130_with_what_to_do_next(verb, tmp_path, monkeypatch, capsys):
+    args, target = INTERRUPTED[verb]
+    module, name = target.rsplit(".", 1)
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(f"{module}.{name}", interrupted)
+    monkeypatch.setattr("mbabench.bench.demos.pin_one_core", lambda: None)  # pytest keeps its cores
+    code, err = run_main(monkeypatch, capsys, *(a.format(tmp=tmp_path) for a in args))
+    assert code == 130, err
+    assert "Traceback" not in err and err.strip().startswith("interrupted:") and len(err.strip().splitlines()) == 1
+    assert (RESUME_HINT in err) == (verb in cli.RESUMABLE)
+
+
+@pytest.mark.parametrize("verb", DONE)
+def test_finished_work_is_0(verb, tmp_path, monkeypatch, capsys, toy_demos, toy_env):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("mbabench.bench.demos.pin_one_core", lambda: None)
+    code, err = run_main(monkeypatch, capsys, *_done_args(verb, tmp_path, toy_demos))
+    assert code == 0, err
+    assert "error:" not in err
+
+
+def test_train_expert_done_is_0(tmp_path, monkeypatch, capsys):
+    """A finished VRL3 run re-run: nothing left to train, the checkpoint is reported, exit 0."""
+    args = ["train-expert", "--task", "adroit/door", "--profile", "smoke", "--frames", "2", "--eval-every", "2",
+            "--out", str(tmp_path), "--device", "cpu"]
+    code, err = run_main(monkeypatch, capsys, *args)
+    assert code == 0, err
+    assert (tmp_path / "adroit" / "door" / "checkpoint.pt").is_file()
+
+
+@pytest.mark.parametrize("failed, busy", [(True, False), (False, True)])
+def test_a_sweep_that_did_not_finish_everything_is_1(failed, busy, tmp_path, monkeypatch, capsys):
+    from mbabench.results import RunKey
+    from mbabench.sweep.local import SweepOutcome
+
+    key = RunKey("metaworld/reach", "dp3", "smoke", 0)
+    outcome = SweepOutcome(failed={key: "RuntimeError: boom"} if failed else {}, busy=[key] if busy else [])
+    monkeypatch.setattr("mbabench.sweep.run_grids", lambda *a, **k: outcome)
+    code, err = run_main(monkeypatch, capsys, "sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds", "0",
+                         "--profile", "smoke", "--out", tmp_path / "results", "--demos", tmp_path / "data")
+    assert code == 1, err
+    assert ("failed" in err) if failed else ("owned by another live sweep" in err)
+
+
+def test_sigint_stops_a_training_with_130_and_the_resume_hint(tmp_path):
+    """A real Ctrl-C (SIGINT) to `mbabench train` in its own process, once the run has started."""
+    from mbabench.demos.synthetic import write_synthetic_store
+    from mbabench.results import run_dir
+
+    write_synthetic_store(tmp_path / "data", "metaworld/reach", episodes=3, length=24)
+    args = [sys.executable, "-m", "mbabench", "train", "--task", "metaworld/reach", "--policy", "dp3", "--profile", "smoke",
+            "--out", str(tmp_path / "runs"), "--demos", str(tmp_path / "data"), "--device", "cpu", "--no-progress",
+            "--set", "training.num_epochs=1000"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    folder = run_dir(tmp_path / "runs", "metaworld/reach", "dp3", "smoke", 0)
+    deadline = time.time() + 50
+    while not (folder / C.RUN_CONFIG).exists():
+        assert proc.poll() is None and time.time() < deadline, "the run never started"
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=50)
+    assert proc.returncode == 130, err
+    assert RESUME_HINT in err and "Traceback" not in err
+    assert not (folder / C.RUN_RESULT).exists()
+    assert os.path.isdir(folder)
