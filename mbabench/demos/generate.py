@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import shutil
 import time
 import zlib
 from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
@@ -25,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from mbabench import constants as C
+from mbabench.demos.partial import PartialStore, partial_path
 from mbabench.demos.store import is_complete, store_path, write_store
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
@@ -146,8 +148,11 @@ def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
 
 def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path("data"), expert: Path | None = None,
                   filter_demos: bool = True, progress: Callable[[str, int, int], None] | None = None,
-                  dexart_expert: str = "auto") -> TaskReport:
-    """Generate and write the store of one task; `progress(task_id, kept, attempts)` after each attempt."""
+                  dexart_expert: str = "auto", resume: bool = True) -> TaskReport:
+    """Generate and write the store of one task; `progress(task_id, kept, attempts)` after each attempt.
+
+    Kept episodes are saved as they come (`demos.partial`): with `resume`, a killed run's episodes are
+    taken up again and generation goes on at its next attempt."""
     from mbabench.suites import make_env
 
     start = time.perf_counter()
@@ -156,46 +161,55 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     # Probing without cameras only works for experts that act on state (scripted); learned experts
     # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.
     env_kwargs = demo_env_kwargs(suite)
+    path = store_path(out, spec.id)
+    partial = PartialStore(path, {"format": 1, "task": spec.id, "episodes": int(episodes), "seed": int(seed),
+                                  "filter": bool(filter_demos), "expert": agent_name,
+                                  "suite_version": C.SUITE_VERSION[spec.suite], **env_kwargs})
+    if not resume:
+        partial.clear()
+    state = partial.resume()
     probe_env = make_env(spec, render=False, **env_kwargs) if not getattr(agent, "needs_render", True) else None
     env = make_env(spec, render=True, **env_kwargs)
     report = TaskReport(task=spec.id, status="generated", expert=agent_name)
-    kept: list[dict[str, np.ndarray]] = []
-    kept_seeds: list[int] = []
     max_attempts = getattr(suite, "MAX_ATTEMPTS_PER_DEMO", MAX_ATTEMPTS_PER_DEMO) * episodes
     try:
-        while len(kept) < episodes:
-            if report.attempts >= max_attempts:
+        while len(state.episodes) < episodes:
+            if state.attempts >= max_attempts:
                 raise MbabenchError(
-                    f"{spec.id}: only {len(kept)} of {episodes} expert episodes passed the demo filter in "
-                    f"{report.attempts} attempts (expert success {report.successes}/{report.attempts})")
-            s = episode_seed(seed, spec.id, report.attempts)
-            report.attempts += 1
-            episode = None
+                    f"{spec.id}: only {len(state.episodes)} of {episodes} expert episodes passed the demo filter in "
+                    f"{state.attempts} attempts (expert success {state.successes}/{state.attempts})")
+            s = episode_seed(seed, spec.id, state.attempts)
+            state.attempts += 1
+            episode, kept = None, False
             if probe_env is not None:
                 infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
             else:
                 infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
             flags = [bool(i.get("success", False)) for i in infos]
             if any(flags):
-                report.successes += 1
-                report.first_success_steps.append(flags.index(True))
+                state.successes += 1
+                state.first_success_steps.append(flags.index(True))
             if not filter_demos or suite.keep_demo(infos):
                 if episode is None:
                     infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
                 if not filter_demos or suite.keep_demo(infos):  # the recorded episode decides
-                    kept.append(episode)
-                    kept_seeds.append(s)
+                    state.episodes.append(episode)
+                    state.seeds.append(s)
+                    kept = True
+            partial.save(state, new_episode=kept)
             if progress:
-                progress(spec.id, len(kept), report.attempts)
+                progress(spec.id, len(state.episodes), state.attempts)
     finally:
         env.close()
         if probe_env is not None:
             probe_env.close()
-    report.kept = len(kept)
-    report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in kept))
+    report.attempts, report.successes, report.first_success_steps = state.attempts, state.successes, state.first_success_steps
+    report.kept = len(state.episodes)
+    report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in state.episodes))
     report.wall_s = time.perf_counter() - start
-    attrs = _store_attrs(spec, suite, seed, kept_seeds, report, filter_demos, env)
-    write_store(store_path(out, spec.id), kept, attrs | {"env_protocol": env_kwargs.get("protocol", "mbabench")})
+    attrs = _store_attrs(spec, suite, seed, state.seeds, report, filter_demos, env)
+    write_store(path, state.episodes, attrs | {"env_protocol": env_kwargs.get("protocol", "mbabench")})
+    partial.clear()
     return report
 
 
@@ -238,9 +252,10 @@ def _store_attrs(spec: TaskSpec, suite, seed: int, kept_seeds: list[int], report
 
 
 def _worker(args: tuple) -> TaskReport:
-    spec, episodes, seed, out, expert, filter_demos, dexart_expert, queue = args
+    spec, episodes, seed, out, expert, filter_demos, dexart_expert, resume, queue = args
     put = (lambda *a: queue.put(a)) if queue is not None else None
-    return generate_task(spec, episodes, seed, out, expert, filter_demos, progress=put, dexart_expert=dexart_expert)
+    return generate_task(spec, episodes, seed, out, expert, filter_demos, progress=put, dexart_expert=dexart_expert,
+                         resume=resume)
 
 
 def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, out: Path | str = Path("data"),
@@ -270,6 +285,7 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
         path = store_path(out, spec.id)
         if not force and is_complete(path):
             _check_reusable(path, spec, n, seed, dexart_expert)
+            shutil.rmtree(partial_path(path), ignore_errors=True)  # a kill between the store and this cleanup
             reports[spec.id] = TaskReport(task=spec.id, status="skipped")
             continue
         todo.append((spec, n))
@@ -289,13 +305,14 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
 
         if workers == 1 or len(todo) <= 1:
             for spec, n in todo:
-                finished(generate_task(spec, n, seed, out, expert, filter_demos, progress=update, dexart_expert=dexart_expert))
+                finished(generate_task(spec, n, seed, out, expert, filter_demos, progress=update, dexart_expert=dexart_expert,
+                                       resume=not force))
         else:
-            _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, workers, update, finished)
+            _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, not force, workers, update, finished)
     return summary_table(tasks, reports)
 
 
-def _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, workers, update, finished) -> None:
+def _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, resume, workers, update, finished) -> None:
     """Tasks in `workers` spawned processes (spawn, not fork: forked EGL/OpenGL contexts break)."""
     import multiprocessing as mp
     import queue as queue_mod
@@ -304,7 +321,7 @@ def _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, workers,
     with ctx.Manager() as manager:
         q = manager.Queue()
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            pending = {pool.submit(_worker, (spec, n, seed, out, expert, filter_demos, dexart_expert, q)): spec for spec, n in todo}
+            pending = {pool.submit(_worker, (spec, n, seed, out, expert, filter_demos, dexart_expert, resume, q)): spec for spec, n in todo}
             while pending:
                 done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while True:
