@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from mbabench import constants as C
+from mbabench.checkpoint import truncate_log
 from mbabench.errors import MbabenchError
 from mbabench.experts.dexart_state import state_env
 from mbabench.io import append_parquet, atomic_path, ensure_dir, read_json, torch_load, torch_save, write_json
@@ -139,12 +140,11 @@ def _restore_normalize(env, stats: dict) -> None:
 
 
 def _checkpoint(model, env, out: Path, spec: TaskSpec, prof: PPOProfile, warm_start: dict | None = None) -> None:
-    """Checkpoint, normalisation statistics (if any), then the metadata that names both."""
+    """The metadata, the normalisation statistics (if any), then the checkpoint: each file is atomic and the
+    checkpoint comes last, so a kill anywhere leaves a checkpoint whose metadata is already on disk (what
+    the metadata holds is fixed for the run; its `timesteps` is for people, the checkpoint's counters rule)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    _save_checkpoint(model, out / CHECKPOINT)
-    if isinstance(env, VecNormalize):
-        _save_normalize(env, out / NORMALIZE)
     if warm_start is None and (out / META).exists():  # keep the warm-start record across checkpoints
         warm_start = read_json(out / META).get("warm_start")
     space = model.action_space
@@ -153,6 +153,9 @@ def _checkpoint(model, env, out: Path, spec: TaskSpec, prof: PPOProfile, warm_st
                             "normalize": isinstance(env, VecNormalize), "warm_start": warm_start,
                             "observation_dim": int(model.observation_space.shape[0]),
                             "action_low": space.low.tolist(), "action_high": space.high.tolist()})
+    if isinstance(env, VecNormalize):
+        _save_normalize(env, out / NORMALIZE)
+    _save_checkpoint(model, out / CHECKPOINT)
 
 
 def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=None):
@@ -231,8 +234,10 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
     out = ensure_dir(out)
     ckpt = out / CHECKPOINT
     state, meta = _resume_state(out, spec, prof) if resume else (None, None)
-    if state is not None and state["num_timesteps"] >= total:
-        return ckpt
+    if state is not None:
+        if state["num_timesteps"] >= total:
+            return ckpt
+        truncate_log(out / LOG, "timesteps", last=state["num_timesteps"])  # rows logged after it are redone
     torch.set_num_threads(prof.torch_threads)
     env = _vec_env(spec, prof.n_envs, seed)
     if prof.normalize:

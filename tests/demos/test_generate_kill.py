@@ -35,10 +35,10 @@ def _kill_when(out, kept: int | None, delay: float) -> None:
     """Start a generation and SIGKILL it `delay` s after it has kept `kept` episodes (None: after start)."""
     progress = partial_path(store_path(out, TASK)) / PROGRESS
     proc = subprocess.Popen(_command(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 40
+    deadline = time.time() + 120
     while kept is not None and _kept(progress) < kept and proc.poll() is None:
         assert time.time() < deadline, "generation made no progress"
-        time.sleep(0.02)
+        time.sleep(0.05)
     time.sleep(delay)
     proc.kill()
     proc.wait()

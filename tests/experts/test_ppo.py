@@ -174,3 +174,22 @@ def test_dagger_round_adds_the_scripted_labels_of_the_clones_own_states():
     assert len(data.obs) < stats[0]["samples"] <= len(data.obs) + spec.episode_length
     assert np.isfinite(stats[0]["action_mse"]) and 0.0 <= stats[0]["mixture_success"] <= 1.0
     assert torch.allclose(model.policy.log_std, torch.full_like(model.policy.log_std, -2.0))
+
+
+def test_resume_refuses_other_model_settings_and_the_legacy_zip(tmp_path, monkeypatch):
+    """The model is rebuilt from the asked profile: a resume under other PPO settings would train another
+    model, and an SB3 zip beside no checkpoint of ours is refused by name (it is never opened)."""
+    import dataclasses
+
+    spec = get_task("dexart/laptop")
+    ppo.train(spec, tmp_path, profile="smoke", budget=128, resume=False)
+    before = (tmp_path / ppo.CHECKPOINT).read_bytes()
+    monkeypatch.setitem(ppo.PROFILES, "smoke", dataclasses.replace(ppo.PROFILES["smoke"], learning_rate=1e-3))
+    with pytest.raises(MbabenchError, match="trained with other learning_rate"):
+        ppo.train(spec, tmp_path, profile="smoke", budget=256)
+    assert (tmp_path / ppo.CHECKPOINT).read_bytes() == before
+    (tmp_path / ppo.CHECKPOINT).rename(tmp_path / ppo.LEGACY_CHECKPOINT)
+    with pytest.raises(MbabenchError, match="an SB3 zip checkpoint, which mbabench no longer reads"):
+        ppo.train(spec, tmp_path, profile="smoke", budget=256)
+    with pytest.raises(MbabenchError, match="an SB3 zip checkpoint"):
+        ppo.load_expert(spec, tmp_path)
