@@ -19,30 +19,11 @@ import numpy as np
 import pytest
 import torch
 from cli_main import assert_one_line_error, run_main
+from payloads import Payload, proven
 
 from mbabench.io import write_json
-from mbabench.tasks import get_task
 
 UNPICKLES = "it would unpickle code, which mbabench never loads"
-
-
-class Payload:
-    """Unpickling this calls `open(marker, "w")`: the marker file is the proof that code ran."""
-
-    def __init__(self, marker: Path):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return (open, (self.marker, "w"))
-
-
-def _proven(marker: Path, unpickle) -> None:
-    """The payload really runs when its format is unpickled without care; then the marker is cleared."""
-    result = unpickle()
-    for value in (result if isinstance(result, (list, tuple)) else [result]):
-        getattr(value, "close", lambda: None)()
-    assert marker.exists(), "the planted payload does not run: this test would prove nothing"
-    marker.unlink()
 
 
 def sb3_zip(path: Path, marker: Path) -> Path:
@@ -63,7 +44,7 @@ def sb3_zip(path: Path, marker: Path) -> Path:
 def torch_payload(path: Path, marker: Path, key: str = "policy") -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({key: Payload(marker), "task": "x"}, path)
-    _proven(marker, lambda: torch.load(path, weights_only=False)[key])
+    proven(marker, lambda: torch.load(path, weights_only=False)[key])
     return path
 
 
@@ -71,7 +52,7 @@ def npz_payload(path: Path, marker: Path, key: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as f:
         np.savez(f, **{key: np.array([Payload(marker)], dtype=object)})
-    _proven(marker, lambda: list(np.load(path, allow_pickle=True)[key]))
+    proven(marker, lambda: list(np.load(path, allow_pickle=True)[key]))
     return path
 
 
@@ -102,7 +83,7 @@ def test_the_sb3_zip_payload_is_real(tmp_path, marker):
     from stable_baselines3.common.save_util import load_from_zip_file
 
     zip_path = sb3_zip(tmp_path / "ppo.zip", marker)
-    _proven(marker, lambda: load_from_zip_file(zip_path, device="cpu"))
+    proven(marker, lambda: load_from_zip_file(zip_path, device="cpu"))
 
 
 SB3_ZIP = "an SB3 zip checkpoint, which mbabench no longer reads"
@@ -194,7 +175,7 @@ def test_a_demo_store_with_a_pickled_chunk_is_refused(tmp_path, marker, monkeypa
         "zarr_format": 2, "shape": [1], "chunks": [1], "dtype": "|O", "compressor": None, "fill_value": None,
         "filters": [{"id": "pickle", "protocol": 5}], "order": "C", "dimension_separator": "."}))
     chunk = pickle.dumps(np.array([Payload(marker)], dtype=object), protocol=5)
-    _proven(marker, lambda: list(pickle.loads(chunk)))
+    proven(marker, lambda: list(pickle.loads(chunk)))
     (evil / "0").write_bytes(chunk)
     code, err = run_main(monkeypatch, capsys, "train-expert", "--task", "adroit/door", "--profile", "smoke",
                          "--no-resume", "--demos", store, "--out", tmp_path / "experts", "--device", "cpu")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import shutil
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -66,7 +67,7 @@ class PartialStore:
                 progress.episodes.append(self._read(i, kept["crc32"]))
                 progress.seeds.append(int(kept["seed"]))
                 self._crcs.append(kept["crc32"])
-        except (MbabenchError, KeyError, TypeError, ValueError, OSError) as e:
+        except (MbabenchError, KeyError, TypeError, ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
             print(f"notice: {self.folder}: unreadable ({str(e)[:120]}); starting this task over", file=sys.stderr,
                   flush=True)
             self.clear()

@@ -1,0 +1,64 @@
+"""The episodes a generation kept so far: read back exactly, never mixed with other settings, never
+trusted when damaged, never unpickled."""
+
+import numpy as np
+import pytest
+
+from mbabench.demos.partial import PROGRESS, PartialStore, Progress, partial_path
+
+SETTINGS = {"task": "metaworld/reach", "seed": 0, "episodes": 3}
+
+
+def _episode(rng, length=4):
+    return {"action": rng.standard_normal((length, 4)).astype(np.float32),
+            "img": rng.integers(0, 255, (length, 8, 8, 3), dtype=np.uint8)}
+
+
+def _saved(store, rng) -> Progress:
+    partial, progress = PartialStore(store, SETTINGS), Progress()
+    for seed in (11, 12):
+        progress.attempts += 2
+        partial.save(progress, new_episode=False)  # an attempt the filter dropped
+        progress.episodes.append(_episode(rng))
+        progress.seeds.append(seed)
+        progress.successes += 1
+        progress.first_success_steps.append(seed)
+        partial.save(progress, new_episode=True)
+    return progress
+
+
+def test_a_resume_reads_back_what_was_saved(tmp_path):
+    store = tmp_path / "metaworld" / "reach.zarr"
+    saved = _saved(store, np.random.default_rng(0))
+    back = PartialStore(store, SETTINGS).resume()
+    assert (back.attempts, back.successes, back.first_success_steps, back.seeds) == (4, 2, [11, 12], [11, 12])
+    for a, b in zip(back.episodes, saved.episodes):
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype for k in a)
+
+
+def test_other_settings_start_over(tmp_path, capsys):
+    store = tmp_path / "reach.zarr"
+    _saved(store, np.random.default_rng(0))
+    back = PartialStore(store, {**SETTINGS, "seed": 1}).resume()
+    assert back == Progress() and not partial_path(store).exists()
+    assert "made with other settings" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["bytes", "pickle", "progress"])
+def test_a_damaged_or_pickled_episode_starts_over(tmp_path, capsys, damage):
+    store = tmp_path / "reach.zarr"
+    _saved(store, np.random.default_rng(0))
+    episode = partial_path(store) / "episode_000001.npz"
+    marker = tmp_path / "payload-ran"
+    if damage == "bytes":
+        episode.write_bytes(episode.read_bytes()[:100])
+    elif damage == "pickle":
+        from payloads import Payload
+
+        with open(episode, "wb") as f:
+            np.savez(f, action=np.array([Payload(marker)], dtype=object))
+    else:
+        (partial_path(store) / PROGRESS).write_text("{")
+    assert PartialStore(store, SETTINGS).resume() == Progress()
+    assert "starting this task over" in capsys.readouterr().err
+    assert not marker.exists()
