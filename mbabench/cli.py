@@ -645,7 +645,8 @@ def main() -> None:
         raise
     if code == EXIT_INTERRUPTED:
         _interrupted(sys.argv[1:])
-    sys.exit(code if isinstance(code, int) else EXIT_DONE)
+    if isinstance(code, int) and code != EXIT_DONE:
+        sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import sys
 
-import pytest
-
 
 def run_main(monkeypatch, capsys, *args: str) -> tuple[int, str]:
-    """(exit status, stderr) of `mbabench ARGS`: main() always ends in sys.exit."""
+    """(exit status, stderr) of `mbabench ARGS`; main() returns when the status is 0."""
     from mbabench import cli
 
     monkeypatch.setattr(sys, "argv", ["mbabench", *map(str, args)])
     capsys.readouterr()
-    with pytest.raises(SystemExit) as stop:
+    try:
         cli.main()
-    code = stop.value.code
-    return (code if isinstance(code, int) else 0 if code is None else 1), capsys.readouterr().err
+        code = 0
+    except SystemExit as stop:
+        code = stop.code if isinstance(stop.code, int) else 0 if stop.code is None else 1
+    return code, capsys.readouterr().err
 
 
 def assert_one_line_error(code: int, err: str, expected: str, status: int = 2) -> None:
