@@ -345,18 +345,28 @@ def sweep_cmd(
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
                                         "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
-    executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
-    workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
+    executor: str = typer.Option("local", help="local (worker processes on this machine), ray or slurm (submitit)"),
+    workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist); slurm: jobs "
+                                "running at once (default: as many as Slurm allows)"),
     retries: int = typer.Option(1, help="extra attempts for a run that fails, per invocation"),
     device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:k (passed to every run; auto and cuda give each "
                                "local worker its own GPU)"),
     address: Optional[str] = typer.Option(None, help="ray executor: cluster address ('auto' = the running cluster)"),
-    cpus_per_run: float = typer.Option(1.0, help="ray executor: CPUs reserved per run"),
-    gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs)"),
+    cpus_per_run: float = typer.Option(1.0, help="ray and slurm executors: CPUs reserved per run"),
+    gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs); "
+                                                 "slurm: 0 or 1 (default 1 unless --device cpu)"),
     no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override for every run, e.g. training.num_epochs=3 (repeatable)"),
     logger: str = typer.Option("none", help="every run also logs to: none, tensorboard or wandb (offline without an account)"),
+    slurm_partition: Optional[str] = typer.Option(None, help="slurm executor: the partition of every job"),
+    slurm_account: Optional[str] = typer.Option(None, help="slurm executor: the account jobs are charged to"),
+    slurm_time: int = typer.Option(24 * 60, help="slurm executor: time limit per job in minutes (a longer run checkpoints "
+                                   "and is requeued)"),
+    slurm_arg: Optional[list[str]] = typer.Option(None, "--slurm-arg", help="slurm executor: any other sbatch option as "
+                                                  "key=value, e.g. qos=high (repeatable)"),
+    slurm_cluster: str = typer.Option("slurm", help="slurm executor: slurm, or submitit's stand-ins local / debug to try "
+                                      "a sweep on this machine"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
@@ -365,6 +375,8 @@ def sweep_cmd(
     check_sweep_args(executor=executor, workers=workers, retries=retries, device=device, cpus_per_run=cpus_per_run,
                      gpus_per_run=gpus_per_run, logger=logger)  # a dry run checks what the real one would
     overrides = parse_overrides(set_) or None
+    slurm = _slurm_options(executor, slurm_partition, slurm_account, slurm_time, slurm_arg, slurm_cluster, workers,
+                           gpus_per_run)
     if study is not None:
         from mbabench.sweep.study import load_study
 
@@ -392,7 +404,7 @@ def sweep_cmd(
         return
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
-                        gpus_per_run=gpus_per_run, console=console, logger=logger)
+                        gpus_per_run=gpus_per_run, console=console, logger=logger, slurm=slurm)
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
                   f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {plan.out}")
     from rich.markup import escape
@@ -403,6 +415,18 @@ def sweep_cmd(
         err_console.print(f"{len(outcome.busy)} run(s) are owned by another live sweep; run this command again later")
     if not outcome.ok:
         raise typer.Exit(1)
+
+
+def _slurm_options(executor, partition, account, time_min, args, cluster, workers, gpus_per_run):
+    """The Slurm executor's job settings, checked (None for the other executors)."""
+    if executor != "slurm":
+        return None
+    from mbabench.sweep.slurm_executor import SlurmOptions, check_slurm_options, parse_slurm_args
+
+    options = SlurmOptions(partition=partition, account=account, time_min=time_min, extra=parse_slurm_args(args),
+                           cluster=cluster, array_parallelism=workers if workers > 1 else None)
+    check_slurm_options(options, gpus_per_run)
+    return options
 
 
 def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:

@@ -7,7 +7,7 @@ and evaluation to the run folder's Parquet files, and writes `result.json` only 
 
 Checkpoints hold state dicts only (model, EMA, optimizer, LR scheduler, the torch / numpy / python
 / dataloader RNG states) and are written atomically after every evaluation, every
-`checkpoint_every` epochs and at the end; a resumed run continues at the next epoch and produces
+`checkpoint_every` epochs, at the end and when a sweep worker is asked to stop (mbabench.preemption); a resumed run continues at the next epoch and produces
 exactly the losses the uninterrupted run would have.
 """
 
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from mbabench import constants as C
-from mbabench import results
+from mbabench import preemption, results
 from mbabench.checkpoint import make_ema, rng_state, seed_everything, set_rng_state, truncate_log
 from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
@@ -227,6 +227,10 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                     tracker.log_video(f"eval/video_{k}", path, step)
             if evaluated or (epoch + 1) % t.checkpoint_every == 0 or epoch + 1 == t.num_epochs:
                 checkpoint(epoch + 1)
+            elif preemption.requested():  # pre-empted: an extra checkpoint at this epoch boundary
+                checkpoint(epoch + 1)
+            if preemption.requested() and epoch + 1 < t.num_epochs:
+                raise preemption.StopRequested(preemption.stop_message(epoch + 1))
             bar.update(task_id, advance=1, description=f"{spec.id} {policy} s{seed} ep{epoch}"
                        + (f" sr={evals_so_far[-1]:.2f}" if evaluated else ""))
 

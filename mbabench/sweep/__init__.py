@@ -6,6 +6,7 @@
     worker.py        one run in its own process (calls the trainer with resume=True)
     local.py         up to K worker processes on this machine, retries, live progress
     ray_executor.py  the same plan as Ray tasks (one GPU per run when the cluster has GPUs)
+    slurm_executor.py  the same plan as a Slurm job array through submitit (pre-emption checkpoints and requeues)
 
 `run_grids` (one or several grids, a study's) is what the `mbabench sweep` verb calls; `run_sweep` runs one.
 """
@@ -20,7 +21,7 @@ from mbabench.errors import MbabenchError
 from mbabench.sweep.local import SweepOutcome, run_local
 from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
 
-EXECUTORS = ("local", "ray")
+EXECUTORS = ("local", "ray", "slurm")
 
 __all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "ensure_demos", "estimate", "make_plan", "run_grids",
            "run_sweep"]
@@ -106,10 +107,11 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
               workers: int = 1, retries: int = 1, device: str = "auto", overrides: dict | None = None,
               address: str | None = None, cpus_per_run: float = 1.0, gpus_per_run: float | None = None,
               trainer: str | None = None, console: Console | None = None, logger: str = "none",
-              wait_for_others: bool = True) -> SweepOutcome:
+              wait_for_others: bool = True, slurm=None) -> SweepOutcome:
     """Bring every run of the plan to done (or failed after its retries); safe to call again after any crash.
     `wait_for_others=False` (local executor): return once nothing is left to start, leaving runs another
-    live sweep owns as `busy` instead of watching them (Ray never waits for them)."""
+    live sweep owns as `busy` instead of watching them (Ray never waits for them). `slurm`: the Slurm
+    executor's `SlurmOptions` (partition, account, time limit, ...)."""
     check_sweep_args(executor=executor, workers=workers, retries=retries, device=device, cpus_per_run=cpus_per_run,
                      gpus_per_run=gpus_per_run, logger=logger)
     console = console or Console()
@@ -122,6 +124,12 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
             with claim_lock(folder):
                 reconcile(folder)
     ensure_demos(plan, demos, generate=generate, console=console, workers=workers)
+    if executor == "slurm":
+        from mbabench.sweep.slurm_executor import run_slurm
+
+        return run_slurm(plan, demos=Path(demos), retries=retries, device=device, overrides=overrides,
+                         cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, trainer=trainer, console=console,
+                         logger=logger, options=slurm)
     if executor == "ray":
         from mbabench.sweep.ray_executor import run_ray
 

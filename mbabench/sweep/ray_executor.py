@@ -45,11 +45,13 @@ def forwarded_env(environ=None) -> dict[str, str]:
     return {k: v for k, v in environ.items() if k.startswith(FORWARDED_ENV)}
 
 
-def run_attempt(job_json: str, token: str = "", gpu: bool = True) -> tuple[str, str]:
-    """Body of one Ray task: claim the run, run one attempt in a child process, record it. -> (status, error).
+def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None) -> tuple[str, str]:
+    """Body of one Ray task (and of one Slurm job): claim the run, run one attempt in a child process,
+    record it. -> (status, error).
 
     `token` names this attempt in the run's state (the driver releases it with that token if the task
-    dies); `gpu=False` hides every GPU from the run (Ray leaves them visible to a task with num_gpus=0).
+    dies); `gpu=False` hides every GPU from the run (Ray leaves them visible to a task with num_gpus=0);
+    `on_start(proc)` is told the trainer's process (the Slurm job forwards its warning signal to it).
     """
     job = Job.from_json(job_json)
     folder = RunKey(job.task, job.policy, job.profile, job.seed).folder(job.out)
@@ -74,6 +76,8 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True) -> tuple[str, 
             proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=f,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                     preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        if on_start is not None:
+            on_start(proc)
         try:
             last_beat = time.monotonic()
             while proc.poll() is None:
@@ -82,7 +86,9 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True) -> tuple[str, 
                     S.heartbeat(folder, attempt)
                     last_beat = time.monotonic()
         except BaseException:  # the task was cancelled: stop the run and say so; it resumes next time
-            error = "attempt cancelled: the sweep was stopped"
+            # (a pre-empted Slurm job lands here once its trainer has checkpointed and exited: its own error)
+            error = ("attempt cancelled: the sweep was stopped" if proc.poll() is None
+                     else S.attempt_error(proc.returncode, log) or "")
             proc.terminate()
             try:
                 proc.wait(timeout=30)

@@ -19,6 +19,7 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
+from mbabench import preemption
 from mbabench.errors import MbabenchError
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +66,7 @@ def run_job(job: Job) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    preemption.listen()  # Slurm's warning signal checkpoints the run and stops it (mbabench.preemption)
     try:
         job = Job.from_json(argv[0])
         folder = run_job(job)

@@ -18,6 +18,7 @@ import os
 import time
 from pathlib import Path
 
+from mbabench import preemption
 from mbabench.errors import MbabenchError
 from mbabench.io import write_json
 from mbabench.results import RunResult, append_evals, is_done, run_dir, running_top_k, top_k_mean
@@ -50,6 +51,8 @@ def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path(
         with open(folder / "fake_epochs", "a") as f:
             f.write(f"{epoch}\n")
         write_json(ckpt, {"epoch": epoch})
+        if preemption.requested() and epoch + 1 < epochs:  # as mbabench.train: checkpointed, now stop
+            raise preemption.StopRequested(preemption.stop_message(epoch + 1))
     best = max(range(epochs), key=lambda e: rates[e])
     RunResult(task, policy, profile, seed, top_k_mean(rates), rates[-1], rates[best], best, epochs, epochs,
               1.0, "test", 1).write(folder)

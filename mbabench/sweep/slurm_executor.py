@@ -1,0 +1,200 @@
+"""The Slurm executor: the same plan as Slurm jobs submitted through submitit, from a login node.
+
+The pending runs go out as one job array (at most `array_parallelism` running at once); each job
+runs `ray_executor.run_attempt`, the claim / child process / heartbeat / record body the Ray tasks
+use, so the run folders, their claims and state files are the same whichever executor ran them and
+the results folder must again be on storage every node sees. Slurm's warning before a pre-emption
+or the time limit (SIGUSR2, `signal_delay_s` ahead) reaches `SlurmAttempt.checkpoint`: it passes the
+signal on to the trainer, which checkpoints at the end of its epoch and exits (mbabench.preemption),
+then submitit requeues the job, which resumes the run from that checkpoint. A job killed outright
+leaves a stale claim: the next `mbabench sweep` with the same arguments resumes it. submitit is an
+optional extra, imported here only; its local and debug executors stand in for a cluster in tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+import uuid
+from pathlib import Path
+
+from rich.console import Console
+from rich.markup import escape
+
+from mbabench.errors import MbabenchError
+from mbabench.preemption import STOP_SIGNAL
+from mbabench.sweep import state as S
+from mbabench.sweep.local import SweepOutcome, job_for
+from mbabench.sweep.plan import Plan
+from mbabench.sweep.ray_executor import run_attempt
+
+CLUSTERS = ("slurm", "local", "debug")  # submitit's: a real cluster, or its stand-ins on this machine
+LOG_FOLDER = ".submitit"  # under the results folder: submitit's pickles and each job's stdout / stderr
+POLL_S = 5.0
+
+
+def _import_submitit():
+    try:
+        import submitit
+    except ImportError:
+        raise MbabenchError("the Slurm executor needs submitit: pip install 'mbabench[slurm]' (or use --executor local)") from None
+    return submitit
+
+
+@dataclasses.dataclass(frozen=True)
+class SlurmOptions:
+    """What every job asks Slurm for, besides the CPUs and GPUs per run."""
+
+    partition: str | None = None
+    account: str | None = None
+    time_min: int = 24 * 60  # per job; a run longer than this checkpoints and is requeued
+    array_parallelism: int | None = None  # jobs of the array running at once (None: Slurm's limit)
+    signal_delay_s: int = 120  # how long before the end Slurm warns the job (an eval epoch must fit)
+    extra: dict[str, str] = dataclasses.field(default_factory=dict)  # any other sbatch option, key=value
+    cluster: str = "slurm"
+
+
+def parse_slurm_args(items: list[str] | None) -> dict[str, str]:
+    """`--slurm-arg qos=high --slurm-arg constraint=a100` -> sbatch options (key without dashes)."""
+    out = {}
+    for item in items or []:
+        key, eq, value = item.partition("=")
+        key = key.strip().lstrip("-").replace("-", "_")  # submitit writes `exclusive_user` as --exclusive-user
+        if not eq or not key:
+            raise MbabenchError(f"--slurm-arg wants key=value (an sbatch option, e.g. qos=high), got {item!r}")
+        out[key] = value.strip()
+    return out
+
+
+def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> None:
+    if options.cluster not in CLUSTERS:
+        raise MbabenchError(f"unknown --slurm-cluster {options.cluster!r}; valid: {', '.join(CLUSTERS)}")
+    if options.time_min < 1:
+        raise MbabenchError(f"--slurm-time must be at least 1 minute, got {options.time_min}")
+    if options.array_parallelism is not None and options.array_parallelism < 1:
+        raise MbabenchError(f"--workers must be at least 1, got {options.array_parallelism}")
+    if gpus_per_run is not None and gpus_per_run not in (0, 1):
+        raise MbabenchError(f"the Slurm executor gives each run a whole GPU or none: --gpus-per-run 0 or 1, got {gpus_per_run:g}")
+
+
+class SlurmAttempt:
+    """One run's job: `run_attempt`, plus the answer to Slurm's warning signal (module docstring).
+
+    submitit treats any callable with a `checkpoint` method as checkpointable and calls it, with the
+    job's arguments, from its handler of the warning signal; what it returns is the requeued job.
+    """
+
+    def __init__(self, grace_s: float = 110.0):
+        self.grace_s = grace_s
+        self._proc = None
+
+    def __call__(self, job_json: str, token: str, gpu: bool) -> tuple[str, str]:
+        return run_attempt(job_json, token, gpu, on_start=self._started)
+
+    def _started(self, proc) -> None:
+        self._proc = proc
+
+    def checkpoint(self, job_json: str, token: str, gpu: bool):
+        """Ask the trainer to checkpoint and stop, wait for it, then hand submitit the requeued job."""
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            os.kill(proc.pid, STOP_SIGNAL)
+            deadline = time.monotonic() + self.grace_s
+            while proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+        import submitit
+
+        return submitit.helpers.DelayedSubmission(SlurmAttempt(self.grace_s), job_json, token, gpu)
+
+
+def make_executor(folder: Path, options: SlurmOptions, cpus: int, gpus: int):
+    """submitit's executor for `options.cluster`, with the per-job resources set."""
+    submitit = _import_submitit()
+    executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER / "%j"), cluster=options.cluster)
+    params = {"name": "mbabench", "timeout_min": options.time_min, "cpus_per_task": cpus, "tasks_per_node": 1}
+    if options.cluster == "slurm":
+        params |= {"gpus_per_node": gpus, "slurm_signal_delay_s": options.signal_delay_s,
+                   "slurm_additional_parameters": dict(options.extra)}
+        if options.partition:
+            params["slurm_partition"] = options.partition
+        if options.account:
+            params["slurm_account"] = options.account
+        if options.array_parallelism:
+            params["slurm_array_parallelism"] = options.array_parallelism
+    executor.update_parameters(**params)
+    return executor
+
+
+def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", overrides: dict | None = None,
+              cpus_per_run: float = 1.0, gpus_per_run: float | None = None, trainer: str | None = None,
+              console: Console | None = None, logger: str = "none", options: SlurmOptions | None = None) -> SweepOutcome:
+    """Submit every pending run as a job of one array; resubmit failures up to `retries` times."""
+    options = options or SlurmOptions()
+    check_slurm_options(options, gpus_per_run)
+    console = console or Console()
+    gpus = int(gpus_per_run if gpus_per_run is not None else (0 if device == "cpu" else 1))
+    executor = make_executor(plan.out, options, max(1, math.ceil(cpus_per_run)), gpus)
+    grace = max(10.0, options.signal_delay_s - 10.0)
+    outcome = SweepOutcome()
+    attempts: dict = {}
+    inflight: dict = {}  # submitit job -> (run key, attempt token)
+
+    def submit(keys) -> None:
+        for key in keys:
+            attempts[key] = attempts.get(key, 0) + 1
+        jobs = [(key, f"slurm:{uuid.uuid4().hex[:12]}") for key in keys]
+        with executor.batch():  # one job array on Slurm
+            handles = [executor.submit(SlurmAttempt(grace), job_for(key, plan, demos, device, overrides, trainer,
+                                                                       logger).to_json(), token, gpus > 0)
+                       for key, token in jobs]
+        inflight.update(zip(handles, jobs))
+
+    def record(key, status, error) -> None:
+        if status == "done":
+            outcome.ran.append(key)
+            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(plan)})", highlight=False)
+        elif status == "running":
+            outcome.busy.append(key)
+            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False)
+        elif attempts[key] <= retries:
+            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
+            submit([key])
+        else:
+            outcome.failed[key] = error
+            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
+
+    todo = []
+    for key in plan.runs:
+        (outcome.done if S.read_state(plan.folder(key)).status == "done" else todo).append(key)
+    if todo:
+        submit(todo)
+        console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {max(1, math.ceil(cpus_per_run))} CPU + "
+                      f"{gpus} GPU each; logs in {Path(plan.out) / LOG_FOLDER}", highlight=False)
+    try:
+        while inflight:
+            finished = [j for j in inflight if j.done()]
+            if not finished:
+                time.sleep(POLL_S)
+                continue
+            for job in finished:
+                key, token = inflight.pop(job)
+                record(key, *_job_outcome(job, plan.folder(key), token))
+    except BaseException:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
+        for job in inflight:
+            job.cancel(check=False)
+        raise
+    return outcome
+
+
+def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:
+    """(status, error) of a finished job: its own report, or, when the job died, the claim it left."""
+    try:
+        return job.result()
+    except Exception as e:  # killed, out of memory, node lost: the job never reported
+        error = f"slurm job {job.job_id} died: {type(e).__name__}: {(str(e).strip().splitlines() or [''])[-1][:160]}"
+        if S.release(folder, token, error) == "alive":
+            return "running", f"its Slurm job {job.job_id} died, but its trainer still heart-beats"
+        return "failed", error
+

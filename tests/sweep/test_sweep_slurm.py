@@ -1,0 +1,150 @@
+"""The Slurm executor through submitit's local executor (a job controller per run on this machine, the
+same USR2 warning and requeue as on a cluster), running the fake trainer in real worker processes."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import fake_trainer
+import pytest
+from rich.console import Console
+
+from mbabench.errors import MbabenchError
+from mbabench.sweep import state as S
+from mbabench.sweep.plan import make_plan
+
+submitit = pytest.importorskip("submitit")
+QUIET = Console(file=open(os.devnull, "w"))
+
+
+@pytest.fixture(autouse=True)
+def _workers_import_the_fake(monkeypatch):
+    fake_trainer.importable_in_workers(monkeypatch)
+    monkeypatch.setattr("mbabench.sweep.slurm_executor.POLL_S", 0.1)
+
+
+def _slurm(plan, cluster="local", **kw):
+    from mbabench.sweep.slurm_executor import SlurmOptions, run_slurm
+
+    kw.setdefault("retries", 0)
+    return run_slurm(plan, demos=Path("unused"), trainer=fake_trainer.TRAINER, device="cpu", console=QUIET,
+                     options=SlurmOptions(cluster=cluster), **kw)
+
+
+def _epochs(folder: Path) -> list[int]:
+    path = folder / "fake_epochs"
+    return [int(e) for e in path.read_text().split()] if path.exists() else []
+
+
+def _when(condition, timeout: float, what: str) -> None:
+    deadline = time.time() + timeout
+    while not condition():
+        assert time.time() < deadline, what
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("cluster", ["local", "debug"])
+def test_a_slurm_sweep_runs_every_run_once_into_the_usual_layout(tmp_path, cluster):
+    plan = make_plan(tasks="metaworld/reach,metaworld/push", policies="dp3", seeds="0", out=tmp_path / "r")
+    outcome = _slurm(plan, cluster=cluster, overrides={"epochs": 2})
+    assert outcome.ok and sorted(map(str, outcome.ran)) == sorted(map(str, plan.runs))
+    for key in plan.runs:
+        st = S.read_state(plan.folder(key))
+        assert (st.status, st.attempts) == ("done", 1)
+        assert _epochs(plan.folder(key)) == [0, 1]
+    again = _slurm(plan, cluster=cluster, overrides={"epochs": 2})
+    assert again.ran == [] and again.done == list(plan.runs)  # nothing is submitted twice
+
+
+def test_the_preemption_signal_checkpoints_then_the_requeued_job_resumes(tmp_path):
+    """USR2 to the job (what Slurm sends before pre-empting it): the trainer stops at an epoch boundary
+    after checkpointing, submitit requeues the job, and no epoch is ever trained twice."""
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    folder = plan.folder(plan.runs[0])
+
+    def preempt():
+        _when(lambda: len(_epochs(folder)) >= 2, 60, "the run never got going")
+        os.kill(S.read_state(folder).pid, signal.SIGUSR2)  # the job's process, which claimed the run
+
+    thread = threading.Thread(target=preempt, daemon=True)
+    thread.start()
+    outcome = _slurm(plan, overrides={"epochs": 8, "sleep": 0.3})
+    thread.join()
+    assert outcome.ok and outcome.ran == list(plan.runs)
+    epochs = _epochs(folder)
+    assert epochs == list(range(8))  # checkpointed at the boundary: nothing lost, nothing repeated
+    assert S.read_state(folder).attempts == 2 and (folder / "fake_attempts").read_text() == "2"
+    assert "stopped on request" in (folder / S.WORKER_LOG).read_text()
+
+
+DRIVER = textwrap.dedent("""
+    import json, os, sys
+    from pathlib import Path
+    from rich.console import Console
+    from mbabench.sweep.plan import make_plan
+    from mbabench.sweep.slurm_executor import SlurmOptions, run_slurm
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=Path(sys.argv[1]))
+    outcome = run_slurm(plan, demos=Path("unused"), retries=0, trainer="fake_trainer:train_run", device="cpu",
+                        overrides=json.loads(sys.argv[2]), console=Console(file=open(os.devnull, "w")),
+                        options=SlurmOptions(cluster="local"))
+    sys.exit(0 if outcome.ok else 1)
+""")
+
+
+def test_a_killed_sweep_and_its_jobs_resume_from_the_checkpoint_when_run_again(tmp_path):
+    script = tmp_path / "driver.py"
+    script.write_text(DRIVER)
+    out = tmp_path / "results"
+    overrides = json.dumps({"epochs": 6, "sleep": 0.4})
+    driver = subprocess.Popen([sys.executable, str(script), str(out), overrides], start_new_session=True)
+    folder = out / "metaworld" / "reach" / "dp3" / "default" / "seed0"
+    folder = next(iter(out.rglob("seed0")), folder) if out.exists() else folder
+    _when(lambda: any(len(_epochs(f)) >= 2 for f in out.rglob("seed0")), 60, "the sweep never got going")
+    folder = next(f for f in out.rglob("seed0") if len(_epochs(f)) >= 2)
+    job_pid = S.read_state(folder).pid
+    os.killpg(driver.pid, signal.SIGKILL)  # the login node's sweep, the job and its trainer, all at once
+    driver.wait()
+    _when(lambda: not S._pid_alive(job_pid), 20, "the job outlived the kill")
+    assert not (folder / "result.json").exists() and S.read_state(folder).stale
+    subprocess.run([sys.executable, str(script), str(out), overrides], check=True, timeout=120)
+    epochs = _epochs(folder)
+    assert sorted(set(epochs)) == list(range(6)) and (folder / "result.json").exists()
+    # Resumed, not restarted: epoch 0 once; at most the epoch in flight at the kill is trained twice.
+    assert epochs.count(0) == 1 and len(epochs) <= 7
+    assert S.read_state(folder).attempts == 2
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--slurm-arg", "qos"], "--slurm-arg wants key=value"),
+    (["--gpus-per-run", "0.5"], "a whole GPU or none"),
+    (["--slurm-cluster", "moon"], "unknown --slurm-cluster 'moon'"),
+    (["--slurm-time", "0"], "--slurm-time must be at least 1 minute"),
+])
+def test_bad_slurm_options_are_one_line_errors(monkeypatch, capsys, tmp_path, args, message):
+    from mbabench import cli
+
+    monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--tasks", "metaworld/reach", "--executor", "slurm",
+                                      "--out", str(tmp_path), "--dry-run", *args])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_missing_submitit_is_a_one_line_install_hint(monkeypatch):
+    import builtins
+
+    from mbabench.sweep import slurm_executor
+
+    real_import = builtins.__import__
+    monkeypatch.setattr(builtins, "__import__",
+                        lambda name, *a, **k: (_ for _ in ()).throw(ImportError(name)) if name == "submitit"
+                        else real_import(name, *a, **k))
+    with pytest.raises(MbabenchError, match=r"pip install 'mbabench\[slurm\]'"):
+        slurm_executor._import_submitit()
