@@ -31,7 +31,7 @@ from mbabench.io import atomic_path
 
 # DP3 stores episodes time-concatenated with chunks of 100 steps and Blosc zstd level 3.
 CHUNK_STEPS = 100
-REQUIRED_KEYS = ("point_cloud", "state", "action")
+REQUIRED_KEYS = ("state", "action")  # every policy reads these; the point cloud only DP3 (an imported DP dataset may lack it)
 INTEGRITY_ATTR = "integrity"  # {"data/<key>" | "meta/episode_ends": {"chunks": n, "crc32": c}}
 
 
