@@ -79,6 +79,49 @@ def generate_demos_cmd(
     console.print(summary)
 
 
+@app.command("export-demos")
+def export_demos_cmd(
+    tasks: str = typer.Option(..., help="comma-separated task ids (e.g. metaworld/drawer-open,dexart/laptop)"),
+    format_: str = typer.Option("lerobot", "--format", help="lerobot (a LeRobotDataset v3.0 per task)"),
+    demos: Path = typer.Option(Path("data"), help="the demo stores <suite>/<task>.zarr"),
+    out: Path = typer.Option(..., help="folder for <suite>/<task>/ (one dataset per task)"),
+    fps: int = typer.Option(10, help="frame rate written into the dataset and its videos"),
+    force: bool = typer.Option(False, help="write over datasets that already exist"),
+) -> None:
+    """Write demo stores as LeRobotDatasets (docs/lerobot.md)."""
+    from mbabench.demos.lerobot import export_tasks
+    from mbabench.tasks import select_tasks
+
+    _check_format(format_)
+    for path in export_tasks([t.id for t in select_tasks(tasks=tasks)], demos, out, fps=fps, force=force):
+        console.print(f"wrote {path}", highlight=False)
+
+
+@app.command("import-demos")
+def import_demos_cmd(
+    source: Path = typer.Option(..., "--from", help="a LeRobotDataset folder (meta/info.json, data/, videos/)"),
+    task: str = typer.Option(..., help="the task the demos are of (e.g. metaworld/drawer-open): names the store"),
+    format_: str = typer.Option("lerobot", "--format", help="lerobot (LeRobotDataset v3.x)"),
+    policies: str = typer.Option("all", help="the policies the store must serve (dp, dp_mba, dp3, dp3_mba or all): a "
+                                 "dataset lacking a feature one of them needs is refused"),
+    out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
+    force: bool = typer.Option(False, help="replace a complete store"),
+) -> None:
+    """Build a demo store from a LeRobotDataset (docs/lerobot.md)."""
+    from mbabench.demos.lerobot import import_into
+    from mbabench.policies import POLICIES
+    from mbabench.tasks import get_task
+
+    _check_format(format_)
+    chosen = list(POLICIES) if policies == "all" else [p.strip() for p in policies.split(",") if p.strip()]
+    console.print(f"wrote {import_into(source, get_task(task).id, out, chosen, force=force)}", highlight=False)
+
+
+def _check_format(format_: str) -> None:
+    if format_ != "lerobot":
+        raise MbabenchError(f"unknown --format {format_!r}; valid: lerobot")
+
+
 @bench_app.command("demos")
 def bench_demos_cmd(
     tasks: str = typer.Option("metaworld/drawer-open,metaworld/pick-place,metaworld/assembly", help="comma-separated MetaWorld task ids"),

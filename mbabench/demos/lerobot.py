@@ -299,6 +299,8 @@ def needed_features(policies: list[str]) -> list[str]:
     need = ["action", "observation.state"]
     for policy in policies:
         base, _, mba = policy.partition("_")
+        if base not in ("dp", "dp3") or mba not in ("", "mba"):
+            raise MbabenchError(f"unknown policy {policy!r}; valid: dp, dp_mba, dp3, dp3_mba")
         need += [*NEEDS.get(base, ()), *(NEEDS["mba"] if mba else ())]
     return list(dict.fromkeys(need))
 
@@ -347,3 +349,28 @@ def import_dataset(root: Path | str, task_id: str, out: Path | str, policies: li
              "lerobot_tasks": tasks, **{k: v for k, v in (info.get("mbabench", {}).get("source_attrs") or {}).items()
                                         if k not in ("task", "num_episodes", "num_steps")}}
     return write_store(store_path(out, task_id), store_eps, attrs)
+
+
+def export_tasks(task_ids: list[str], demos: Path | str, out: Path | str, fps: int = DEFAULT_FPS,
+                 force: bool = False) -> list[Path]:
+    """Each task's demo store under `demos` as the dataset `out/<suite>/<task>` (an existing one only with `force`)."""
+    from mbabench.demos.store import is_complete
+
+    targets = [(t, store_path(demos, t), Path(out) / t) for t in task_ids]
+    for task_id, src, dst in targets:  # every refusal before anything is written
+        if not is_complete(src):
+            raise MbabenchError(f"{src}: no complete demo store for {task_id} "
+                                f"(generate it with `mbabench generate-demos --tasks {task_id} --out {demos}`)")
+        if dst.exists() and not force:
+            raise MbabenchError(f"{dst} exists: pass --force to write it again")
+    return [export_store(src, dst, task_id, fps=fps) for task_id, src, dst in targets]
+
+
+def import_into(root: Path | str, task_id: str, out: Path | str, policies: list[str], force: bool = False) -> Path:
+    """`import_dataset`, refusing to replace a complete store unless `force`."""
+    from mbabench.demos.store import is_complete
+
+    target = store_path(out, task_id)
+    if is_complete(target) and not force:
+        raise MbabenchError(f"{target} is a complete demo store: pass --force to replace it")
+    return import_dataset(root, task_id, out, policies)
