@@ -123,10 +123,18 @@ def _write_video(path: Path, frames: np.ndarray, fps: int) -> None:
             w.append_data(frame)
 
 
-def _stats(values: np.ndarray, video: bool = False) -> dict[str, list]:
-    if video:  # per channel on [0, 1], shaped (3, 1, 1) as LeRobot keeps image statistics
-        v = values.reshape(-1, 3).astype(np.float64) / 255.0
-        shape = (3, 1, 1)
+POINT_SETS = ("point_cloud", "imagin_robot")  # (T, points, channels): the points have no order
+
+
+def _stats(values: np.ndarray, key: str = "") -> dict[str, list]:
+    """One feature's statistics, as LeRobot's normalizers read them: per channel for the image (on
+    [0, 1], shaped (3, 1, 1)) and for point sets, over every pixel for depth, per component otherwise."""
+    if key == "img":
+        v, shape = values.reshape(-1, 3).astype(np.float64) / 255.0, (3, 1, 1)
+    elif key in POINT_SETS:
+        v, shape = values.reshape(-1, values.shape[-1]).astype(np.float64), (values.shape[-1],)
+    elif key == "depth":
+        v, shape = values.reshape(-1, 1).astype(np.float64), (1,)
     else:
         v, shape = values.astype(np.float64), values.shape[1:]
     return {"min": v.min(0).reshape(shape).tolist(), "max": v.max(0).reshape(shape).tolist(),
@@ -173,7 +181,7 @@ def export_store(store_path: Path | str, out: Path | str, task_id: str, fps: int
         (tmp / EPISODES_PATH).parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pylist(episodes), tmp / EPISODES_PATH)
         pd.DataFrame({"task_index": [0]}, index=pd.Index([task_id], name="task")).to_parquet(tmp / "meta" / "tasks.parquet")
-        stats = {feature_name(k): _stats(v, video=feature_name(k) == VIDEO_KEY) for k, v in store.arrays.items()}
+        stats = {feature_name(k): _stats(v, k) for k, v in store.arrays.items()}
         if "object_pose" in store.arrays:
             stats[MOTION_KEY] = _stats(np.concatenate([motion_target(store.episode(i)["object_pose"])
                                                        for i in range(store.num_episodes)]))
