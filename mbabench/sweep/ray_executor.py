@@ -45,13 +45,14 @@ def forwarded_env(environ=None) -> dict[str, str]:
     return {k: v for k, v in environ.items() if k.startswith(FORWARDED_ENV)}
 
 
-def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None) -> tuple[str, str]:
+def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None, executor: str = "ray") -> tuple[str, str]:
     """Body of one Ray task (and of one Slurm job): claim the run, run one attempt in a child process,
     record it. -> (status, error).
 
     `token` names this attempt in the run's state (the driver releases it with that token if the task
     dies); `gpu=False` hides every GPU from the run (Ray leaves them visible to a task with num_gpus=0);
-    `on_start(proc)` is told the trainer's process (the Slurm job forwards its warning signal to it).
+    `on_start(proc)` is told the trainer's process (the Slurm job forwards its warning signal to it);
+    `executor` names the executor in the worker log.
     """
     job = Job.from_json(job_json)
     folder = RunKey(job.task, job.policy, job.profile, job.seed).folder(job.out)
@@ -70,7 +71,7 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None)
             env["CUDA_VISIBLE_DEVICES"] = ""
         log = folder / S.WORKER_LOG
         with open(log, "a") as f:
-            f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} (ray) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
+            f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} ({executor}) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
             f.flush()
             # the trainer dies with this Ray worker (a worker killed for memory must not leave it writing)
             proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=f,

@@ -31,7 +31,7 @@ from mbabench.sweep.plan import Plan
 from mbabench.sweep.ray_executor import run_attempt
 
 CLUSTERS = ("slurm", "local", "debug")  # submitit's: a real cluster, or its stand-ins on this machine
-LOG_FOLDER = ".submitit"  # under the results folder: submitit's pickles and each job's stdout / stderr
+LOG_FOLDER = ".submitit"  # under the results folder: submitit's pickles, <job id>_0_log.out / .err
 POLL_S = 5.0
 
 
@@ -91,7 +91,7 @@ class SlurmAttempt:
         self._proc = None
 
     def __call__(self, job_json: str, token: str, gpu: bool) -> tuple[str, str]:
-        return run_attempt(job_json, token, gpu, on_start=self._started)
+        return run_attempt(job_json, token, gpu, on_start=self._started, executor="slurm")
 
     def _started(self, proc) -> None:
         self._proc = proc
@@ -112,7 +112,7 @@ class SlurmAttempt:
 def make_executor(folder: Path, options: SlurmOptions, cpus: int, gpus: int):
     """submitit's executor for `options.cluster`, with the per-job resources set."""
     submitit = _import_submitit()
-    executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER / "%j"), cluster=options.cluster)
+    executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER), cluster=options.cluster)
     params = {"name": "mbabench", "timeout_min": options.time_min, "cpus_per_task": cpus, "tasks_per_node": 1}
     if options.cluster == "slurm":
         params |= {"gpus_per_node": gpus, "slurm_signal_delay_s": options.signal_delay_s,

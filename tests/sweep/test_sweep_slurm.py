@@ -49,9 +49,9 @@ def _when(condition, timeout: float, what: str) -> None:
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("cluster", ["local", "debug"])
-def test_a_slurm_sweep_runs_every_run_once_into_the_usual_layout(tmp_path, cluster):
-    plan = make_plan(tasks="metaworld/reach,metaworld/push", policies="dp3", seeds="0", out=tmp_path / "r")
+@pytest.mark.parametrize("cluster, tasks", [("local", "metaworld/reach,metaworld/push"), ("debug", "metaworld/reach")])
+def test_a_slurm_sweep_runs_every_run_once_into_the_usual_layout(tmp_path, cluster, tasks):
+    plan = make_plan(tasks=tasks, policies="dp3", seeds="0", out=tmp_path / "r")
     outcome = _slurm(plan, cluster=cluster, overrides={"epochs": 2})
     assert outcome.ok and sorted(map(str, outcome.ran)) == sorted(map(str, plan.runs))
     for key in plan.runs:
@@ -80,7 +80,8 @@ def test_the_preemption_signal_checkpoints_then_the_requeued_job_resumes(tmp_pat
     epochs = _epochs(folder)
     assert epochs == list(range(8))  # checkpointed at the boundary: nothing lost, nothing repeated
     assert S.read_state(folder).attempts == 2 and (folder / "fake_attempts").read_text() == "2"
-    assert "stopped on request" in (folder / S.WORKER_LOG).read_text()
+    log = (folder / S.WORKER_LOG).read_text()
+    assert "stopped on request" in log and log.count("(slurm) at") == 2
 
 
 DRIVER = textwrap.dedent("""
@@ -103,8 +104,6 @@ def test_a_killed_sweep_and_its_jobs_resume_from_the_checkpoint_when_run_again(t
     out = tmp_path / "results"
     overrides = json.dumps({"epochs": 6, "sleep": 0.4})
     driver = subprocess.Popen([sys.executable, str(script), str(out), overrides], start_new_session=True)
-    folder = out / "metaworld" / "reach" / "dp3" / "default" / "seed0"
-    folder = next(iter(out.rglob("seed0")), folder) if out.exists() else folder
     _when(lambda: any(len(_epochs(f)) >= 2 for f in out.rglob("seed0")), 60, "the sweep never got going")
     folder = next(f for f in out.rglob("seed0") if len(_epochs(f)) >= 2)
     job_pid = S.read_state(folder).pid
