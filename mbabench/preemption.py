@@ -37,4 +37,4 @@ def requested() -> bool:
 
 def stop_message(next_epoch: int) -> str:
     return (f"stopped on request (pre-emption or time limit) after checkpointing before epoch {next_epoch}; "
-            "run the sweep again to resume")
+            "it resumes from there when its job is requeued or the sweep is run again")
