@@ -504,7 +504,7 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
     if est.wall_seconds is None:
         console.print(f"time estimate: unknown ({est.basis}); run one task first to measure it", highlight=False)
     else:
-        slots = f" on {workers} worker(s)" if workers else " (ray: divide by the runs the cluster holds at once)"
+        slots = f" on {workers} worker(s)" if workers else " (ray, slurm: divide by the runs the cluster holds at once)"
         # Other sweeps (another core, another machine on shared storage) may be running the plan's runs:
         # the time left at that many runs at a time is what their user asks for.
         in_flight = sum(p.status == "running" for p in progress)

@@ -118,6 +118,10 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
     from mbabench.sweep.state import claim_lock, reconcile
 
     check_settings(plan, overrides)
+    if executor == "slurm":
+        from mbabench.sweep.slurm_executor import check_can_submit
+
+        check_can_submit(slurm)
     for key in plan.runs:  # state files a killed sweep left behind now say what the folders hold
         folder = plan.folder(key)
         if folder.is_dir():

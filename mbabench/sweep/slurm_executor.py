@@ -79,6 +79,16 @@ def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> No
         raise MbabenchError(f"the Slurm executor gives each run a whole GPU or none: --gpus-per-run 0 or 1, got {gpus_per_run:g}")
 
 
+def check_can_submit(options: SlurmOptions | None) -> None:
+    """Refuse at once, before demos are generated for it, a Slurm sweep that could not submit."""
+    import shutil
+
+    _import_submitit()
+    if (options or SlurmOptions()).cluster == "slurm" and shutil.which("srun") is None:
+        raise MbabenchError("cannot submit to Slurm here (no `srun` on PATH): run the sweep on the cluster's login "
+                            "node, or try it on this machine with --slurm-cluster local")
+
+
 class SlurmAttempt:
     """One run's job: `run_attempt`, plus the answer to Slurm's warning signal (module docstring).
 
@@ -112,7 +122,11 @@ class SlurmAttempt:
 def make_executor(folder: Path, options: SlurmOptions, cpus: int, gpus: int):
     """submitit's executor for `options.cluster`, with the per-job resources set."""
     submitit = _import_submitit()
-    executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER), cluster=options.cluster)
+    try:
+        executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER), cluster=options.cluster)
+    except RuntimeError as e:  # submitit looks for `srun`: not a Slurm login node
+        raise MbabenchError(f"cannot submit to Slurm here ({str(e).splitlines()[0][:120]}): run the sweep on the "
+                            "cluster's login node, or try it on this machine with --slurm-cluster local") from None
     params = {"name": "mbabench", "timeout_min": options.time_min, "cpus_per_task": cpus, "tasks_per_node": 1}
     if options.cluster == "slurm":
         params |= {"gpus_per_node": gpus, "slurm_signal_delay_s": options.signal_delay_s,

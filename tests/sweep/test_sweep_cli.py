@@ -20,7 +20,7 @@ def _main(monkeypatch, capsys, *args):
     (["sweep", "--policies", "dp3", "--dry-run"], "give --suite"),
     (["sweep", "--tasks", "metaworld/reach", "--seeds", "x", "--dry-run"], "bad seed 'x'"),
     (["sweep", "--tasks", "metaworld/reach", "--set", "training.nope=1", "--dry-run"], "unknown field 'nope'"),
-    (["sweep", "--tasks", "metaworld/reach", "--executor", "slurm"], "unknown executor 'slurm'"),
+    (["sweep", "--tasks", "metaworld/reach", "--executor", "kubernetes"], "unknown executor 'kubernetes'"),
     (["report", "--results", "/nonexistent/results"], "results folder not found"),
     (["report", "--paper-only", "--format", "pdf"], "unknown format 'pdf'"),
     # a stray comma is no list, never "everything" (684 runs)
@@ -29,7 +29,7 @@ def _main(monkeypatch, capsys, *args):
     (["tasks", "--suite", ","], "empty list ','"),
     # a dry run checks the options the real sweep would refuse
     (["sweep", "--tasks", "metaworld/reach", "--workers", "0", "--dry-run"], "--workers must be at least 1"),
-    (["sweep", "--tasks", "metaworld/reach", "--executor", "slurm", "--dry-run"], "unknown executor 'slurm'"),
+    (["sweep", "--tasks", "metaworld/reach", "--executor", "kubernetes", "--dry-run"], "unknown executor 'kubernetes'"),
     (["sweep", "--tasks", "metaworld/reach", "--device", "tpu", "--dry-run"], "unknown device 'tpu'"),
     (["sweep", "--tasks", "metaworld/reach", "--device", "cuda", "--dry-run"], "CUDA is not available"),
     (["sweep", "--tasks", "metaworld/reach", "--gpus-per-run", "2", "--dry-run"], "--gpus-per-run must be between 0 and 1"),

@@ -147,3 +147,39 @@ def test_missing_submitit_is_a_one_line_install_hint(monkeypatch):
                         else real_import(name, *a, **k))
     with pytest.raises(MbabenchError, match=r"pip install 'mbabench\[slurm\]'"):
         slurm_executor._import_submitit()
+
+
+def test_a_slurm_dry_run_submits_nothing(monkeypatch, capsys, tmp_path):
+    from mbabench import cli
+
+    monkeypatch.setattr(sys, "argv", ["mbabench", "sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds",
+                                      "0", "--executor", "slurm", "--slurm-partition", "gpu", "--slurm-arg", "qos=high",
+                                      "--out", str(tmp_path / "r"), "--dry-run"])
+    cli.main()
+    assert "1 runs planned, 1 to do" in capsys.readouterr().out
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_job_script_asks_for_what_the_options_say(tmp_path, monkeypatch):
+    from mbabench.sweep.slurm_executor import SlurmOptions, make_executor
+
+    from mbabench.sweep import run_sweep
+
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    with pytest.raises(MbabenchError, match="cannot submit to Slurm here .*--slurm-cluster local"):
+        run_sweep(plan, executor="slurm", demos=tmp_path / "no-demos", console=QUIET)  # before generating demos
+    assert not (tmp_path / "no-demos").exists()
+    with pytest.raises(MbabenchError, match="cannot submit to Slurm here .*--slurm-cluster local"):
+        make_executor(tmp_path, SlurmOptions(), 1, 0)
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "srun").write_text("#!/bin/sh\n")
+    (bin_dir / "srun").chmod(0o755)
+    monkeypatch.setenv("PATH", str(bin_dir))  # submitit only checks that srun exists
+    options = SlurmOptions(partition="gpu", account="proj", time_min=600, array_parallelism=8,
+                           extra={"qos": "high", "constraint": "a100"})
+    script = make_executor(tmp_path, options, 4, 1)._executor._make_submission_file_text("python -m x", "abc")
+    for line in ("--partition=gpu", "--account=proj", "--time=600", "--cpus-per-task=4", "--gpus-per-node=1",
+                 "--signal=USR2@120", "--qos=high", "--constraint=a100", "--job-name=mbabench"):
+        assert f"#SBATCH {line}" in script, line
