@@ -141,6 +141,41 @@ def _stats(values: np.ndarray, key: str = "") -> dict[str, list]:
             "mean": v.mean(0).reshape(shape).tolist(), "std": v.std(0).reshape(shape).tolist(), "count": [len(values)]}
 
 
+def _write_episode(root: Path, ep: int, frames: dict[str, np.ndarray], start: int, task_id: str, fps: int) -> dict:
+    """Episode `ep` (its frames from global index `start`) as its own Parquet file and MP4 -> its metadata row."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    length = len(frames["action"])
+    chunk, file = divmod(ep, CHUNKS_SIZE)
+    columns = {feature_name(k): _column(v.astype(np.float32)) for k, v in frames.items() if feature_name(k) != VIDEO_KEY}
+    if "object_pose" in frames:
+        columns[MOTION_KEY] = _column(motion_target(frames["object_pose"]))
+    columns |= {"timestamp": pa.array(np.arange(length, dtype=np.float32) / fps),
+                "frame_index": pa.array(np.arange(length, dtype=np.int64)),
+                "episode_index": pa.array(np.full(length, ep, dtype=np.int64)),
+                "index": pa.array(np.arange(start, start + length, dtype=np.int64)),
+                "task_index": pa.array(np.zeros(length, dtype=np.int64))}
+    path = root / DATA_PATH.format(chunk_index=chunk, file_index=file)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.table(columns), path)
+    row = {"episode_index": ep, "tasks": [task_id], "length": length, "data/chunk_index": chunk, "data/file_index": file,
+           "dataset_from_index": start, "dataset_to_index": start + length}
+    if "img" in frames:
+        _write_video(root / VIDEO_PATH.format(video_key=VIDEO_KEY, chunk_index=chunk, file_index=file), frames["img"], fps)
+        row |= {f"videos/{VIDEO_KEY}/chunk_index": chunk, f"videos/{VIDEO_KEY}/file_index": file,
+                f"videos/{VIDEO_KEY}/from_timestamp": 0.0, f"videos/{VIDEO_KEY}/to_timestamp": length / fps}
+    return row | {"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0}
+
+
+def _info(store: DemoStore, task_id: str, fps: int) -> dict:
+    return {"codebase_version": CODEBASE_VERSION, "robot_type": task_id.split("/")[0], "total_episodes": store.num_episodes,
+            "total_frames": store.num_steps, "total_tasks": 1, "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200, "fps": fps, "splits": {"train": f"0:{store.num_episodes}"},
+            "data_path": DATA_PATH, "video_path": VIDEO_PATH if "img" in store.arrays else None,
+            "features": _features(store, fps), "mbabench": {"task": task_id, "source_attrs": _plain_attrs(store.attrs)}}
+
+
 def export_store(store_path: Path | str, out: Path | str, task_id: str, fps: int = DEFAULT_FPS) -> Path:
     """Write the demo store at `store_path` as a LeRobotDataset at `out` (atomically: all or nothing)."""
     import pandas as pd
@@ -150,34 +185,10 @@ def export_store(store_path: Path | str, out: Path | str, task_id: str, fps: int
     if fps < 1:
         raise MbabenchError(f"--fps must be a positive integer, got {fps}")
     store = DemoStore(store_path)
-    feats = _features(store, fps)
     out = Path(out)
-    episodes = []
     with atomic_path(out, folder=True) as tmp:
-        for ep in range(store.num_episodes):
-            frames = store.episode(ep)
-            length = len(frames["action"])
-            start = int(store.episode_slice(ep).start)
-            chunk, file = divmod(ep, CHUNKS_SIZE)
-            columns = {feature_name(k): _column(v.astype(np.float32)) for k, v in frames.items() if feature_name(k) != VIDEO_KEY}
-            if "object_pose" in frames:
-                columns[MOTION_KEY] = _column(motion_target(frames["object_pose"]))
-            columns |= {"timestamp": pa.array(np.arange(length, dtype=np.float32) / fps),
-                        "frame_index": pa.array(np.arange(length, dtype=np.int64)),
-                        "episode_index": pa.array(np.full(length, ep, dtype=np.int64)),
-                        "index": pa.array(np.arange(start, start + length, dtype=np.int64)),
-                        "task_index": pa.array(np.zeros(length, dtype=np.int64))}
-            path = tmp / DATA_PATH.format(chunk_index=chunk, file_index=file)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(pa.table(columns), path)
-            row = {"episode_index": ep, "tasks": [task_id], "length": length, "data/chunk_index": chunk,
-                   "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + length}
-            if "img" in frames:
-                _write_video(tmp / VIDEO_PATH.format(video_key=VIDEO_KEY, chunk_index=chunk, file_index=file),
-                             frames["img"], fps)
-                row |= {f"videos/{VIDEO_KEY}/chunk_index": chunk, f"videos/{VIDEO_KEY}/file_index": file,
-                        f"videos/{VIDEO_KEY}/from_timestamp": 0.0, f"videos/{VIDEO_KEY}/to_timestamp": length / fps}
-            episodes.append(row | {"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+        episodes = [_write_episode(tmp, i, store.episode(i), int(store.episode_slice(i).start), task_id, fps)
+                    for i in range(store.num_episodes)]
         (tmp / EPISODES_PATH).parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pylist(episodes), tmp / EPISODES_PATH)
         pd.DataFrame({"task_index": [0]}, index=pd.Index([task_id], name="task")).to_parquet(tmp / "meta" / "tasks.parquet")
@@ -186,13 +197,7 @@ def export_store(store_path: Path | str, out: Path | str, task_id: str, fps: int
             stats[MOTION_KEY] = _stats(np.concatenate([motion_target(store.episode(i)["object_pose"])
                                                        for i in range(store.num_episodes)]))
         _write_json(tmp / "meta" / "stats.json", stats)
-        info = {"codebase_version": CODEBASE_VERSION, "robot_type": task_id.split("/")[0], "total_episodes": store.num_episodes,
-                "total_frames": store.num_steps, "total_tasks": 1, "chunks_size": CHUNKS_SIZE,
-                "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": fps,
-                "splits": {"train": f"0:{store.num_episodes}"}, "data_path": DATA_PATH,
-                "video_path": VIDEO_PATH if "img" in store.arrays else None, "features": feats,
-                "mbabench": {"task": task_id, "source_attrs": _plain_attrs(store.attrs)}}
-        _write_json(tmp / "meta" / "info.json", info)
+        _write_json(tmp / "meta" / "info.json", _info(store, task_id, fps))
     return out
 
 
