@@ -80,6 +80,49 @@ def generate_demos_cmd(
     console.print(summary)
 
 
+@app.command("export-demos")
+def export_demos_cmd(
+    tasks: str = typer.Option(..., help="comma-separated task ids (e.g. metaworld/drawer-open,dexart/laptop)"),
+    format_: str = typer.Option("lerobot", "--format", help="lerobot (a LeRobotDataset v3.0 per task)"),
+    demos: Path = typer.Option(Path("data"), help="the demo stores <suite>/<task>.zarr"),
+    out: Path = typer.Option(..., help="folder for <suite>/<task>/ (one dataset per task)"),
+    fps: int = typer.Option(10, help="frame rate written into the dataset and its videos"),
+    force: bool = typer.Option(False, help="write over datasets that already exist"),
+) -> None:
+    """Write demo stores as LeRobotDatasets (docs/lerobot.md)."""
+    from mbabench.demos.lerobot import export_tasks
+    from mbabench.tasks import select_tasks
+
+    _check_format(format_)
+    for path in export_tasks([t.id for t in select_tasks(tasks=tasks)], demos, out, fps=fps, force=force):
+        console.print(f"wrote {path}", highlight=False)
+
+
+@app.command("import-demos")
+def import_demos_cmd(
+    source: Path = typer.Option(..., "--from", help="a LeRobotDataset folder (meta/info.json, data/, videos/)"),
+    task: str = typer.Option(..., help="the task the demos are of (e.g. metaworld/drawer-open): names the store"),
+    format_: str = typer.Option("lerobot", "--format", help="lerobot (LeRobotDataset v3.x)"),
+    policies: str = typer.Option("all", help="the policies the store must serve (dp, dp_mba, dp3, dp3_mba or all): a "
+                                 "dataset lacking a feature one of them needs is refused"),
+    out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
+    force: bool = typer.Option(False, help="replace a complete store"),
+) -> None:
+    """Build a demo store from a LeRobotDataset (docs/lerobot.md)."""
+    from mbabench.demos.lerobot import import_into
+    from mbabench.policies import POLICIES
+    from mbabench.tasks import get_task
+
+    _check_format(format_)
+    chosen = list(POLICIES) if policies == "all" else [p.strip() for p in policies.split(",") if p.strip()]
+    console.print(f"wrote {import_into(source, get_task(task).id, out, chosen, force=force)}", highlight=False)
+
+
+def _check_format(format_: str) -> None:
+    if format_ != "lerobot":
+        raise MbabenchError(f"unknown --format {format_!r}; valid: lerobot")
+
+
 @bench_app.command("demos")
 def bench_demos_cmd(
     tasks: str = typer.Option("metaworld/drawer-open,metaworld/pick-place,metaworld/assembly", help="comma-separated MetaWorld task ids"),
@@ -346,18 +389,28 @@ def sweep_cmd(
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
                                         "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
-    executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
-    workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
+    executor: str = typer.Option("local", help="local (worker processes on this machine), ray or slurm (submitit)"),
+    workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist); slurm: jobs "
+                                "running at once (default: as many as Slurm allows)"),
     retries: int = typer.Option(1, help="extra attempts for a run that fails, per invocation"),
     device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:k (passed to every run; auto and cuda give each "
                                "local worker its own GPU)"),
     address: Optional[str] = typer.Option(None, help="ray executor: cluster address ('auto' = the running cluster)"),
-    cpus_per_run: float = typer.Option(1.0, help="ray executor: CPUs reserved per run"),
-    gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs)"),
+    cpus_per_run: float = typer.Option(1.0, help="ray and slurm executors: CPUs reserved per run"),
+    gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs); "
+                                                 "slurm: 0 or 1 (default 1 unless --device cpu)"),
     no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="profile override for every run, e.g. training.num_epochs=3 (repeatable)"),
     logger: str = typer.Option("none", help="every run also logs to: none, tensorboard or wandb (offline without an account)"),
+    slurm_partition: Optional[str] = typer.Option(None, help="slurm executor: the partition of every job"),
+    slurm_account: Optional[str] = typer.Option(None, help="slurm executor: the account jobs are charged to"),
+    slurm_time: int = typer.Option(24 * 60, help="slurm executor: time limit per job in minutes (a longer run checkpoints "
+                                   "and is requeued)"),
+    slurm_arg: Optional[list[str]] = typer.Option(None, "--slurm-arg", help="slurm executor: any other sbatch option as "
+                                                  "key=value, e.g. qos=high (repeatable)"),
+    slurm_cluster: str = typer.Option("slurm", help="slurm executor: slurm, or submitit's stand-ins local / debug to try "
+                                      "a sweep on this machine"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench.profiles import parse_overrides
@@ -366,6 +419,8 @@ def sweep_cmd(
     check_sweep_args(executor=executor, workers=workers, retries=retries, device=device, cpus_per_run=cpus_per_run,
                      gpus_per_run=gpus_per_run, logger=logger)  # a dry run checks what the real one would
     overrides = parse_overrides(set_) or None
+    slurm = _slurm_options(executor, slurm_partition, slurm_account, slurm_time, slurm_arg, slurm_cluster, workers,
+                           gpus_per_run)
     if study is not None:
         from mbabench.sweep.study import load_study
 
@@ -398,7 +453,7 @@ def sweep_cmd(
         return
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
-                        gpus_per_run=gpus_per_run, console=console, logger=logger)
+                        gpus_per_run=gpus_per_run, console=console, logger=logger, slurm=slurm)
     console.print(f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done "
                   f"({len(outcome.ran)} by this invocation), {len(outcome.failed)} failed, results in {plan.out}")
     from rich.markup import escape
@@ -409,6 +464,18 @@ def sweep_cmd(
         err_console.print(f"{len(outcome.busy)} run(s) are owned by another live sweep; run this command again later")
     if not outcome.ok:
         raise typer.Exit(1)
+
+
+def _slurm_options(executor, partition, account, time_min, args, cluster, workers, gpus_per_run):
+    """The Slurm executor's job settings, checked (None for the other executors)."""
+    if executor != "slurm":
+        return None
+    from mbabench.sweep.slurm_executor import SlurmOptions, check_slurm_options, parse_slurm_args
+
+    options = SlurmOptions(partition=partition, account=account, time_min=time_min, extra=parse_slurm_args(args),
+                           cluster=cluster, array_parallelism=workers if workers > 1 else None)
+    check_slurm_options(options, gpus_per_run)
+    return options
 
 
 def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
@@ -443,7 +510,7 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
     if est.wall_seconds is None:
         console.print(f"time estimate: unknown ({est.basis}); run one task first to measure it", highlight=False)
     else:
-        slots = f" on {workers} worker(s)" if workers else " (ray: divide by the runs the cluster holds at once)"
+        slots = f" on {workers} worker(s)" if workers else " (ray, slurm: divide by the runs the cluster holds at once)"
         # Other sweeps (another core, another machine on shared storage) may be running the plan's runs:
         # the time left at that many runs at a time is what their user asks for.
         in_flight = sum(p.status == "running" for p in progress)
