@@ -49,6 +49,10 @@ BAD_INPUT = {
     "bench eval": (["bench", "eval", "--run", "{tmp}", "--episodes", "1"], "no checkpoint.pt"),
     "sweep": (["sweep", "--tasks", "metaworld/reach", "--executor", "slurm"], "unknown executor 'slurm'"),
     "report": (["report", "--paper-only", "--format", "pdf"], "unknown format 'pdf'"),
+    "export-demos": (["export-demos", "--tasks", "metaworld/reach", "--format", "hdf5", "--out", "{tmp}/x"],
+                     "unknown --format 'hdf5'"),
+    "import-demos": (["import-demos", "--from", "{tmp}", "--task", "metaworld/reach", "--format", "hdf5"],
+                     "unknown --format 'hdf5'"),
 }
 
 # verb -> (arguments that pass validation, the library function the CLI calls: Ctrl-C lands there)
@@ -65,6 +69,10 @@ INTERRUPTED = {
     "bench eval": (["bench", "eval", "--run", "{tmp}"], "mbabench.bench.eval.bench_eval"),
     "sweep": (["sweep", "--tasks", "metaworld/reach", "--out", "{tmp}"], "mbabench.sweep.run_grids"),
     "report": (["report", "--paper-only", "--out", "{tmp}"], "mbabench.report.build"),
+    "export-demos": (["export-demos", "--tasks", "metaworld/reach", "--out", "{tmp}/x"],
+                     "mbabench.demos.lerobot.export_tasks"),
+    "import-demos": (["import-demos", "--from", "{tmp}", "--task", "metaworld/reach", "--out", "{tmp}/d"],
+                     "mbabench.demos.lerobot.import_into"),
 }
 
 
@@ -90,7 +98,20 @@ def _done_args(verb, tmp_path, toy_demos) -> list[str]:
                        "--out", f"{out}/e.json"],
         "sweep": ["sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds", "0", "--out", out, "--dry-run"],
         "report": ["report", "--paper-only", "--format", "csv", "--out", out],
+        "export-demos": ["export-demos", "--tasks", "metaworld/drawer-open", "--demos", str(toy_demos), "--out", out],
+        "import-demos": ["import-demos", "--from", _exported(toy_demos, tmp_path), "--task", "metaworld/drawer-open",
+                         "--policies", "dp", "--out", out],
     }[verb]
+
+
+def _exported(toy_demos, tmp_path) -> str:
+    """A store with the task's real shapes as a LeRobotDataset, for import-demos to read back."""
+    from mbabench.demos.lerobot import export_tasks
+    from mbabench.demos.synthetic import write_synthetic_store
+
+    write_synthetic_store(tmp_path / "real-shapes", "metaworld/drawer-open", episodes=1, length=8)
+    (path,) = export_tasks(["metaworld/drawer-open"], tmp_path / "real-shapes", tmp_path / "lerobot")
+    return str(path)
 
 
 DONE = [v for v in sorted(BAD_INPUT) if v != "train-expert"]  # train-expert's 0: test_train_expert_done_is_0
