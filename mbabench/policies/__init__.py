@@ -1,37 +1,52 @@
-"""Policies: DP, DP3 and MBA on either. The registry is a plain dict from policy id to constructor.
+"""Policies: DP, DP3, MBA on either, and policies from installed packages (`registry`).
 
 A constructor takes `(action_dim, agent_pos_dim, profile, **inputs)` where `profile` has `dp`, `dp3`
-and `mba` config sections (`mbabench.profiles.Profile`) and `inputs` are the task's observation
-settings (`imagined_points`, `point_cloud_norm`, from tasks.yaml; DP ignores them), and returns a
-module with the policy contract of `mbabench.policies.policy`.
+and `mba` config sections (`mbabench.profiles.Profile`, plus one per plug-in with settings) and
+`inputs` are the task's observation settings (`imagined_points`, `point_cloud_norm`, from tasks.yaml;
+DP ignores them), and returns a module with the policy contract of `mbabench.policies.policy`.
 """
 
 from __future__ import annotations
 
-from mbabench.errors import MbabenchError
-from mbabench.policies.dp import build_dp
-from mbabench.policies.dp3 import build_dp3
-from mbabench.policies.mba import MotionBeforeAction
+from mbabench.policies.mba import MBAHost, MotionBeforeAction
+from mbabench.policies.registry import (MBA_SUFFIX, PolicySpec, builtin_names, builtin_specs, plugin_sections, registry,
+                                        reset_registry, resolve_policy)
 
-POLICIES = {
-    "dp": lambda a, s, p, **kw: build_dp(a, s, p.dp, **kw),
-    "dp_mba": lambda a, s, p, **kw: MotionBeforeAction(build_dp(a, s, p.dp, **kw), p.mba),
-    "dp3": lambda a, s, p, **kw: build_dp3(a, s, p.dp3, **kw),
-    "dp3_mba": lambda a, s, p, **kw: MotionBeforeAction(build_dp3(a, s, p.dp3, **kw), p.mba),
-}
+# The built-in policies' constructors (the registry serves these and every plug-in).
+POLICIES = {name: spec.build for name, spec in builtin_specs().items()}
+
+__all__ = ["MBA_SUFFIX", "POLICIES", "MBAHost", "MotionBeforeAction", "PolicySpec", "build_policy", "build_task_policy",
+           "builtin_names", "plugin_sections", "policy_name", "registry", "reset_registry", "resolve_policy",
+           "uses_object_motion"]
 
 
 def uses_object_motion(policy_id: str) -> bool:
-    return policy_id.endswith("_mba")
+    """Whether the policy trains on the demos' object motion (the +MBA variants)."""
+    return resolve_policy(policy_id).object_motion
+
+
+def policy_name(policy_id: str) -> str:
+    """A name or a `package.module:NAME` reference -> the registered name (what run folders are named by)."""
+    return resolve_policy(policy_id).name
 
 
 def build_policy(policy_id: str, action_dim: int, agent_pos_dim: int, profile, *, imagined_points: bool = False,
                  point_cloud_norm: str = "limits"):
-    """The policy `policy_id` for a task with these action / agent_pos widths, configured by `profile`."""
-    if policy_id not in POLICIES:
-        raise MbabenchError(f"unknown policy {policy_id!r}; expected one of {', '.join(POLICIES)}")
-    return POLICIES[policy_id](action_dim, agent_pos_dim, profile, imagined_points=imagined_points,
-                               point_cloud_norm=point_cloud_norm)
+    """The policy `policy_id` for a task with these action / agent_pos widths, configured by `profile`.
+
+    A plug-in (or its +MBA variant) is first exercised on a tiny batch (`contract.check_contract`), once
+    per name and process; the built-ins are not (their tests hold them to the contract)."""
+    spec = resolve_policy(policy_id)
+    inputs = dict(imagined_points=imagined_points, point_cloud_norm=point_cloud_norm)
+    reg = registry()
+    if not spec.builtin and spec.name not in reg.checked:
+        from mbabench.policies.contract import check_contract
+
+        where = f"policy plug-in {spec.name!r} from package {spec.package}"
+        check_contract(lambda: spec.build(action_dim, agent_pos_dim, profile, **inputs), where, action_dim, agent_pos_dim,
+                       spec.object_motion, pc_channels=6 if profile.dp3.use_pc_color else 3)
+        reg.checked.add(spec.name)
+    return spec.build(action_dim, agent_pos_dim, profile, **inputs)
 
 
 def build_task_policy(policy_id: str, spec, profile):

@@ -1,7 +1,7 @@
 """Motion Before Action (MBA): an object-motion diffusion head cascaded before any host's action head.
 
-MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host `DiffusionPolicy`
-(DP or DP3), this wrapper adds
+MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host (DP, DP3, or any policy
+implementing `MBAHost`, below; `DiffusionPolicy` does), this wrapper adds
 
 * an **object head**: a diffusion head with the host's UNet and scheduler config, input 9-d
   (translation + 6D rotation), horizon = the action horizon (T_m = T_a, as the official code), and
@@ -32,6 +32,7 @@ MBA models p(M, A | O) = p(M | O) p(A | M, O) (paper, Method). Given a host `Dif
 from __future__ import annotations
 
 import dataclasses
+from typing import Protocol, runtime_checkable
 
 import torch
 from torch import nn
@@ -39,7 +40,6 @@ from torch import nn
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.policies.normalizer import LinearNormalizer
-from mbabench.policies.policy import DiffusionPolicy
 
 FUSIONS = ("paper", "official")
 MOTION_WINDOWS = ("future", "observed")
@@ -81,10 +81,63 @@ class MBAConfig:
             raise MbabenchError(f"mba.motion_window must be one of {', '.join(MOTION_WINDOWS)}, got {self.motion_window!r}")
 
 
-class MotionBeforeAction(nn.Module):
-    """Wraps a host `DiffusionPolicy`; same contract (see `mbabench.policies.policy`)."""
+@runtime_checkable
+class Head(Protocol):
+    """A generative head over (B, horizon, dim) sequences in normalized units, conditioned on (B, cond_dim)."""
 
-    def __init__(self, host: DiffusionPolicy, config: MBAConfig = MBAConfig()):
+    def loss(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """The training loss (a scalar) of the clean targets `x` given `cond`; randomness from torch's global RNG."""
+
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None, num_steps: int | None = None) -> torch.Tensor:
+        """(B, horizon, dim) samples; `num_steps` (None = the head's default) trades accuracy for time."""
+
+
+@runtime_checkable
+class MBAHost(Protocol):
+    """What MBA needs from the policy it wraps (docs/plugins.md). `DiffusionPolicy` (DP, DP3) implements it.
+
+    MBA encodes the observation once with the host's encoder, builds its object head and (paper fusion)
+    a wider action head with `make_head`, so the object head is the same kind of head as the host's
+    (a diffusion head for DP3, a flow head for a flow policy), and turns the sampled normalized chunk into
+    the executed actions with the host's `chunk`.
+    """
+
+    obs_keys: tuple[str, ...]
+    horizon: int
+    n_obs_steps: int
+    n_action_steps: int
+    action_dim: int
+    obs_feature_dim: int
+    """width of `encode`'s output: the condition of the action head"""
+    normalizer: LinearNormalizer
+    """holds the `action` statistics (`normalize` / `unnormalize`)"""
+    action_head: Head
+    """replaced by MBA (paper fusion) with `make_head(action_dim, obs_feature_dim + motion_embed_dim)`"""
+
+    def fit_normalizer(self, arrays: dict) -> None: ...
+
+    def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(B, To', ...) observations -> (B, obs_feature_dim); only the first n_obs_steps frames are used."""
+
+    def make_head(self, dim: int, cond_dim: int) -> Head:
+        """A new head over (B, horizon, dim) conditioned on (B, cond_dim), of the host's own kind and settings."""
+
+    def chunk(self, naction: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Normalized (B, horizon, A) -> {"action": the executed (B, n_action_steps, A), "action_pred"} in env units."""
+
+
+HOST_MEMBERS = ("obs_keys", "horizon", "n_obs_steps", "n_action_steps", "action_dim", "obs_feature_dim", "normalizer",
+                "action_head", "fit_normalizer", "encode", "make_head", "chunk")
+
+
+class MotionBeforeAction(nn.Module):
+    """Wraps a host (`MBAHost`); same contract (see `mbabench.policies.policy`)."""
+
+    def __init__(self, host: MBAHost, config: MBAConfig = MBAConfig()):
+        missing = [m for m in HOST_MEMBERS if not hasattr(host, m)]
+        if missing:
+            raise MbabenchError(f"MBA cannot wrap {type(host).__name__}: it has no {', '.join(missing)} "
+                                "(the MBAHost interface, docs/plugins.md)")
         super().__init__()
         self.host, self.config = host, config
         obs_dim = host.obs_feature_dim
