@@ -107,14 +107,16 @@ def load_ema_policy(folder: Path, device: torch.device):
     Returns (policy in eval mode on `device`, config dict, profile, task spec, checkpoint dict).
     """
     from mbabench.policies import build_task_policy
+    from mbabench.policies.registry import resolve_recorded
     from mbabench.profiles import profile_from_dict
     from mbabench.tasks import get_task
 
     config = read_json(folder / C.RUN_CONFIG)
     try:
+        resolve_recorded(config["policy"], config.get(C.RUN_PLUGIN))  # a plug-in known by its reference only
         profile = profile_from_dict(config["profile"])
         spec, policy_id = get_task(config["task"]), config["policy"]
-    except (KeyError, TypeError):
+    except (AttributeError, KeyError, TypeError):
         raise MbabenchError(f"{folder / C.RUN_CONFIG}: not a run configuration (it needs task, policy and profile)") from None
     policy = build_task_policy(policy_id, spec, profile)
     ckpt = torch_load(folder / C.RUN_CHECKPOINT)

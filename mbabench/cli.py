@@ -184,7 +184,8 @@ def eval_expert_cmd(
 @app.command("train")
 def train_cmd(
     task: str = typer.Option(..., help="task id, e.g. metaworld/hammer"),
-    policy: str = typer.Option(..., help="dp, dp_mba, dp3 or dp3_mba"),
+    policy: str = typer.Option(..., help="dp, dp_mba, dp3, dp3_mba, an installed plug-in (`mbabench policies`) or "
+                                         "package.module:NAME"),
     seed: int = typer.Option(0, help="training seed (DP3: 0, 1, 2)"),
     profile: str = typer.Option("cpu", help="paper (the full protocol), cpu or smoke"),
     out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k>"),
@@ -206,6 +207,25 @@ def train_cmd(
     r = RunResult.read(folder)
     console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
+
+
+@app.command("policies")
+def policies_cmd(
+    profile: str = typer.Option("cpu", help="the profile whose sizes the parameter counts are for"),
+    task: str = typer.Option("metaworld/drawer-open", help="the task whose action and state widths the policies are built for"),
+) -> None:
+    """List the built-in and installed policies (with their +MBA variants) and their parameter counts."""
+    from mbabench.policies.listing import list_policies
+
+    rows, failures = list_policies(profile, task)
+    table = Table(title=f"policies ({profile} profile, sized for {task})")
+    for col in ("policy", "parameters", "package", "version", "description"):
+        table.add_column(col, justify="right" if col == "parameters" else "left")
+    for r in rows:
+        table.add_row(r["policy"], f"{r['parameters']:,}", r["package"], r["version"], r["description"])
+    console.print(table)
+    for line in failures:
+        err_console.print(f"[yellow]refused:[/] {line}", highlight=False)
 
 
 @app.command("eval")
@@ -465,6 +485,8 @@ def report_cmd(
     from_summary: Optional[Path] = typer.Option(None, "--from-summary", help="re-make every table, statistic and "
                                                 "figure from a summary.parquet (e.g. the one committed in results/), "
                                                 "without the run folders"),
+    pairs: Optional[str] = typer.Option(None, "--pairs", help="compare these pairs instead of each base with its +MBA "
+                                        "variant: A:B[,C:D] (Δ = B − A), e.g. dp3:flow,flow:flow_mba"),
 ) -> None:
     """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side,
     and compare each +MBA policy with its base (paired Δ, bootstrap CIs, wins/ties/losses, Wilcoxon)."""
@@ -506,8 +528,11 @@ def report_cmd(
         if f not in report.FORMATS:
             raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")
     # one build for every format: the runs are read, and the Parquet files and figures written, once
+    if pairs is not None and paper_only:
+        raise MbabenchError("--pairs compares runs of ours: drop --paper-only")
     rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
-                       profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary)
+                       profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary,
+                       pairs=None if pairs is None else report.parse_pairs(pairs))
     files = rep.files
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),

@@ -39,6 +39,7 @@ SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 4}  # dexart 2: floating
 
 # Run folder contents (mbabench.results owns their schemas).
 RUN_CONFIG = "config.json"
+RUN_PLUGIN = "plugin"  # config.json key: package, version and reference of a plug-in policy (not compared on resume)
 RUN_CHECKPOINT = "checkpoint.pt"
 RUN_TRAIN_LOG = "train_log.parquet"
 RUN_EVALS = "evals.parquet"

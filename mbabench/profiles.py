@@ -2,11 +2,16 @@
 cores) and `smoke` (seconds, for tests), as typed dataclasses. Any field can be overridden with a
 dotted path (`--set training.num_epochs=3`, `--set dp3.unet.down_dims=64,128`); overrides are
 checked against field names and types. The resolved profile is written to every run folder.
+
+A plug-in policy with settings of its own (`mbabench.policies.registry`) adds a section named after it
+(`--set flow.num_steps=5`), with its value for the profile; a run's config.json written when a plug-in
+was installed still reads back, and compares equal, once it is uninstalled (its section is dropped).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import typing
 from pathlib import Path
@@ -225,6 +230,36 @@ def _apply(obj: Any, tree: dict, prefix: str) -> Any:
     return dataclasses.replace(obj, **changes)
 
 
+@functools.lru_cache(maxsize=None)
+def _profile_class(sections: tuple[tuple[str, type], ...]) -> type:
+    """Profile with one more frozen section per plug-in (the class itself when there is none)."""
+    if not sections:
+        return Profile
+    fields = [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections]
+    return dataclasses.make_dataclass("Profile", fields, bases=(Profile,), frozen=True)
+
+
+def with_plugin_sections(profile: Profile) -> Profile:
+    """`profile` with a section for every registered plug-in that has settings: the one it already has, or
+    the plug-in's value for this profile (`PolicySpec.profile_defaults`), or the config's defaults."""
+    from mbabench.policies.registry import plugin_sections
+
+    specs = plugin_sections()
+    cls = _profile_class(tuple((name, spec.config) for name, spec in specs.items()))
+    if type(profile) is cls:
+        return profile
+    values = {f.name: getattr(profile, f.name) for f in dataclasses.fields(Profile)}
+    for name, spec in specs.items():
+        have = getattr(profile, name, None)
+        values[name] = have if isinstance(have, spec.config) else spec.profile_defaults.get(profile.name, spec.config())
+    return cls(**values)
+
+
+def section_names() -> set[str]:
+    """Top-level fields a profile has now: Profile's own and the registered plug-ins'."""
+    return {f.name for f in dataclasses.fields(with_plugin_sections(PROFILES["smoke"]))}
+
+
 def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profile:
     """The named profile with dotted-path overrides applied (values may be CLI strings)."""
     if name not in PROFILES:
@@ -234,6 +269,7 @@ def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profi
 
 def override_profile(profile: Profile, overrides: dict[str, Any] | None = None) -> Profile:
     """`profile` with dotted-path overrides applied (a run's saved profile, re-evaluated with `--set eval.*`)."""
+    profile = with_plugin_sections(profile)
     tree: dict = {}
     for path, value in (overrides or {}).items():
         if path == "name":
@@ -291,7 +327,8 @@ def profile_from_dict(raw: dict) -> Profile:
     """Rebuild a profile from its config.json form (values re-checked through the override parser);
     fields the stored profile predates take their `LEGACY_DEFAULTS` value."""
     base = resolve_profile(raw["name"])
-    flat = _dotted({k: v for k, v in raw.items() if k != "name"})
+    known = section_names()  # a section of a plug-in no longer installed is dropped: it configured nothing here
+    flat = _dotted({k: v for k, v in raw.items() if k != "name" and k in known})
     for key, value in LEGACY_DEFAULTS.items():
         flat.setdefault(key, value)
     return resolve_profile(base.name, flat)

@@ -28,7 +28,7 @@ from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
-from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
+from mbabench.policies import build_task_policy, resolve_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
 from mbabench.profiles import Profile, profile_to_dict, stored_profile_differences, task_profile
@@ -81,8 +81,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     from mbabench.tracking import check_logger, make_tracker
 
     spec = get_task(task)
-    if policy not in POLICIES:
-        raise MbabenchError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
+    policy_spec = resolve_policy(policy)  # a name, or package.module:NAME of a plug-in
+    policy = policy_spec.name
     if not 0 <= seed < 2**32:
         raise MbabenchError(f"--seed must be between 0 and 2**32 - 1, got {seed}")
     prof = task_profile(spec, profile, overrides)
@@ -93,6 +93,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     done = results.is_done(folder)
     config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
+    if not policy_spec.builtin:  # which package (and version) made the policy; not compared on resume
+        config[C.RUN_PLUGIN] = policy_spec.origin()
     # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
     # is named by task, policy, profile and seed only, so other --set values must not reuse or extend it.
     # Without a checkpoint a run restarts at epoch 0 (its log rows are dropped below), so a config.json
@@ -105,8 +107,11 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                                 "give another --out for these settings, or pass --no-resume to train this run over")
         if done:
             return folder
-        if (folder / C.RUN_CONFIG).exists():  # config.json keeps the code the run started with
-            config["code_version"] = read_json(folder / C.RUN_CONFIG).get("code_version", config["code_version"])
+        if (folder / C.RUN_CONFIG).exists():  # config.json keeps the code (and plug-in) the run started with
+            started = read_json(folder / C.RUN_CONFIG)
+            config["code_version"] = started.get("code_version", config["code_version"])
+            if C.RUN_PLUGIN in started:
+                config[C.RUN_PLUGIN] = started[C.RUN_PLUGIN]
     seed_everything(seed)
     model = build_task_policy(policy, spec, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)

@@ -58,6 +58,6 @@ def test_a_config_written_before_a_behaviour_field_existed_loads_with_the_old_be
     del stored["mba"]["motion_window"], stored["training"]["precision"], stored["eval"]["video_episodes"]
     old = profile_from_dict(stored)
     assert old.mba.motion_window == "observed" and old.training.precision == "fp32" and old.eval.video_episodes == 0
-    assert old != PROFILES["cpu"]  # so `train` refuses to resume it under the new settings
+    assert old != resolve_profile("cpu")  # so `train` refuses to resume it under the new settings
     # a config written today keeps what it says
-    assert profile_from_dict(json.loads(profile_json(PROFILES["cpu"]))) == PROFILES["cpu"]
+    assert profile_from_dict(json.loads(profile_json(PROFILES["cpu"]))) == resolve_profile("cpu")

@@ -173,16 +173,42 @@ class Registry:
         module, sep, attr = reference.partition(":")
         if not sep or not module or not attr:
             raise MbabenchError(f"policy reference {reference!r}: expected package.module:NAME")
+        variant = attr.endswith(MBA_SUFFIX)  # pkg.module:NAME_mba: MBA around the host NAME names
+        host_ref = f"{module}:{attr[: -len(MBA_SUFFIX)]}" if variant else reference
         for spec in self.specs.values():
-            if spec.reference == reference and not spec.object_motion:
-                return spec
+            if spec.reference == host_ref and not spec.object_motion:
+                return self._variant_of(spec, reference) if variant else spec
         try:
-            obj = getattr(importlib.import_module(module), attr)
+            mod = importlib.import_module(module)
+            obj = getattr(mod, attr) if hasattr(mod, attr) or not variant else getattr(mod, attr[: -len(MBA_SUFFIX)])
         except Exception as e:
             raise MbabenchError(f"policy reference {reference!r} (package {module.partition('.')[0]}) failed to import "
                                 f"({type(e).__name__}: {_first_line(e)})") from None
         package, version = _package_of(module)
-        return self.register(obj, package, version, reference)
+        spec = self.register(obj, package, version, host_ref)
+        _export_reference(host_ref)
+        return self._variant_of(spec, reference) if variant else spec
+
+    def _variant_of(self, spec: PolicySpec, reference: str) -> PolicySpec:
+        if not spec.mba_host:
+            raise MbabenchError(f"policy reference {reference!r}: {spec.name!r} from package {spec.package} "
+                                "is not an MBA host (mba_host=False)")
+        return self.specs[spec.name + MBA_SUFFIX]
+
+
+def _export_reference(reference: str) -> None:
+    """A reference loaded here is loaded in the processes this one starts too (a sweep's workers)."""
+    refs = [r for r in os.environ.get(REFERENCES_ENV, "").split(",") if r]
+    if reference not in refs:
+        os.environ[REFERENCES_ENV] = ",".join([*refs, reference])
+
+
+def resolve_recorded(name: str, origin: dict | None) -> PolicySpec:
+    """The policy a run folder was made with: its name, loaded from its recorded reference if need be."""
+    reg = registry()
+    if name not in reg.specs and origin and origin.get("reference"):
+        reg.load_reference(origin["reference"])
+    return resolve_policy(name)
 
 
 def _first_line(e: BaseException) -> str:

@@ -27,7 +27,8 @@ from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS
                                          SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results, read_summary,
                                          run_folders, summarize, summarize_run)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves
-from mbabench.report.paired import at_floor, metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
+from mbabench.report.paired import (at_floor, check_pairs, metric_sensitivity, paired_deltas, paired_summary, pairs_in,
+                                    paper_deltas, parse_pairs, unpaired)
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Cell,
@@ -43,7 +44,7 @@ __all__ = ["AGGREGATE_COLUMNS", "ALL", "FORMATS", "GROUPS", "METHODS", "PAIRS", 
            "build", "by_key", "compute", "forest_plot", "format_number", "group_members", "learning_curves", "mean_std_ci",
            "task_curves",
            "over_tasks", "paired_deltas", "paired_summary", "paired_table", "paper_aggregate", "paper_deltas",
-           "paper_results", "protocol_note", "read_summary", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run",
+           "paper_results", "parse_pairs", "protocol_note", "read_summary", "run_folders", "signed_rank", "stats_table", "summarize", "summarize_run",
            "table1", "table2", "task_title", "to_csv", "to_html", "to_latex", "to_markdown", "unpaired",
            "wins_ties_losses"]
 
@@ -64,7 +65,8 @@ class Report:
 
 def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str | Sequence[str] = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
-          figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None) -> Report:
+          figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None,
+          pairs: Sequence[tuple[str, str]] | None = None) -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
     tables (`stats`: over tasks, `paired`: per task) in `fmt` (one format or several: the runs are read and
     the statistics computed once), the forest plot and the learning curves (into `out`).
@@ -77,6 +79,9 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     `from_summary` (a summary.parquet this function wrote, e.g. the one committed in results/) replaces
     the run folders: everything is re-made from it, the Parquet outputs next to it (it is not rewritten),
     the tables into `out` (default: its folder's report/); the html page then has no videos.
+
+    `pairs` ((base, other), e.g. [("dp3", "flow")]) replaces the default pairing of every base with its
+    +MBA variant in the paired statistics, tables and forest plot; the paper's numbers join the pairs it has.
 
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
     every finished run with its learning curve, `compute` what the runs cost (hours per policy). `html` writes
@@ -152,11 +157,12 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         stats_rows = paired_summary(deltas, tie)
         stats_note, parquet_dir = "The paper's per-task numbers", out
     else:
-        ours_deltas = paired_deltas(summary, tie)
+        if pairs is not None:
+            check_pairs(summary, pairs)
+        ours_deltas = paired_deltas(summary, tie, pairs=pairs)
         deltas = ours_deltas
         if compare_paper and len(ours_deltas):  # the paper's numbers for the pairs we ran
-            theirs = paper_deltas(tie)
-            theirs = theirs[theirs["base"].isin(set(ours_deltas["base"]))]
+            theirs = paper_deltas(tie, pairs_in(ours_deltas))
             deltas = pd.concat([ours_deltas, theirs], ignore_index=True)
         stats_rows = paired_summary(deltas, tie, same_tasks_as=ours_deltas)
         stats_note, parquet_dir = ours_note + ("; paper = MBA's published per-task numbers" if compare_paper else ""), results
@@ -167,7 +173,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         # depend on top-5?
         frames = [(stats_table(records, tie, stats_note), stats_rows), (paired_table(deltas, stats_note, tie), deltas)]
         if not paper_only:
-            sens = metric_sensitivity(summary, tie)
+            sens = metric_sensitivity(summary, tie, pairs)
             parquets["sensitivity"] = sens
             frames.append((sensitivity_table(sens.to_dict("records"), tie, stats_note), sens))
         for name, df in parquets.items():
@@ -202,5 +208,5 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         files.append(out / PAGE)
     return Report(files=files, summary=summary, aggregate=agg, tables=tables, missing=missing,
                   paired=deltas if len(stats_rows) else None, paired_summary=stats_rows if len(stats_rows) else None,
-                  unpaired=unpaired(summary) if summary is not None else [], compute=cost,
+                  unpaired=unpaired(summary, pairs) if summary is not None else [], compute=cost,
                   floor=at_floor(deltas) if len(stats_rows) else [])

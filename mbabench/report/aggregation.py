@@ -29,6 +29,23 @@ from mbabench.tasks import all_tasks
 
 METHODS = {"dp3": "DP3", "dp3_mba": "DP3+MBA", "dp": "DP", "dp_mba": "DP+MBA"}  # the paper's column order
 PAIRS = (("dp3", "dp3_mba"), ("dp", "dp_mba"))  # base, +MBA: the better one is set in bold
+MBA_SUFFIX = "_mba"  # a plug-in `<name>`'s +MBA variant is `<name>_mba` (mbabench.policies.registry)
+
+
+def method_name(policy: str) -> str:
+    """A policy's label: the paper's for the built-ins, `<name>+MBA` for a plug-in's variant, else its id."""
+    if policy in METHODS:
+        return METHODS[policy]
+    if policy.endswith(MBA_SUFFIX):
+        return method_name(policy[: -len(MBA_SUFFIX)]) + "+MBA"
+    return policy
+
+
+def policy_order(policies) -> list[str]:
+    """The built-ins in the paper's order, then any other policy, each base followed by its +MBA variant."""
+    present = set(policies)
+    others = sorted(present - set(METHODS), key=lambda p: (p.removesuffix(MBA_SUFFIX), p.endswith(MBA_SUFFIX)))
+    return [p for p in METHODS if p in present] + others
 GROUPS = {"adroit": "Adroit", "dexart": "DexArt", "easy": "MetaWorld Easy", "medium": "MetaWorld Medium",
           "hard": "MetaWorld Hard", "very_hard": "MetaWorld Very Hard"}
 ALL = "all"  # the "Average (57)" column
@@ -207,7 +224,7 @@ def aggregate(summary):
                          boot95_low=blo, boot95_high=bhi, min_evals=min_evals[task, policy]))
     for group in (*GROUPS, ALL):
         members = group_members(group)
-        for policy in METHODS:
+        for policy in policy_order(summary["policy"]):
             have = [per_task[t, policy] for t in members if (t, policy) in per_task]
             if not have:
                 continue

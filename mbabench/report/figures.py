@@ -4,11 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mbabench.report.aggregation import GROUPS, METHODS, PAIRS, SUITE_NAMES
+from mbabench.report.aggregation import GROUPS, METHODS, SUITE_NAMES, method_name, policy_order
 from mbabench.report.tables import task_title
 
 
 COLORS = {"dp3": "tab:blue", "dp3_mba": "tab:red", "dp": "tab:green", "dp_mba": "tab:orange"}
+OTHER_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")  # plug-ins, in turn
+
+
+def _color(policy: str) -> str:
+    if policy in COLORS:
+        return COLORS[policy]
+    base = policy.removesuffix("_mba")
+    return OTHER_COLORS[(sum(map(ord, base)) * 2 + (base != policy)) % len(OTHER_COLORS)]
 
 
 def _eval_curves(summary):
@@ -25,8 +33,8 @@ def _eval_curves(summary):
 
 
 def _plot_policy(ax, c, policy: str) -> None:
-    ax.plot(c["epoch"], c["success"], color=COLORS[policy], linestyle="-" if "mba" in policy else "--",
-            marker="o", markersize=2.5, label=METHODS[policy])
+    ax.plot(c["epoch"], c["success"], color=_color(policy), linestyle="-" if "mba" in policy else "--",
+            marker="o", markersize=2.5, label=method_name(policy))
 
 
 def _finish(fig, axes, out_stem: Path) -> list[Path]:
@@ -36,7 +44,8 @@ def _finish(fig, axes, out_stem: Path) -> list[Path]:
     for ax in axes.flat:  # the legend names every policy drawn in any panel
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    labels = [m for m in METHODS.values() if m in handles]
+    paper_order = list(METHODS.values())  # the built-ins in the paper's order, then the others by name
+    labels = sorted(handles, key=lambda lab: (paper_order.index(lab) if lab in paper_order else len(paper_order), lab))
     fig.legend([handles[lab] for lab in labels], labels, fontsize=7, loc="upper center", ncol=4, frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))  # the legend above the panels, hiding no point
     return _save(fig, out_stem)
@@ -60,12 +69,12 @@ def learning_curves(summary, out_stem: Path) -> list[Path]:
     groups = [g for g in GROUPS if g in set(curves["group"])]
     fig, axes = plt.subplots(1, len(groups), figsize=(3.2 * len(groups), 2.8), squeeze=False)
     for ax, g in zip(axes[0], groups):
-        for policy in METHODS:
+        for policy in policy_order(curves["policy"]):
             c = curves[(curves["group"] == g) & (curves["policy"] == policy)]
             if len(c):
                 _plot_policy(ax, c, policy)
         counts = per_task[per_task["group"] == g].groupby("policy")["task"].nunique()
-        counts = {METHODS[p]: int(counts[p]) for p in METHODS if p in counts}
+        counts = {method_name(p): int(counts[p]) for p in policy_order(counts.index)}
         if len(set(counts.values())) == 1:
             n = next(iter(counts.values()))
             ax.set_title(f"{GROUPS[g]} ({n} task{'s' if n != 1 else ''})", fontsize=9)
@@ -94,15 +103,15 @@ def task_curves(summary, out_stem: Path, columns: int | None = None) -> list[Pat
     fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 2.4 * rows + 0.4), squeeze=False)
     for ax, task in zip(axes.flat, tasks):
         seeds = []
-        for policy in METHODS:
+        for policy in policy_order(df["policy"]):
             runs = df[(df["task"] == task) & (df["policy"] == policy)]
             if runs.empty:
                 continue
             c = runs.groupby("epoch", as_index=False)["success"].agg(success="mean", low="min", high="max")
             _plot_policy(ax, c, policy)
             if runs["seed"].nunique() > 1:
-                ax.fill_between(c["epoch"], c["low"], c["high"], color=COLORS[policy], alpha=0.15, linewidth=0)
-            seeds.append((METHODS[policy], runs["seed"].nunique()))
+                ax.fill_between(c["epoch"], c["low"], c["high"], color=_color(policy), alpha=0.15, linewidth=0)
+            seeds.append((method_name(policy), runs["seed"].nunique()))
         counts = {n for _, n in seeds}
         if len(seeds) > 1 and len(counts) == 1:  # the usual case: one short title
             n = counts.pop()
@@ -141,19 +150,19 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mbabench.report.paired import ALL_TASKS, SAME_TASKS, floor_rows, pair_name
+    from mbabench.report.paired import ALL_TASKS, SAME_TASKS, floor_rows, pair_name, pairs_in
     from mbabench.report.tables import task_title
     from mbabench.tasks import all_tasks
 
-    pairs = [p for p in PAIRS if ((deltas["base"] == p[0]) & (deltas["mba"] == p[1])).any()]
+    pairs = pairs_in(deltas)
     if not pairs:
         return []
     has_ours = (deltas["source"] == "ours").any()
     order = {t.id: i for i, t in enumerate(all_tasks())}
     style = {"ours": dict(color="tab:red", marker="o", label="ours"),
              "paper": dict(color="0.35", marker="D", mfc="none", label="paper")}
-    n_rows = max(len(set(deltas[(deltas["base"] == b) & (deltas["source"] == ("ours" if has_ours else "paper"))]["task"]))
-                 for b, _ in pairs) + 1
+    n_rows = max(len(set(deltas[(deltas["base"] == b) & (deltas["mba"] == m)
+                                & (deltas["source"] == ("ours" if has_ours else "paper"))]["task"])) for b, m in pairs) + 1
     fig, axes = plt.subplots(1, len(pairs), figsize=(4.2 * len(pairs), max(2.4, 0.9 + 0.2 * n_rows)), squeeze=False)
     for ax, (base, mba) in zip(axes[0], pairs):
         d = deltas[(deltas["base"] == base) & (deltas["mba"] == mba)]

@@ -13,7 +13,7 @@ from html import escape
 from pathlib import Path
 
 from mbabench import constants as C
-from mbabench.report.aggregation import METHODS, PAIRS
+from mbabench.report.aggregation import PAIRS, method_name
 from mbabench.report.render import to_html
 from mbabench.report.tables import Table, task_title
 from mbabench.results import RunKey
@@ -62,7 +62,7 @@ def latest_video(results: Path, summary, task: str, policy: str) -> tuple[Path, 
 
 def _video_figure(results: Path, summary, task: str, policy: str) -> str:
     found = latest_video(results, summary, task, policy)
-    name = escape(METHODS.get(policy, policy))
+    name = escape(method_name(policy))
     if found is None:
         return f"<figure><div class=none>no video</div><figcaption>{name}</figcaption></figure>"
     path, seed = found
@@ -73,11 +73,14 @@ def _video_figure(results: Path, summary, task: str, policy: str) -> str:
 
 def gallery(results: Path, summary) -> str:
     """Per task, the latest video of each policy pair that has one, base left and +MBA right."""
+    from mbabench.report.paired import default_pairs
+
+    pairs = [*PAIRS, *(p for p in default_pairs(summary["policy"]) if p not in PAIRS)]  # plug-ins after the paper's
     parts = []
     for task in sorted(summary["task"].unique()):
         policies = set(summary[summary["task"] == task]["policy"])
         rows = []
-        for base, mba in PAIRS:
+        for base, mba in pairs:
             if not ({base, mba} & policies):
                 continue
             if latest_video(results, summary, task, base) is None and latest_video(results, summary, task, mba) is None:

@@ -1,6 +1,9 @@
 """Paired comparisons of each policy with its +MBA version: per (task, seed), per task, over tasks.
 
-A pair is (base, +MBA) = (DP3, DP3+MBA) or (DP, DP+MBA). Ours: Δ(task, seed) = top-5 of the +MBA run
+A pair is (base, +MBA) = (DP3, DP3+MBA), (DP, DP+MBA), or a plug-in and its variant (flow, flow_mba), found
+in the results by name (`default_pairs`); `mbabench report --pairs A:B` pairs any two policies instead, with
+the same statistics (the frames' `mba` column then holds B, the policy compared with the base A). Runs are
+matched on PAIR_KEY. Ours: Δ(task, seed) = top-5 of the +MBA run
 minus top-5 of the base run of the same task and seed, both evaluated on the same episodes (the same
 fixed reset seeds `eval.seed_base + k` and count, read from each run's config.json; a pair evaluated
 differently is left out and listed by `unpaired`); a task's Δ is the mean over the seeds both policies finished, with a
@@ -23,7 +26,8 @@ from __future__ import annotations
 
 import math
 
-from mbabench.report.aggregation import METHODS, PAIRS, paper_results
+from mbabench.errors import MbabenchError
+from mbabench.report.aggregation import MBA_SUFFIX, PAIRS, method_name, paper_results, policy_order
 from mbabench.report.stats import DECIMALS, TIE_POINTS, bootstrap_ci, outcome, over_tasks
 
 PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
@@ -39,25 +43,69 @@ ALL_TASKS = "all tasks"  # scope of a summary row over every task the source has
 SAME_TASKS = "our tasks"  # scope of the paper's summary row restricted to the tasks we ran
 
 
+# The columns a run of one policy is matched on with a run of the other: the same task and training seed.
+PAIR_KEY = ("task", "seed")
+
+
 def pair_name(base: str, mba: str) -> str:
-    return f"{METHODS[base]} → {METHODS[mba]}"
+    return f"{method_name(base)} → {method_name(mba)}"
 
 
-def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC):
+def default_pairs(policies) -> list[tuple[str, str]]:
+    """Every base with its +MBA variant among `policies` (dp3 → dp3_mba, flow → flow_mba, ...), built-ins first."""
+    present = set(policies)
+    return [(p, p + MBA_SUFFIX) for p in policy_order(present) if p + MBA_SUFFIX in present]
+
+
+def parse_pairs(text: str) -> list[tuple[str, str]]:
+    """`A:B[,C:D]` -> [(A, B), (C, D)]: B against A (Δ = B − A), e.g. `dp3:flow`."""
+    pairs = []
+    for item in (s.strip() for s in text.split(",")):
+        a, sep, b = item.partition(":")
+        a, b = a.strip(), b.strip()
+        if not sep or not a or not b or ":" in b:
+            raise MbabenchError(f"--pairs {item!r}: expected BASE:OTHER, e.g. dp3:dp3_mba or dp3:flow")
+        if a == b:
+            raise MbabenchError(f"--pairs {item!r}: a policy paired with itself")
+        pairs.append((a, b))
+    if not pairs:
+        raise MbabenchError("--pairs is empty: give BASE:OTHER[,BASE:OTHER]")
+    return list(dict.fromkeys(pairs))
+
+
+def check_pairs(summary, pairs) -> None:
+    """Refuse a pair naming a policy with no finished run in the summary (a typo would otherwise vanish)."""
+    have = set(summary["policy"])
+    missing = sorted({p for pair in pairs for p in pair} - have)
+    if missing:
+        raise MbabenchError(f"--pairs: no finished runs of {', '.join(missing)} (the results hold {', '.join(policy_order(have))})")
+
+
+def pairs_in(deltas) -> list[tuple[str, str]]:
+    """The pairs a deltas frame holds, in its order."""
+    return list(dict.fromkeys(zip(deltas["base"], deltas["mba"])))
+
+
+def is_mba_pairing(pairs) -> bool:
+    """Whether every pair is a base and its +MBA variant (the captions then say 'MBA against its base')."""
+    return all(b == a + MBA_SUFFIX for a, b in pairs)
+
+
+def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC, pairs=None):
     """Ours, per task and pair: Δ of `metric` (a summary column, METRICS) over the seeds both policies
-    finished (tasks where one is missing are left out)."""
+    finished (tasks where one is missing are left out). `pairs` (base, other): default `default_pairs`."""
     import numpy as np
     import pandas as pd
 
     rows = []
     learned = over_untrained(summary)
-    for base, mba in PAIRS:
+    for base, mba in default_pairs(summary["policy"]) if pairs is None else pairs:
         both = _pairs(summary, base, mba, metric)
         both = both[both["same_eval"].astype(bool)].dropna(subset=["base", "mba"])
         if both.empty:
             continue
         groups = summary.drop_duplicates("task").set_index("task")["group"]
-        for task, g in both.groupby(level="task", sort=True):
+        for task, g in both.groupby(level=PAIR_KEY[0], sort=True):
             d = np.round((g["mba"] - g["base"]).to_numpy(dtype=float), DECIMALS)  # 89 − 82, not 6.999999999999986
             mean = float(d.mean())
             low, high = bootstrap_ci(d)
@@ -77,7 +125,7 @@ def over_untrained(summary) -> dict:
     out = {}
     for r in summary.itertuples():
         epochs = list(r.eval_epochs)
-        out[r.policy, r.task, int(r.seed)] = (round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
+        out[(r.policy, *(getattr(r, c) for c in PAIR_KEY))] = (round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
                                               if 0 in epochs else math.nan)  # NaN trained mean: NaN
     return out
 
@@ -99,8 +147,8 @@ def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
     import pandas as pd
 
     cols = [metric, "eval_set"]
-    a = summary[summary["policy"] == base].set_index(["task", "seed"])[cols]
-    b = summary[summary["policy"] == mba].set_index(["task", "seed"])[cols]
+    a = summary[summary["policy"] == base].set_index(list(PAIR_KEY))[cols]
+    b = summary[summary["policy"] == mba].set_index(list(PAIR_KEY))[cols]
     both = a.add_suffix("_base").join(b.add_suffix("_mba"), how="inner").rename(
         columns={f"{metric}_base": "base", f"{metric}_mba": "mba"})
     sa, sb = both["eval_set_base"].fillna(""), both["eval_set_mba"].fillna("")
@@ -108,23 +156,25 @@ def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
     return both if len(both) else pd.DataFrame(columns=["base", "mba", "eval_set_base", "eval_set_mba", "same_eval"])
 
 
-def unpaired(summary) -> list[str]:
+def unpaired(summary, pairs=None) -> list[str]:
     """The (task, seed) pairs left out because the two runs were scored on different evaluation episodes."""
     out = []
-    for base, mba in PAIRS:
+    for base, mba in default_pairs(summary["policy"]) if pairs is None else pairs:
         both = _pairs(summary, base, mba)
-        for (task, seed), r in both[~both["same_eval"].astype(bool)].iterrows():
-            out.append(f"{task} seed {seed}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
+        for key, r in both[~both["same_eval"].astype(bool)].iterrows():
+            where = " ".join(f"{k} {v}" if k != "task" else str(v) for k, v in zip(PAIR_KEY, key))
+            out.append(f"{where}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
     return out
 
 
-def paper_deltas(tie: float = TIE_POINTS):
-    """The paper's per-task Δ: difference of its published means (3 seeds; no per-seed values, so no interval)."""
+def paper_deltas(tie: float = TIE_POINTS, pairs=PAIRS):
+    """The paper's per-task Δ: difference of its published means (3 seeds; no per-seed values, so no interval),
+    for those of `pairs` the paper has (its two)."""
     import pandas as pd
 
     paper = paper_results()
     rows = []
-    for base, mba in PAIRS:
+    for base, mba in (p for p in pairs if p in PAIRS):
         a = paper[paper["policy"] == base].set_index("task")
         b = paper[paper["policy"] == mba].set_index("task")
         for task in sorted(set(a.index) & set(b.index)):
@@ -155,14 +205,14 @@ def paired_summary(deltas, tie: float = TIE_POINTS, same_tasks_as=None):
 SENSITIVITY_COLUMNS = ("metric", *PAIRED_SUMMARY_COLUMNS)
 
 
-def metric_sensitivity(summary, tie: float = TIE_POINTS):
+def metric_sensitivity(summary, tie: float = TIE_POINTS, pairs=None):
     """Ours over tasks, per pair, with Δ taken on each of METRICS: whether the finding depends on
     DP3's top-5 (which, with few evaluations, can pick the untrained policy's epoch-0 score)."""
     import pandas as pd
 
     frames = []
     for metric in METRICS:
-        rows = paired_summary(paired_deltas(summary, tie, metric), tie)
+        rows = paired_summary(paired_deltas(summary, tie, metric, pairs), tie)
         if len(rows):
             frames.append(rows.assign(metric=metric))
     if not frames:

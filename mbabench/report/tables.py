@@ -225,6 +225,9 @@ PAIRED_NOTE = ("Δ = top-5 success of +MBA minus that of its base policy, in poi
                "(all resamples enumerated; no CI below 3 seeds), 'n=k' = a task with fewer paired seeds than "
                "the pair's others; paper: the difference of its published per-task means (3 seeds; "
                "it gives no per-seed numbers, so no CI)")
+# With `report --pairs` naming a pair that is not a base and its +MBA variant, "+MBA" in the notes reads
+# as "the second policy of the pair" (B of A:B) and "its base policy" as the first (A).
+ANY_PAIR_NOTE = ("Pairs given with --pairs A:B: 'base' is A and '+MBA' is B in what follows, Δ = B − A")
 SUMMARY_NOTE = ("Over tasks: the mean of the per-task Δ with a 95% percentile-bootstrap CI over tasks "
                 "(every resample enumerated up to 6 tasks, else 10,000 with a fixed seed; no CI below 3 tasks); W / T / L = tasks where +MBA wins / ties / loses, counting "
                 "every difference (tie: Δ = 0) and with ties at |Δ| ≤ {tie:g} points; Wilcoxon signed-rank "
@@ -252,7 +255,7 @@ def _over_tasks_table(name: str, caption: str, rows, second: tuple[str, object],
     header = [[("Pair", 1), (second[0], 1), ("Tasks", 1), ("mean Δ [95% CI]", 1), ("W / T / L (Δ ≠ 0)", 1),
                (f"W / T / L (|Δ| ≤ {tie:g})", 1), ("Wilcoxon p (n)", 1)]]
     body: list = []
-    for base, mba in PAIRS:
+    for base, mba in dict.fromkeys((r["base"], r["mba"]) for r in rows):
         block = [r for r in rows if (r["base"], r["mba"]) == (base, mba)]
         if not block:
             continue
@@ -267,6 +270,18 @@ def _over_tasks_table(name: str, caption: str, rows, second: tuple[str, object],
     return Table(name, caption, header, body)
 
 
+def _any_pair_note(rows) -> str:
+    """ANY_PAIR_NOTE when some pair is not a base and its +MBA variant ('' otherwise: the captions unchanged)."""
+    from mbabench.report.paired import is_mba_pairing
+
+    return "" if is_mba_pairing({(r["base"], r["mba"]) for r in rows}) else f"{ANY_PAIR_NOTE}. "
+
+
+def _pairing_lead(rows, where: str) -> str:
+    note = _any_pair_note(rows)
+    return f"MBA against its base policy {where}." if not note else f"Each pair's second policy against its first {where}. {note}"
+
+
 def stats_table(summary_rows, tie: float, note: str) -> Table:
     """One row per (pair, source, scope): tasks, mean Δ [CI], W/T/L under both tie rules, Wilcoxon p (n)."""
     from mbabench.report.paired import SAME_TASKS
@@ -274,7 +289,7 @@ def stats_table(summary_rows, tie: float, note: str) -> Table:
     def source(r) -> str:
         return "ours" if r["source"] == "ours" else ("paper, our tasks" if r["scope"] == SAME_TASKS else "paper")
 
-    caption = f"MBA against its base policy over tasks. {SUMMARY_NOTE.format(tie=tie)}. {note}."
+    caption = f"{_pairing_lead(summary_rows, 'over tasks')} {SUMMARY_NOTE.format(tie=tie)}. {note}."
     return _over_tasks_table("stats", caption, summary_rows, ("Source", source), tie)
 
 
@@ -284,7 +299,7 @@ def sensitivity_table(rows, tie: float, note: str) -> Table:
 
     caption = (f"Sensitivity of ours to the run metric: Δ (+MBA − base, points, per task the mean over paired seeds) "
                f"taken on DP3's top-5 (the primary metric, as in `stats`), on the final evaluation, and on the mean "
-               f"over the evaluations after epoch 0. {SUMMARY_NOTE.format(tie=tie)}. {note}.")
+               f"over the evaluations after epoch 0. {_any_pair_note(rows)}{SUMMARY_NOTE.format(tie=tie)}. {note}.")
     return _over_tasks_table("sensitivity", caption, rows, ("Metric", lambda r: METRICS[r["metric"]]), tie)
 
 
@@ -297,11 +312,13 @@ def paired_table(deltas, note: str, tie: float = TIE_POINTS) -> Table:
     """Tasks as rows (registry order, sections by group); per pair the paper's Δ and, when present, ours with its CI."""
     from mbabench.report.paired import floor_rows, pair_name
 
+    from mbabench.report.paired import pairs_in
+
     sources = [s for s in ("ours", "paper") if s in set(deltas["source"])]
-    pairs = [p for p in PAIRS if ((deltas["base"] == p[0]) & (deltas["mba"] == p[1])).any()]
-    idx = {(r["source"], r["base"], r["task"]): r for r in deltas.to_dict("records")}
+    pairs = pairs_in(deltas)
+    idx = {(r["source"], r["base"], r["mba"], r["task"]): r for r in deltas.to_dict("records")}
     ours_tasks = {r["task"] for r in idx.values() if r["source"] == "ours"}
-    most_seeds = deltas.groupby(["source", "base"])["n_seeds"].max().to_dict()
+    most_seeds = deltas.groupby(["source", "base", "mba"])["n_seeds"].max().to_dict()
     if len(sources) > 1:
         header = [[("", 1)] + [(pair_name(*p), len(sources)) for p in pairs],
                   [("Task", 1)] + [(s, 1) for _ in pairs for s in sources]]
@@ -317,18 +334,19 @@ def paired_table(deltas, note: str, tie: float = TIE_POINTS) -> Table:
         rows.append(("section", f"{title} ({len(members)})"))
         for task in members:
             row = [Cell(label=task_title(task))]
-            for base, _ in pairs:
+            for base, other in pairs:
                 for s in sources:
-                    r = idx.get((s, base, task))
+                    r = idx.get((s, base, other, task))
                     text = delta_text(r["delta"], r["ci95_low"], r["ci95_high"]) if r else "—"
-                    if r and r["n_seeds"] < most_seeds[s, base]:
+                    if r and r["n_seeds"] < most_seeds[s, base, other]:
                         text += f" (n={r['n_seeds']})"
                     if r and r.get("at_floor") is True:
                         text += " (floor)"
                     row.append(Cell(label=text))
             rows.append(row)
     floor = f" {FLOOR_NOTE.format(tie=tie)}." if len(floor_rows(deltas)) else ""
-    caption = f"Per-task paired differences. {PAIRED_NOTE}.{floor} {note}."
+    lead = _any_pair_note(deltas.to_dict("records"))
+    caption = f"Per-task paired differences. {lead}{PAIRED_NOTE}.{floor} {note}."
     return Table("paired", caption, header, rows, rules)
 
 

@@ -40,14 +40,15 @@ class Plan:
 
 
 def parse_policies(value: str | None) -> list[str]:
-    """`dp3,dp3_mba` -> ["dp3", "dp3_mba"]; `all` or None -> every policy."""
+    """`dp3,dp3_mba` -> ["dp3", "dp3_mba"]; `all` or None -> the four built-in policies (whatever plug-ins
+    are installed, so that `all` means the same grid everywhere). A plug-in is named like a built-in, or
+    as `package.module:NAME` (`NAME_mba` for its +MBA variant), which becomes its name."""
+    from mbabench.policies import policy_name
+
     names = split_commas(value) or ["all"]
     if names == ["all"]:
         return list(POLICIES)
-    for n in names:
-        if n not in POLICIES:
-            raise MbabenchError(f"unknown policy {n!r}; valid: {', '.join(POLICIES)}, all")
-    return list(dict.fromkeys(names))
+    return list(dict.fromkeys(policy_name(n) for n in names))
 
 
 def parse_seeds(value: str | None) -> list[int]:

@@ -1,0 +1,29 @@
+"""`mbabench policies`: every registered policy, built for one task at one profile, with its parameter count."""
+
+from __future__ import annotations
+
+from mbabench.errors import MbabenchError
+
+
+def list_policies(profile: str, task: str) -> tuple[list[dict], list[str]]:
+    """(one row per policy: name, parameters, package, version, description; the plug-ins refused, one line each).
+
+    Building a policy of the `paper` profile takes a few seconds (DP3's 255M parameters)."""
+    import torch
+
+    from mbabench.policies import build_task_policy, registry
+    from mbabench.profiles import resolve_profile
+    from mbabench.tasks import get_task
+
+    reg = registry()
+    prof, spec = resolve_profile(profile), get_task(task)
+    rows, failures = [], list(reg.failures.values())
+    for name, p in list(reg.specs.items()):
+        try:
+            with torch.random.fork_rng(devices=[]):
+                n = sum(x.numel() for x in build_task_policy(name, spec, prof).parameters())
+        except MbabenchError as e:
+            failures.append(str(e))
+            continue
+        rows.append(dict(policy=name, parameters=n, package=p.package, version=p.version, description=p.description))
+    return rows, failures
