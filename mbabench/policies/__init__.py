@@ -9,14 +9,14 @@ DP ignores them), and returns a module with the policy contract of `mbabench.pol
 from __future__ import annotations
 
 from mbabench.policies.mba import MBAHost, MotionBeforeAction
-from mbabench.policies.registry import (MBA_SUFFIX, PolicySpec, builtin_names, builtin_specs, plugin_sections, registry,
+from mbabench.policies.registry import (MBA_SUFFIX, PolicySpec, builtin_names, builtin_specs, plugin_sections, get_registry,
                                         reset_registry, resolve_policy)
 
 # The built-in policies' constructors (the registry serves these and every plug-in).
 POLICIES = {name: spec.build for name, spec in builtin_specs().items()}
 
 __all__ = ["MBA_SUFFIX", "POLICIES", "MBAHost", "MotionBeforeAction", "PolicySpec", "build_policy", "build_task_policy",
-           "builtin_names", "plugin_sections", "policy_name", "registry", "reset_registry", "resolve_policy",
+           "builtin_names", "plugin_sections", "policy_name", "get_registry", "reset_registry", "resolve_policy",
            "uses_object_motion"]
 
 
@@ -38,7 +38,7 @@ def build_policy(policy_id: str, action_dim: int, agent_pos_dim: int, profile, *
     per name and process; the built-ins are not (their tests hold them to the contract)."""
     spec = resolve_policy(policy_id)
     inputs = dict(imagined_points=imagined_points, point_cloud_norm=point_cloud_norm)
-    reg = registry()
+    reg = get_registry()
     if not spec.builtin and spec.name not in reg.checked:
         from mbabench.policies.contract import check_contract
 

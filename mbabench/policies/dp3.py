@@ -45,7 +45,10 @@ POINT_CLOUD_NORMS = ("limits", "identity")
 
 
 def build_dp3(action_dim: int, agent_pos_dim: int, config: DP3Config = DP3Config(), *, imagined_points: bool = False,
-              point_cloud_norm: str = "limits") -> DiffusionPolicy:
+              point_cloud_norm: str = "limits", policy_class: type[DiffusionPolicy] = DiffusionPolicy,
+              head_config=None) -> DiffusionPolicy:
+    """DP3; `policy_class` (a `DiffusionPolicy` subclass with its own `make_head`) and `head_config` (what it
+    reads as `scheduler_config`; default `config.scheduler`) put another action head on DP3's encoder."""
     if point_cloud_norm not in POINT_CLOUD_NORMS:
         raise MbabenchError(f"point_cloud_norm must be one of {', '.join(POINT_CLOUD_NORMS)}, got {point_cloud_norm!r}")
     channels = 6 if config.use_pc_color else 3
@@ -57,5 +60,5 @@ def build_dp3(action_dim: int, agent_pos_dim: int, config: DP3Config = DP3Config
         normalized = {C.POINT_CLOUD: channels, **normalized}
     # The imagined points live in the scene cloud's frame, so they share its normalization.
     alias = {C.IMAGINED_ROBOT: C.POINT_CLOUD} if imagined_points and point_cloud_norm == "limits" else {}
-    return DiffusionPolicy(encoder, obs_keys, normalized, action_dim, config.horizon, config.n_obs_steps,
-                           config.n_action_steps, config.unet, config.scheduler, normalizer_alias=alias)
+    return policy_class(encoder, obs_keys, normalized, action_dim, config.horizon, config.n_obs_steps, config.n_action_steps,
+                        config.unet, config.scheduler if head_config is None else head_config, normalizer_alias=alias)

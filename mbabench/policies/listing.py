@@ -11,11 +11,11 @@ def list_policies(profile: str, task: str) -> tuple[list[dict], list[str]]:
     Building a policy of the `paper` profile takes a few seconds (DP3's 255M parameters)."""
     import torch
 
-    from mbabench.policies import build_task_policy, registry
+    from mbabench.policies import build_task_policy, get_registry
     from mbabench.profiles import resolve_profile
     from mbabench.tasks import get_task
 
-    reg = registry()
+    reg = get_registry()
     prof, spec = resolve_profile(profile), get_task(task)
     rows, failures = [], list(reg.failures.values())
     for name, p in list(reg.specs.items()):

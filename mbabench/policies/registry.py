@@ -205,7 +205,7 @@ def _export_reference(reference: str) -> None:
 
 def resolve_recorded(name: str, origin: dict | None) -> PolicySpec:
     """The policy a run folder was made with: its name, loaded from its recorded reference if need be."""
-    reg = registry()
+    reg = get_registry()
     if name not in reg.specs and origin and origin.get("reference"):
         reg.load_reference(origin["reference"])
     return resolve_policy(name)
@@ -229,7 +229,7 @@ def _package_of(module: str) -> tuple[str, str]:
 _REGISTRY: Registry | None = None
 
 
-def registry() -> Registry:
+def get_registry() -> Registry:
     """The process's registry, with every installed plug-in and every MBABENCH_POLICIES reference loaded."""
     global _REGISTRY
     if _REGISTRY is None:
@@ -258,14 +258,14 @@ def builtin_names() -> tuple[str, ...]:
 
 def resolve_policy(name: str) -> PolicySpec:
     """A policy name or a `package.module:NAME` reference -> its spec (the reference loaded first)."""
-    reg = registry()
+    reg = get_registry()
     if ":" in name:
         return reg.load_reference(name)
-    base = name[: -len(MBA_SUFFIX)] if name.endswith(MBA_SUFFIX) else name
-    for key in (name, base):
-        if key in reg.failures:
-            raise MbabenchError(reg.failures[key])
     if name not in reg.specs:
+        base = name[: -len(MBA_SUFFIX)] if name.endswith(MBA_SUFFIX) else name
+        for key in (name, base):
+            if key in reg.failures:
+                raise MbabenchError(reg.failures[key])
         raise MbabenchError(f"unknown policy {name!r}; expected one of {', '.join(reg.specs)} "
                             "(or package.module:NAME of a plug-in)")
     return reg.specs[name]
@@ -273,4 +273,4 @@ def resolve_policy(name: str) -> PolicySpec:
 
 def plugin_sections() -> dict[str, PolicySpec]:
     """Plug-ins with settings of their own: the profile sections they add, in registration order."""
-    return {n: s for n, s in registry().specs.items() if s.config is not None and not s.builtin}
+    return {n: s for n, s in get_registry().specs.items() if s.config is not None and not s.builtin}

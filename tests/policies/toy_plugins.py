@@ -1,0 +1,61 @@
+"""Plug-ins for the registry tests: a good one with settings (an MBA host), and ones that break the rules."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from mbabench.errors import MbabenchError
+from mbabench.policies import PolicySpec
+from mbabench.policies.dp3 import build_dp3
+
+
+@dataclasses.dataclass(frozen=True)
+class ToyConfig:
+    width: int = 4
+    """unused by the policy; the tests set it with --set toy.width=..."""
+
+    def __post_init__(self):
+        if self.width < 1:
+            raise MbabenchError(f"toy.width must be >= 1, got {self.width}")
+
+
+def build_toy(a, s, profile, **kw):
+    return build_dp3(a, s, profile.dp3, **kw)
+
+
+TOY = PolicySpec("toy", build_toy, config=ToyConfig, profile_defaults={"smoke": ToyConfig(width=2)}, mba_host=True)
+
+
+class WrongChunk(torch.nn.Module):
+    """DP3 whose predict_action returns one step fewer than it promises."""
+
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+        self.obs_keys, self.horizon = inner.obs_keys, inner.horizon
+        self.n_obs_steps, self.n_action_steps = inner.n_obs_steps, inner.n_action_steps
+
+    def fit_normalizer(self, arrays):
+        self.inner.fit_normalizer(arrays)
+
+    def compute_loss(self, batch):
+        return self.inner.compute_loss(batch)
+
+    def predict_action(self, obs, generator=None):
+        out = self.inner.predict_action(obs, generator)
+        return {**out, "action": out["action"][:, :-1]}
+
+
+class NoActionLoss(WrongChunk):
+    def compute_loss(self, batch):
+        return {"loss": self.inner.compute_loss(batch)["loss"]}
+
+
+WRONG_CHUNK = PolicySpec("wrongchunk", lambda a, s, p, **kw: WrongChunk(build_toy(a, s, p, **kw)))
+NO_ACTION_LOSS = PolicySpec("noactionloss", lambda a, s, p, **kw: NoActionLoss(build_toy(a, s, p, **kw)))
+CLASH = PolicySpec("dp3", build_toy)
+CLASH_VARIANT = PolicySpec("toy_mba", build_toy)
+CLASH_SECTION = PolicySpec("training", build_toy)
+NOT_A_SPEC = {"name": "dict"}
