@@ -21,11 +21,13 @@ system-deps:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
 	fi
 
-# The venv is rebuilt only when pyproject.toml changes.
-$(VENV)/.installed: pyproject.toml
+# The venv is rebuilt only when pyproject.toml (or the example plug-in's) changes. The example policy
+# plug-in (docs/plugins.md) is installed too, so the tests run it; --no-deps: it needs nothing mbabench lacks.
+$(VENV)/.installed: pyproject.toml examples/mbabench-flow/pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q -e ".[$(EXTRAS)]"
+	$(PIP) install -q -e examples/mbabench-flow --no-deps
 	touch $@
 
 # A newer lavapipe for SAPIEN rendering on CPU, unpacked into ~/.cache (system Mesa untouched).
