@@ -215,7 +215,7 @@ def policies_cmd(
     task: str = typer.Option("metaworld/drawer-open", help="the task whose action and state widths the policies are built for"),
 ) -> None:
     """List the built-in and installed policies (with their +MBA variants) and their parameter counts."""
-    from mbabench.policies.listing import list_policies
+    from mbabench.catalog import list_policies
 
     rows, failures = list_policies(profile, task)
     table = Table(title=f"policies ({profile} profile, sized for {task})")

@@ -1,4 +1,5 @@
-"""`mbabench policies`: every registered policy, built for one task at one profile, with its parameter count."""
+"""`mbabench policies`: every registered policy, built for one task at one profile, with its parameter count
+(after `profiles` in the import order: it builds policies with a resolved profile)."""
 
 from __future__ import annotations
 
