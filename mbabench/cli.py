@@ -564,7 +564,10 @@ def _print_paired(rows) -> None:
     from mbabench.report.paired import SAME_TASKS, pair_name
     from mbabench.report.tables import delta_text, format_p  # the files' half-up rounding: console and tables agree
 
-    table = Table(title="+MBA − base over tasks (points): mean Δ [95% bootstrap CI], wins / ties / losses, Wilcoxon")
+    from mbabench.report.paired import is_mba_pairing
+
+    lead = "+MBA − base" if is_mba_pairing(zip(rows["base"], rows["mba"])) else "second − first policy of each pair"
+    table = Table(title=f"{lead} over tasks (points): mean Δ [95% bootstrap CI], wins / ties / losses, Wilcoxon")
     for col in ("pair", "source", "tasks", "mean Δ [95% CI]", "W/T/L (Δ≠0)", "W/T/L (|Δ|≤tie)", "Wilcoxon p (n)"):
         table.add_column(col, justify="left" if col in ("pair", "source") else "right")
     for r in rows.to_dict("records"):
@@ -578,15 +581,14 @@ def _print_paired(rows) -> None:
 
 
 def _print_results(agg, paper, protocol: str = "") -> None:
-    from mbabench.report import METHODS
-    from mbabench.report.aggregation import TOP_K
+    from mbabench.report.aggregation import TOP_K, method_name, policy_order
     from mbabench.report.tables import format_number  # one rounding (half-up) in the console and the files
 
     table = Table(title="top-5 success (%), mean ± std over seeds" + (f"; {protocol}" if protocol else ""))
     table.add_column("task / group")
-    shown = [p for p in METHODS if p in set(agg["policy"])]
+    shown = policy_order(agg["policy"])
     for p in shown:
-        table.add_column(METHODS[p], justify="right")
+        table.add_column(method_name(p), justify="right")
     ref = {(r["key"], r["policy"]): r for r in paper.to_dict("records")} if paper is not None else {}
     rows = agg[(agg["level"] == "task") | (agg["n_tasks"] > 0)]
     for key in dict.fromkeys(rows["key"]):

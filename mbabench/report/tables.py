@@ -9,7 +9,7 @@ import dataclasses
 import math
 from decimal import ROUND_HALF_UP, Decimal
 
-from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, TOP_K, group_members
+from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, TOP_K, group_members, method_name
 from mbabench.report.stats import TIE_POINTS
 from mbabench.tasks import all_tasks
 
@@ -363,7 +363,7 @@ def motion_table(summary) -> Table | None:
         return None
     header = [[("Task", 1), ("Method", 1), ("Seed", 1), ("Final success (%)", 1), ("Top-5 success (%)", 1),
                ("Translation error (cm)", 1), ("Rotation error (°)", 1)]]
-    rows = [[Cell(label=task_title(r.task)), Cell(label=METHODS.get(r.policy, r.policy)), Cell(label=str(r.seed)),
+    rows = [[Cell(label=task_title(r.task)), Cell(label=method_name(r.policy)), Cell(label=str(r.seed)),
              Cell(mean=r.final_pct), Cell(mean=r.top5_pct), Cell(mean=r.motion_translation_cm, decimals=2),
              Cell(mean=r.motion_rotation_deg)] for r in runs.itertuples()]
     return Table("motion", f"Predicted object motion vs success. {MOTION_NOTE[0].upper()}{MOTION_NOTE[1:]}.", header, rows)
@@ -391,7 +391,7 @@ def runs_table(summary, note: str) -> Table | None:
             rows.append("rule")
         previous = (r.task, r.seed)
         curve = " / ".join(format_number(x, 0) for x in r.eval_success_pct)
-        rows.append([Cell(label=task_title(r.task)), Cell(label=str(r.seed)), Cell(label=METHODS.get(r.policy, r.policy)),
+        rows.append([Cell(label=task_title(r.task)), Cell(label=str(r.seed)), Cell(label=method_name(r.policy)),
                      Cell(label=curve or "—"), Cell(label=_epochs_text(list(r.eval_epochs)) or "—"),
                      Cell(mean=r.top5_pct), Cell(mean=r.final_pct), Cell(label=str(r.best_epoch)),
                      Cell(mean=r.wall_time_s / 60), Cell(label=str(r.code_version))])
@@ -410,7 +410,7 @@ def compute_table(frame, note: str) -> Table:
     for r in frame.itertuples():
         if r.policy == ALL:
             rows.append("rule")
-        rows.append([Cell(label="All" if r.policy == ALL else METHODS.get(r.policy, r.policy)), Cell(label=str(r.runs)),
+        rows.append([Cell(label="All" if r.policy == ALL else method_name(r.policy)), Cell(label=str(r.runs)),
                      Cell(mean=r.hours, decimals=2), Cell(mean=r.minutes_median),
                      Cell(label=f"{format_number(r.minutes_min, 1)}–{format_number(r.minutes_max, 1)}"),
                      Cell(label=r.hardware)])
