@@ -182,3 +182,20 @@ def test_cli_refuses_a_broken_plugin_in_one_line_and_lists_the_others(plugins, t
     res = CliRunner().invoke(cli.app, ["policies", "--profile", "smoke"], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
     assert "toy_mba" in res.output and "toy-plugins" in res.output and "refused: policy plug-in 'broken'" in res.output
+
+
+@pytest.mark.parametrize("text, message", [("dp3", "expected BASE:OTHER"), ("dp3:", "expected BASE:OTHER"),
+                                           ("dp3:dp3", "paired with itself"), ("a:b:c", "expected BASE:OTHER")])
+def test_report_pairs_are_refused_when_malformed(text, message):
+    from mbabench.report import parse_pairs
+
+    with pytest.raises(MbabenchError, match=message):
+        parse_pairs(text)
+    assert parse_pairs("dp3:flow, flow:flow_mba,dp3:flow") == [("dp3", "flow"), ("flow", "flow_mba")]
+
+
+def test_default_pairs_pair_every_base_with_its_variant_builtins_first():
+    from mbabench.report.paired import default_pairs
+
+    assert default_pairs(["flow_mba", "dp", "flow", "dp3_mba", "dp3", "dp_mba", "solo"]) == [
+        ("dp3", "dp3_mba"), ("dp", "dp_mba"), ("flow", "flow_mba")]
