@@ -358,7 +358,8 @@ def sweep_cmd(
     suite: Optional[str] = typer.Option(None, help="metaworld, adroit, dexart or all (comma-separated)"),
     tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
     group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
-    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
+    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba, installed plug-ins (`mbabench policies`) "
+                                           "or package.module:NAME, comma-separated; all = the four built-ins (default)"),
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
     profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
     out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),

@@ -4,7 +4,8 @@ Trainer, evaluator, sweep and report all go through this module, so a column is 
 
 A run is one (task, policy, profile, seed). Its folder is named by that key, never a timestamp:
 `<out>/<suite>/<task>/<policy>/<profile>/seed<k>/` holding
-  config.json          the resolved profile (every field), code and suite versions
+  config.json          the resolved profile (every field), code and suite versions; for a plug-in policy
+                       `plugin`: the package, version and reference it came from (docs/plugins.md)
   checkpoint.pt        latest training state (state dicts only; loaded with weights_only=True)
   train_log.parquet    one row per epoch: TRAIN_LOG_COLUMNS
   evals.parquet        one row per evaluation: EVAL_COLUMNS
