@@ -359,7 +359,13 @@ def stored_profile_differences(folder: Path | str, wanted: Profile) -> list[str]
     saved = read_json(path)
     if not isinstance(saved, dict) or not isinstance(saved.get("profile"), dict):
         raise MbabenchError(f"{path}: not a run configuration (no profile); pass --no-resume to start the run over")
-    return profile_differences(profile_from_dict(saved["profile"]), wanted)
+    from mbabench.policies.registry import MBA_SUFFIX, plugin_sections
+
+    # Another plug-in's section configures nothing in this run: `--set flow.num_steps=5` in a sweep of dp3
+    # and flow keeps the dp3 runs made without it.
+    own = str(saved.get("policy", "")).removesuffix(MBA_SUFFIX)
+    others = set(plugin_sections()) - {own}
+    return [d for d in profile_differences(profile_from_dict(saved["profile"]), wanted) if d.split(".", 1)[0] not in others]
 
 
 def profile_json(profile: Profile) -> str:

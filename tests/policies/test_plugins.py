@@ -85,6 +85,16 @@ def test_a_builtin_run_folder_resumes_whether_or_not_a_plugin_is_installed(plugi
     assert stored_profile_differences(tmp_path, resolve_profile("cpu", {"training.lr": "1e-3"})) != []
 
 
+def test_a_plugin_setting_does_not_make_other_policies_runs_other_settings(plugins, tmp_path):
+    from mbabench.io import write_json
+
+    plugins(FakeEntryPoint("toy", "TOY"))
+    for policy, differs in (("dp3", False), ("toy", True), ("toy_mba", True)):
+        write_json(tmp_path / "config.json", {"policy": policy, "profile": profile_to_dict(resolve_profile("smoke"))})
+        found = stored_profile_differences(tmp_path, resolve_profile("smoke", {"toy.width": "9"}))
+        assert found == (["toy.width: 2 -> 9"] if differs else []), policy
+
+
 def test_builtins_are_built_as_before_with_a_plugin_installed(plugins):
     import torch
 
