@@ -180,7 +180,7 @@ class Registry:
                 return self._variant_of(spec, reference) if variant else spec
         try:
             mod = importlib.import_module(module)
-            obj = getattr(mod, attr) if hasattr(mod, attr) or not variant else getattr(mod, attr[: -len(MBA_SUFFIX)])
+            obj = getattr(mod, host_ref.partition(":")[2])
         except Exception as e:
             raise MbabenchError(f"policy reference {reference!r} (package {module.partition('.')[0]}) failed to import "
                                 f"({type(e).__name__}: {_first_line(e)})") from None
