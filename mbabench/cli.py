@@ -228,7 +228,8 @@ def eval_expert_cmd(
 @app.command("train")
 def train_cmd(
     task: str = typer.Option(..., help="task id, e.g. metaworld/hammer"),
-    policy: str = typer.Option(..., help="dp, dp_mba, dp3 or dp3_mba"),
+    policy: str = typer.Option(..., help="dp, dp_mba, dp3, dp3_mba, an installed plug-in (`mbabench policies`) or "
+                                         "package.module:NAME"),
     seed: int = typer.Option(0, help="training seed (DP3: 0, 1, 2)"),
     profile: str = typer.Option("cpu", help="paper (the full protocol), cpu or smoke"),
     out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k>"),
@@ -250,6 +251,25 @@ def train_cmd(
     r = RunResult.read(folder)
     console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
+
+
+@app.command("policies")
+def policies_cmd(
+    profile: str = typer.Option("cpu", help="the profile whose sizes the parameter counts are for"),
+    task: str = typer.Option("metaworld/drawer-open", help="the task whose action and state widths the policies are built for"),
+) -> None:
+    """List the built-in and installed policies (with their +MBA variants) and their parameter counts."""
+    from mbabench.catalog import list_policies
+
+    rows, failures = list_policies(profile, task)
+    table = Table(title=f"policies ({profile} profile, sized for {task})")
+    for col in ("policy", "parameters", "package", "version", "description"):
+        table.add_column(col, justify="right" if col == "parameters" else "left")
+    for r in rows:
+        table.add_row(r["policy"], f"{r['parameters']:,}", r["package"], r["version"], r["description"])
+    console.print(table)
+    for line in failures:
+        err_console.print(f"[yellow]refused:[/] {line}", highlight=False)
 
 
 @app.command("eval")
@@ -382,7 +402,8 @@ def sweep_cmd(
     suite: Optional[str] = typer.Option(None, help="metaworld, adroit, dexart or all (comma-separated)"),
     tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
     group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
-    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
+    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba, installed plug-ins (`mbabench policies`) "
+                                           "or package.module:NAME, comma-separated; all = the four built-ins (default)"),
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
     profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
     out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
@@ -538,6 +559,8 @@ def report_cmd(
     from_summary: Optional[Path] = typer.Option(None, "--from-summary", help="re-make every table, statistic and "
                                                 "figure from a summary.parquet (e.g. the one committed in results/), "
                                                 "without the run folders"),
+    pairs: Optional[str] = typer.Option(None, "--pairs", help="compare these pairs instead of each base with its +MBA "
+                                        "variant: A:B[,C:D] (Δ = B − A), e.g. dp3:flow,flow:flow_mba"),
 ) -> None:
     """Aggregate finished runs (top-5, mean ± std, 95% CI) into the paper's tables, with the paper side by side,
     and compare each +MBA policy with its base (paired Δ, bootstrap CIs, wins/ties/losses, Wilcoxon)."""
@@ -584,10 +607,13 @@ def report_cmd(
         if f not in report.FORMATS:
             raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")
     # one build for every format: the runs are read, and the Parquet files and figures written, once
+    if pairs is not None and paper_only:
+        raise MbabenchError("--pairs compares runs of ours: drop --paper-only")
     rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
                        profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary,
                        extra_summaries=extra_summaries, task_sets=task_sets,
-                       only_runs={(k.task, k.policy, k.profile, k.seed) for k in study_runs} if study is not None else None)
+                       only_runs={(k.task, k.policy, k.profile, k.seed) for k in study_runs} if study is not None else None,
+                       pairs=None if pairs is None else report.parse_pairs(pairs))
     files = rep.files
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),
@@ -619,7 +645,10 @@ def _print_paired(rows) -> None:
     from mbabench.report.paired import SAME_TASKS, pair_name
     from mbabench.report.tables import delta_text, format_p  # the files' half-up rounding: console and tables agree
 
-    table = Table(title="+MBA − base over tasks (points): mean Δ [95% bootstrap CI], wins / ties / losses, Wilcoxon")
+    from mbabench.report.paired import is_mba_pairing
+
+    lead = "+MBA − base" if is_mba_pairing(zip(rows["base"], rows["mba"])) else "second − first policy of each pair"
+    table = Table(title=f"{lead} over tasks (points): mean Δ [95% bootstrap CI], wins / ties / losses, Wilcoxon")
     for col in ("pair", "source", "tasks", "mean Δ [95% CI]", "W/T/L (Δ≠0)", "W/T/L (|Δ|≤tie)", "Wilcoxon p (n)"):
         table.add_column(col, justify="left" if col in ("pair", "source") else "right")
     for r in rows.to_dict("records"):
@@ -633,15 +662,14 @@ def _print_paired(rows) -> None:
 
 
 def _print_results(agg, paper, protocol: str = "") -> None:
-    from mbabench.report import METHODS
-    from mbabench.report.aggregation import TOP_K
+    from mbabench.report.aggregation import TOP_K, method_name, policy_order
     from mbabench.report.tables import format_number  # one rounding (half-up) in the console and the files
 
     table = Table(title="top-5 success (%), mean ± std over seeds" + (f"; {protocol}" if protocol else ""))
     table.add_column("task / group")
-    shown = [p for p in METHODS if p in set(agg["policy"])]
+    shown = policy_order(agg["policy"])
     for p in shown:
-        table.add_column(METHODS[p], justify="right")
+        table.add_column(method_name(p), justify="right")
     ref = {(r["key"], r["policy"]): r for r in paper.to_dict("records")} if paper is not None else {}
     rows = agg[(agg["level"] == "task") | (agg["n_tasks"] > 0)]
     for key in dict.fromkeys(rows["key"]):
