@@ -51,6 +51,7 @@ BAD_INPUT = {
     "report": (["report", "--paper-only", "--format", "pdf"], "unknown format 'pdf'"),
     "export-demos": (["export-demos", "--tasks", "metaworld/reach", "--format", "hdf5", "--out", "{tmp}/x"],
                      "unknown --format 'hdf5'"),
+    "policies": (["policies", "--profile", "huge"], "huge"),
     "import-demos": (["import-demos", "--from", "{tmp}", "--task", "metaworld/reach", "--format", "hdf5"],
                      "unknown --format 'hdf5'"),
 }
@@ -71,6 +72,7 @@ INTERRUPTED = {
     "report": (["report", "--paper-only", "--out", "{tmp}"], "mbabench.report.build"),
     "export-demos": (["export-demos", "--tasks", "metaworld/reach", "--out", "{tmp}/x"],
                      "mbabench.demos.lerobot.export_tasks"),
+    "policies": (["policies", "--profile", "smoke"], "mbabench.catalog.list_policies"),
     "import-demos": (["import-demos", "--from", "{tmp}", "--task", "metaworld/reach", "--out", "{tmp}/d"],
                      "mbabench.demos.lerobot.import_into"),
 }
@@ -99,6 +101,7 @@ def _done_args(verb, tmp_path, toy_demos) -> list[str]:
         "sweep": ["sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds", "0", "--out", out, "--dry-run"],
         "report": ["report", "--paper-only", "--format", "csv", "--out", out],
         "export-demos": ["export-demos", "--tasks", "metaworld/drawer-open", "--demos", str(toy_demos), "--out", out],
+        "policies": ["policies", "--profile", "smoke"],
         "import-demos": ["import-demos", "--from", _exported(toy_demos, tmp_path), "--task", "metaworld/drawer-open",
                          "--policies", "dp", "--out", out],
     }[verb]

@@ -75,7 +75,8 @@ def correlation_rows(deltas, task_sets: dict[str, list[str]]):
     rows = []
     for (base, mba), ours in deltas[deltas["source"] == "ours"].groupby(["base", "mba"], sort=False):
         paper = deltas[(deltas["source"] == "paper") & (deltas["base"] == base) & (deltas["mba"] == mba)]
-        both = ours.set_index("task")[["delta"]].join(paper.set_index("task")[["delta"]], rsuffix="_paper", how="inner")
+        both = ours.set_index("task")[["delta"]].merge(paper.set_index("task")[["delta"]], left_index=True, right_index=True,
+                                                      suffixes=("", "_paper"))
         for scope, tasks in task_sets.items():
             sub = both[both.index.isin(tasks)]
             rho, p = spearman_permutation(sub["delta_paper"], sub["delta"])

@@ -223,7 +223,7 @@ def delta_scatter(deltas, task_sets: dict[str, list[str]], correlations, out_ste
     for ax, (base, mba) in zip(axes[0], pairs):
         ours = ours_all[(ours_all["base"] == base) & (ours_all["mba"] == mba)].set_index("task")
         paper = deltas[(deltas["source"] == "paper") & (deltas["base"] == base) & (deltas["mba"] == mba)].set_index("task")
-        both = ours.join(paper[["delta"]], rsuffix="_paper", how="inner")
+        both = ours.merge(paper[["delta"]], left_index=True, right_index=True, suffixes=("", "_paper"))
         lo, hi = min(both["delta"].min(), both["delta_paper"].min(), -5), max(both["delta"].max(), both["delta_paper"].max(), 5)
         ax.plot([lo, hi], [lo, hi], color="0.6", linewidth=0.8, linestyle="--", zorder=0)
         ax.axhline(0, color="0.8", linewidth=0.6, zorder=0)
