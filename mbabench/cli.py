@@ -52,7 +52,8 @@ def generate_demos_cmd(
     tasks: Optional[str] = typer.Option(None, help="comma-separated task ids (e.g. metaworld/hammer,adroit/door)"),
     group: Optional[str] = typer.Option(None, help="difficulty group filter (easy, medium, hard, very_hard, ...)"),
     episodes: Optional[int] = typer.Option(None, help="demos per task (default: the registry's num_demos)"),
-    seed: int = typer.Option(0, help="base seed; episode k uses a seed derived from it"),
+    seed: int = typer.Option(0, help="base seed; episode k uses a seed derived from it; another seed than 0 makes "
+                                     "another demo set, <suite>/<task>.demo<seed>.zarr (train --demo-seed)"),
     out: Path = typer.Option(Path("data"), help="folder for <suite>/<task>.zarr"),
     workers: int = typer.Option(1, help="tasks generated in parallel processes"),
     expert: Optional[Path] = typer.Option(None, help="an expert kind (e.g. adroit_scripted) or the learned experts' checkpoint folder (default data/experts; Adroit falls back to adroit_scripted without a VRL3 checkpoint)"),
@@ -186,8 +187,11 @@ def train_cmd(
     task: str = typer.Option(..., help="task id, e.g. metaworld/hammer"),
     policy: str = typer.Option(..., help="dp, dp_mba, dp3 or dp3_mba"),
     seed: int = typer.Option(0, help="training seed (DP3: 0, 1, 2)"),
+    demo_seed: int = typer.Option(0, help="the demo set: the store `generate-demos --seed` made (0: <suite>/<task>.zarr, "
+                                          "k: <suite>/<task>.demo<k>.zarr)"),
     profile: str = typer.Option("cpu", help="paper (the full protocol), cpu or smoke"),
-    out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k>"),
+    out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k> "
+                                                "(seed<k>-demo<d> on demo set d)"),
     demos: Path = typer.Option(Path("data"), help="demo folder holding <suite>/<task>.zarr"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="override a profile field, e.g. --set training.num_epochs=3 (repeatable)"),
     resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards it and starts over"),
@@ -202,9 +206,9 @@ def train_cmd(
     from mbabench.train import train_run
 
     folder = train_run(task, policy, seed, profile=profile, out=out, demos=demos, overrides=parse_overrides(set_),
-                       resume=resume, device=device, progress=progress, logger=logger)
+                       resume=resume, device=device, progress=progress, logger=logger, demo_seed=demo_seed)
     r = RunResult.read(folder)
-    console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
+    console.print(f"{r.task} {r.policy} seed {r.seed}{f' demo set {r.demo_seed}' if r.demo_seed else ''}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
 
 
@@ -340,10 +344,12 @@ def sweep_cmd(
     group: Optional[str] = typer.Option(None, help="easy, medium, hard, very_hard, adroit, dexart (comma-separated)"),
     policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
+    demo_seeds: Optional[str] = typer.Option(None, help="demo sets, as --seeds (default 0: one demo set per task, as the "
+                                             "paper); each generates its own store"),
     profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
     out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
-                                        "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
+                                        "profile, overrides and folder; --tasks/--policies/--seeds/--demo-seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
     executor: str = typer.Option("local", help="local (worker processes on this machine) or ray"),
     workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist)"),
@@ -372,7 +378,8 @@ def sweep_cmd(
             raise MbabenchError("--study fixes the tasks and the profile: use --tasks/--policies/--seeds to run a subset, "
                                 "not --suite/--group/--profile")
         st = load_study(study)
-        grids, reused = st.pending_plans(out=out, tasks=tasks, policies=policies, seeds=seeds, extra_overrides=overrides)
+        grids, reused = st.pending_plans(out=out, tasks=tasks, policies=policies, seeds=seeds, demo_seeds=demo_seeds,
+                                         extra_overrides=overrides)
         console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}"
                       + (f"; {reused} finished run(s) taken from {', '.join(map(str, st.summaries(out)))}" if reused else ""),
                       highlight=False)
@@ -380,7 +387,7 @@ def sweep_cmd(
             console.print(f"every selected run of study {st.name} is finished", highlight=False)
             return
     else:
-        grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
+        grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, demo_seeds=demo_seeds,
                             profile=profile or "cpu", out=out or Path("results"), overrides=overrides), overrides)]
     first = grids[0][0]
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
@@ -415,14 +422,16 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
 
     todo = sum(p.status != "done" for p in progress)
     table = Table(title=f"{len(plan)} runs planned, {todo} to do, under {plan.out}")
-    for col in ("task", "policies", "seeds", "done", "running", "to do"):
+    demo_sets = any(p.key.demo_seed for p in progress)  # the column only when a run is on another demo set than 0
+    for col in ("task", "policies", "seeds", *(("demo seeds",) if demo_sets else ()), "done", "running", "to do"):
         table.add_column(col)
     by_task = collections.defaultdict(list)
     for p in progress:
         by_task[p.key.task].append(p)
     for task, rows in by_task.items():
+        demo_col = (",".join(str(s) for s in sorted({p.key.demo_seed for p in rows})),) if demo_sets else ()
         table.add_row(task, ",".join(dict.fromkeys(p.key.policy for p in rows)),
-                      ",".join(str(s) for s in dict.fromkeys(p.key.seed for p in rows)),
+                      ",".join(str(s) for s in dict.fromkeys(p.key.seed for p in rows)), *demo_col,
                       str(sum(p.status == "done" for p in rows)), str(sum(p.status == "running" for p in rows)),
                       str(sum(p.status != "done" for p in rows)))
     console.print(table)
@@ -451,8 +460,10 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
         console.print(f"time estimate: {est.wall_seconds / 3600:.2f} h{slots}{also}, "
                       f"{(est.seconds_per_run or 0) / 60:.1f} min per run ({est.basis})", highlight=False)
     if missing:
-        console.print(f"demos missing for {len(missing)} task(s): generated first, or run "
-                      f"`mbabench generate-demos --tasks {','.join(t.id for t in missing)} --out {demos}`", highlight=False)
+        from mbabench.sweep import generate_command
+
+        console.print(f"demos missing for {len(missing)} store(s): generated first, or run "
+                      f"`{generate_command(missing, demos)}`", highlight=False)
 
 
 @app.command("report")
@@ -499,7 +510,8 @@ def report_cmd(
             from mbabench.report import read_summary
             from mbabench.results import RunKey
 
-            held = {RunKey(r.task, r.policy, r.profile, int(r.seed)) for r in read_summary(from_summary, profile).itertuples()}
+            held = {RunKey(r.task, r.policy, r.profile, int(r.seed), int(r.demo_seed))
+                    for r in read_summary(from_summary, profile).itertuples()}
             finished = sum(k in held for k in study_runs)
         else:  # run folders here, and the runs of the summaries the study reuses (its own committed one included)
             reused = st.reused(results)
@@ -519,7 +531,7 @@ def report_cmd(
     rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
                        profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary,
                        extra_summaries=extra_summaries, task_sets=task_sets,
-                       only_runs={(k.task, k.policy, k.profile, k.seed) for k in study_runs} if study is not None else None)
+                       only_runs={(k.task, k.policy, k.profile, k.seed, k.demo_seed) for k in study_runs} if study is not None else None)
     files = rep.files
     if rep.aggregate is not None:
         _print_results(rep.aggregate, None if no_paper else report.paper_aggregate(like=rep.summary),

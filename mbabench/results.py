@@ -2,8 +2,9 @@
 
 Trainer, evaluator, sweep and report all go through this module, so a column is named once.
 
-A run is one (task, policy, profile, seed). Its folder is named by that key, never a timestamp:
-`<out>/<suite>/<task>/<policy>/<profile>/seed<k>/` holding
+A run is one (task, policy, profile, seed, demo seed). Its folder is named by that key, never a timestamp:
+`<out>/<suite>/<task>/<policy>/<profile>/seed<k>/` on demo set 0 (the stores `generate-demos` makes by
+default), `.../seed<k>-demo<d>/` on demo set d: the same depth either way, holding
   config.json          the resolved profile (every field), code and suite versions
   checkpoint.pt        latest training state (state dicts only; loaded with weights_only=True)
   train_log.parquet    one row per epoch: TRAIN_LOG_COLUMNS
@@ -53,23 +54,29 @@ MOTION_COLUMNS = {
 }
 
 
+def seed_folder_name(seed: int, demo_seed: int = 0) -> str:
+    """`seed2` on demo set 0 (every run made before demo sets were an axis keeps its folder), `seed2-demo1` else."""
+    return f"seed{seed}" if demo_seed == 0 else f"seed{seed}-demo{demo_seed}"
+
+
 @dataclasses.dataclass(frozen=True)
 class RunKey:
     task: str  # "suite/name"
     policy: str
     profile: str
-    seed: int
+    seed: int  # the training seed
+    demo_seed: int = 0  # the demo set trained on (`generate-demos --seed`)
 
     def __str__(self) -> str:
-        return f"{self.task}/{self.policy}/{self.profile}/seed{self.seed}"
+        return f"{self.task}/{self.policy}/{self.profile}/{seed_folder_name(self.seed, self.demo_seed)}"
 
     def folder(self, out: Path | str) -> Path:
         suite, name = self.task.split("/", 1)
-        return Path(out) / suite / name / self.policy / self.profile / f"seed{self.seed}"
+        return Path(out) / suite / name / self.policy / self.profile / seed_folder_name(self.seed, self.demo_seed)
 
 
-def run_dir(out: Path | str, task: str, policy: str, profile: str, seed: int) -> Path:
-    return RunKey(task, policy, profile, seed).folder(out)
+def run_dir(out: Path | str, task: str, policy: str, profile: str, seed: int, demo_seed: int = 0) -> Path:
+    return RunKey(task, policy, profile, seed, demo_seed).folder(out)
 
 
 @dataclasses.dataclass
@@ -92,6 +99,7 @@ class RunResult:
     # what it computed on (devices.hardware_label), "; "-joined when its sittings differed; ""
     # in results written before it was recorded (shown as HARDWARE_NOT_RECORDED)
     hardware: str = ""
+    demo_seed: int = 0  # the demo set (0 in results written before demo sets were recorded: they all used set 0)
 
     def write(self, folder: Path | str) -> None:
         write_json(Path(folder) / C.RUN_RESULT, dataclasses.asdict(self))

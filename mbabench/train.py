@@ -35,16 +35,22 @@ from mbabench.profiles import Profile, profile_to_dict, stored_profile_differenc
 from mbabench.tasks import TaskSpec, get_task
 
 
-def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy) -> DemoDataset:
-    path = store_path(demos, spec.id)
+def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy, demo_seed: int = 0) -> DemoDataset:
+    path = store_path(demos, spec.id, demo_seed)
     if not path.exists():
         raise MbabenchError(f"no demos for {spec.id} at {path}; generate them with "
-                            f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
-    return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
-                       n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
-                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color,
-                       motion_lead=MOTION_LEAD[profile.mba.motion_window],
-                       action_bounds=C.ACTION_BOUNDS if profile.training.clip_actions else None)
+                            f"`mbabench generate-demos --tasks {spec.id} --out {demos}"
+                            + (f" --seed {demo_seed}`" if demo_seed else "`"))
+    dataset = DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
+                          n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
+                          with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color,
+                          motion_lead=MOTION_LEAD[profile.mba.motion_window],
+                          action_bounds=C.ACTION_BOUNDS if profile.training.clip_actions else None)
+    made_with = dataset.store.attrs.get("seed")  # generated stores record it; DP3's and synthetic ones do not
+    if made_with is not None and int(made_with) != demo_seed:
+        raise MbabenchError(f"{path} holds the demos of seed {made_with}, not demo set {demo_seed}: a run's demo seed "
+                            "must name the demos it trained on (regenerate the store with --force)")
+    return dataset
 
 
 @torch.no_grad()
@@ -71,8 +77,11 @@ def _save_checkpoint(path: Path, state: dict) -> None:
 
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
               overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True,
-              logger: str = "none") -> Path:
+              logger: str = "none", demo_seed: int = 0) -> Path:
     """Train (or resume, or return if already done) one run; returns its folder.
+
+    `demo_seed` picks the demo set (the store `generate-demos --seed demo_seed` writes): a second axis of
+    replication next to the training `seed`, recorded in config.json and result.json.
 
     `logger` (none, tensorboard, wandb) mirrors the Parquet logs and the rollout videos to an
     experiment tracker in the run folder (`mbabench.tracking`).
@@ -85,13 +94,15 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         raise MbabenchError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
     if not 0 <= seed < 2**32:
         raise MbabenchError(f"--seed must be between 0 and 2**32 - 1, got {seed}")
+    if not 0 <= demo_seed < 2**31:
+        raise MbabenchError(f"--demo-seed must be between 0 and 2**31 - 1, got {demo_seed}")
     prof = task_profile(spec, profile, overrides)
     dev = resolve_device(device)
     check_logger(logger)
-    folder = results.run_dir(out, spec.id, policy, profile, seed)
+    folder = results.run_dir(out, spec.id, policy, profile, seed, demo_seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
     done = results.is_done(folder)
-    config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
+    config = {"task": spec.id, "policy": policy, "seed": seed, "demo_seed": demo_seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
     # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
     # is named by task, policy, profile and seed only, so other --set values must not reuse or extend it.
@@ -109,7 +120,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             config["code_version"] = read_json(folder / C.RUN_CONFIG).get("code_version", config["code_version"])
     seed_everything(seed)
     model = build_task_policy(policy, spec, prof)
-    dataset = make_dataset(policy, spec, prof, Path(demos), model)
+    dataset = make_dataset(policy, spec, prof, Path(demos), model, demo_seed)
     if not resume:  # start over: the user asked to discard this run's progress (once its inputs are known good)
         for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT):
             (folder / name).unlink(missing_ok=True)
@@ -170,7 +181,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             "epoch": next_epoch, "step": step, "wall_time_s": wall, "hardware": hardware})
 
     bar = _progress(progress)
-    tracker = make_tracker(logger, folder, str(results.RunKey(spec.id, policy, profile, seed)), config)
+    tracker = make_tracker(logger, folder, str(results.RunKey(spec.id, policy, profile, seed, demo_seed)), config)
     from mbabench.evaluate import EvalEnvs
 
     with bar, tracker, EvalEnvs(spec, prof.eval) as envs:
@@ -239,7 +250,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                       final_success=float(evals["success_rate"].iloc[-1]), best_success=float(evals["success_rate"].max()),
                       best_epoch=int(evals["epoch"].iloc[best]), n_evals=len(evals), epochs=t.num_epochs,
                       wall_time_s=wall, code_version=results.run_code_version(folder),
-                      suite_version=C.SUITE_VERSION[spec.suite], hardware="; ".join(dict.fromkeys(hardware))).write(folder)
+                      suite_version=C.SUITE_VERSION[spec.suite], hardware="; ".join(dict.fromkeys(hardware)),
+                      demo_seed=demo_seed).write(folder)
     return folder
 
 

@@ -198,7 +198,7 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in kept))
     report.wall_s = time.perf_counter() - start
     attrs = _store_attrs(spec, suite, seed, kept_seeds, report, filter_demos, env)
-    write_store(store_path(out, spec.id), kept, attrs | {"env_protocol": env_kwargs.get("protocol", "mbabench")})
+    write_store(store_path(out, spec.id, seed), kept, attrs | {"env_protocol": env_kwargs.get("protocol", "mbabench")})
     return report
 
 
@@ -270,7 +270,7 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
     todo: list[tuple[TaskSpec, int]] = []
     for spec in tasks:
         n = episodes or spec.num_demos
-        path = store_path(out, spec.id)
+        path = store_path(out, spec.id, seed)
         if not force and is_complete(path):
             _check_reusable(path, spec, n, seed, dexart_expert)
             reports[spec.id] = TaskReport(task=spec.id, status="skipped")

@@ -48,7 +48,9 @@ def integrity_record(arr: np.ndarray, stored) -> dict[str, int]:
 def _regenerate_hint(path: Path) -> str:
     """The command that replaces a damaged store (`generate-demos` skips a complete one without --force)."""
     path = Path(path)
-    return f"regenerate it: mbabench generate-demos --tasks {path.parent.name}/{path.stem} --force"
+    name, _, seed = path.stem.partition(DEMO_SEED_MARK)
+    return (f"regenerate it: mbabench generate-demos --tasks {path.parent.name}/{name}"
+            + (f" --seed {seed}" if seed else "") + " --force")
 
 
 def verify_array(path: Path, name: str, arr: np.ndarray, stored, record: dict) -> None:
@@ -62,10 +64,15 @@ def verify_array(path: Path, name: str, arr: np.ndarray, stored, record: dict) -
                             f"(its contents changed); {_regenerate_hint(path)}")
 
 
-def store_path(out: Path | str, task_id: str) -> Path:
-    """`data/metaworld/hammer.zarr`: a task id names its store (never a timestamp)."""
+DEMO_SEED_MARK = ".demo"  # data/metaworld/hammer.demo1.zarr: the demos of seed 1
+
+
+def store_path(out: Path | str, task_id: str, seed: int = 0) -> Path:
+    """`data/metaworld/hammer.zarr`: a task id and a generation seed name the store (never a timestamp).
+    Seed 0, the default, keeps the plain name; another seed's demos (a second demo set of the task) sit
+    beside it as `hammer.demo<seed>.zarr`, so demo sets never overwrite each other."""
     suite, name = task_id.split("/", 1)
-    return Path(out) / suite / f"{name}.zarr"
+    return Path(out) / suite / (f"{name}.zarr" if seed == 0 else f"{name}{DEMO_SEED_MARK}{seed}.zarr")
 
 
 def _compressor():

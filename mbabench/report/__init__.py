@@ -128,6 +128,9 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         per_run = summary.groupby(["task", "policy"]).size()  # seeds per task and policy
         seeds = (f"{per_run.max()} seed(s)" if per_run.min() == per_run.max()
                  else f"{per_run.min()}–{per_run.max()} seeds per task and policy")
+        if (n_demo := summary["demo_seed"].nunique()) > 1:  # one demo set (the paper's design) is not said
+            seeds = (f"{seeds.replace('seed(s)', 'runs').replace('seeds per', 'runs per')} "
+                     f"(training seeds x {n_demo} demo sets, the demo set a second source of spread)")
         ours_note = (f"Ours{f' ({scope})' if scope else ''}: profile '{prof}', {seeds}, "
                      f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}"
                      + (f", {mixed}" if (mixed := suite_version_note(summary)) else ""))
@@ -213,7 +216,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             files += delta_scatter(deltas, task_sets, parquets["correlation"], out / "scatter")
     missing = 0
     if summary is not None:
-        grid = summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()
+        grid = (summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()
+                * summary["demo_seed"].nunique())
         missing = grid - len(summary)
         if figures:
             files += learning_curves(summary, out / "learning_curves")

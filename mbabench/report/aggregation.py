@@ -36,13 +36,14 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
             "metaworld/box-close", "metaworld/hammer", "metaworld/peg-insert-side", "metaworld/disassemble",
             "metaworld/shelf-place", "metaworld/reach")  # the paper's Table 2, in its order
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
-SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "trained_mean_pct", "best_pct",
+SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "demo_seed", "top5_pct", "final_pct", "trained_mean_pct", "best_pct",
                    "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "eval_set",
                    "motion_translation_cm", "motion_rotation_deg", "protocol", "eval_epochs", "eval_success_pct", "hardware")
 # trained_mean_pct: mean success over the evaluations after epoch 0 (the untrained policy's score left out):
 # a less noisy metric than top-5 when a run has few evaluations (the paired statistics' sensitivity check).
 # eval_*: the run's learning curve (every evaluation's epoch and success %), for the per-run table.
 # hardware: what the run computed on (RunResult.hardware; "" when not recorded), for the compute table.
+# demo_seed: the demo set the run trained on (generate-demos --seed; 0 in summaries written before it was recorded).
 # motion_*: MBA runs, the final evaluation's mean error of the predicted object motion (mbabench.motion); NaN otherwise
 TOP_K = 5  # a run with fewer evaluations has a top-5 of fewer values: the tables mark it
 
@@ -84,7 +85,7 @@ def summarize_run(folder: Path) -> dict:
     group = _task_groups().get(result.task, suite)
     protocol = _run_protocol(folder, evals)
     return dict(task=result.task, suite=suite, group=group, policy=result.policy, profile=result.profile,
-                seed=int(result.seed), top5_pct=100 * top5, final_pct=100 * final, trained_mean_pct=trained_mean,
+                seed=int(result.seed), demo_seed=int(result.demo_seed), top5_pct=100 * top5, final_pct=100 * final, trained_mean_pct=trained_mean,
                 best_pct=100 * best,
                 best_epoch=best_epoch, n_evals=n_evals, epochs=int(result.epochs),
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
@@ -157,6 +158,8 @@ def read_summary(path: Path | str, profile: str | None = None):
         raise MbabenchError(f"{path}: not a readable Parquet file ({type(e).__name__})") from None
     if "hardware" not in df.columns:  # summaries written before it was recorded
         df = df.assign(hardware="")
+    if "demo_seed" not in df.columns:  # written before demo sets were an axis: every run trained on set 0
+        df = df.assign(demo_seed=0)
     missing = [c for c in SUMMARY_COLUMNS if c not in df.columns]
     if missing:
         raise MbabenchError(f"{path}: not a report summary (missing column(s) {', '.join(missing)})")
@@ -171,7 +174,8 @@ def read_summary(path: Path | str, profile: str | None = None):
 def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str | None = None, only=None):
     """The summary of the run folders under `results` plus the rows of `extra` summary files for runs that have
     no finished folder there (the first file that holds a run wins), keeping of theirs only the runs whose
-    (task, policy, profile, seed) is in `only` (a study's runs; None keeps all). With no extra file, `summarize`."""
+    (task, policy, profile, seed, demo_seed) is in `only` (a study's runs; None keeps all). With no extra file,
+    `summarize`."""
     import pandas as pd
 
     if not extra:
@@ -179,10 +183,10 @@ def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str 
     results = Path(results)
     folders = [summarize_run(f) for f in run_folders(results)] if results.is_dir() else []
     frames = [pd.DataFrame(folders, columns=list(SUMMARY_COLUMNS))]
-    seen = {(r["task"], r["policy"], r["profile"], int(r["seed"])) for r in folders}
+    seen = {(r["task"], r["policy"], r["profile"], int(r["seed"]), int(r["demo_seed"])) for r in folders}
     for path in extra:
         rows = read_summary(path)
-        keys = list(zip(rows["task"], rows["policy"], rows["profile"], rows["seed"].astype(int)))
+        keys = list(zip(rows["task"], rows["policy"], rows["profile"], rows["seed"].astype(int), rows["demo_seed"].astype(int)))
         new = [k not in seen and (only is None or k in only) for k in keys]
         frames.append(rows[new])
         seen.update(keys)
@@ -201,7 +205,12 @@ def _one_profile(df, profile: str | None, where: Path):
             raise MbabenchError(f"no finished '{profile}' run in {where}; found profile(s) {', '.join(profiles)}")
     elif len(profiles) > 1:
         raise MbabenchError(f"{where} holds runs of several profiles ({', '.join(profiles)}): pick one with --profile")
-    return df.sort_values(["task", "policy", "seed"]).reset_index(drop=True)
+    return df.sort_values(["task", "policy", "demo_seed", "seed"]).reset_index(drop=True)
+
+
+def with_demo_seed(summary):
+    """The summary with its `demo_seed` column (0, demo set 0, in a frame made without one)."""
+    return summary if "demo_seed" in summary else summary.assign(demo_seed=0)
 
 
 def group_members(group: str) -> list[str]:
@@ -217,14 +226,16 @@ def aggregate(summary):
     """Per task x policy and per group x policy statistics of the top-5 success (see the module docstring)."""
     import pandas as pd
 
-    expected_seeds = sorted(summary["seed"].unique())
+    summary = with_demo_seed(summary)
+    # a replicate is a (training seed, demo set); with one demo set, as the paper, a training seed
+    expected_seeds = sorted(set(zip(summary["seed"], summary["demo_seed"])))
     rows = []
     per_task = {}
     min_evals = {}  # fewest evaluations of any run behind a number (< TOP_K: a top-5 of fewer values)
     for (task, policy), g in summary.groupby(["task", "policy"], sort=True):
         mean, std, n, lo, hi = mean_std_ci(g["top5_pct"])
         blo, bhi = bootstrap_ci(g["top5_pct"])
-        per_task[task, policy] = (mean, std, dict(zip(g["seed"], g["top5_pct"])))
+        per_task[task, policy] = (mean, std, dict(zip(zip(g["seed"], g["demo_seed"]), g["top5_pct"])))
         min_evals[task, policy] = int(g["n_evals"].min())
         rows.append(dict(level="task", key=task, policy=policy, mean=mean, std=std, n_seeds=n,
                          n_seeds_expected=len(expected_seeds), ci95_low=lo, ci95_high=hi, n_tasks=1, n_tasks_expected=1,

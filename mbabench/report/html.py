@@ -52,7 +52,7 @@ def latest_video(results: Path, summary, task: str, policy: str) -> tuple[Path, 
     """The most recently written MP4 of any seed of (task, policy), and its seed."""
     found = []
     for r in summary[(summary["task"] == task) & (summary["policy"] == policy)].itertuples():
-        folder = RunKey(r.task, r.policy, r.profile, int(r.seed)).folder(results)
+        folder = RunKey(r.task, r.policy, r.profile, int(r.seed), int(r.demo_seed)).folder(results)
         found += [(p.stat().st_mtime, p.name, p, int(r.seed)) for p in (folder / C.RUN_VIDEOS).glob("*.mp4")]
     if not found:
         return None

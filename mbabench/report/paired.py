@@ -1,7 +1,8 @@
 """Paired comparisons of each policy with its +MBA version: per (task, seed), per task, over tasks.
 
 A pair is (base, +MBA) = (DP3, DP3+MBA) or (DP, DP+MBA). Ours: Δ(task, seed) = top-5 of the +MBA run
-minus top-5 of the base run of the same task and seed, both evaluated on the same episodes (the same
+minus top-5 of the base run of the same task, training seed and demo set (never two runs trained on
+different demos: with several demo sets a task has a pair per seed and demo set), both evaluated on the same episodes (the same
 fixed reset seeds `eval.seed_base + k` and count, read from each run's config.json; a pair evaluated
 differently is left out and listed by `unpaired`); a task's Δ is the mean over the seeds both policies finished, with a
 bootstrap interval over those seeds (from 3 of them). Over tasks: the mean of the per-task Δ, a bootstrap interval over
@@ -23,7 +24,7 @@ from __future__ import annotations
 
 import math
 
-from mbabench.report.aggregation import METHODS, PAIRS, paper_results
+from mbabench.report.aggregation import METHODS, PAIRS, paper_results, with_demo_seed
 from mbabench.report.stats import DECIMALS, TIE_POINTS, bootstrap_ci, outcome, over_tasks
 
 PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
@@ -32,6 +33,7 @@ PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", 
 METRICS = {"top5_pct": "top-5 (DP3's metric)", "final_pct": "final evaluation",
            "trained_mean_pct": "mean over the evaluations after epoch 0"}
 PRIMARY_METRIC = "top5_pct"
+PAIR_KEYS = ("task", "seed", "demo_seed")  # what two runs of a pair share
 PAIRED_SUMMARY_COLUMNS = ("source", "base", "mba", "scope", "n_tasks", "delta_mean", "ci95_low", "ci95_high", "wins",
                           "ties", "losses", "tie_points", "wins_tol", "ties_tol", "losses_tol", "wilcoxon_stat",
                           "wilcoxon_p", "wilcoxon_n")
@@ -71,13 +73,13 @@ def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC
 
 
 def over_untrained(summary) -> dict:
-    """(policy, task, seed) -> the run's mean success after epoch 0 (`trained_mean_pct`) minus its epoch-0
-    score, in points (NaN when the run has no epoch-0 evaluation or none after it): how much training
+    """(policy, task, seed, demo seed) -> the run's mean success after epoch 0 (`trained_mean_pct`) minus its
+    epoch-0 score, in points (NaN when the run has no epoch-0 evaluation or none after it): how much training
     moved it at all."""
     out = {}
-    for r in summary.itertuples():
+    for r in with_demo_seed(summary).itertuples():
         epochs = list(r.eval_epochs)
-        out[r.policy, r.task, int(r.seed)] = (round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
+        out[r.policy, r.task, int(r.seed), int(r.demo_seed)] = (round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
                                               if 0 in epochs else math.nan)  # NaN trained mean: NaN
     return out
 
@@ -95,12 +97,14 @@ def at_floor(deltas) -> list[str]:
 
 
 def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
-    """(task, seed) -> base and +MBA `metric`, their evaluation sets, and whether those match (unknown counts as a match)."""
+    """(task, seed, demo seed) -> base and +MBA `metric`, their evaluation sets, and whether those match (unknown
+    counts as a match). The join is on all three: a pair never crosses demo sets."""
     import pandas as pd
 
     cols = [metric, "eval_set"]
-    a = summary[summary["policy"] == base].set_index(["task", "seed"])[cols]
-    b = summary[summary["policy"] == mba].set_index(["task", "seed"])[cols]
+    summary = with_demo_seed(summary)
+    a = summary[summary["policy"] == base].set_index(list(PAIR_KEYS))[cols]
+    b = summary[summary["policy"] == mba].set_index(list(PAIR_KEYS))[cols]
     both = a.add_suffix("_base").join(b.add_suffix("_mba"), how="inner").rename(
         columns={f"{metric}_base": "base", f"{metric}_mba": "mba"})
     sa, sb = both["eval_set_base"].fillna(""), both["eval_set_mba"].fillna("")
@@ -109,12 +113,12 @@ def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
 
 
 def unpaired(summary) -> list[str]:
-    """The (task, seed) pairs left out because the two runs were scored on different evaluation episodes."""
+    """The (task, seed, demo seed) pairs left out because the two runs were scored on different evaluation episodes."""
     out = []
     for base, mba in PAIRS:
         both = _pairs(summary, base, mba)
-        for (task, seed), r in both[~both["same_eval"].astype(bool)].iterrows():
-            out.append(f"{task} seed {seed}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
+        for (task, seed, demo), r in both[~both["same_eval"].astype(bool)].iterrows():
+            out.append(f"{task} seed {seed}{f' demo set {demo}' if demo else ''}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
     return out
 
 

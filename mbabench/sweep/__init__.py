@@ -22,36 +22,52 @@ from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
 
 EXECUTORS = ("local", "ray")
 
-__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "ensure_demos", "estimate", "make_plan", "run_grids",
+__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "ensure_demos", "estimate", "generate_command", "make_plan", "run_grids",
            "run_sweep"]
 
 
-def missing_demos(plan: Plan, demos: Path | str) -> list:
-    """Tasks of the plan (with runs still to do) whose demo store is absent or incomplete."""
+def missing_demos(plan: Plan, demos: Path | str) -> list[tuple]:
+    """(task, demo seed) of the plan (with runs still to do) whose demo store is absent or incomplete."""
     from mbabench.demos.store import is_complete, store_path
 
-    todo = {k.task for k in plan.pending()}
-    return [t for t in plan.tasks if t.id in todo and not is_complete(store_path(demos, t.id))]
+    todo = dict.fromkeys((k.task, k.demo_seed) for k in plan.pending())
+    specs = {t.id: t for t in plan.tasks}
+    return [(specs[task], seed) for task, seed in todo if not is_complete(store_path(demos, task, seed))]
+
+
+def generate_command(missing: list[tuple], demos: Path | str) -> str:
+    """The `generate-demos` command(s) that make the missing stores: one per demo seed."""
+    by_seed: dict[int, list[str]] = {}
+    for spec, seed in missing:
+        by_seed.setdefault(seed, []).append(spec.id)
+    return "; ".join(f"mbabench generate-demos --tasks {','.join(ids)} --out {demos}" + (f" --seed {seed}" if seed else "")
+                     for seed, ids in sorted(by_seed.items()))
 
 
 def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: Console | None = None,
                  workers: int = 1) -> None:
-    """Generate the demos the plan needs, or (generate=False) name the exact command that would."""
+    """Generate the demos the plan needs (each demo seed its own store), or (generate=False) name the exact
+    command that would."""
     missing = missing_demos(plan, demos)
     if not missing:
         return
-    ids = ",".join(t.id for t in missing)
     if not generate:
-        raise MbabenchError(f"{len(missing)} task(s) have no complete demo store under {demos}: "
-                            f"run `mbabench generate-demos --tasks {ids} --out {demos}` first")
+        raise MbabenchError(f"{len(missing)} demo store(s) are missing or incomplete under {demos}: "
+                            f"run `{generate_command(missing, demos)}` first")
     from mbabench.demos.generate import generate as generate_demos
 
     console = console or Console()
-    console.print(f"generating demos for {len(missing)} task(s): {ids}", highlight=False)
-    console.print(generate_demos(missing, out=Path(demos), workers=max(1, min(workers, len(missing))), console=console))
+    for seed in sorted({s for _, s in missing}):
+        specs = [t for t, s in missing if s == seed]
+        ids = ",".join(t.id for t in specs)
+        console.print(f"generating demos for {len(specs)} task(s): {ids}" + (f" (demo seed {seed})" if seed else ""),
+                      highlight=False)
+        console.print(generate_demos(specs, seed=seed, out=Path(demos), workers=max(1, min(workers, len(specs))),
+                                     console=console))
     still = missing_demos(plan, demos)
     if still:
-        raise MbabenchError(f"demo generation left {len(still)} store(s) incomplete: {','.join(t.id for t in still)}")
+        raise MbabenchError(f"demo generation left {len(still)} store(s) incomplete: "
+                            f"{','.join(t.id + (f' (demo seed {s})' if s else '') for t, s in still)}")
 
 
 def check_settings(plan: Plan, overrides: dict | None) -> None:

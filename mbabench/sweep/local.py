@@ -58,7 +58,8 @@ def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict |
     """The worker's job, its folders absolute: a Ray worker starts wherever `ray start` ran on its node,
     not in the driver's working directory (`--out results` would land elsewhere on every node)."""
     return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=str(Path(plan.out).resolve()),
-               demos=str(Path(demos).resolve()), device=device, overrides=overrides, trainer=trainer, logger=logger)
+               demos=str(Path(demos).resolve()), device=device, overrides=overrides, trainer=trainer, logger=logger,
+               demo_seed=key.demo_seed)
 
 
 def usable_cores() -> int:

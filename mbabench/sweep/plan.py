@@ -1,4 +1,4 @@
-"""The sweep plan: tasks x policies x seeds expanded into run keys with a deterministic identity.
+"""The sweep plan: tasks x policies x demo seeds x seeds expanded into run keys with a deterministic identity.
 
 A plan is data, not a process: the local and Ray executors consume the same list of `RunKey`s, and
 each key names its run folder (`results.RunKey.folder`), so re-running a command finds its runs
@@ -22,7 +22,7 @@ FALLBACK_PROFILES = ("paper", "cpu", "smoke")
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-    """Every run of one sweep command, in a stable order (task, policy, seed)."""
+    """Every run of one sweep command, in a stable order (task, policy, demo seed, seed)."""
 
     runs: tuple[RunKey, ...]
     tasks: tuple[TaskSpec, ...]
@@ -50,10 +50,10 @@ def parse_policies(value: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def parse_seeds(value: str | None) -> list[int]:
-    """`0,1,2` or a range `0-2` -> [0, 1, 2]. The paper's protocol uses seeds 0, 1, 2."""
+def parse_seeds(value: str | None, default: tuple[int, ...] = (0, 1, 2), option: str = "--seeds") -> list[int]:
+    """`0,1,2` or a range `0-2` -> [0, 1, 2]. The paper's protocol uses seeds 0, 1, 2 (and one demo set)."""
     if value is None:
-        return [0, 1, 2]
+        return list(default)
     seeds: list[int] = []
     for part in split_commas(value):
         lo, sep, hi = part.partition("-")
@@ -67,7 +67,7 @@ def parse_seeds(value: str | None) -> list[int]:
             raise MbabenchError(f"bad seed {part!r}: seeds are non-negative integers")
         seeds.extend(chunk)
     if not seeds:
-        raise MbabenchError("--seeds is empty")
+        raise MbabenchError(f"{option} is empty")
     return list(dict.fromkeys(seeds))
 
 
@@ -91,17 +91,23 @@ def check_profile(profile: str, overrides: dict | None = None) -> str:
     return profile
 
 
+def parse_demo_seeds(value: str | None) -> list[int]:
+    """--demo-seeds in --seeds' syntax; default [0], the one demo set per task the paper trains every seed on."""
+    return parse_seeds(value, default=(0,), option="--demo-seeds")
+
+
 def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str | None = None,
               policies: str | None = None, seeds: str | None = None, profile: str = "smoke",
-              out: Path | str = Path("results"), overrides: dict | None = None) -> Plan:
+              out: Path | str = Path("results"), overrides: dict | None = None, demo_seeds: str | None = None) -> Plan:
     """Expand the CLI filters into a plan. Without --suite/--tasks, nothing is selected (no accidental 684 runs)."""
     if suite is None and tasks is None:
         raise MbabenchError("give --suite (metaworld, adroit, dexart or all) or --tasks")
     chosen = select_tasks(suite=suite, group=group, tasks=tasks)
     pols = parse_policies(policies)
     seed_list = parse_seeds(seeds)
+    demo_list = parse_demo_seeds(demo_seeds)
     check_profile(profile, overrides)
-    runs = tuple(RunKey(t.id, p, profile, s) for t in chosen for p in pols for s in seed_list)
+    runs = tuple(RunKey(t.id, p, profile, s, d) for t in chosen for p in pols for d in demo_list for s in seed_list)
     return Plan(runs=runs, tasks=tuple(chosen), out=Path(out))
 
 

@@ -52,7 +52,7 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True) -> tuple[str, 
     dies); `gpu=False` hides every GPU from the run (Ray leaves them visible to a task with num_gpus=0).
     """
     job = Job.from_json(job_json)
-    folder = RunKey(job.task, job.policy, job.profile, job.seed).folder(job.out)
+    folder = RunKey(job.task, job.policy, job.profile, job.seed, job.demo_seed).folder(job.out)
     with S.claim_lock(folder):
         st = S.read_state(folder)
         if st.status in ("done", "running"):

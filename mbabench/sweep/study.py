@@ -17,6 +17,7 @@ each grid seed by seed (`seed_major`). The format:
       - tasks: [metaworld/disassemble, metaworld/dial-turn]
         policies: [dp3, dp3_mba]
         seeds: [0, 1, 2]
+        demo_seeds: [0, 1, 2]     # optional (default [0]): demo sets, each its own store (generate-demos --seed)
         overrides: {}             # optional: on top of the study's, for this grid only
         label: primary            # optional: a task set the report analyses on its own (endpoints)
 
@@ -29,7 +30,8 @@ summary.parquet (the one `mbabench report` writes). The summaries a study reads 
 so a study resumes on a machine that holds none of its earlier run folders: the runs already in a
 committed summary are never re-run, and `report --study` merges those rows with the run folders it finds.
 A reused row must have been trained and scored with the grid's schedule (its epochs and evaluation set),
-or the study is refused.
+or the study is refused. A run's key includes its demo seed: a summary row without a `demo_seed` column
+(written before demo sets were an axis) is a demo-seed-0 run and stands for no other demo set.
 """
 
 from __future__ import annotations
@@ -39,14 +41,14 @@ from pathlib import Path
 
 from mbabench.errors import MbabenchError
 from mbabench.results import RunKey
-from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_policies, parse_seeds
+from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_demo_seeds, parse_policies, parse_seeds
 from mbabench.tasks import split_commas
 
 STUDY_DIR = "studies"
 SUMMARY_FILE = "summary.parquet"  # what `mbabench report` writes into a results folder
 REPO_STUDIES = Path(__file__).resolve().parents[2] / STUDY_DIR  # the repository's studies/ (editable install)
 _KEYS = {"name", "description", "profile", "out", "reuse", "overrides", "grids"}
-_GRID_KEYS = {"tasks", "policies", "seeds", "overrides", "label"}
+_GRID_KEYS = {"tasks", "policies", "seeds", "demo_seeds", "overrides", "label"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +58,7 @@ class Grid:
     seeds: tuple[int, ...]
     overrides: dict  # the study's overrides with this grid's on top (strings, as from --set)
     label: str = ""  # names a task set the report analyses on its own (the first label: the primary endpoint)
+    demo_seeds: tuple[int, ...] = (0,)  # demo sets (generate-demos --seed); 0 alone: one per task, as the paper
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,13 +115,15 @@ class Study:
         return kept, skipped
 
     def plans(self, out: Path | str | None = None, tasks: str | None = None, policies: str | None = None,
-              seeds: str | None = None, extra_overrides: dict | None = None) -> list[tuple[Plan, dict]]:
+              seeds: str | None = None, extra_overrides: dict | None = None,
+              demo_seeds: str | None = None) -> list[tuple[Plan, dict]]:
         """(plan, overrides) per grid, as `make_plan` builds them for the equivalent plain sweep; `tasks`,
-        `policies`, `seeds` (CLI syntax) keep only those runs (a pilot: `--seeds 0`), `extra_overrides`
-        (--set) go on top of the study's. Grids the filters empty are left out."""
+        `policies`, `seeds`, `demo_seeds` (CLI syntax) keep only those runs (a pilot: `--seeds 0`),
+        `extra_overrides` (--set) go on top of the study's. Grids the filters empty are left out."""
         keep_tasks = set(split_commas(tasks)) if tasks is not None else None
         keep_policies = set(parse_policies(policies)) if policies is not None else None
         keep_seeds = set(parse_seeds(seeds)) if seeds is not None else None
+        keep_demos = set(parse_demo_seeds(demo_seeds)) if demo_seeds is not None else None
         if keep_tasks is not None:
             unknown = keep_tasks - {t for g in self.grids for t in g.tasks}
             if unknown:
@@ -128,11 +133,12 @@ class Study:
             ts = [t for t in g.tasks if keep_tasks is None or t in keep_tasks]
             ps = [p for p in g.policies if keep_policies is None or p in keep_policies]
             ss = [s for s in g.seeds if keep_seeds is None or s in keep_seeds]
-            if not (ts and ps and ss):
+            ds = [d for d in g.demo_seeds if keep_demos is None or d in keep_demos]
+            if not (ts and ps and ss and ds):
                 continue
             overrides = {**g.overrides, **(extra_overrides or {})}
             plan = make_plan(tasks=",".join(ts), policies=",".join(ps), seeds=",".join(map(str, ss)),
-                             profile=self.profile, out=Path(out) if out is not None else self.out,
+                             demo_seeds=",".join(map(str, ds)), profile=self.profile, out=Path(out) if out is not None else self.out,
                              overrides=overrides or None)
             out_plans.append((seed_major(plan), overrides))
         if not out_plans:
@@ -143,8 +149,9 @@ class Study:
 def seed_major(plan: Plan) -> Plan:
     """The same runs, seed by seed: every task and policy of seed 0 first (the study's pilot, usable
     as soon as it is done), and the base and +MBA runs of a task and seed next to each other, so
-    complete pairs accumulate while the study runs. A plain sweep keeps (task, policy, seed) order."""
-    order = sorted(range(len(plan.runs)), key=lambda i: (plan.runs[i].seed, i))
+    complete pairs accumulate while the study runs; within a seed, demo set by demo set. A plain sweep keeps
+    (task, policy, demo seed, seed) order."""
+    order = sorted(range(len(plan.runs)), key=lambda i: (plan.runs[i].seed, plan.runs[i].demo_seed, i))
     return dataclasses.replace(plan, runs=tuple(plan.runs[i] for i in order))
 
 
@@ -156,12 +163,14 @@ def _summary_runs(path: Path) -> list[tuple[RunKey, int, str]]:
         raise MbabenchError(f"summary file not found: {path}")
     cols = ["task", "policy", "profile", "seed", "epochs", "eval_set"]
     try:
-        df = pd.read_parquet(path, columns=cols)
+        df = pd.read_parquet(path)
+        df = df.assign(demo_seed=0) if "demo_seed" not in df.columns else df  # written before demo sets: set 0
+        df = df[[*cols, "demo_seed"]]
     except Exception as e:  # pyarrow's errors are many-typed: one line for the user
         raise MbabenchError(f"{path}: not a report summary with columns {', '.join(cols)} ({type(e).__name__})") from None
     try:
-        return [(RunKey(str(r.task), str(r.policy), str(r.profile), int(r.seed)), int(r.epochs), str(r.eval_set))
-                for r in df.itertuples()]
+        return [(RunKey(str(r.task), str(r.policy), str(r.profile), int(r.seed), int(r.demo_seed)), int(r.epochs),
+                 str(r.eval_set)) for r in df.itertuples()]
     except (TypeError, ValueError) as e:
         raise MbabenchError(f"{path}: a run row has a value of the wrong type ({e})") from None
 
@@ -235,6 +244,13 @@ def _reused_path(raw: str, study_file: Path) -> Path:
     raise MbabenchError(f"study file {study_file}: reused summary not found: {raw}")
 
 
+def _seed_list(raw, key: str, where: str) -> list[int]:
+    seeds = raw if isinstance(raw, list) else [raw]
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise MbabenchError(f"{where}: '{key}' must be a list of non-negative integers")
+    return seeds
+
+
 def _label(raw, where: str) -> str:
     if raw is None:
         return ""
@@ -283,16 +299,15 @@ def load_study(name: str) -> Study:
             raise MbabenchError(f"{where}: expected a mapping with tasks, policies, seeds")
         bad = set(g) - _GRID_KEYS
         if bad or not {"tasks", "policies", "seeds"} <= set(g):
-            raise MbabenchError(f"{where}: keys must be tasks, policies, seeds (and optionally overrides, label); "
+            raise MbabenchError(f"{where}: keys must be tasks, policies, seeds (and optionally demo_seeds, overrides, label); "
                                 f"got {', '.join(sorted(map(str, g)))}")
-        seeds = g["seeds"] if isinstance(g["seeds"], list) else [g["seeds"]]
-        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-            raise MbabenchError(f"{where}: 'seeds' must be a list of non-negative integers")
+        seeds = _seed_list(g["seeds"], "seeds", where)
+        demo_seeds = _seed_list(g.get("demo_seeds", [0]), "demo_seeds", where)
         try:  # unknown policies, tasks and overrides the profile cannot take fail here, before anything runs
             grid = Grid(tasks=tuple(_str_list(g["tasks"], "tasks", where)),
                         policies=tuple(parse_policies(",".join(_str_list(g["policies"], "policies", where)))),
                         seeds=tuple(dict.fromkeys(seeds)), overrides={**base, **_overrides(g.get("overrides"), where)},
-                        label=_label(g.get("label"), where))
+                        label=_label(g.get("label"), where), demo_seeds=tuple(dict.fromkeys(demo_seeds)))
             make_plan(tasks=",".join(grid.tasks), policies=",".join(grid.policies), seeds="0", profile=profile,
                       overrides=grid.overrides or None)
         except MbabenchError as e:

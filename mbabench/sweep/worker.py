@@ -35,6 +35,7 @@ class Job:
     overrides: dict[str, Any] | None = None
     trainer: str | None = None  # tests only: "module:function" instead of mbabench.train.train_run
     logger: str = "none"  # experiment tracker of the run (mbabench.tracking)
+    demo_seed: int = 0  # the demo set the run trains on
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -60,7 +61,7 @@ def run_job(job: Job) -> Path:
         train = load_trainer(job.trainer)
     return train(task=job.task, policy=job.policy, seed=job.seed, profile=job.profile, out=Path(job.out),
                  demos=Path(job.demos), overrides=job.overrides, resume=True, device=job.device, progress=False,
-                 logger=job.logger)
+                 logger=job.logger, demo_seed=job.demo_seed)
 
 
 def main(argv: list[str] | None = None) -> int:

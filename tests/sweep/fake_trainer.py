@@ -24,9 +24,9 @@ from mbabench.results import RunResult, append_evals, is_done, run_dir, running_
 
 
 def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path("data"), overrides=None,
-              resume=True, device="auto", progress=True, logger="none") -> Path:
+              resume=True, device="auto", progress=True, logger="none", demo_seed=0) -> Path:
     o = dict(overrides or {})
-    folder = run_dir(out, task, policy, profile, seed)
+    folder = run_dir(out, task, policy, profile, seed, demo_seed)
     folder.mkdir(parents=True, exist_ok=True)
     if is_done(folder):
         return folder
@@ -52,7 +52,7 @@ def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path(
         write_json(ckpt, {"epoch": epoch})
     best = max(range(epochs), key=lambda e: rates[e])
     RunResult(task, policy, profile, seed, top_k_mean(rates), rates[-1], rates[best], best, epochs, epochs,
-              1.0, "test", 1).write(folder)
+              1.0, "test", 1, demo_seed=demo_seed).write(folder)
     return folder
 
 
