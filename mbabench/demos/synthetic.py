@@ -11,10 +11,11 @@ from mbabench.demos.store import store_path, write_store
 from mbabench.tasks import get_task
 
 
-def write_synthetic_store(data: Path, task_id: str, episodes: int = 3, length: int = 24) -> Path:
-    """`episodes` random episodes of `length` steps under `data` (the layout `generate-demos` writes)."""
+def write_synthetic_store(data: Path, task_id: str, episodes: int = 3, length: int = 24, seed: int = 0) -> Path:
+    """`episodes` random episodes of `length` steps under `data` (the layout `generate-demos` writes), at
+    demo seed `seed`'s store (and drawn from it)."""
     spec = get_task(task_id)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     eps = []
     for _ in range(episodes):
         quat = np.tile([1.0, 0.0, 0.0, 0.0], (length, 1))
@@ -25,4 +26,4 @@ def write_synthetic_store(data: Path, task_id: str, episodes: int = 3, length: i
             "action": rng.uniform(-1, 1, (length, spec.action_dim)).astype(np.float32),
             "object_pose": np.concatenate([rng.standard_normal((length, 3)), quat], axis=1).astype(np.float32),
         })
-    return write_store(store_path(data, task_id), eps, {"task": task_id, "synthetic": True})
+    return write_store(store_path(data, task_id, seed), eps, {"task": task_id, "synthetic": True})

@@ -6,6 +6,7 @@ the paper's numbers in the same layout), `stats` (the statistics themselves: int
 wins / ties / losses, signed-rank test), `paired` (MBA against its base policy per (task, seed), per task
 and over tasks, ours and the paper's), `tables` (the table model: cells, Table 1, Table 2, the appendix,
 the statistics tables), `render` (LaTeX, Markdown, CSV), `figures` (learning curves per group and per task, the forest plot),
+`variance` (the spread split into demo set, training seed and residual, beside the evaluation episodes' noise),
 and `build` (here), which ties them together for `mbabench report`.
 
 Everything is computed from the results schema (mbabench.results) only; the statistics are stated in
@@ -26,7 +27,7 @@ from mbabench.io import ensure_dir, write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
                                          SUMMARY_COLUMNS, aggregate, compute, group_members, merge_summaries, paper_aggregate, paper_results, read_summary,
                                          run_folders, summarize, summarize_run)
-from mbabench.report.figures import forest_plot, learning_curves, task_curves
+from mbabench.report.figures import forest_plot, learning_curves, task_curves, variance_bars
 from mbabench.report.paired import at_floor, metric_sensitivity, paired_deltas, paired_summary, paper_deltas, unpaired
 from mbabench.report.render import to_csv, to_html, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS, bootstrap_ci, mean_std_ci, over_tasks, signed_rank, wins_ties_losses
@@ -34,7 +35,8 @@ from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_N
                                     Table, appendix, by_key, compute_table, format_number, motion_table, paired_table, protocol_note, runs_table,
                                     suite_version_note,
                                     sensitivity_table,
-                                    stats_table, table1, table2, task_title)
+                                    stats_table, table1, table2, task_title, variance_table)
+from mbabench.report.variance import decompose, has_design
 
 FORMATS = ("latex", "markdown", "csv", "html")
 _EXT = {"latex": "tex", "markdown": "md", "csv": "csv"}
@@ -89,6 +91,9 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     per set, per group within the primary and without its floor tasks (`endpoints`), Spearman's ρ between
     our per-task Δ and the paper's (`correlation`) and their scatter (`scatter.png/pdf`).
 
+    Runs on ≥ 2 demo sets crossed with ≥ 2 training seeds of a task add `variance.parquet` (into `results`), the
+    `variance` table and its figure (`variance.png/pdf`): the split of top-5's and Δ's variance (`variance`).
+
     MBA runs add the `motion` table: their predicted-motion error beside their success. `runs` lists
     every finished run with its learning curve, `compute` what the runs cost (hours per policy). `html` writes
     one self-contained page, `<out>/report.html`, with every table, the figures and the rollout videos.
@@ -126,11 +131,12 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
         ours, paper = agg, paper_aggregate(like=summary)
         prof = summary["profile"].iloc[0]
         per_run = summary.groupby(["task", "policy"]).size()  # seeds per task and policy
-        seeds = (f"{per_run.max()} seed(s)" if per_run.min() == per_run.max()
-                 else f"{per_run.min()}–{per_run.max()} seeds per task and policy")
-        if (n_demo := summary["demo_seed"].nunique()) > 1:  # one demo set (the paper's design) is not said
-            seeds = (f"{seeds.replace('seed(s)', 'runs').replace('seeds per', 'runs per')} "
-                     f"(training seeds x {n_demo} demo sets, the demo set a second source of spread)")
+        n_demo = summary["demo_seed"].nunique()  # one demo set (the paper's design) goes unsaid
+        unit, units = ("seed(s)", "seeds") if n_demo == 1 else ("runs", "runs")
+        seeds = (f"{per_run.max()} {unit}" if per_run.min() == per_run.max()
+                 else f"{per_run.min()}–{per_run.max()} {units} per task and policy")
+        if n_demo > 1:
+            seeds += f" (training seeds × {n_demo} demo sets: ± includes the demo set)"
         ours_note = (f"Ours{f' ({scope})' if scope else ''}: profile '{prof}', {seeds}, "
                      f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}"
                      + (f", {mixed}" if (mixed := suite_version_note(summary)) else ""))
@@ -199,6 +205,13 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             write_parquet(df, parquet_dir / f"{name}.parquet")
             files.append(parquet_dir / f"{name}.parquet")
         outputs += [(t, lambda frame=frame: frame.to_csv(index=False, float_format="%.6g")) for t, frame in frames]
+    variance_rows = None
+    if summary is not None and has_design(summary):  # several demo sets and seeds of a task: split the spread
+        variance_rows = decompose(summary)
+        write_parquet(variance_rows, results / "variance.parquet")
+        files.append(results / "variance.parquet")
+        outputs.append((variance_table(variance_rows.to_dict("records"), ours_note),
+                        lambda: variance_rows.to_csv(index=False, float_format="%.6g")))
     tables = [t for t, _ in outputs]
     render = {"latex": to_latex, "markdown": to_markdown}
     for f in formats:
@@ -214,6 +227,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             from mbabench.report.figures import delta_scatter
 
             files += delta_scatter(deltas, task_sets, parquets["correlation"], out / "scatter")
+    if figures and variance_rows is not None and len(variance_rows):
+        files += variance_bars(variance_rows.to_dict("records"), out / "variance")
     missing = 0
     if summary is not None:
         grid = (summary["task"].nunique() * summary["policy"].nunique() * summary["seed"].nunique()

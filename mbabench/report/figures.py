@@ -242,3 +242,44 @@ def delta_scatter(deltas, task_sets: dict[str, list[str]], correlations, out_ste
     fig.legend(handles=handles, fontsize=7, loc="upper center", ncol=len(handles), frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     return _save(fig, out_stem)
+
+
+VARIANCE_COLORS = {"demo": "tab:purple", "seed": "tab:cyan", "residual": "0.75"}
+VARIANCE_LABELS = {"demo": "demo set", "seed": "training seed", "residual": "residual"}
+
+
+def variance_bars(rows, out_stem: Path) -> list[Path]:
+    """Stacked bars of the variance components (points²) per task and pooled, one panel per score (each policy's
+    top-5, each pair's Δ); a black tick marks the evaluation episodes' binomial variance (part of the bar)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mbabench.report.tables import variance_quantity
+
+    scores = list(dict.fromkeys((r["quantity"], r["policy"], r["base"]) for r in rows))
+    if not scores:
+        return []
+    n_bars = max(sum((r["quantity"], r["policy"], r["base"]) == s for r in rows) for s in scores)
+    fig, axes = plt.subplots(1, len(scores), figsize=(max(2.2, 0.7 * n_bars + 1.2) * len(scores), 3.2), squeeze=False)
+    for ax, score in zip(axes[0], scores):
+        block = [r for r in rows if (r["quantity"], r["policy"], r["base"]) == score]
+        x = range(len(block))
+        bottom = [0.0] * len(block)
+        for comp in ("demo", "seed", "residual"):
+            heights = [max(0.0, r[f"{comp}_var"]) for r in block]
+            ax.bar(x, heights, bottom=bottom, color=VARIANCE_COLORS[comp], label=VARIANCE_LABELS[comp], width=0.6)
+            bottom = [b + h for b, h in zip(bottom, heights)]
+        ax.scatter(x, [r["episodes_var"] for r in block], marker="_", s=300, color="black", zorder=3,
+                   label="evaluation episodes (binomial)")
+        ax.set_xticks(list(x), ["pooled" if r["level"] != "task" else task_title(r["task"]) for r in block],
+                      rotation=30, ha="right", fontsize=7)
+        ax.set_title(variance_quantity(block[0]), fontsize=9)
+        ax.tick_params(axis="y", labelsize=7)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("variance (points²)", fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="upper center", ncol=4, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
+    return _save(fig, out_stem)

@@ -102,7 +102,8 @@ def page(title: str, tables: list[Table], results: Path | None, summary, figures
     names = {"table1": "Table 1: success rates by difficulty group", "table2": "Table 2: showcased tasks",
              "appendix": "Appendix: every task", "motion": "Predicted object motion (MBA runs)",
              "stats": "MBA against its base policy, over tasks", "paired": "MBA against its base policy, per task",
-             "sensitivity": "The same statistics on other run metrics", "runs": "Every run"}
+             "sensitivity": "The same statistics on other run metrics", "runs": "Every run",
+             "variance": "Where the spread comes from: demo set, training seed, evaluation episodes"}
     by_name = {t.name: t for t in tables}
     sections: list[tuple[str, str, str]] = []  # (anchor, heading, body)
 
@@ -115,7 +116,8 @@ def page(title: str, tables: list[Table], results: Path | None, summary, figures
         add_table(name)
     if results is not None and summary is not None:
         sections.append(("s-videos", "Rollout videos", gallery(Path(results), summary)))
-    titles = {"learning_curves": "Learning curves", "task_curves": "Learning curves per task", "forest": "Paired differences (forest plot)"}
+    titles = {"learning_curves": "Learning curves", "task_curves": "Learning curves per task", "forest": "Paired differences (forest plot)",
+              "variance": "Variance components per task"}
     for fig in sorted(map(Path, figures), key=lambda f: list(titles).index(f.stem) if f.stem in titles else len(titles)):
         sections.append((f"s-{fig.stem}", titles.get(fig.stem, fig.stem),
                          f'<img class=curves alt="{escape(fig.stem)}" src="{_data_uri(fig, "image/png")}">'))

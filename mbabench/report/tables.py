@@ -424,3 +424,56 @@ def compute_table(frame, note: str) -> Table:
                      Cell(label=f"{format_number(r.minutes_min, 1)}–{format_number(r.minutes_max, 1)}"),
                      Cell(label=r.hardware)])
     return Table("compute", f"Compute. {note}; {COMPUTE_NOTE}.", header, rows)
+
+
+VARIANCE_NOTE = ("Shares of the variance (REML, statsmodels MixedLM: demo set and training seed as crossed random "
+                 "effects, one run per cell, the interaction in the residual; pooled: the task a fixed effect, the "
+                 "demo set and the seed nested in it) with 95% parametric-bootstrap intervals ({n_boot} refits, fixed "
+                 "seed); SD = the square root of the three components' sum, in points; episodes SD = the binomial "
+                 "noise of the evaluations alone, √(Σ p(1−p)/n)/k over the k ≤ 5 evaluations a top-5 averages at "
+                 "their observed rates p and n episodes (the two runs' summed for a Δ), part of the SD, not added to "
+                 "it; per demo set = the mean over training seeds on each demo set (mbabench.report.variance)")
+
+
+def _share_text(r: dict, component: str) -> str:
+    share = r[f"{component}_share"]
+    if share is None or math.isnan(share):
+        return "—"
+    low, high = r[f"{component}_share_low"], r[f"{component}_share_high"]
+    text = f"{format_number(100 * share, 0)}%"
+    if not (math.isnan(low) or math.isnan(high)):
+        text += f" [{format_number(100 * low, 0)}, {format_number(100 * high, 0)}]"
+    return text
+
+
+def variance_quantity(r: dict) -> str:
+    """"DP3 top-5" or "Δ DP3 → DP3+MBA": what a row of the variance decomposition splits."""
+    from mbabench.report.paired import pair_name
+
+    return f"Δ {pair_name(r['base'], r['policy'])}" if r["quantity"] == "delta" else f"{METHODS[r['policy']]} top-5"
+
+
+def variance_table(rows, note: str) -> Table:
+    """Per task (and pooled) and per policy's top-5 and pair's Δ: the demo-set, training-seed and residual shares
+    of the variance with their intervals, beside the evaluation episodes' binomial noise."""
+    header = [[("Score", 1), ("Demo sets × seeds", 1), ("Mean", 1), ("SD", 1), ("Demo set", 1), ("Training seed", 1),
+               ("Residual", 1), ("Episodes SD", 1), ("Per demo set", 1)]]
+    body: list = []
+    for task in dict.fromkeys(r["task"] for r in rows):
+        block = [r for r in rows if r["task"] == task]
+        pooled = block[0]["level"] != "task"
+        tasks = len({r["task"] for r in rows if r["level"] == "task"})
+        body.append(("section", f"Pooled over {tasks} tasks" if pooled else task_title(task)))
+        for r in block:
+            signed = r["quantity"] == "delta"
+            total = sum(r[f"{c}_var"] for c in ("demo", "seed", "residual"))
+            per_demo = " / ".join(format_number(m, 1, signed=signed) for m in r["per_demo_mean"])
+            body.append([Cell(label=variance_quantity(r)), Cell(label=f"{r['n_demo_sets']} × {r['n_seeds']}"),
+                         Cell(mean=r["mean"], signed=signed), Cell(mean=math.sqrt(total) if total >= 0 else math.nan),
+                         *(Cell(label=_share_text(r, c)) for c in ("demo", "seed", "residual")),
+                         Cell(mean=math.sqrt(r["episodes_var"]) if r["episodes_var"] >= 0 else math.nan),
+                         Cell(label=per_demo or "—")])
+    n_boot = max((r["n_bootstrap"] for r in rows), default=0)
+    caption = (f"Where the spread comes from: demo set, training seed and evaluation episodes. "
+               f"{VARIANCE_NOTE.format(n_boot=n_boot)}. {note}.")
+    return Table("variance", caption, header, body)
