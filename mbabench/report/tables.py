@@ -388,18 +388,18 @@ def runs_table(summary, note: str) -> Table | None:
         return None
     order = {p: i for i, p in enumerate(METHODS)}
     demo = "demo_seed" in summary and summary["demo_seed"].nunique() > 1  # the column only with several demo sets
-    runs = summary.assign(_p=summary["policy"].map(order), _d=summary["demo_seed"] if demo else 0).sort_values(
-        ["task", "_d", "seed", "_p"], kind="stable")
+    runs = summary.assign(_p=summary["policy"].map(order), demo_set=summary["demo_seed"] if demo else 0).sort_values(
+        ["task", "demo_set", "seed", "_p"], kind="stable")
     header = [[("Task", 1), *([("Demo set", 1)] if demo else []), ("Seed", 1), ("Method", 1),
                ("Success (%) at each evaluation", 1), ("Epochs", 1),
                ("Top-5 (%)", 1), ("Final (%)", 1), ("Best epoch", 1), ("Wall (min)", 1), ("Code", 1)]]
     rows, previous = [], None
     for r in runs.itertuples():
-        if previous is not None and (r.task, r._d, r.seed) != previous:
+        if previous is not None and (r.task, r.demo_set, r.seed) != previous:
             rows.append("rule")
-        previous = (r.task, r._d, r.seed)
+        previous = (r.task, r.demo_set, r.seed)
         curve = " / ".join(format_number(x, 0) for x in r.eval_success_pct)
-        rows.append([Cell(label=task_title(r.task)), *([Cell(label=str(r._d))] if demo else []),
+        rows.append([Cell(label=task_title(r.task)), *([Cell(label=str(r.demo_set))] if demo else []),
                      Cell(label=str(r.seed)), Cell(label=METHODS.get(r.policy, r.policy)),
                      Cell(label=curve or "—"), Cell(label=_epochs_text(list(r.eval_epochs)) or "—"),
                      Cell(mean=r.top5_pct), Cell(mean=r.final_pct), Cell(label=str(r.best_epoch)),

@@ -71,9 +71,12 @@ def episode_count(eval_set: str) -> int | None:
         return None
 
 
-def decompose(summary, n_boot: int = N_BOOTSTRAP, seed: int = BOOTSTRAP_SEED):
-    """One row per (task or POOLED) x (each policy's top-5, each pair's Δ) with ≥ 2 demo sets and ≥ 2 seeds."""
+def decompose(summary, n_boot: int | None = None, seed: int = BOOTSTRAP_SEED):
+    """One row per (task or POOLED) x (each policy's top-5, each pair's Δ) with ≥ 2 demo sets and ≥ 2 seeds;
+    `n_boot` bootstrap refits per row (default N_BOOTSTRAP)."""
     import pandas as pd
+
+    n_boot = N_BOOTSTRAP if n_boot is None else n_boot
 
     rows = []
     for quantity, policy, base, runs in _quantities(with_demo_seed(summary)):
@@ -96,14 +99,12 @@ def _quantities(summary):
         runs = summary[summary["policy"] == policy]
         yield "top5", policy, "", runs[[*keys, "episodes_var"]].assign(y=runs["top5_pct"].to_numpy(float))
     for base, mba in PAIRS:
-        a = summary[summary["policy"] == base].set_index(keys)
-        b = summary[summary["policy"] == mba].set_index(keys)
-        both = a[["top5_pct", "episodes_var"]].join(b[["top5_pct", "episodes_var"]], how="inner", lsuffix="_b",
-                                                       rsuffix="_m")
+        cols = [*keys, "top5_pct", "episodes_var"]
+        both = pd.merge(summary.loc[summary["policy"] == base, cols], summary.loc[summary["policy"] == mba, cols],
+                        on=keys, suffixes=("_b", "_m"))  # the same task, demo set and seed (paired.PAIR_KEYS)
         if len(both):
-            yield "delta", mba, base, pd.DataFrame({"y": both["top5_pct_m"] - both["top5_pct_b"],
-                                                    "episodes_var": both["episodes_var_m"] + both["episodes_var_b"]}
-                                                   ).reset_index()
+            yield "delta", mba, base, both[keys].assign(y=both["top5_pct_m"] - both["top5_pct_b"],
+                                                        episodes_var=both["episodes_var_m"] + both["episodes_var_b"])
 
 
 def _row(level: str, task: str, quantity: str, policy: str, base: str, runs, n_boot: int, seed: int) -> dict:
