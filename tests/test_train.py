@@ -140,3 +140,28 @@ def test_max_steps_per_epoch_caps_the_batches_of_every_epoch(toy_demos, toy_env,
     folder = train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path, demos=toy_demos,
                        overrides={**FAST, "training.max_steps_per_epoch": "2"}, progress=False)
     assert results.read_table(folder, C.RUN_TRAIN_LOG)["step"].tolist() == [2, 4, 6]
+
+
+def test_a_demo_seed_trains_on_its_own_store_and_is_recorded_in_every_run_file(toy_demos, toy_env, tmp_path):
+    import shutil
+
+    import zarr
+
+    from mbabench.demos.store import store_path
+    from mbabench.io import read_json
+    from mbabench.report.aggregation import summarize
+
+    shutil.copytree(store_path(toy_demos, "metaworld/drawer-open"), store_path(toy_demos, "metaworld/drawer-open", 1))
+    folder = train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
+                       overrides=FAST, progress=False, demo_seed=1)
+    assert folder == tmp_path / "runs" / "metaworld" / "drawer-open" / "dp3" / "smoke" / "seed0-demo1"
+    assert read_json(folder / C.RUN_CONFIG)["demo_seed"] == 1 and results.RunResult.read(folder).demo_seed == 1
+    (row,) = summarize(tmp_path / "runs").itertuples()
+    assert (row.seed, row.demo_seed) == (0, 1)
+    with pytest.raises(MbabenchError, match="--seed 2"):  # demo set 2 was never generated: no fallback to another
+        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
+                  overrides=FAST, progress=False, demo_seed=2)
+    zarr.open_group(str(store_path(toy_demos, "metaworld/drawer-open", 1)), mode="r+").attrs["seed"] = 5
+    with pytest.raises(MbabenchError, match="holds the demos of seed 5, not demo set 1"):
+        train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path / "runs", demos=toy_demos,
+                  overrides=FAST, progress=False, demo_seed=1)

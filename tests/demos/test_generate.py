@@ -72,7 +72,8 @@ def test_same_seed_gives_identical_arrays_and_another_seed_differs(tmp_path):
     tasks = [short("metaworld/pick-place")]
     for name, seed in (("a", 4), ("b", 4), ("c", 5)):
         gen.generate(tasks, episodes=2, seed=seed, out=tmp_path / name, filter_demos=False)
-    a, b, c = (DemoStore(store_path(tmp_path / n, tasks[0].id)) for n in "abc")
+    a, b, c = (DemoStore(store_path(tmp_path / n, tasks[0].id, seed)) for n, seed in (("a", 4), ("b", 4), ("c", 5)))
+    assert store_path(tmp_path / "c", tasks[0].id, 5).name == "pick-place.demo5.zarr"  # a demo set per seed
     assert a.arrays.keys() == b.arrays.keys()
     for k in a.arrays:
         assert np.array_equal(a.arrays[k], b.arrays[k]), k
