@@ -225,4 +225,4 @@ def test_tasks_where_neither_policy_learned_are_named_not_dropped(tmp_path):
     assert paired.paired_deltas(summary)["at_floor"].isna().all()
     only_epoch0 = rep.summary.iloc[:1].assign(eval_epochs=[[0]], eval_success_pct=[[10.0]], trained_mean_pct=math.nan)
     assert math.isnan(paired.over_untrained(only_epoch0)
-                      [rep.summary.iloc[0]["policy"], rep.summary.iloc[0]["task"], int(rep.summary.iloc[0]["seed"])])
+                      [rep.summary.iloc[0]["policy"], rep.summary.iloc[0]["task"], int(rep.summary.iloc[0]["seed"]), 0])
