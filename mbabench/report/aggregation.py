@@ -11,6 +11,8 @@
                per-seed group means (seed k's group score = mean over tasks of seed k's top-5), and the
                bootstrap interval over the same per-seed group means.
 Std over seeds is the sample std (ddof=1); DP3 and the paper do not say which (protocol.md §6, §10.4).
+With runs on several demo sets (`demo_seed`) a task's replicates are its (training seed, demo set) runs, so
+its std spans both; docs/uncertainty.md says which sources each ± holds.
 """
 
 from __future__ import annotations
