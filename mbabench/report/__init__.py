@@ -84,7 +84,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
 
     `extra_summaries` (summary.parquet files, e.g. a study's committed one and those it reuses) add the runs
     they hold that have no run folder under `results` and, with `only_runs` (a set of (task, policy, profile,
-    seed)), are among those; a run folder wins over a summary row of the same run.
+    seed, demo_seed)), are among those; a run folder wins over a summary row of the same run.
     The summary written into `results` then holds both, so it alone can resume the record on another machine.
 
     `task_sets` (a study's labelled grids, the first the primary) add its endpoints: the paired statistics
