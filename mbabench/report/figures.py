@@ -276,10 +276,13 @@ def variance_bars(rows, out_stem: Path) -> list[Path]:
         ax.set_xticks(list(x), ["pooled" if r["level"] != "task" else task_title(r["task"]) for r in block],
                       rotation=30, ha="right", fontsize=7)
         ax.set_title(variance_quantity(block[0]), fontsize=9)
+        ax.set_ylim(bottom=0)
         ax.tick_params(axis="y", labelsize=7)
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].set_ylabel("variance (points²)", fontsize=8)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="upper center", ncol=4, frameon=False)
+    order = [*range(1, len(labels)), 0]  # the three components first, the binomial marker last
+    fig.legend([handles[i] for i in order], [labels[i] for i in order], fontsize=7, loc="upper center", ncol=4,
+               frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     return _save(fig, out_stem)

@@ -34,7 +34,7 @@ import numpy as np
 from mbabench.report.aggregation import METHODS, PAIRS, with_demo_seed
 from mbabench.report.stats import BOOTSTRAP_SEED
 
-N_BOOTSTRAP = 200  # parametric-bootstrap refits per fit (~25 ms each for 3 x 3 runs)
+N_BOOTSTRAP = 200  # parametric-bootstrap refits per fit (15-35 ms each for 3 x 3 runs: ~1 min for two tasks)
 COMPONENTS = ("demo", "seed", "residual")
 POOLED = "pooled"  # the task column of a fit over every task
 VARIANCE_COLUMNS = ("level", "task", "quantity", "policy", "base", "n_demo_sets", "n_seeds", "n_runs", "mean",
