@@ -161,7 +161,7 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     # Probing without cameras only works for experts that act on state (scripted); learned experts
     # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.
     env_kwargs = demo_env_kwargs(suite)
-    path = store_path(out, spec.id)
+    path = store_path(out, spec.id, seed)
     partial = PartialStore(path, {"format": 1, "task": spec.id, "episodes": int(episodes), "seed": int(seed),
                                   "filter": bool(filter_demos), "expert": agent_name,
                                   "suite_version": C.SUITE_VERSION[spec.suite], **env_kwargs})
@@ -282,7 +282,7 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
     todo: list[tuple[TaskSpec, int]] = []
     for spec in tasks:
         n = episodes or spec.num_demos
-        path = store_path(out, spec.id)
+        path = store_path(out, spec.id, seed)
         if not force and is_complete(path):
             _check_reusable(path, spec, n, seed, dexart_expert)
             shutil.rmtree(partial_path(path), ignore_errors=True)  # a kill between the store and this cleanup

@@ -4,7 +4,8 @@ A pair is (base, +MBA) = (DP3, DP3+MBA), (DP, DP+MBA), or a plug-in and its vari
 in the results by name (`default_pairs`); `mbabench report --pairs A:B` pairs any two policies instead, with
 the same statistics (the frames' `mba` column then holds B, the policy compared with the base A). Runs are
 matched on PAIR_KEY. Ours: Δ(task, seed) = top-5 of the +MBA run
-minus top-5 of the base run of the same task and seed, both evaluated on the same episodes (the same
+minus top-5 of the base run of the same task, training seed and demo set (never two runs trained on
+different demos: with several demo sets a task has a pair per seed and demo set), both evaluated on the same episodes (the same
 fixed reset seeds `eval.seed_base + k` and count, read from each run's config.json; a pair evaluated
 differently is left out and listed by `unpaired`); a task's Δ is the mean over the seeds both policies finished, with a
 bootstrap interval over those seeds (from 3 of them). Over tasks: the mean of the per-task Δ, a bootstrap interval over
@@ -27,7 +28,7 @@ from __future__ import annotations
 import math
 
 from mbabench.errors import MbabenchError
-from mbabench.report.aggregation import MBA_SUFFIX, PAIRS, method_name, paper_results, policy_order
+from mbabench.report.aggregation import MBA_SUFFIX, PAIRS, method_name, paper_results, policy_order, with_demo_seed
 from mbabench.report.stats import DECIMALS, TIE_POINTS, bootstrap_ci, outcome, over_tasks
 
 PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
@@ -43,8 +44,9 @@ ALL_TASKS = "all tasks"  # scope of a summary row over every task the source has
 SAME_TASKS = "our tasks"  # scope of the paper's summary row restricted to the tasks we ran
 
 
-# The columns a run of one policy is matched on with a run of the other: the same task and training seed.
-PAIR_KEY = ("task", "seed")
+# The columns a run of one policy is matched on with a run of the other: the same task, training seed and
+# demo set (two runs trained on different demos are never a pair).
+PAIR_KEY = ("task", "seed", "demo_seed")
 
 
 def pair_name(base: str, mba: str) -> str:
@@ -119,14 +121,15 @@ def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC
 
 
 def over_untrained(summary) -> dict:
-    """(policy, task, seed) -> the run's mean success after epoch 0 (`trained_mean_pct`) minus its epoch-0
-    score, in points (NaN when the run has no epoch-0 evaluation or none after it): how much training
+    """(policy, task, seed, demo seed) -> the run's mean success after epoch 0 (`trained_mean_pct`) minus its
+    epoch-0 score, in points (NaN when the run has no epoch-0 evaluation or none after it): how much training
     moved it at all."""
     out = {}
-    for r in summary.itertuples():
+    for r in with_demo_seed(summary).itertuples():
         epochs = list(r.eval_epochs)
-        out[(r.policy, *(getattr(r, c) for c in PAIR_KEY))] = (round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
-                                              if 0 in epochs else math.nan)  # NaN trained mean: NaN
+        out[(r.policy, *(getattr(r, c) for c in PAIR_KEY))] = (
+            round(float(r.trained_mean_pct - r.eval_success_pct[epochs.index(0)]), DECIMALS)
+            if 0 in epochs else math.nan)  # NaN trained mean: NaN
     return out
 
 
@@ -143,10 +146,12 @@ def at_floor(deltas) -> list[str]:
 
 
 def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
-    """(task, seed) -> base and +MBA `metric`, their evaluation sets, and whether those match (unknown counts as a match)."""
+    """(task, seed, demo seed) -> base and +MBA `metric`, their evaluation sets, and whether those match (unknown
+    counts as a match). The join is on all three: a pair never crosses demo sets."""
     import pandas as pd
 
     cols = [metric, "eval_set"]
+    summary = with_demo_seed(summary)
     a = summary[summary["policy"] == base].set_index(list(PAIR_KEY))[cols]
     b = summary[summary["policy"] == mba].set_index(list(PAIR_KEY))[cols]
     both = a.add_suffix("_base").join(b.add_suffix("_mba"), how="inner").rename(
@@ -157,13 +162,12 @@ def _pairs(summary, base: str, mba: str, metric: str = PRIMARY_METRIC):
 
 
 def unpaired(summary, pairs=None) -> list[str]:
-    """The (task, seed) pairs left out because the two runs were scored on different evaluation episodes."""
+    """The (task, seed, demo seed) pairs left out because the two runs were scored on different evaluation episodes."""
     out = []
     for base, mba in default_pairs(summary["policy"]) if pairs is None else pairs:
         both = _pairs(summary, base, mba)
-        for key, r in both[~both["same_eval"].astype(bool)].iterrows():
-            where = " ".join(f"{k} {v}" if k != "task" else str(v) for k, v in zip(PAIR_KEY, key))
-            out.append(f"{where}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
+        for (task, seed, demo), r in both[~both["same_eval"].astype(bool)].iterrows():
+            out.append(f"{task} seed {seed}{f' demo set {demo}' if demo else ''}: {base} on {r['eval_set_base']}, {mba} on {r['eval_set_mba']}")
     return out
 
 

@@ -55,7 +55,7 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None,
     `executor` names the executor in the worker log.
     """
     job = Job.from_json(job_json)
-    folder = RunKey(job.task, job.policy, job.profile, job.seed).folder(job.out)
+    folder = RunKey(job.task, job.policy, job.profile, job.seed, job.demo_seed).folder(job.out)
     with S.claim_lock(folder):
         st = S.read_state(folder)
         if st.status in ("done", "running"):
