@@ -47,7 +47,7 @@ BAD_INPUT = {
     "bench policy": (["bench", "policy", "--config", "smoke", "--batch", "-1", "--device", "cpu"], "--batch must be at least 1"),
     "bench train": (["bench", "train", "--steps", "0", "--demos", "{tmp}"], "must be >= 1"),
     "bench eval": (["bench", "eval", "--run", "{tmp}", "--episodes", "1"], "no checkpoint.pt"),
-    "sweep": (["sweep", "--tasks", "metaworld/reach", "--executor", "slurm"], "unknown executor 'slurm'"),
+    "sweep": (["sweep", "--tasks", "metaworld/reach", "--executor", "kubernetes"], "unknown executor 'kubernetes'"),
     "report": (["report", "--paper-only", "--format", "pdf"], "unknown format 'pdf'"),
     "export-demos": (["export-demos", "--tasks", "metaworld/reach", "--format", "hdf5", "--out", "{tmp}/x"],
                      "unknown --format 'hdf5'"),
