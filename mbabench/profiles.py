@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -64,15 +65,7 @@ class TrainingConfig:
     (the env clips them anyway; DP3 trains on the unclipped ones)"""
 
     def __post_init__(self):
-        # Checked here, before a run folder is touched: a run refused later would leave files behind.
-        for name in ("num_epochs", "batch_size", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise MbabenchError(f"training.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("max_train_episodes", "max_steps_per_epoch"):
-            if getattr(self, name) is not None and getattr(self, name) < 1:
-                raise MbabenchError(f"training.{name} must be >= 1 or none, got {getattr(self, name)}")
-        if self.lr <= 0 or self.lr_warmup_steps < 0 or self.num_workers < 0:
-            raise MbabenchError("training.lr must be > 0, training.lr_warmup_steps and training.num_workers >= 0")
+        # Choices here; numeric ranges in RANGES, checked when a profile is resolved (before a run folder is touched).
         from mbabench.precision import PRECISIONS
 
         if self.precision not in PRECISIONS:
@@ -104,10 +97,6 @@ class EvalConfig:
             raise MbabenchError(f"eval.protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}")
         if self.vector not in ("sync", "async"):
             raise MbabenchError(f"eval.vector must be sync or async, got {self.vector!r}")
-        if self.episodes < 1 or self.rollout_every < 1:
-            raise MbabenchError("eval.episodes and eval.rollout_every must be >= 1")
-        if self.video_episodes < 0 or self.video_size < 16 or self.video_size % 2:
-            raise MbabenchError("eval.video_episodes must be >= 0 and eval.video_size an even number >= 16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,6 +192,110 @@ def _parse(value: Any, typ: Any, path: str) -> Any:
     raise MbabenchError(f"override {path}={value!r}: expected {getattr(typ, '__name__', typ)}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The values a numeric setting may take (every element, for a tuple field); None passes where the
+    field allows it. Checked when a profile is resolved, so that no run starts that could not finish."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    integer: bool = False
+    even: bool = False
+
+    def check(self, path: str, value: Any) -> None:
+        for v in value if isinstance(value, tuple) else (value,):
+            if v is None or isinstance(v, (bool, str)):
+                continue
+            below = v <= self.low if self.low_open else v < self.low
+            above = v >= self.high if self.high_open else v > self.high
+            if not math.isfinite(v) or below or above or (self.even and v % 2):
+                what = f"every entry of {path}" if isinstance(value, tuple) else path
+                raise MbabenchError(f"{what} must be {self.describe()}, got {_shown(value)}")
+
+    def describe(self) -> str:
+        kind = ("an even integer" if self.even else "an integer") if self.integer else "a finite number"
+        low, high = _number(self.low), _number(self.high)
+        if self.high == math.inf:
+            return f"{kind} {'>' if self.low_open else '>='} {low}"
+        return f"{kind} in {'(' if self.low_open else '['}{low}, {high}{')' if self.high_open else ']'}"
+
+
+def _number(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+
+def _shown(value: Any) -> str:
+    return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+
+
+COUNT = Range(1, integer=True)          # epochs, episodes, widths, steps: at least one
+NON_NEGATIVE_INT = Range(0, integer=True)
+POSITIVE = Range(0, low_open=True)      # finite and > 0 (learning rate, eps, EMA warmup constants)
+NON_NEGATIVE = Range(0)
+FRACTION = Range(0, 1, high_open=True)  # Adam's betas: [0, 1)
+SEED = Range(0, 2**32 - 1, integer=True)
+
+# Every numeric field of a profile, by the dataclass that holds it (tests/test_profiles.py checks
+# that none is missing). Choices (precision, protocol, fusion, ...) are checked by the dataclasses.
+RANGES: dict[type, dict[str, Range]] = {
+    TrainingConfig: {"num_epochs": COUNT, "batch_size": COUNT, "lr": POSITIVE, "betas": FRACTION, "eps": POSITIVE,
+                     "weight_decay": NON_NEGATIVE, "lr_warmup_steps": NON_NEGATIVE_INT, "ema_power": POSITIVE,
+                     "ema_max_decay": Range(0, 1), "ema_inv_gamma": POSITIVE, "ema_update_after_step": NON_NEGATIVE_INT,
+                     "checkpoint_every": COUNT, "max_train_episodes": COUNT, "num_workers": NON_NEGATIVE_INT,
+                     "max_steps_per_epoch": COUNT},
+    EvalConfig: {"rollout_every": COUNT, "episodes": COUNT, "max_steps": COUNT, "num_points": COUNT, "seed_base": SEED,
+                 "video_episodes": NON_NEGATIVE_INT, "video_size": Range(16, integer=True, even=True)},
+    DP3Config: {"horizon": COUNT, "n_obs_steps": COUNT, "n_action_steps": COUNT, "encoder_output_dim": COUNT,
+                "state_mlp": COUNT},
+    DPConfig: {"horizon": COUNT, "n_obs_steps": COUNT, "n_action_steps": COUNT, "image_size": COUNT, "crop_size": COUNT},
+    MBAConfig: {"motion_embed_dim": COUNT, "train_sampling_steps": COUNT},
+    # the sinusoidal step embedding splits its width in sin/cos halves of at least two frequencies
+    UNetConfig: {"down_dims": COUNT, "kernel_size": COUNT, "n_groups": COUNT, "step_embed_dim": Range(4, integer=True, even=True),
+                 "blocks_per_level": COUNT, "mid_blocks": COUNT},
+    SchedulerConfig: {"num_train_timesteps": COUNT, "num_inference_steps": COUNT},
+}
+
+
+def check_profile(profile: Profile) -> Profile:
+    """Every field in its range, then the rules that tie fields together, in one place: the horizon
+    holds the observed frames and the executed chunk, the UNet can halve it, MBA's training chain has
+    the steps it samples, the evaluation seeds are valid seeds."""
+    _check_ranges(profile, "")
+    for name in ("dp3", "dp"):
+        c = getattr(profile, name)
+        if c.n_obs_steps > c.horizon:
+            raise MbabenchError(f"{name}.n_obs_steps ({c.n_obs_steps}) must be <= {name}.horizon ({c.horizon})")
+        if c.n_obs_steps - 1 + c.n_action_steps > c.horizon:
+            raise MbabenchError(f"{name}.n_action_steps ({c.n_action_steps}) must be <= {name}.horizon - "
+                                f"{name}.n_obs_steps + 1 ({c.horizon - c.n_obs_steps + 1}): the executed chunk starts at "
+                                "the newest observed frame and must end inside the predicted horizon")
+        factor = 2 ** (len(c.unet.down_dims) - 1)
+        if c.horizon % factor:
+            raise MbabenchError(f"{name}.horizon ({c.horizon}) must be divisible by {factor}: the UNet halves it "
+                                f"{len(c.unet.down_dims) - 1} time(s) ({name}.unet.down_dims has {len(c.unet.down_dims)} levels)")
+        steps = profile.mba.train_sampling_steps
+        if steps is not None and steps > c.scheduler.num_train_timesteps:
+            raise MbabenchError(f"mba.train_sampling_steps ({steps}) must be <= {name}.scheduler.num_train_timesteps "
+                                f"({c.scheduler.num_train_timesteps})")
+    e = profile.eval
+    if e.seed_base + e.episodes - 1 > SEED.high:
+        raise MbabenchError(f"eval.seed_base + eval.episodes - 1 ({e.seed_base + e.episodes - 1}) must be <= 2**32 - 1 "
+                            "(episode k resets with seed seed_base + k)")
+    return profile
+
+
+def _check_ranges(obj: Any, prefix: str) -> None:
+    rules = RANGES.get(type(obj), {})
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            _check_ranges(value, f"{prefix}{f.name}.")
+        elif f.name in rules:
+            rules[f.name].check(f"{prefix}{f.name}", value)
+
+
 def _apply(obj: Any, tree: dict, prefix: str) -> Any:
     """Apply a nested {field: value-or-subtree} to a dataclass with one `replace` per dataclass, so
     fields validated together (dp.image_size and dp.crop_size) can change together."""
@@ -222,6 +315,8 @@ def _apply(obj: Any, tree: dict, prefix: str) -> Any:
             raise MbabenchError(f"override {path}: is a section; set one of its fields ({', '.join(f.name for f in dataclasses.fields(current))})")
         else:
             changes[name] = _parse(sub, hints[name], path)
+            if name in RANGES.get(type(obj), {}):  # before the dataclass's own checks divide by it
+                RANGES[type(obj)][name].check(path, changes[name])
     return dataclasses.replace(obj, **changes)
 
 
@@ -247,7 +342,7 @@ def override_profile(profile: Profile, overrides: dict[str, Any] | None = None) 
         if isinstance(node.get(parts[-1]), dict):
             raise MbabenchError(f"override {path}: conflicts with an override of one of its fields")
         node[parts[-1]] = value
-    return _apply(profile, tree, "")
+    return check_profile(_apply(profile, tree, ""))
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, str]:

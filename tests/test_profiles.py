@@ -61,3 +61,66 @@ def test_a_config_written_before_a_behaviour_field_existed_loads_with_the_old_be
     assert old != PROFILES["cpu"]  # so `train` refuses to resume it under the new settings
     # a config written today keeps what it says
     assert profile_from_dict(json.loads(profile_json(PROFILES["cpu"]))) == PROFILES["cpu"]
+
+
+def _numeric_fields(cls, seen=None):
+    """(dataclass, field) for every int / float / tuple-of-numbers field under `cls`."""
+    import dataclasses
+    import typing
+
+    out = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        typ = hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            out += _numeric_fields(typ)
+            continue
+        leaves = {a for a in typing.get_args(typ) or (typ,) if a is not type(None) and a is not Ellipsis}
+        if leaves & {int, float} or (typing.get_origin(typ) is tuple and set(typing.get_args(typ)) & {int, float}):
+            out.append((cls, f.name))
+    return out
+
+
+def test_every_numeric_field_has_a_range():
+    from mbabench.profiles import RANGES, Profile
+
+    missing = [f"{cls.__name__}.{name}" for cls, name in _numeric_fields(Profile) if name not in RANGES.get(cls, {})]
+    assert _numeric_fields(Profile) and not missing, missing
+
+
+def test_the_committed_profiles_and_task_options_pass_the_checks():
+    from mbabench.profiles import check_profile, task_profile
+    from mbabench.tasks import select_tasks
+
+    for name, profile in PROFILES.items():
+        assert check_profile(profile) is profile
+        for spec in select_tasks(suite="all"):
+            task_profile(spec, name)
+
+
+@pytest.mark.parametrize("override,match", [
+    ({"training.lr": "nan"}, r"training.lr must be a finite number > 0, got nan"),
+    ({"training.lr": "inf"}, r"training.lr must be a finite number > 0"),
+    ({"training.betas": "[2,0.999]"}, r"every entry of training.betas must be a finite number in \[0, 1\)"),
+    ({"training.eps": "-1"}, r"training.eps must be a finite number > 0, got -1"),
+    ({"training.weight_decay": "-0.1"}, r"training.weight_decay must be a finite number >= 0"),
+    ({"training.ema_max_decay": "1.5"}, r"training.ema_max_decay must be a finite number in \[0, 1\]"),
+    ({"training.ema_inv_gamma": "0"}, r"training.ema_inv_gamma must be a finite number > 0"),
+    ({"dp3.n_action_steps": "100"}, r"dp3.n_action_steps \(100\) must be <= dp3.horizon - dp3.n_obs_steps \+ 1 \(15\)"),
+    ({"dp.n_obs_steps": "17"}, r"dp.n_obs_steps \(17\) must be <= dp.horizon \(16\)"),
+    ({"dp3.horizon": "14"}, r"dp3.horizon \(14\) must be divisible by 4"),
+    ({"dp3.unet.n_groups": "0"}, r"dp3.unet.n_groups must be an integer >= 1, got 0"),
+    ({"dp.unet.step_embed_dim": "6", "dp.unet.n_groups": "2"}, None),
+    ({"dp.unet.step_embed_dim": "5"}, r"dp.unet.step_embed_dim must be an even integer >= 4"),
+    ({"mba.train_sampling_steps": "101"}, r"mba.train_sampling_steps \(101\) must be <= dp3.scheduler.num_train_timesteps"),
+    ({"eval.seed_base": "4294967295", "eval.episodes": "2"}, r"eval.seed_base \+ eval.episodes - 1 \(4294967296\)"),
+    ({"eval.video_episodes": "-1"}, r"eval.video_episodes must be an integer >= 0"),
+    ({"dp3.state_mlp": "64,0"}, r"every entry of dp3.state_mlp must be an integer >= 1, got 64,0"),
+])
+def test_ranges_and_cross_field_rules(override, match):
+    if match is None:
+        resolve_profile("cpu", override)
+        return
+    with pytest.raises(MbabenchError, match=match) as e:
+        resolve_profile("cpu", override)
+    assert len(str(e.value).splitlines()) == 1
