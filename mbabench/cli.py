@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from mbabench.errors import MbabenchError
+from mbabench.io import check_writable_dir, check_writable_file
 
 # MuJoCo renders offscreen through EGL unless the user chose otherwise (docs/probe.md §2).
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -138,6 +139,7 @@ def train_expert_cmd(
         raise MbabenchError(f"{', '.join(given)}: for Adroit's VRL3 expert, not {spec.id}")
     if timesteps is not None and spec.suite != "dexart":
         raise MbabenchError(f"--timesteps is for DexArt's PPO expert, not {spec.id} (VRL3 takes --frames)")
+    check_writable_dir(out)
     if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
         from mbabench.demos.store import episode_actions
 
@@ -163,6 +165,8 @@ def eval_expert_cmd(
     from mbabench.tasks import get_task
 
     spec = get_task(task)
+    # before the episodes: the default file's folder (named after the resolved expert) lies under this one
+    check_writable_file(out) if out is not None else check_writable_dir(Path("results/experts") / spec.suite / spec.name)
     with console.status(f"{spec.id}: evaluating") as status:
         res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
                               progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
@@ -252,6 +256,7 @@ def bench_policy_cmd(
     from mbabench.io import write_json
     from mbabench.profiles import parse_overrides
 
+    check_writable_file(out) if out is not None else check_writable_dir(Path("runs/bench"))
     res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats,
                        overrides=parse_overrides(set_))
     r0 = res["rows"][0]
@@ -292,6 +297,7 @@ def bench_train_cmd(
     from mbabench.profiles import parse_overrides
     from mbabench.sweep.plan import parse_policies
 
+    check_writable_file(out or Path("runs/bench") / f"train_{profile}.json")
     res = bench_train(task, tuple(parse_policies(policies)), profile, steps, episodes, demos, device,
                       parse_overrides(set_))
     table = Table(title=f"bench train ({task}, {profile} profile, {steps} steps + {episodes} episodes)")
@@ -319,6 +325,7 @@ def bench_eval_cmd(
     from mbabench.io import write_json
     from mbabench.tasks import split_commas
 
+    check_writable_file(out or Path("runs/bench") / "eval.json")
     res = bench_eval(run, episodes, tuple(split_commas(modes)), device)
     table = Table(title=f"bench eval ({res['task']} {res['policy']}, {episodes} episodes)")
     for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched", "max |Δ return|"):
@@ -390,6 +397,7 @@ def sweep_cmd(
         _print_plan(plan, progress, estimate(plan, workers=workers if executor == "local" else 1, progress=progress),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
+    check_writable_dir(plan.out)
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
                         gpus_per_run=gpus_per_run, console=console, logger=logger)

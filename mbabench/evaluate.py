@@ -328,7 +328,7 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
 
     from mbabench.checkpoint import load_ema_policy
     from mbabench.devices import resolve_device
-
+    from mbabench.io import check_writable_dir
     from mbabench.profiles import override_profile
 
     folder = Path(folder)
@@ -340,6 +340,8 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     if not (folder / C.RUN_CHECKPOINT).exists():
         raise MbabenchError(f"{folder}: no {C.RUN_CHECKPOINT} (not a run folder, or training has not checkpointed yet)")
     dev = resolve_device(device)
+    if video:
+        check_writable_dir(folder / C.RUN_VIDEOS)  # before the episodes are run
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
     config = override_profile(profile, overrides).eval
     config = config if protocol is None else dc.replace(config, protocol=protocol)

@@ -1,7 +1,13 @@
-"""Atomic writes: a crash leaves either the old file or the new one, never half of either."""
+"""Atomic writes: a crash leaves either the old file or the new one, never half of either.
+
+A write refused by the system (read-only file system, no space left, no permission) is a one-line
+error naming the path (`write_error`); `check_writable_dir` tries an output folder before hours of
+work go into filling it.
+"""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -9,6 +15,59 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
+
+# The system's refusals of a write, in the words the one-line error uses.
+WRITE_REFUSALS = {errno.EROFS: "read-only file system", errno.ENOSPC: "no space left on the device",
+                  errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
+                  errno.EDQUOT: "disk quota exceeded", errno.EFBIG: "file too large"}
+
+
+def write_error(path: Path | str, e: OSError):
+    """The MbabenchError for an OSError met writing `path`, or None when it is not a write refusal."""
+    from mbabench.errors import MbabenchError
+
+    reason = WRITE_REFUSALS.get(e.errno)
+    return MbabenchError(f"cannot write {path}: {reason}") if reason else None
+
+
+@contextmanager
+def refused_writes(path: Path | str) -> Iterator[None]:
+    """Turn a write refusal inside the block into a one-line error naming `path` (other errors pass)."""
+    try:
+        yield
+    except OSError as e:
+        error = write_error(path, e)
+        if error is None:
+            raise
+        raise error from None
+
+
+def check_writable_dir(path: Path | str) -> Path:
+    """Refuse an output folder this process cannot write in, creating nothing: a probe file is made and
+    removed in `path`, or in its nearest existing parent when `path` does not exist yet."""
+    from mbabench.errors import MbabenchError
+
+    path = Path(path)
+    existing = next(p for p in (path.absolute(), *path.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise MbabenchError(f"cannot write {path}: {existing} is a file, not a folder")
+    with refused_writes(path):
+        fd, probe = tempfile.mkstemp(prefix=".mbabench-write-check.", dir=existing)
+        os.close(fd)
+        os.unlink(probe)
+    return path
+
+
+def check_writable_file(path: Path | str) -> Path:
+    """Refuse a file output that is a folder or whose folder cannot be written (creating nothing)."""
+    from mbabench.errors import MbabenchError
+
+    path = Path(path)
+    if path.is_dir():
+        raise MbabenchError(f"{path} is a folder: give a file path")
+    check_writable_dir(path.parent)
+    return path
 
 
 @contextmanager
@@ -24,29 +83,31 @@ def atomic_path(path: Path | str, suffix: str = "", folder: bool = False) -> Ite
     if folder and path.exists() and not path.is_dir():
         raise MbabenchError(f"{path} is a file, not a folder")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        with refused_writes(path):
+            path.parent.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):
         raise MbabenchError(f"cannot write {path}: a file stands where a folder of its path should be") from None
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    tmp_path.unlink()  # the writer creates it (a file or a folder)
-    try:
-        yield tmp_path
-        if folder and path.is_dir() and not path.is_symlink():
-            # os.replace cannot overwrite a non-empty folder: move the old one aside first.
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(path, old)
-            os.replace(tmp_path, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp_path, path)
-    finally:
-        if tmp_path.is_dir():
-            shutil.rmtree(tmp_path, ignore_errors=True)
-        elif tmp_path.exists():
-            tmp_path.unlink()
+    with refused_writes(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+        os.close(fd)
+        tmp_path = Path(tmp)
+        tmp_path.unlink()  # the writer creates it (a file or a folder)
+        try:
+            yield tmp_path
+            if folder and path.is_dir() and not path.is_symlink():
+                # os.replace cannot overwrite a non-empty folder: move the old one aside first.
+                old = path.with_name(f".{path.name}.old")
+                shutil.rmtree(old, ignore_errors=True)
+                os.replace(path, old)
+                os.replace(tmp_path, path)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp_path, path)
+        finally:
+            if tmp_path.is_dir():
+                shutil.rmtree(tmp_path, ignore_errors=True)
+            elif tmp_path.exists():
+                tmp_path.unlink()
 
 
 def ensure_dir(path: Path | str) -> Path:
@@ -55,7 +116,8 @@ def ensure_dir(path: Path | str) -> Path:
 
     path = Path(path)
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        with refused_writes(path):
+            path.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):
         # name the file in the way: `path` itself or one of its parents
         blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), path)

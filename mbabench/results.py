@@ -18,6 +18,7 @@ A run is one (task, policy, profile, seed). Its folder is named by that key, nev
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -98,13 +99,41 @@ class RunResult:
 
     @classmethod
     def read(cls, folder: Path | str) -> "RunResult":
-        raw = read_json(Path(folder) / C.RUN_RESULT)
-        names = {f.name for f in dataclasses.fields(cls)}
-        optional = {f.name for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
-        missing = names - optional - set(raw)
+        """The run's result.json, checked against the schema (field types, finite numbers) and
+        against the folder it lives in (a run folder is named by its key): a bad file is an error naming it."""
+        path = Path(folder) / C.RUN_RESULT
+        raw = read_json(path)
+        if not isinstance(raw, dict):
+            raise MbabenchError(f"{path}: not a run result (a JSON {type(raw).__name__}, not an object)")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        missing = {n for n, f in fields.items() if f.default is dataclasses.MISSING} - set(raw)
         if missing:
-            raise MbabenchError(f"{folder}/{C.RUN_RESULT}: missing field(s) {', '.join(sorted(missing))}")
-        return cls(**{k: raw[k] for k in names if k in raw})
+            raise MbabenchError(f"{path}: missing field(s) {', '.join(sorted(missing))}")
+        for name, f in fields.items():
+            if name in raw and not _has_type(raw[name], f.type):
+                raise MbabenchError(f"{path}: field {name} is {raw[name]!r}, expected {f.type}")
+            if f.type == "float" and name in raw and not math.isfinite(raw[name]):
+                raise MbabenchError(f"{path}: field {name} is {raw[name]!r}, expected a finite number")
+        result = cls(**{k: raw[k] for k in fields if k in raw})
+        result._check_folder(Path(folder), path)
+        return result
+
+    def _check_folder(self, folder: Path, path: Path) -> None:
+        """A result.json copied into another run's folder would be reported as that run: refuse it."""
+        if "/" not in self.task:
+            raise MbabenchError(f"{path}: task {self.task!r} is not a suite/name task id")
+        key = RunKey(self.task, self.policy, self.profile, self.seed)
+        expected = key.folder("").parts
+        if folder.name.startswith("seed") and folder.parts[-len(expected):] != expected:
+            raise MbabenchError(f"{path}: holds the result of {key}, not of the run folder it is in")
+
+
+_JSON_TYPES = {"str": (str,), "int": (int,), "float": (int, float)}
+
+
+def _has_type(value, annotation: str) -> bool:
+    """A JSON value against a field annotation of RunResult (`str`, `int`, `float`; bools are not numbers)."""
+    return isinstance(value, _JSON_TYPES[annotation]) and not isinstance(value, bool)
 
 
 HARDWARE_NOT_RECORDED = "not recorded"  # a run's (or a sitting's) hardware from before it was recorded
@@ -163,12 +192,37 @@ def read_table(folder: Path | str, name: str):
     columns = {C.RUN_TRAIN_LOG: TRAIN_LOG_COLUMNS, C.RUN_EVALS: EVAL_COLUMNS, C.RUN_EPISODES: EPISODE_COLUMNS,
                C.RUN_MOTION: MOTION_COLUMNS}[name]
     path = Path(folder) / name
+    empty = pd.DataFrame({c: pd.Series(dtype=t if t not in ("str", "list") else "object") for c, t in columns.items()})
     if not path.exists():
-        return pd.DataFrame({c: pd.Series(dtype=t if t not in ("str", "list") else "object") for c, t in columns.items()})
+        return empty
+    if not path.is_file():
+        raise MbabenchError(f"{path}: a folder, not a Parquet file")
     try:
-        return pd.read_parquet(path)
+        df = pd.read_parquet(path)
     except Exception as e:
         raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__})") from None
+    if len(df) == 0:  # a log appended with no rows has no columns either
+        return empty
+    check_columns(df, columns, path)
+    return df
+
+
+def check_columns(df, columns: dict[str, str], path: Path | str) -> None:
+    """Refuse a table that lacks a column of `columns` (OPTIONAL_COLUMNS aside) or holds one of the wrong
+    kind (text where numbers belong, ...), naming the file and the column."""
+    import pandas as pd
+
+    missing = [c for c in columns if c not in df.columns and c not in OPTIONAL_COLUMNS]
+    if missing:
+        raise MbabenchError(f"{path}: missing column(s) {', '.join(missing)}")
+    for c, kind in columns.items():
+        if c not in df.columns or df[c].isna().all():
+            continue
+        ok = {"int64": pd.api.types.is_integer_dtype, "float64": pd.api.types.is_numeric_dtype,
+              "str": lambda s: s.dropna().map(lambda v: isinstance(v, str)).all(),
+              "list": lambda s: s.dropna().map(lambda v: hasattr(v, "__len__") and not isinstance(v, str)).all()}[kind]
+        if not ok(df[c]) or (kind != "str" and pd.api.types.is_bool_dtype(df[c])):
+            raise MbabenchError(f"{path}: column {c} holds {df[c].dtype} values, expected {kind}")
 
 
 def code_version() -> str:

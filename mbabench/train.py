@@ -14,6 +14,7 @@ exactly the losses the uninterrupted run would have.
 from __future__ import annotations
 
 import copy
+import math
 import time
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
-from mbabench.io import read_json, torch_load, torch_save, write_json
+from mbabench.io import check_writable_dir, read_json, torch_load, torch_save, write_json
 from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
@@ -71,9 +72,11 @@ def _save_checkpoint(path: Path, state: dict) -> None:
 
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
               overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True,
-              logger: str = "none") -> Path:
+              logger: str = "none", overwrite: bool = False) -> Path:
     """Train (or resume, or return if already done) one run; returns its folder.
 
+    `resume=False` discards an unfinished run's progress; a finished run (result.json) is discarded
+    only with `overwrite` as well, and only once the new run's settings, demos and device are known good.
     `logger` (none, tensorboard, wandb) mirrors the Parquet logs and the rollout videos to an
     experiment tracker in the run folder (`mbabench.tracking`).
     """
@@ -91,6 +94,10 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     folder = results.run_dir(out, spec.id, policy, profile, seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
     done = results.is_done(folder)
+    if done and not resume and not overwrite:
+        raise MbabenchError(f"{folder} holds a finished run ({C.RUN_RESULT}); --no-resume keeps it: add --overwrite "
+                            "to discard it and train again, or give another --out")
+    check_writable_dir(folder)
     config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
     # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
@@ -199,6 +206,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             epoch_time = time.time() - t0
             wall += epoch_time
             means = {k: v / max(n_batches, 1) for k, v in sums.items()}
+            if not math.isfinite(means["loss"]):  # the per-step losses are already summed on the host: no extra sync
+                raise MbabenchError(f"{folder}: the training loss became {means['loss']} in epoch {epoch} (step {step}); "
+                                    "the run is stopped (no result written): lower training.lr or check the demos")
             train_row = {"epoch": epoch, "step": step, **means, "lr": lr_scheduler.get_last_lr()[0],
                          "epoch_time_s": epoch_time, "wall_time_s": wall}
             results.append_train_log(folder, [train_row])

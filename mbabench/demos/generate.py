@@ -27,6 +27,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.demos.store import is_complete, store_path, write_store
 from mbabench.errors import MbabenchError
+from mbabench.io import check_writable_dir
 from mbabench.tasks import TaskSpec
 
 MAX_ATTEMPTS_PER_DEMO = 20  # give up on a task after 20 x episodes attempts (a broken expert, not bad luck)
@@ -276,6 +277,8 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
             reports[spec.id] = TaskReport(task=spec.id, status="skipped")
             continue
         todo.append((spec, n))
+    if todo:
+        check_writable_dir(out)  # before hours of episodes
 
     columns = (TextColumn("{task.description:<34}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("attempts {task.fields[attempts]}"), TimeElapsedColumn())

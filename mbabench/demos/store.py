@@ -179,7 +179,20 @@ class DemoStore:
                 if name not in integrity:
                     raise MbabenchError(f"{self.path}: {name} is not in the store's integrity record (added after writing?)")
                 verify_array(self.path, name, arr, data[k], integrity[name])
+            self._check_finite(k, arr)
             self.arrays[k] = arr
+
+    def _check_finite(self, key: str, arr: np.ndarray) -> None:
+        """A NaN or inf in a demo trains to a NaN loss or a normalizer of NaNs: refuse it at load, naming
+        the array and the first episode that holds one."""
+        if not np.issubdtype(arr.dtype, np.floating) or np.isfinite(arr.sum(dtype=np.float64)):
+            return  # a float64 sum of finite demo values stays finite: one pass, no temporary array
+        bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
+        step = int(np.argmax(bad))
+        episode = int(np.searchsorted(self.episode_ends, step, side="right"))
+        raise MbabenchError(f"{self.path}: data/{key} holds NaN or inf values ({int(bad.sum())} step(s), the first in "
+                            f"episode {episode} at its step {step - self.episode_slice(episode).start}); "
+                            f"{_regenerate_hint(self.path)}")
 
     @property
     def num_episodes(self) -> int:

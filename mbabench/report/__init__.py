@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mbabench.errors import MbabenchError
-from mbabench.io import ensure_dir, write_parquet, write_text
+from mbabench.io import check_writable_dir, ensure_dir, write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
                                          SUMMARY_COLUMNS, aggregate, compute, group_members, paper_aggregate, paper_results, read_summary,
                                          run_folders, summarize, summarize_run)
@@ -93,7 +93,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     if paper_only:
         ours_note = None
         ours, note, task_note, paper = None, PAPER_STD_NOTE, PAPER_TASK_NOTE, paper_aggregate()
-        out = ensure_dir(out if out is not None else Path("results/report"))
+        out = check_writable_dir(ensure_dir(out if out is not None else Path("results/report")))
         write_parquet(paper, out / "aggregate.parquet")  # the paper's numbers in our aggregate layout
         files.append(out / "aggregate.parquet")
     else:
@@ -106,6 +106,8 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
             results = Path(results)
             summary = summarize(results, profile)
         out = ensure_dir(out if out is not None else results / "report")  # before anything is written
+        check_writable_dir(results)
+        check_writable_dir(out)
         if from_summary is None:
             write_parquet(summary, results / "summary.parquet")
             files.append(results / "summary.parquet")

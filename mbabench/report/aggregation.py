@@ -24,7 +24,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.report.stats import bootstrap_ci, mean_std_ci
-from mbabench.results import HARDWARE_NOT_RECORDED, RunResult, read_table, top_k_mean
+from mbabench.results import HARDWARE_NOT_RECORDED, RunResult, check_columns, read_table, top_k_mean
 from mbabench.tasks import all_tasks
 
 METHODS = {"dp3": "DP3", "dp3_mba": "DP3+MBA", "dp": "DP", "dp_mba": "DP+MBA"}  # the paper's column order
@@ -39,6 +39,10 @@ SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "top5_pct", "final_pct", "trained_mean_pct", "best_pct",
                    "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "eval_set",
                    "motion_translation_cm", "motion_rotation_deg", "protocol", "eval_epochs", "eval_success_pct", "hardware")
+_TEXT = ("task", "suite", "group", "policy", "profile", "code_version", "eval_set", "protocol", "hardware")
+_INTEGER = ("seed", "best_epoch", "n_evals", "epochs", "suite_version")
+SUMMARY_TYPES = {c: "str" if c in _TEXT else "int64" if c in _INTEGER else "list" if c.startswith("eval_") else "float64"
+                 for c in SUMMARY_COLUMNS}  # what a --from-summary file is checked against
 # trained_mean_pct: mean success over the evaluations after epoch 0 (the untrained policy's score left out):
 # a less noisy metric than top-5 when a run has few evaluations (the paired statistics' sensitivity check).
 # eval_*: the run's learning curve (every evaluation's epoch and success %), for the per-run table.
@@ -162,6 +166,10 @@ def read_summary(path: Path | str, profile: str | None = None):
         raise MbabenchError(f"{path}: not a report summary (missing column(s) {', '.join(missing)})")
     if df.empty:
         raise MbabenchError(f"{path}: no runs in it")
+    check_columns(df, SUMMARY_TYPES, path)
+    for c in ("top5_pct", "final_pct", "best_pct", "wall_time_s"):
+        if not np.isfinite(df[c].to_numpy(dtype=float)).all():
+            raise MbabenchError(f"{path}: column {c} holds a non-finite value")
     df = pd.DataFrame(df, columns=list(SUMMARY_COLUMNS))
     for col in ("eval_epochs", "eval_success_pct"):  # Parquet gives arrays back; the summary holds lists
         df[col] = df[col].map(list)
