@@ -194,7 +194,10 @@ def train_cmd(
     out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k>"),
     demos: Path = typer.Option(Path("data"), help="demo folder holding <suite>/<task>.zarr"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="override a profile field, e.g. --set training.num_epochs=3 (repeatable)"),
-    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards it and starts over"),
+    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards an unfinished "
+                                           "run's progress and starts over"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="with --no-resume: also discard a finished run (its "
+                                   "result.json, logs and checkpoint), once the new run's settings and demos are checked"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
     progress: bool = typer.Option(True, help="show a progress bar"),
     logger: str = typer.Option("none", help="also log to an experiment tracker: none, tensorboard or wandb (offline "
@@ -206,7 +209,7 @@ def train_cmd(
     from mbabench.train import train_run
 
     folder = train_run(task, policy, seed, profile=profile, out=out, demos=demos, overrides=parse_overrides(set_),
-                       resume=resume, device=device, progress=progress, logger=logger)
+                       resume=resume, device=device, progress=progress, logger=logger, overwrite=overwrite)
     r = RunResult.read(folder)
     console.print(f"{r.task} {r.policy} seed {r.seed}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")

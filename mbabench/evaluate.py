@@ -49,7 +49,7 @@ import torch
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.profiles import EvalConfig
+from mbabench.profiles import PROTOCOLS, EvalConfig
 from mbabench.tasks import TaskSpec
 
 
@@ -337,6 +337,8 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     others = [k for k in (overrides or {}) if not k.startswith("eval.")]
     if others:
         raise MbabenchError(f"eval --set changes evaluation settings only (eval.*), not {', '.join(others)}")
+    if protocol is not None and protocol not in PROTOCOLS:  # before the checkpoint is loaded
+        raise MbabenchError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     if not (folder / C.RUN_CHECKPOINT).exists():
         raise MbabenchError(f"{folder}: no {C.RUN_CHECKPOINT} (not a run folder, or training has not checkpointed yet)")
     dev = resolve_device(device)

@@ -144,6 +144,8 @@ def read_json(path: Path | str) -> Any:
         return json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise MbabenchError(f"file not found: {path}") from None
+    except IsADirectoryError:
+        raise MbabenchError(f"{path} is a folder, not a JSON file") from None
     except UnicodeDecodeError:
         raise MbabenchError(f"{path}: corrupt JSON (not UTF-8 text)") from None
     except json.JSONDecodeError as e:

@@ -93,6 +93,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     check_logger(logger)
     folder = results.run_dir(out, spec.id, policy, profile, seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
+    if overwrite and resume:
+        raise MbabenchError("--overwrite discards a finished run to train it again: give it with --no-resume")
     done = results.is_done(folder)
     if done and not resume and not overwrite:
         raise MbabenchError(f"{folder} holds a finished run ({C.RUN_RESULT}); --no-resume keeps it: add --overwrite "

@@ -19,14 +19,20 @@ def test_no_resume_with_missing_demos_keeps_the_finished_run(toy_demos, toy_env,
     folder = train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos, overrides=FAST,
                        progress=False)
     before = {name: (folder / name).read_bytes() for name in KEPT}
-    with pytest.raises(MbabenchError, match="mbabench generate-demos --tasks metaworld/drawer-open"):
-        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=tmp_path / "no-demos",
+    with pytest.raises(MbabenchError, match="holds a finished run .* add --overwrite"):
+        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
                   overrides=FAST, resume=False, progress=False)
     assert {name: (folder / name).read_bytes() for name in KEPT} == before
-    with pytest.raises(MbabenchError, match="unknown device 'tpu'"):
-        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
-                  overrides=FAST, resume=False, device="tpu", progress=False)
+    with pytest.raises(MbabenchError, match="mbabench generate-demos --tasks metaworld/drawer-open"):
+        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=tmp_path / "no-demos",
+                  overrides=FAST, resume=False, overwrite=True, progress=False)
     assert {name: (folder / name).read_bytes() for name in KEPT} == before
+    for bad, match in ((dict(device="tpu"), "unknown device 'tpu'"),
+                       (dict(overrides={**FAST, "dp3.n_action_steps": "100"}), "dp3.n_action_steps .100. must be <=")):
+        with pytest.raises(MbabenchError, match=match):
+            train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
+                      resume=False, overwrite=True, progress=False, **{"overrides": FAST, **bad})
+        assert {name: (folder / name).read_bytes() for name in KEPT} == before
 
 
 def test_a_negative_seed_is_a_one_line_error(tmp_path):
