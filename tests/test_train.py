@@ -140,3 +140,19 @@ def test_max_steps_per_epoch_caps_the_batches_of_every_epoch(toy_demos, toy_env,
     folder = train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path, demos=toy_demos,
                        overrides={**FAST, "training.max_steps_per_epoch": "2"}, progress=False)
     assert results.read_table(folder, C.RUN_TRAIN_LOG)["step"].tolist() == [2, 4, 6]
+
+
+def test_a_non_finite_loss_stops_the_run_without_a_result(toy_demos, toy_env, tmp_path, monkeypatch):
+    real = mbabench.train.build_task_policy
+
+    def diverging(*args, **kwargs):  # a policy whose loss turns NaN, as a diverged run's does
+        model = real(*args, **kwargs)
+        compute = model.compute_loss
+        model.compute_loss = lambda batch: {k: v * float("nan") for k, v in compute(batch).items()}
+        return model
+
+    monkeypatch.setattr(mbabench.train, "build_task_policy", diverging)
+    with pytest.raises(MbabenchError, match=r"the training loss became nan in epoch 0 \(step \d+\); the run is stopped"):
+        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos, progress=False)
+    folder = results.run_dir(tmp_path / "runs", "metaworld/drawer-open", "dp3", "smoke", 0)
+    assert not results.is_done(folder) and not (folder / C.RUN_TRAIN_LOG).exists()

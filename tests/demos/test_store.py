@@ -78,3 +78,14 @@ def test_train_cli_refuses_a_store_with_a_deleted_action_chunk(tmp_path):
     assert len(lines) == 1 and "data/action is damaged" in lines[0], r.stderr
     assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").rglob("*.json"))
     assert path == store_path(tmp_path / "data", "metaworld/drawer-open")
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_store_with_non_finite_values_is_refused_naming_the_array_and_episode(tmp_path, value):
+    episodes = _episodes(3, length=10)
+    episodes[2]["state"][4, 1] = value
+    path = write_store(store_path(tmp_path, "metaworld/reach"), episodes, {"task": "metaworld/reach"})
+    with pytest.raises(MbabenchError, match=r"data/state holds NaN or inf values \(1 step\(s\), the first in episode 2 "
+                                            r"at its step 4\)"):
+        DemoStore(path)
+    assert DemoStore(path, keys=("action",)).num_episodes == 3  # only the arrays a reader loads are checked
