@@ -112,7 +112,7 @@ def load_ema_policy(folder: Path, device: torch.device):
 
     config = read_json(folder / C.RUN_CONFIG)
     try:
-        profile = profile_from_dict(config["profile"])
+        profile = profile_from_dict(config["profile"], source=folder / C.RUN_CONFIG)
         spec, policy_id = get_task(config["task"]), config["policy"]
     except (KeyError, TypeError):
         raise MbabenchError(f"{folder / C.RUN_CONFIG}: not a run configuration (it needs task, policy and profile)") from None

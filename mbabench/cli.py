@@ -390,6 +390,7 @@ def sweep_cmd(
     first = grids[0][0]
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
                 tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
+    check_writable_dir(plan.out)  # a dry run checks what the real one would
     if dry_run:
         from mbabench.sweep.progress import plan_progress
 
@@ -400,7 +401,6 @@ def sweep_cmd(
         _print_plan(plan, progress, estimate(plan, workers=workers if executor == "local" else 1, progress=progress),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
-    check_writable_dir(plan.out)
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
                         gpus_per_run=gpus_per_run, console=console, logger=logger)

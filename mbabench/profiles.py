@@ -382,14 +382,18 @@ def _dotted(tree: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def profile_from_dict(raw: dict) -> Profile:
-    """Rebuild a profile from its config.json form (values re-checked through the override parser);
-    fields the stored profile predates take their `LEGACY_DEFAULTS` value."""
-    base = resolve_profile(raw["name"])
-    flat = _dotted({k: v for k, v in raw.items() if k != "name"})
-    for key, value in LEGACY_DEFAULTS.items():
-        flat.setdefault(key, value)
-    return resolve_profile(base.name, flat)
+def profile_from_dict(raw: dict, source: Path | str | None = None) -> Profile:
+    """Rebuild a profile from its config.json form (values re-checked through the override parser and
+    the ranges); fields the stored profile predates take their `LEGACY_DEFAULTS` value. A refused
+    value's error names `source`, the file it came from."""
+    try:
+        base = resolve_profile(raw["name"])
+        flat = _dotted({k: v for k, v in raw.items() if k != "name"})
+        for key, value in LEGACY_DEFAULTS.items():
+            flat.setdefault(key, value)
+        return resolve_profile(base.name, flat)
+    except MbabenchError as e:
+        raise MbabenchError(f"{source}: {e}") if source is not None else e from None
 
 
 def task_profile(spec: "TaskSpec", profile: str, overrides: dict | None = None) -> Profile:
@@ -417,7 +421,7 @@ def stored_profile_differences(folder: Path | str, wanted: Profile) -> list[str]
     saved = read_json(path)
     if not isinstance(saved, dict) or not isinstance(saved.get("profile"), dict):
         raise MbabenchError(f"{path}: not a run configuration (no profile); pass --no-resume to start the run over")
-    return profile_differences(profile_from_dict(saved["profile"]), wanted)
+    return profile_differences(profile_from_dict(saved["profile"], source=path), wanted)
 
 
 def profile_json(profile: Profile) -> str:

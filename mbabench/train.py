@@ -41,11 +41,15 @@ def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, 
     if not path.exists():
         raise MbabenchError(f"no demos for {spec.id} at {path}; generate them with "
                             f"`mbabench generate-demos --tasks {spec.id} --out {demos}`")
-    return DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
-                       n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
-                       with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color,
-                       motion_lead=MOTION_LEAD[profile.mba.motion_window],
-                       action_bounds=C.ACTION_BOUNDS if profile.training.clip_actions else None)
+    dataset = DemoDataset(path, obs_keys=policy.obs_keys, horizon=policy.horizon, n_obs_steps=policy.n_obs_steps,
+                          n_action_steps=policy.n_action_steps, split="train", max_train_episodes=profile.training.max_train_episodes,
+                          with_object_motion=uses_object_motion(policy_id), use_pc_color=profile.dp3.use_pc_color,
+                          motion_lead=MOTION_LEAD[profile.mba.motion_window],
+                          action_bounds=C.ACTION_BOUNDS if profile.training.clip_actions else None)
+    held = dataset.store.attrs.get("task", spec.id)  # DP3's own stores do not say
+    if held != spec.id:
+        raise MbabenchError(f"{path} holds demos of {held}, not {spec.id}")
+    return dataset
 
 
 @torch.no_grad()

@@ -56,6 +56,18 @@ def _store(data: Path, nan_action: bool = False) -> None:
     write_store(store_path(data, TASK), episodes, {"task": TASK})
 
 
+def _store_as(ws: Path, task: str) -> str:
+    """A demo folder whose store for `task` holds another task's demos (copied under the wrong name)."""
+    import shutil
+
+    from mbabench.demos.store import store_path
+
+    data = ws / "renamed"
+    if not data.exists():
+        shutil.copytree(store_path(ws / "data", TASK), store_path(data, task))
+    return str(data)
+
+
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory) -> Path:
     ws = tmp_path_factory.mktemp("ws")
@@ -118,6 +130,16 @@ def _evals_text_column(folder: Path) -> None:
 
     df = pd.read_parquet(folder / C.RUN_EVALS)
     df.assign(success_rate=df["success_rate"].map(str)).to_parquet(folder / C.RUN_EVALS)
+
+
+def _evals_nan_rate(folder: Path) -> None:
+    import pandas as pd
+
+    pd.read_parquet(folder / C.RUN_EVALS).assign(success_rate=float("nan")).to_parquet(folder / C.RUN_EVALS)
+
+
+def _config_nan_lr(folder: Path) -> None:
+    (folder / C.RUN_CONFIG).write_text((folder / C.RUN_CONFIG).read_text().replace('"lr": 0.0001', '"lr": NaN'))
 
 
 def _result_in_another_folder(folder: Path) -> None:
@@ -260,6 +282,12 @@ CASES = [
     Case("eval-protocol", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --protocol dp4", "dp4"),
     Case("eval-corrupt-checkpoint", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --device cpu", "checkpoint"),
     Case("eval-config", "eval --run {dmg} --device cpu", "not a run configuration", setup=dmg_run(_not_a_run_config)),
+    Case("eval-config-nan", "eval --run {dmg} --device cpu", r"config.json: training.lr must be a finite number",
+         setup=dmg_run(_config_nan_lr)),
+    Case("train-config-nan", f"train {T} --out {{dmg}} --demos {{ws}}/data", r"config.json: training.lr must be a finite",
+         setup=dmg(_config_nan_lr)),
+    Case("train-store-of-another-task", "train --task metaworld/reach --policy dp3 --profile smoke --demos {dmg} --device cpu",
+         "holds demos of metaworld/drawer-open, not metaworld/reach", setup=lambda ws: _store_as(ws, "metaworld/reach")),
     Case("eval-video-rofs", f"eval --run {{ws}}/ro/{TASK}/dp3/smoke/seed0 --video --device cpu", "cannot write .*read-only",
          setup=lambda ws: str(_finished_run(ws / "ro") if not RUN.folder(ws / "ro").exists() else ""), fault=ROFS),
     # sweep
@@ -303,6 +331,8 @@ CASES = [
     Case("report-evals-column", "report --results {dmg}", "evals.parquet: missing column.*success_rate",
          setup=dmg(_evals_missing_a_column)),
     Case("report-evals-text", "report --results {dmg}", "evals.parquet: column success_rate", setup=dmg(_evals_text_column)),
+    Case("report-evals-nan", "report --results {dmg}", r"evals.parquet: success_rate holds nan, expected success rates",
+         setup=dmg(_evals_nan_rate)),
     Case("report-profile", "report --results {ws}/results --profile paper", "paper"),
     Case("report-study", "report --study nosuch", "nosuch"),
     Case("report-out-under-file", "report --results {ws}/results --out {ws}/a-file/rep", "a-file is a file"),

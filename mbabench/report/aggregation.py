@@ -70,6 +70,9 @@ def summarize_run(folder: Path) -> dict:
     if len(evals):
         evals = evals.sort_values("epoch", kind="stable")
         rates = evals["success_rate"].to_numpy(dtype=float)
+        if not ((rates >= 0) & (rates <= 1)).all():  # NaN fails too
+            raise MbabenchError(f"{Path(folder) / C.RUN_EVALS}: success_rate holds {rates[~((rates >= 0) & (rates <= 1))][0]}, "
+                                "expected success rates in [0, 1]")
         top5, final = top_k_mean(rates, 5), float(rates[-1])
         best_i = int(np.argmax(rates))  # first occurrence of the max
         best, best_epoch, n_evals = float(rates[best_i]), int(evals["epoch"].iloc[best_i]), len(rates)

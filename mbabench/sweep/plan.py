@@ -50,6 +50,10 @@ def parse_policies(value: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+MAX_SEED = 2**32 - 1  # what `train --seed` takes
+MAX_SEEDS = 1000  # seeds one --seeds may name (the paper's protocol uses 3)
+
+
 def parse_seeds(value: str | None) -> list[int]:
     """`0,1,2` or a range `0-2` -> [0, 1, 2]. The paper's protocol uses seeds 0, 1, 2."""
     if value is None:
@@ -58,14 +62,16 @@ def parse_seeds(value: str | None) -> list[int]:
     for part in split_commas(value):
         lo, sep, hi = part.partition("-")
         try:
-            chunk = list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
+            bounds = (int(lo), int(hi)) if sep else (int(part), int(part))
         except ValueError:
             raise MbabenchError(f"bad seed {part!r}: use integers like 0,1,2 or a range 0-2") from None
-        if sep and int(hi) < int(lo):
+        if bounds[1] < bounds[0]:
             raise MbabenchError(f"bad seed range {part!r}: it ends below its start (write {hi}-{lo})")
-        if not chunk or min(chunk) < 0:
-            raise MbabenchError(f"bad seed {part!r}: seeds are non-negative integers")
-        seeds.extend(chunk)
+        if bounds[0] < 0 or bounds[1] > MAX_SEED:
+            raise MbabenchError(f"bad seed {part!r}: seeds are integers from 0 to 2**32 - 1")
+        if bounds[1] - bounds[0] >= MAX_SEEDS:  # checked before the range is built: 0-100000000 would fill memory
+            raise MbabenchError(f"bad seed range {part!r}: more than {MAX_SEEDS} seeds in one sweep")
+        seeds.extend(range(bounds[0], bounds[1] + 1))
     if not seeds:
         raise MbabenchError("--seeds is empty")
     return list(dict.fromkeys(seeds))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from mbabench.errors import MbabenchError
 
@@ -67,6 +68,8 @@ class VRL3Profile:
     def __post_init__(self):
         if self.frames <= 0 or self.batch_size <= 0 or self.nstep <= 0:
             raise MbabenchError(f"VRL3 profile {self.name}: frames, batch_size and nstep must be positive")
+        if not math.isfinite(self.stage2_bc_weight) or self.stage2_bc_weight < 0:
+            raise MbabenchError(f"--stage2-bc-weight must be a finite number >= 0, got {self.stage2_bc_weight}")
 
 
 PROFILES = {
