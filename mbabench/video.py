@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mbabench.errors import MbabenchError
+from mbabench.io import refused_writes
 from mbabench.motion import window_times
 
 FPS = 20
@@ -88,17 +89,18 @@ def write_mp4(frames: list[np.ndarray], path: Path | str, fps: int = FPS) -> Pat
     if not frames:
         raise MbabenchError(f"{path}: no frames to write")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")  # ffmpeg picks the container from the suffix
-    try:
-        # macro_block_size=1 keeps the size as given (frames are square, even-sized by construction)
-        with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
-                                macro_block_size=1, ffmpeg_log_level="error", output_params=["-movflags", "+faststart"]) as w:
-            for f in frames:
-                w.append_data(np.asarray(f, dtype=np.uint8))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with refused_writes(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            # macro_block_size=1 keeps the size as given (frames are square, even-sized by construction)
+            with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+                                    macro_block_size=1, ffmpeg_log_level="error", output_params=["-movflags", "+faststart"]) as w:
+                for f in frames:
+                    w.append_data(np.asarray(f, dtype=np.uint8))
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
     return path
 
 
