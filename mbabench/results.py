@@ -119,9 +119,13 @@ class RunResult:
         return result
 
     def _check_folder(self, folder: Path, path: Path) -> None:
-        """A result.json copied into another run's folder would be reported as that run: refuse it."""
-        if "/" not in self.task:
-            raise MbabenchError(f"{path}: task {self.task!r} is not a suite/name task id")
+        """A known task and policy, and the run folder's own: a result.json copied into another run's
+        folder would be reported as that run."""
+        from mbabench.tasks import all_tasks
+
+        if self.task not in {t.id for t in all_tasks()} or self.policy not in POLICIES:
+            raise MbabenchError(f"{path}: task {self.task!r} / policy {self.policy!r} is not one of the benchmark's "
+                                "(`mbabench tasks` lists the tasks)")
         key = RunKey(self.task, self.policy, self.profile, self.seed)
         expected = key.folder("").parts
         if folder.name.startswith("seed") and folder.parts[-len(expected):] != expected:

@@ -148,6 +148,12 @@ def _result_in_another_folder(folder: Path) -> None:
     (other / C.RUN_RESULT).write_bytes((folder / C.RUN_RESULT).read_bytes())
 
 
+def _unknown_task(folder: Path) -> None:
+    other = RunKey("metaworld/nosuch", "dp3", "smoke", 0).folder(folder.parents[4])
+    other.mkdir(parents=True)
+    (other / C.RUN_RESULT).write_text((folder / C.RUN_RESULT).read_text().replace(TASK, "metaworld/nosuch"))
+
+
 def _not_a_json_object(folder: Path) -> None:
     (folder / C.RUN_RESULT).write_text("[1, 2, 3]\n")
 
@@ -328,6 +334,8 @@ CASES = [
     Case("report-result-folder", "report --results {dmg}", "result.json is a folder", setup=dmg(_result_is_a_folder)),
     Case("report-result-list", "report --results {dmg}", "not a run result", setup=dmg(_not_a_json_object)),
     Case("report-result-moved", "report --results {dmg}", "not of the run folder it is in", setup=dmg(_result_in_another_folder)),
+    Case("report-result-task", "report --results {dmg}", "task 'metaworld/nosuch' / policy 'dp3' is not one of",
+         setup=dmg(_unknown_task)),
     Case("report-evals-column", "report --results {dmg}", "evals.parquet: missing column.*success_rate",
          setup=dmg(_evals_missing_a_column)),
     Case("report-evals-text", "report --results {dmg}", "evals.parquet: column success_rate", setup=dmg(_evals_text_column)),
