@@ -27,7 +27,7 @@ def _folder(out, policy="dp3", seed=0):
 
 
 def test_a_run_refused_before_its_first_epoch_leaves_nothing_behind(toy_demos, toy_env, tmp_path):
-    with pytest.raises(MbabenchError, match="training.num_epochs must be >= 1, got 0"):
+    with pytest.raises(MbabenchError, match="training.num_epochs must be an integer >= 1, got 0"):
         train_run(TASK, "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
                   overrides={**FAST, "training.num_epochs": "0"}, progress=False)
     assert not (_folder(tmp_path / "runs") / C.RUN_CONFIG).exists()
