@@ -231,6 +231,8 @@ CASES = [
     Case("texp-both", "train-expert --task adroit/door --frames 1 --timesteps 1", "not both"),
     Case("texp-warm-start", "train-expert --task adroit/door --warm-start 3", "--warm-start is for DexArt"),
     Case("texp-encoder", "train-expert --task adroit/door --encoder {ws}/none.pt --out {ws}/experts", "none.pt"),
+    Case("texp-bc-weight", "train-expert --task adroit/door --stage2-bc-weight nan --out {ws}/experts",
+         "--stage2-bc-weight must be a finite number >= 0, got nan"),
     Case("texp-device", "train-expert --task dexart/laptop --device tpu --out {ws}/experts", "tpu"),
     Case("texp-profile", "train-expert --task adroit/door --profile huge --out {ws}/experts", "huge"),
     Case("texp-out-file", "train-expert --task adroit/door --out {ws}/a-file/x", "a-file is a file"),
@@ -299,6 +301,8 @@ CASES = [
     # sweep
     Case("sweep-policies", f"sweep --tasks {TASK} --policies dp4 --dry-run", "dp4"),
     Case("sweep-seeds", f"sweep --tasks {TASK} --seeds 3-1 --dry-run", "3-1"),
+    Case("sweep-seeds-huge", f"sweep --tasks {TASK} --seeds 0-100000000 --dry-run", "more than 1000 seeds"),
+    Case("sweep-seeds-big", f"sweep --tasks {TASK} --seeds 4294967296 --dry-run", "seeds are integers from 0 to 2\\*\\*32 - 1"),
     Case("sweep-workers", f"sweep --tasks {TASK} --workers 0 --dry-run", "workers"),
     Case("sweep-retries", f"sweep --tasks {TASK} --retries -1 --dry-run", "retries"),
     Case("sweep-executor", f"sweep --tasks {TASK} --executor slurm --dry-run", "slurm"),
