@@ -1,7 +1,8 @@
 """Bad input, verb by verb: each case runs the real command line in this process (`mbabench.cli.main`)
 inside a workspace of pre-existing files (demo store, a finished run, a results tree, a summary, a study
 file) and must exit non-zero with one line naming the problem, print no traceback, and leave every
-file it found exactly as it was. Nothing here trains: every case is refused while parsing and checking.
+file it found exactly as it was. Nothing here trains: every case is refused while parsing and checking,
+except the full-disk ones, which only show when a file is written (one expert episode, one report).
 
 The write faults (read-only file system, full disk) are made by failing the system calls for one folder,
 because a test running as root writes through `chmod`."""
@@ -244,7 +245,7 @@ CASES = [
     Case("eexp-seed", "eval-expert --task metaworld/reach --seed -1", "seed"),
     Case("eexp-out-folder", "eval-expert --task metaworld/reach --out {ws}/ro", "is a folder"),
     Case("eexp-out-rofs", "eval-expert --task metaworld/reach --out {ws}/ro/e.parquet", "cannot write .*read-only", fault=ROFS),
-    Case("eexp-out-full", "eval-expert --task metaworld/reach --out {ws}/full/e.parquet", "no space left", fault=FULL),
+    Case("eexp-out-full", "eval-expert --task metaworld/reach --episodes 1 --out {ws}/full/e.parquet", "no space left", fault=FULL),
     # train
     Case("train-policy", f"train --task {TASK} --policy dp4", "dp4"),
     Case("train-task", "train --task metaworld/nosuch --policy dp3", "metaworld/nosuch"),
