@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.table import Table
 
 from mbabench.errors import MbabenchError
+from mbabench.io import check_writable_dir, check_writable_file
 
 # MuJoCo renders offscreen through EGL unless the user chose otherwise (docs/platform.md#mujoco-rendering-on-cpu).
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -183,6 +184,7 @@ def train_expert_cmd(
         raise MbabenchError(f"{', '.join(given)}: for Adroit's VRL3 expert, not {spec.id}")
     if timesteps is not None and spec.suite != "dexart":
         raise MbabenchError(f"--timesteps is for DexArt's PPO expert, not {spec.id} (VRL3 takes --frames)")
+    check_writable_dir(out)
     if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
         from mbabench.demos.store import episode_actions
 
@@ -208,6 +210,8 @@ def eval_expert_cmd(
     from mbabench.tasks import get_task
 
     spec = get_task(task)
+    # before the episodes: the default file's folder (named after the resolved expert) lies under this one
+    check_writable_file(out) if out is not None else check_writable_dir(Path("results/experts") / spec.suite / spec.name)
     with console.status(f"{spec.id}: evaluating") as status:
         res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
                               progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
@@ -239,7 +243,10 @@ def train_cmd(
                                                 "(seed<k>-demo<d> on demo set d)"),
     demos: Path = typer.Option(Path("data"), help="demo folder holding <suite>/<task>.zarr"),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="override a profile field, e.g. --set training.num_epochs=3 (repeatable)"),
-    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards it and starts over"),
+    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards an unfinished "
+                                           "run's progress and starts over"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="with --no-resume: also discard a finished run (its "
+                                   "result.json, logs and checkpoint), once the new run's settings and demos are checked"),
     device: str = typer.Option("auto", help="auto, cpu or cuda[:k]"),
     progress: bool = typer.Option(True, help="show a progress bar"),
     logger: str = typer.Option("none", help="also log to an experiment tracker: none, tensorboard or wandb (offline "
@@ -251,7 +258,8 @@ def train_cmd(
     from mbabench.train import train_run
 
     folder = train_run(task, policy, seed, profile=profile, out=out, demos=demos, overrides=parse_overrides(set_),
-                       resume=resume, device=device, progress=progress, logger=logger, demo_seed=demo_seed)
+                       resume=resume, device=device, progress=progress, logger=logger, demo_seed=demo_seed,
+                       overwrite=overwrite)
     r = RunResult.read(folder)
     console.print(f"{r.task} {r.policy} seed {r.seed}{f' demo set {r.demo_seed}' if r.demo_seed else ''}: top-5 success {r.top5_success:.3f}, final {r.final_success:.3f} "
                   f"({r.n_evals} evaluations, {r.wall_time_s / 60:.1f} min) -> {folder}")
@@ -320,6 +328,7 @@ def bench_policy_cmd(
     from mbabench.io import write_json
     from mbabench.profiles import parse_overrides
 
+    check_writable_file(out) if out is not None else check_writable_dir(Path("runs/bench"))
     res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats,
                        overrides=parse_overrides(set_))
     r0 = res["rows"][0]
@@ -360,6 +369,7 @@ def bench_train_cmd(
     from mbabench.profiles import parse_overrides
     from mbabench.sweep.plan import parse_policies
 
+    check_writable_file(out or Path("runs/bench") / f"train_{profile}.json")
     res = bench_train(task, tuple(parse_policies(policies)), profile, steps, episodes, demos, device,
                       parse_overrides(set_))
     table = Table(title=f"bench train ({task}, {profile} profile, {steps} steps + {episodes} episodes)")
@@ -387,6 +397,7 @@ def bench_eval_cmd(
     from mbabench.io import write_json
     from mbabench.tasks import split_commas
 
+    check_writable_file(out or Path("runs/bench") / "eval.json")
     res = bench_eval(run, episodes, tuple(split_commas(modes)), device)
     table = Table(title=f"bench eval ({res['task']} {res['policy']}, {episodes} episodes)")
     for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched", "max |Δ return|"):
@@ -469,6 +480,7 @@ def sweep_cmd(
     first = grids[0][0]
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
                 tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
+    check_writable_dir(plan.out)  # a dry run checks what the real one would
     if dry_run:
         from mbabench.sweep.progress import plan_progress
 
@@ -735,9 +747,11 @@ def main() -> None:
     except MbabenchError as e:
         from rich.markup import escape
 
+        from mbabench.errors import RunFailed
+
         # escape: a message like "pip install 'mbabench[ray]'" must not be read as rich markup.
         err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
-        sys.exit(EXIT_BAD_INPUT)
+        sys.exit(EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
     except typer.Exit as e:
         code = e.exit_code
     except (typer.Abort, KeyboardInterrupt):

@@ -49,7 +49,7 @@ import torch
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.profiles import EvalConfig
+from mbabench.profiles import PROTOCOLS, EvalConfig
 from mbabench.tasks import TaskSpec
 
 
@@ -328,7 +328,7 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
 
     from mbabench.checkpoint import load_ema_policy
     from mbabench.devices import resolve_device
-
+    from mbabench.io import check_writable_dir
     from mbabench.profiles import override_profile
 
     folder = Path(folder)
@@ -337,9 +337,13 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     others = [k for k in (overrides or {}) if not k.startswith("eval.")]
     if others:
         raise MbabenchError(f"eval --set changes evaluation settings only (eval.*), not {', '.join(others)}")
+    if protocol is not None and protocol not in PROTOCOLS:  # before the checkpoint is loaded
+        raise MbabenchError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     if not (folder / C.RUN_CHECKPOINT).exists():
         raise MbabenchError(f"{folder}: no {C.RUN_CHECKPOINT} (not a run folder, or training has not checkpointed yet)")
     dev = resolve_device(device)
+    if video:
+        check_writable_dir(folder / C.RUN_VIDEOS)  # before the episodes are run
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
     config = override_profile(profile, overrides).eval
     config = config if protocol is None else dc.replace(config, protocol=protocol)

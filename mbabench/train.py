@@ -14,6 +14,7 @@ exactly the losses the uninterrupted run would have.
 from __future__ import annotations
 
 import copy
+import math
 import time
 from pathlib import Path
 
@@ -26,8 +27,8 @@ from mbabench.checkpoint import make_ema, rng_state, seed_everything, set_rng_st
 from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
-from mbabench.errors import MbabenchError
-from mbabench.io import read_json, torch_load, torch_save, write_json
+from mbabench.errors import MbabenchError, RunFailed
+from mbabench.io import check_writable_dir, read_json, torch_load, torch_save, write_json
 from mbabench.policies import build_task_policy, resolve_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
@@ -50,6 +51,9 @@ def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, 
     if made_with is not None and int(made_with) != demo_seed:
         raise MbabenchError(f"{path} holds the demos of seed {made_with}, not demo set {demo_seed}: a run's demo seed "
                             "must name the demos it trained on (regenerate the store with --force)")
+    held = dataset.store.attrs.get("task", spec.id)  # DP3's own stores do not say
+    if held != spec.id:
+        raise MbabenchError(f"{path} holds demos of {held}, not {spec.id}")
     return dataset
 
 
@@ -77,12 +81,14 @@ def _save_checkpoint(path: Path, state: dict) -> None:
 
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
               overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True,
-              logger: str = "none", demo_seed: int = 0) -> Path:
+              logger: str = "none", demo_seed: int = 0, overwrite: bool = False) -> Path:
     """Train (or resume, or return if already done) one run; returns its folder.
 
     `demo_seed` picks the demo set (the store `generate-demos --seed demo_seed` writes): a second axis of
     replication next to the training `seed`, recorded in config.json and result.json.
 
+    `resume=False` discards an unfinished run's progress; a finished run (result.json) is discarded
+    only with `overwrite` as well, and only once the new run's settings, demos and device are known good.
     `logger` (none, tensorboard, wandb) mirrors the Parquet logs and the rollout videos to an
     experiment tracker in the run folder (`mbabench.tracking`).
     """
@@ -101,7 +107,13 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     check_logger(logger)
     folder = results.run_dir(out, spec.id, policy, profile, seed, demo_seed)
     ckpt_path = folder / C.RUN_CHECKPOINT
+    if overwrite and resume:
+        raise MbabenchError("--overwrite discards a finished run to train it again: give it with --no-resume")
     done = results.is_done(folder)
+    if done and not resume and not overwrite:
+        raise MbabenchError(f"{folder} holds a finished run ({C.RUN_RESULT}); --no-resume keeps it: add --overwrite "
+                            "to discard it and train again, or give another --out")
+    check_writable_dir(folder)
     config = {"task": spec.id, "policy": policy, "seed": seed, "demo_seed": demo_seed, "profile": profile_to_dict(prof),
               "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
     if not policy_spec.builtin:  # which package (and version) made the policy; not compared on resume
@@ -215,6 +227,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             epoch_time = time.time() - t0
             wall += epoch_time
             means = {k: v / max(n_batches, 1) for k, v in sums.items()}
+            if not math.isfinite(means["loss"]):  # the per-step losses are already summed on the host: no extra sync
+                raise RunFailed(f"{folder}: the training loss became {means['loss']} in epoch {epoch} (step {step}); "
+                                    "the run is stopped (no result written): lower training.lr or check the demos")
             train_row = {"epoch": epoch, "step": step, **means, "lr": lr_scheduler.get_last_lr()[0],
                          "epoch_time_s": epoch_time, "wall_time_s": wall}
             results.append_train_log(folder, [train_row])

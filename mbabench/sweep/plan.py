@@ -51,7 +51,13 @@ def parse_policies(value: str | None) -> list[str]:
     return list(dict.fromkeys(policy_name(n) for n in names))
 
 
-def parse_seeds(value: str | None, default: tuple[int, ...] = (0, 1, 2), option: str = "--seeds") -> list[int]:
+MAX_SEED = 2**32 - 1  # what `train --seed` takes
+MAX_DEMO_SEED = 2**31 - 1  # what `train --demo-seed` takes
+MAX_SEEDS = 1000  # seeds one --seeds may name (the paper's protocol uses 3)
+
+
+def parse_seeds(value: str | None, default: tuple[int, ...] = (0, 1, 2), option: str = "--seeds",
+                maximum: int = MAX_SEED) -> list[int]:
     """`0,1,2` or a range `0-2` -> [0, 1, 2]. The paper's protocol uses seeds 0, 1, 2 (and one demo set)."""
     if value is None:
         return list(default)
@@ -59,14 +65,16 @@ def parse_seeds(value: str | None, default: tuple[int, ...] = (0, 1, 2), option:
     for part in split_commas(value):
         lo, sep, hi = part.partition("-")
         try:
-            chunk = list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
+            bounds = (int(lo), int(hi)) if sep else (int(part), int(part))
         except ValueError:
             raise MbabenchError(f"bad seed {part!r}: use integers like 0,1,2 or a range 0-2") from None
-        if sep and int(hi) < int(lo):
+        if bounds[1] < bounds[0]:
             raise MbabenchError(f"bad seed range {part!r}: it ends below its start (write {hi}-{lo})")
-        if not chunk or min(chunk) < 0:
-            raise MbabenchError(f"bad seed {part!r}: seeds are non-negative integers")
-        seeds.extend(chunk)
+        if bounds[0] < 0 or bounds[1] > maximum:
+            raise MbabenchError(f"bad seed {part!r}: {option} takes integers from 0 to {maximum}")
+        if bounds[1] - bounds[0] >= MAX_SEEDS:  # checked before the range is built: 0-100000000 would fill memory
+            raise MbabenchError(f"bad seed range {part!r}: more than {MAX_SEEDS} seeds in one sweep")
+        seeds.extend(range(bounds[0], bounds[1] + 1))
     if not seeds:
         raise MbabenchError(f"{option} is empty")
     return list(dict.fromkeys(seeds))
@@ -94,7 +102,7 @@ def check_profile(profile: str, overrides: dict | None = None) -> str:
 
 def parse_demo_seeds(value: str | None) -> list[int]:
     """--demo-seeds in --seeds' syntax; default [0], the one demo set per task the paper trains every seed on."""
-    return parse_seeds(value, default=(0,), option="--demo-seeds")
+    return parse_seeds(value, default=(0,), option="--demo-seeds", maximum=MAX_DEMO_SEED)
 
 
 def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str | None = None,
