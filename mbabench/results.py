@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -132,16 +133,19 @@ class RunResult:
         folder would be reported as that run."""
         from mbabench.tasks import all_tasks
 
-        if self.task not in {t.id for t in all_tasks()} or self.policy not in POLICIES:
+        # Plug-in policies are registered above this module, so a policy is checked by its form only; the
+        # folder check below ties it to the folder it sits in.
+        if self.task not in {t.id for t in all_tasks()} or not _POLICY_NAME.fullmatch(self.policy):
             raise MbabenchError(f"{path}: task {self.task!r} / policy {self.policy!r} is not one of the benchmark's "
-                                "(`mbabench tasks` lists the tasks)")
-        key = RunKey(self.task, self.policy, self.profile, self.seed)
+                                "(`mbabench tasks` lists the tasks, `mbabench policies` the policies)")
+        key = RunKey(self.task, self.policy, self.profile, self.seed, self.demo_seed)
         expected = key.folder("").parts
         if folder.name.startswith("seed") and folder.parts[-len(expected):] != expected:
             raise MbabenchError(f"{path}: holds the result of {key}, not of the run folder it is in")
 
 
 _JSON_TYPES = {"str": (str,), "int": (int,), "float": (int, float)}
+_POLICY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a built-in's or a registered plug-in's name
 
 
 def _has_type(value, annotation: str) -> bool:
