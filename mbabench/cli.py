@@ -15,6 +15,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from mbabench import constants as C
 from mbabench.errors import MbabenchError
 
 # MuJoCo renders offscreen through EGL unless the user chose otherwise (docs/probe.md §2).
@@ -156,7 +157,7 @@ def eval_expert_cmd(
                                          "adroit_scripted) or a checkpoint path; default: the task's expert"),
     episodes: int = typer.Option(30, help="episodes (episode k uses demo generation's k-th attempt seed)"),
     seed: int = typer.Option(0, help="base seed (as generate-demos --seed)"),
-    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default results/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
+    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default runs/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
 ) -> None:
     """Score a demo expert on fixed seeds: success rate, mean return, first-success step, per-episode Parquet."""
     from mbabench.expert_eval import evaluate_expert
@@ -166,7 +167,7 @@ def eval_expert_cmd(
     with console.status(f"{spec.id}: evaluating") as status:
         res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
                               progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
-    path = out or Path("results/experts") / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
+    path = out or Path(C.DEFAULT_OUT) / "experts" / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
     from mbabench.expert_eval import write_episodes
 
     write_episodes(res.episodes, path)
@@ -341,7 +342,7 @@ def sweep_cmd(
     policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba (comma-separated) or all (default all)"),
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
     profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
-    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
+    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default runs, git-ignored)"),
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
                                         "profile, overrides and folder; --tasks/--policies/--seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
@@ -376,7 +377,7 @@ def sweep_cmd(
         console.print(f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}", highlight=False)
     else:
         grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
-                            profile=profile or "cpu", out=out or Path("results"), overrides=overrides), overrides)]
+                            profile=profile or "cpu", out=out or Path(C.DEFAULT_OUT), overrides=overrides), overrides)]
     first = grids[0][0]
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
                 tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
@@ -452,7 +453,7 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
 
 @app.command("report")
 def report_cmd(
-    results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default results)"),
+    results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default runs)"),
     fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv or html (one self-contained page with the "
                                                       "tables, learning curves and rollout videos), or several "
                                                       "comma-separated (latex,markdown)"),
@@ -506,7 +507,7 @@ def report_cmd(
         if f not in report.FORMATS:
             raise MbabenchError(f"unknown format {f!r}; valid: {', '.join(report.FORMATS)}")
     # one build for every format: the runs are read, and the Parquet files and figures written, once
-    rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
+    rep = report.build(None if paper_only else (results or Path(C.DEFAULT_OUT)), out, fmt=formats, paper_only=paper_only,
                        profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary)
     files = rep.files
     if rep.aggregate is not None:

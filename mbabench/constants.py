@@ -37,6 +37,10 @@ ZARR_KEY = {
 # changes, so that old demos and results are never silently mixed with new ones (style.md habit 8).
 SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 4}  # dexart 2: floating base range 0.5 -> 1.0 m; 3: forearm along the arm; 4: arm contacts per link, per-point cloud noise
 
+# Where every verb writes by default: a folder git ignores (.gitignore), so that a clone's committed
+# results/ only ever holds what was committed (a study names its own folder, e.g. results/<study>/).
+DEFAULT_OUT = "runs"
+
 # Run folder contents (mbabench.results owns their schemas).
 RUN_CONFIG = "config.json"
 RUN_CHECKPOINT = "checkpoint.pt"

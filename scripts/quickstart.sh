@@ -6,7 +6,7 @@
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 TASK=${TASK:-metaworld/drawer-open}
-OUT=${OUT:-results/quickstart}
+OUT=${OUT:-runs/quickstart}  # git-ignored: the committed results/ stays as cloned
 PROFILE=${PROFILE:-cpu}
 WORKERS=${WORKERS:-2}
 start=$(date +%s)

@@ -21,6 +21,7 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
+from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.io import ensure_dir, write_parquet, write_text
 from mbabench.report.aggregation import (AGGREGATE_COLUMNS, ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES,
@@ -62,7 +63,7 @@ class Report:
     compute: object | None = None  # run time per policy and in all (aggregation.compute); None with --paper-only
 
 
-def build(results: Path | str | None = Path("results"), out: Path | str | None = None, fmt: str | Sequence[str] = "latex",
+def build(results: Path | str | None = Path(C.DEFAULT_OUT), out: Path | str | None = None, fmt: str | Sequence[str] = "latex",
           paper_only: bool = False, profile: str | None = None, compare_paper: bool = True,
           figures: bool = True, tie: float = TIE_POINTS, scope: str = "", from_summary: Path | str | None = None) -> Report:
     """Write summary/aggregate/paired Parquet (into `results`), the paper's three tables and the statistics
@@ -93,7 +94,7 @@ def build(results: Path | str | None = Path("results"), out: Path | str | None =
     if paper_only:
         ours_note = None
         ours, note, task_note, paper = None, PAPER_STD_NOTE, PAPER_TASK_NOTE, paper_aggregate()
-        out = ensure_dir(out if out is not None else Path("results/report"))
+        out = ensure_dir(out if out is not None else Path(C.DEFAULT_OUT) / "paper")
         write_parquet(paper, out / "aggregate.parquet")  # the paper's numbers in our aggregate layout
         files.append(out / "aggregate.parquet")
     else:

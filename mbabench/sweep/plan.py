@@ -12,6 +12,7 @@ import math
 import statistics
 from pathlib import Path
 
+from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.results import HARDWARE_NOT_RECORDED, POLICIES, RunKey, RunResult, is_done
 from mbabench.tasks import TaskSpec, select_tasks, split_commas
@@ -93,7 +94,7 @@ def check_profile(profile: str, overrides: dict | None = None) -> str:
 
 def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str | None = None,
               policies: str | None = None, seeds: str | None = None, profile: str = "smoke",
-              out: Path | str = Path("results"), overrides: dict | None = None) -> Plan:
+              out: Path | str = Path(C.DEFAULT_OUT), overrides: dict | None = None) -> Plan:
     """Expand the CLI filters into a plan. Without --suite/--tasks, nothing is selected (no accidental 684 runs)."""
     if suite is None and tasks is None:
         raise MbabenchError("give --suite (metaworld, adroit, dexart or all) or --tasks")
