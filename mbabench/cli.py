@@ -591,6 +591,9 @@ def _print_results(agg, paper, protocol: str = "") -> None:
 
 # ---------------------------------------------------------------- entry point
 def main() -> None:
+    from mbabench.memory import limit_malloc_arenas
+
+    limit_malloc_arenas()  # before any thread starts (mbabench.memory)
     try:
         app(standalone_mode=False)
     except MbabenchError as e:

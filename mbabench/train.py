@@ -28,6 +28,7 @@ from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
+from mbabench.memory import release_freed_memory
 from mbabench.policies import POLICIES, build_task_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
@@ -205,6 +206,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             tracker.log_scalars("train", train_row, step)
             evaluated = epoch % prof.eval.rollout_every == 0
             if evaluated:
+                release_freed_memory()  # the epoch's activations and gradients, before the envs render
                 ema.copy_to(eval_policy.parameters())
                 eval_policy.eval()
                 outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color,
@@ -222,6 +224,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                             "motion_translation_error": outcome.motion_translation_error,
                             "motion_rotation_error_deg": outcome.motion_rotation_error_deg}
                 results.append_evals(folder, [eval_row])
+                release_freed_memory()
                 tracker.log_scalars("eval", eval_row, step)
                 for k, path in enumerate(outcome.videos):
                     tracker.log_video(f"eval/video_{k}", path, step)

@@ -9,7 +9,12 @@ MetaWorld and Adroit both render this way. Written on MuJoCo's GL context + MjrC
 * shadows, reflections and multisampling are off: on CPU (Mesa llvmpipe) they cost ~10x and add
   nothing the policies need (docs/probe.md §2);
 * `close()` frees the MjrContext with its own GL context current (`Renderer.close()` destroys the
-  GL context first, so its GL objects get freed in whichever context is current, another env's).
+  GL context first, so its GL objects get freed in whichever context is current, another env's);
+* the cameras of one process that render the same assets (the envs of one task in a vector env)
+  share one GL context and MjrContext (`_RenderContext`): an MjrContext holds the model's meshes and
+  textures, ~110 MB of Mesa's memory per copy on MetaWorld, i.e. ~2 GB for a 20-episode evaluation.
+  Each camera keeps its own scene and renders its own model and data, so the pixels are the same as
+  with a context of its own (`tests/suites/test_shared_render_context.py`).
 
 Buffers are kept as OpenGL reads them, rows bottom-up; each suite turns them upright its own way
 (MetaWorld's corner2 camera is also rolled by 180°).
@@ -17,12 +22,69 @@ Buffers are kept as OpenGL reads them, rows bottom-up; each suite turns them upr
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from mbabench.errors import MbabenchError
 
 FPS_TREE_HEIGHT = 3
 """fpsample's kd-tree height for bucket FPS; 3 is fastest for the ~3-7k points left after cropping"""
+
+
+# What MuJoCo's render context uploads from a model (mjr_makeContext): the arrays of these prefixes, and
+# the visual settings that size its buffers and built-in shapes.
+_ASSET_PREFIXES = ("tex_", "mesh_", "hfield_", "skin_", "flex_", "mat_")
+_VISUAL = ("global_", "quality", "map")
+
+
+def render_assets_key(model) -> str:
+    """A digest of everything an MjrContext takes from `model`: equal digests render alike in one context."""
+    digest = hashlib.sha1()
+    for name in sorted(dir(model)):
+        if name.startswith(_ASSET_PREFIXES):
+            value = getattr(model, name)
+            if isinstance(value, np.ndarray):
+                digest.update(name.encode())
+                digest.update(np.ascontiguousarray(value).tobytes())
+    for group in _VISUAL:
+        part = getattr(model.vis, group)
+        digest.update(repr(sorted((k, repr(getattr(part, k))) for k in dir(part) if not k.startswith("_"))).encode())
+    return digest.hexdigest()
+
+
+class _RenderContext:
+    """One GL context and MjrContext at one size for one set of render assets, shared by the cameras
+    that render them and freed with the last of them."""
+
+    _open: dict[tuple[int, str], "_RenderContext"] = {}
+
+    @classmethod
+    def acquire(cls, model, size: int) -> "_RenderContext":
+        key = (size, render_assets_key(model))
+        ctx = cls._open.get(key)
+        if ctx is None:
+            ctx = cls._open[key] = cls(model, size, key)
+        ctx.users += 1
+        return ctx
+
+    def __init__(self, model, size: int, key: tuple[int, str]):
+        import mujoco
+
+        self.key, self.users = key, 0
+        self.gl = mujoco.GLContext(size, size)
+        self.gl.make_current()
+        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
+        self.ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+
+    def release(self) -> None:
+        self.users -= 1
+        if self.users == 0:
+            self.gl.make_current()  # free the GL objects in this context, not in another one that is current
+            self.ctx.free()
+            self.gl.free()
+            del self._open[self.key]
 
 
 class OffscreenCamera:
@@ -50,11 +112,8 @@ class OffscreenCamera:
             model.vis.map.znear = znear
         if zfar is not None:
             model.vis.map.zfar = zfar
-        self.gl = mujoco.GLContext(size, size)
-        self.gl.make_current()
-        self.ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
-        self.ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._shared = _RenderContext.acquire(model, size)
+        self.gl, self.ctx = self._shared.gl, self._shared.ctx
         self.scene = mujoco.MjvScene(model, maxgeom=10_000)
         self.option = mujoco.MjvOption()
         self.cam = mujoco.MjvCamera()
@@ -105,10 +164,8 @@ class OffscreenCamera:
 
     def close(self) -> None:
         if self.gl is not None:
-            self.gl.make_current()  # free the GL objects in this context, not in another env's current one
-            self.ctx.free()
-            self.gl.free()
-            self.gl = None
+            self._shared.release()
+            self.gl = self.ctx = None
 
 
 def crop_and_sample(points: np.ndarray, colors: np.ndarray, lo, hi, n: int) -> np.ndarray:

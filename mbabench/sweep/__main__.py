@@ -2,6 +2,10 @@
 
 import sys
 
-from mbabench.sweep.worker import main
+from mbabench.memory import limit_malloc_arenas
+
+limit_malloc_arenas()  # before any thread starts (mbabench.memory)
+
+from mbabench.sweep.worker import main  # noqa: E402
 
 sys.exit(main())

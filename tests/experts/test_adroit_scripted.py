@@ -64,33 +64,82 @@ def test_hammer_expert_drives_the_nail_in_on_every_board_height():
     env.close()
 
 
-# Attempt 13 of seed 0 (eval-expert episode 13): first aligned at step 6, aligned at the end, passes DP3's filter.
-PEN_SUCCESS_ATTEMPT = 13
+# The pen's MPC closes the loop through MPPI weights exp(-cost / 0.02): a last-bit difference in a BLAS
+# or SIMD kernel (another CPU, OPENBLAS_CORETYPE) picks other samples a few steps later, and whether a
+# given episode ends aligned is chaotic (attempt 13 of seed 0 succeeds on AVX-512 kernels and fails
+# on Haswell's). Its success rate is measured with eval-expert (README); these tests hold what does
+# not depend on the kernels: the cost ranks states, the actions are a function of the state, and the
+# first steps turn the pen toward the target (the same to 3 decimals under every kernel tried).
+PEN_TURNING_ATTEMPTS = (1, 2, 13)  # of seed 0: the pen starts misaligned (cos -0.65, -0.67) or half-aligned (0.83)
 
 
-def _episode(task: str, seed: int) -> dict:
-    """One adroit_scripted episode from reset seed `seed`; its last info and the goal sub-steps."""
+def _pen():
     from mbabench.experts import resolve_expert
-    from mbabench.suites.adroit import goal_substeps
 
-    spec = get_task(task)
+    spec = get_task("adroit/pen")
     _, expert = resolve_expert(spec, "adroit_scripted")
-    env = make_env(spec, render=False)
-    obs, _ = env.reset(seed=seed)
-    expert.reset()
-    infos = []
-    for _ in range(spec.episode_length):
-        obs, _, terminated, truncated, info = env.step(expert.act(obs))
-        infos.append(info)
-        if terminated or truncated:
-            break
-    env.close()
-    return {"success": infos[-1]["success"], "substeps": goal_substeps(infos), "steps": len(infos)}
+    return spec, expert, make_env(spec, render=False)
 
 
-def test_pen_mpc_succeeds_on_a_fixed_seed():
-    """Pen's MPC succeeds on a known seed (about 20 s on a shared core); its rate is measured with eval-expert."""
+def _alignment(expert) -> tuple[float, float]:
+    """cos(pen axis, target axis) and the pen's height, in the expert's synced copy of the env."""
+    sim, d = expert.sim, expert.d
+    pen = d.site_xpos[sim.obj_t_site_id] - d.site_xpos[sim.obj_b_site_id]
+    tar = d.site_xpos[sim.tar_t_site_id] - d.site_xpos[sim.tar_b_site_id]
+    return float(pen @ tar / (np.linalg.norm(pen) * np.linalg.norm(tar))), float(d.xpos[sim.obj_body_id][2])
+
+
+def test_pen_mpc_cost_prefers_an_aligned_pen_in_the_hand_to_a_turned_or_dropped_one():
+    import mujoco
+
     from mbabench.demos.generate import episode_seed
 
-    ep = _episode("adroit/pen", episode_seed(0, "adroit/pen", PEN_SUCCESS_ATTEMPT))
-    assert ep["success"] and ep["substeps"] >= 10, ep
+    spec, expert, env = _pen()
+    obs, _ = env.reset(seed=episode_seed(0, "adroit/pen", 0))
+    expert.reset()
+    expert._sync(obs)
+    m, d = expert.m, expert.d
+    state = np.empty(mujoco.mj_stateSize(m, expert.state_spec))
+    mujoco.mj_getState(m, d, state, expert.state_spec)
+    qpos = slice(1, 1 + m.nq)  # FULLPHYSICS: time, qpos, qvel, ...
+    dropped, turned = state.copy(), state.copy()
+    dropped[qpos][m.jnt_qposadr[m.joint("OBJTz").id]] -= 0.2
+    turned[qpos][m.jnt_qposadr[m.joint("OBJRx").id]] += 1.5
+    aligned, low, off = expert._costs(np.stack([state, dropped, turned]))
+    cos, _ = _alignment(expert)
+    assert aligned + 0.3 < min(low, off), (aligned, low, off, cos)  # measured 0.38 vs 1.18 and 0.86
+    env.close()
+
+
+def test_pen_mpc_actions_are_a_function_of_the_state():
+    """Two experts given the same observation act alike, bit for bit, in one process."""
+    from mbabench.demos.generate import episode_seed
+    from mbabench.experts import resolve_expert
+
+    spec, expert, env = _pen()
+    obs, _ = env.reset(seed=episode_seed(0, "adroit/pen", 1))
+    other = resolve_expert(spec, "adroit_scripted")[1]
+    expert.reset()
+    other.reset()
+    np.testing.assert_array_equal(expert.act(obs), other.act(obs))
+    env.close()
+
+
+@pytest.mark.numerics
+def test_pen_mpc_turns_the_pen_toward_the_target_and_keeps_it_in_hand():
+    """Over its first 10 steps the MPC turns a misaligned pen by a wide margin (measured: +0.4 to +1.0 in
+    cos on these attempts, an aligned one to >= 0.99) without dropping it."""
+    from mbabench.demos.generate import episode_seed
+
+    spec, expert, env = _pen()
+    for attempt in PEN_TURNING_ATTEMPTS:
+        obs, _ = env.reset(seed=episode_seed(0, "adroit/pen", attempt))
+        expert.reset()
+        expert._sync(obs)
+        start, _ = _alignment(expert)
+        for _ in range(10):
+            obs, *_ = env.step(expert.act(obs))
+        expert._sync(obs)
+        cos, z = _alignment(expert)
+        assert (cos - start > 0.25 or cos > 0.95) and z > expert.Z_MIN, (attempt, start, cos, z)
+    env.close()
