@@ -8,7 +8,7 @@ PIP := $(VENV)/bin/pip
 EXTRAS ?= test
 export MUJOCO_GL ?= egl
 
-.PHONY: setup system-deps vulkan test quickstart clean-venv
+.PHONY: setup system-deps vulkan test test-portable quickstart clean-venv
 
 # System libraries MuJoCo's EGL rendering and SAPIEN's Vulkan loader need, and the headless browser
 # the HTML report test opens the page in; installed only if missing.
@@ -36,6 +36,15 @@ setup: system-deps $(VENV)/.installed vulkan
 
 test: setup
 	source scripts/env.sh && $(PY) -m pytest -q tests
+
+# The tests marked `numerics` (closed loops over floating-point results) again under other CPU kernels:
+# numpy's BLAS as on a Haswell and a Skylake-X, torch's kernels at AVX2 and at no SIMD (docs/determinism.md).
+# A test that passes only on this machine's kernels fails here.
+PORTABLE_KERNELS := "OPENBLAS_CORETYPE=Haswell ATEN_CPU_CAPABILITY=avx2" "OPENBLAS_CORETYPE=SkylakeX ATEN_CPU_CAPABILITY=default"
+test-portable: setup
+	source scripts/env.sh && for kernels in $(PORTABLE_KERNELS); do \
+	  echo "test-portable: $$kernels"; env $$kernels $(PY) -m pytest -q -m numerics tests || exit 1; \
+	done
 
 quickstart: setup
 	source scripts/env.sh && bash scripts/quickstart.sh

@@ -12,6 +12,7 @@ from mbabench.experts import resolve_expert
 from mbabench.tasks import get_task
 
 
+@pytest.mark.numerics
 def test_eval_expert_is_deterministic_and_writes_one_row_per_episode(tmp_path):
     runner = CliRunner()
     args = ["eval-expert", "--task", "adroit/door", "--expert", "adroit_scripted", "--episodes", "2", "--seed", "5"]

@@ -13,6 +13,7 @@ from mbabench.suites.adroit import set_sim_state
 from mbabench.tasks import get_task
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("task", ["adroit/door", "adroit/hammer"])
 def test_scripted_expert_succeeds_on_a_fixed_seed(task):
     res = evaluate_expert(get_task(task), "adroit_scripted", episodes=1, seed=0)
@@ -43,6 +44,7 @@ def test_scripted_expert_refuses_a_checkpoint():
         load_expert(get_task("adroit/hammer"), Path("some/checkpoint.pt"))
 
 
+@pytest.mark.numerics
 def test_hammer_expert_drives_the_nail_in_on_every_board_height():
     """The board's height is the hammer task's only randomness: the lowest and highest boards both succeed."""
     spec = get_task("adroit/hammer")

@@ -34,12 +34,14 @@ def _run(task: str, seed: int, steps: int, protocol: str = "mbabench"):
     return infos, terminated
 
 
+@pytest.mark.numerics
 def test_scripted_expert_opens_a_toilet_lid_with_the_upstream_threshold():
     infos, terminated = _run("toilet", seed=2, steps=160)
     assert infos[-1]["success"] and terminated, f"best progress {max(i['progress'] for i in infos):.3f}"
     assert infos[-1]["progress"] > 0.95 and infos[-1]["stage"] == 3
 
 
+@pytest.mark.numerics
 def test_scripted_expert_lifts_a_bucket_by_its_handle_with_the_upstream_thresholds():
     infos, _ = _run("bucket", seed=0, steps=100)
     best = max(infos, key=lambda i: min(i["progress"] / 0.7, i["lift"] / 0.25))

@@ -25,6 +25,7 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).detach().abs().max() / b.detach().abs().max().clamp_min(1e-12))
 
 
+@pytest.mark.numerics
 def test_pointnet_fast_equals_plain():
     torch.manual_seed(0)
     fast = PointNetEncoderXYZ(3, 64)
@@ -50,6 +51,7 @@ def _pair(pid: str):
 
 
 # DP's fast path only changes the image layout under autocast (below), so in fp32 it is the plain path.
+@pytest.mark.numerics
 @pytest.mark.parametrize("pid", ["dp3", "dp3_mba"])
 def test_policy_fast_equals_plain_fp32(pid):
     fast, plain = _pair(pid)
@@ -73,6 +75,7 @@ def test_policy_fast_equals_plain_fp32(pid):
     assert _rel(outs[0], outs[1]) < 1e-4
 
 
+@pytest.mark.numerics
 @pytest.mark.skipif(not bf16_supported(torch.device("cpu")), reason="this CPU has no native bfloat16")
 @pytest.mark.parametrize("pid", ["dp3", "dp"])
 def test_bf16_loss_close_to_fp32(pid):

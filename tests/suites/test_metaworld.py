@@ -60,6 +60,7 @@ def test_num_points_and_image_size_are_configurable_and_render_false_skips_camer
     env.close()
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("task", ["metaworld/drawer-open", "metaworld/pick-place"])
 def test_object_pose_is_the_mujoco_body_and_moves_with_the_expert(task):
     spec = get_task(task)

@@ -24,6 +24,7 @@ def _batch(b=8, a=28, seed=0):
             "discount": torch.full((b, 1), 0.99**3)}
 
 
+@pytest.mark.numerics
 def test_update_reduces_critic_loss_on_a_fixed_batch():
     torch.manual_seed(0)
     agent = VRL3Agent(28, 24, dataclasses.replace(TINY, lr=1e-3))  # VRL3's 1e-4 needs more steps than a unit test
