@@ -38,9 +38,9 @@ test: setup
 	source scripts/env.sh && $(PY) -m pytest -q tests
 
 # The tests marked `numerics` (closed loops over floating-point results) again under other CPU kernels:
-# numpy's BLAS as on a Haswell and a Skylake-X, torch's kernels at AVX2 and at no SIMD (docs/determinism.md).
+# numpy's BLAS as on a Zen and a Sandy Bridge, torch's kernels at AVX2 and at no SIMD (docs/determinism.md).
 # A test that passes only on this machine's kernels fails here.
-PORTABLE_KERNELS := "OPENBLAS_CORETYPE=Haswell ATEN_CPU_CAPABILITY=avx2" "OPENBLAS_CORETYPE=SkylakeX ATEN_CPU_CAPABILITY=default"
+PORTABLE_KERNELS := "OPENBLAS_CORETYPE=Zen ATEN_CPU_CAPABILITY=avx2" "OPENBLAS_CORETYPE=Sandybridge ATEN_CPU_CAPABILITY=default"
 test-portable: setup
 	source scripts/env.sh && for kernels in $(PORTABLE_KERNELS); do \
 	  echo "test-portable: $$kernels"; env $$kernels $(PY) -m pytest -q -m numerics tests || exit 1; \

@@ -26,6 +26,7 @@ from mbabench.checkpoint import make_ema, rng_state, seed_everything, set_rng_st
 from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
+from mbabench.environment import environment
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, torch_load, torch_save, write_json
 from mbabench.memory import release_freed_memory
@@ -93,7 +94,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     ckpt_path = folder / C.RUN_CHECKPOINT
     done = results.is_done(folder)
     config = {"task": spec.id, "policy": policy, "seed": seed, "profile": profile_to_dict(prof),
-              "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
+              "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite],
+              "environments": [environment()]}  # one per sitting, never compared on resume (mbabench.environment)
     # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
     # is named by task, policy, profile and seed only, so other --set values must not reuse or extend it.
     # Without a checkpoint a run restarts at epoch 0 (its log rows are dropped below), so a config.json
@@ -107,7 +109,9 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         if done:
             return folder
         if (folder / C.RUN_CONFIG).exists():  # config.json keeps the code the run started with
-            config["code_version"] = read_json(folder / C.RUN_CONFIG).get("code_version", config["code_version"])
+            stored = read_json(folder / C.RUN_CONFIG)
+            config["code_version"] = stored.get("code_version", config["code_version"])
+            config["environments"] = [*stored.get("environments", []), *config["environments"]]
     seed_everything(seed)
     model = build_task_policy(policy, spec, prof)
     dataset = make_dataset(policy, spec, prof, Path(demos), model)

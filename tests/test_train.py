@@ -140,3 +140,29 @@ def test_max_steps_per_epoch_caps_the_batches_of_every_epoch(toy_demos, toy_env,
     folder = train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path, demos=toy_demos,
                        overrides={**FAST, "training.max_steps_per_epoch": "2"}, progress=False)
     assert results.read_table(folder, C.RUN_TRAIN_LOG)["step"].tolist() == [2, 4, 6]
+
+
+def test_each_sitting_records_its_environment_and_an_older_config_still_resumes(toy_demos, toy_env, tmp_path, monkeypatch):
+    """config.json lists the CPU, kernels and threads of every sitting; a folder written before they were
+    recorded (no `environments` key) resumes, since only the profile is compared."""
+    saves = []
+    real_save = mbabench.train._save_checkpoint
+
+    def crash_after_first_save(path, state):
+        real_save(path, state)
+        saves.append(state["epoch"])
+        if len(saves) == 1:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(mbabench.train, "_save_checkpoint", crash_after_first_save)
+    with pytest.raises(KeyboardInterrupt):
+        train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False)
+    folder = results.run_dir(tmp_path, "metaworld/drawer-open", "dp3", "smoke", 0)
+    config = results.read_json(folder / C.RUN_CONFIG)
+    (first,) = config.pop("environments")
+    assert first["torch_threads"] == torch.get_num_threads() and first["torch_cpu_capability"]
+    results.write_json(folder / C.RUN_CONFIG, config)  # as the code before this record wrote it
+    monkeypatch.setattr(mbabench.train, "_save_checkpoint", real_save)
+    train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False)
+    assert results.is_done(folder)
+    assert [e["cpu"] for e in results.read_json(folder / C.RUN_CONFIG)["environments"]] == [first["cpu"]]
