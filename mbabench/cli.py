@@ -296,11 +296,12 @@ def bench_train_cmd(
     res = bench_train(task, tuple(parse_policies(policies)), profile, steps, episodes, demos, device,
                       parse_overrides(set_))
     table = Table(title=f"bench train ({task}, {profile} profile, {steps} steps + {episodes} episodes)")
-    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast"):
+    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast", "peak RSS GB plain", "fast"):
         table.add_column(col)
     for r in res["rows"]:
         table.add_row(r["policy"], f"{r['wall_s_plain']:.1f}", f"{r['wall_s_fast']:.1f}", f"{r['wall_s_speedup']:.2f}x",
-                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}")
+                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}",
+                      f"{r['peak_rss_mb_plain'] / 1024:.2f}", f"{r['peak_rss_mb_fast'] / 1024:.2f}")
     console.print(table)
     path = out or Path("runs/bench") / f"train_{profile}.json"
     write_json(path, res)
@@ -391,6 +392,12 @@ def sweep_cmd(
         _print_plan(plan, progress, estimate(plan, workers=workers if executor == "local" else 1, progress=progress),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
+    if executor == "local":
+        from mbabench.memory import workers_memory_warning
+
+        warning = workers_memory_warning({k.policy for k in plan.runs}, workers)
+        if warning:
+            console.print(f"[yellow]warning:[/] {warning}", highlight=False)
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
                         gpus_per_run=gpus_per_run, console=console, logger=logger)

@@ -18,6 +18,39 @@ MALLOC_ARENAS = 2  # glibc's M_ARENA_MAX for a mbabench process (measured: 0.2 G
 _M_ARENA_MAX = -8  # mallopt's parameter number (glibc malloc.h)
 
 
+# Peak resident memory of one `cpu`-profile run, 20-episode evaluations (docs/measurements.md, GB).
+# DP and DP+MBA were not measured; the largest measured value stands in for them.
+RUN_PEAK_GB = {"dp3": 2.4, "dp3_mba": 2.5}
+
+
+def run_peak_gb(policy: str) -> float:
+    return RUN_PEAK_GB.get(policy, max(RUN_PEAK_GB.values()))
+
+
+def available_memory_bytes(meminfo: str = "/proc/meminfo") -> int | None:
+    """The memory the kernel says new work can use without swapping (MemAvailable); None where unknown."""
+    try:
+        for line in open(meminfo):
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def workers_memory_warning(policies, workers: int, available: int | None = None) -> str | None:
+    """A warning when `workers` runs at once of the largest of `policies` would not fit in the available RAM."""
+    available = available_memory_bytes() if available is None else available
+    if available is None or workers < 1 or not policies:
+        return None
+    need = workers * max(run_peak_gb(p) for p in policies)
+    if need * 2**30 <= available:
+        return None
+    fits = int(available / 2**30 // max(run_peak_gb(p) for p in policies))
+    return (f"--workers {workers} needs about {need:.1f} GB at a run's peak ({max(run_peak_gb(p) for p in policies):.1f} GB "
+            f"per cpu run, docs/measurements.md) but {available / 2**30:.1f} GB is available: {fits} worker(s) fit")
+
+
 def _libc():
     if not sys.platform.startswith("linux"):
         return None
@@ -41,7 +74,24 @@ def release_freed_memory() -> None:
         libc.malloc_trim(0)
 
 
+def reset_peak_rss() -> bool:
+    """Restart the kernel's peak-RSS count of this process (Linux: `5 > /proc/self/clear_refs`), so that
+    `peak_rss_bytes` measures what comes next; False where it cannot (then the peak is the process's)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return False
+    return True
+
+
 def peak_rss_bytes() -> int:
-    """This process's peak resident set size so far (Linux reports it in KiB, macOS in bytes)."""
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    """This process's peak resident set size since it started or since `reset_peak_rss`."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # the whole process's: KiB on Linux, bytes on macOS
     return int(peak if sys.platform == "darwin" else peak * 1024)

@@ -24,8 +24,10 @@ PATH_OVERRIDES = {"plain": {"training.precision": "fp32", "training.fast_path": 
 def bench_train(task: str = "metaworld/drawer-open", policies: tuple[str, ...] = ("dp3", "dp3_mba", "dp", "dp_mba"),
                 profile: str = "cpu", steps: int = 10, episodes: int = 2, demos: Path = Path("data"), device: str = "auto",
                 overrides: dict | None = None, paths: tuple[str, ...] = ("plain", "fast")) -> dict:
-    """Per policy and path: wall time of the whole run, its training and evaluation parts, s/step."""
+    """Per policy and path: wall time of the whole run, its training and evaluation parts, s/step, and
+    the process's peak resident memory during the run (`peak_rss_mb_<path>`)."""
     from mbabench import results
+    from mbabench.memory import peak_rss_bytes, release_freed_memory, reset_peak_rss
     from mbabench.train import train_run
 
     if steps < 1 or episodes < 1:
@@ -40,10 +42,13 @@ def bench_train(task: str = "metaworld/drawer-open", policies: tuple[str, ...] =
         for pid in policies:
             row: dict = {"policy": pid, "steps": steps, "episodes": episodes}
             for path in paths:
+                release_freed_memory()  # what the previous run left freed is not counted against this one
+                reset_peak_rss()
                 t0 = time.perf_counter()
                 folder = train_run(task, pid, 0, profile, out=Path(tmp) / path, demos=demos, overrides={**base, **PATH_OVERRIDES[path]},
                                    resume=False, device=device, progress=False)
                 wall = time.perf_counter() - t0
+                peak_mb = peak_rss_bytes() / 2**20
                 log, evals = results.read_table(folder, C.RUN_TRAIN_LOG), results.read_table(folder, C.RUN_EVALS)
                 train_s, eval_s = float(log["epoch_time_s"].sum()), float(evals["eval_time_s"].sum())
                 trained = int(log["step"].iloc[-1])  # optimizer steps the run took (fewer if the demos are short)
@@ -51,7 +56,7 @@ def bench_train(task: str = "metaworld/drawer-open", policies: tuple[str, ...] =
                 row |= {f"wall_s_{path}": wall, f"train_s_{path}": train_s, f"eval_s_{path}": eval_s,
                         f"steps_{path}": trained, f"s_per_step_{path}": train_s / max(trained, 1),
                         f"precision_{path}": used["precision"], f"fast_path_{path}": used["fast_path"],
-                        f"success_{path}": float(evals["success_rate"].iloc[-1])}
+                        f"success_{path}": float(evals["success_rate"].iloc[-1]), f"peak_rss_mb_{path}": peak_mb}
             if {"plain", "fast"} <= set(paths):
                 row |= {f"{k}_speedup": row[f"{k}_plain"] / row[f"{k}_fast"] for k in ("wall_s", "train_s", "eval_s")}
             rows.append(row)

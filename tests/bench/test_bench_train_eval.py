@@ -14,6 +14,9 @@ def test_bench_train_runs_both_paths(toy_demos, toy_env):
                       overrides={"eval.max_steps": "8", "eval.video_episodes": "0"})
     (row,) = res["rows"]
     assert row["policy"] == "dp3" and row["wall_s_speedup"] == pytest.approx(row["wall_s_plain"] / row["wall_s_fast"])
+    from mbabench.memory import peak_rss_bytes
+
+    assert 0 < row["peak_rss_mb_plain"] and 0 < row["peak_rss_mb_fast"] <= peak_rss_bytes() / 2**20 + 1
     for path in ("plain", "fast"):  # each path trained the steps asked for, and the per-step time is of those
         assert row[f"steps_{path}"] == 2 and row[f"s_per_step_{path}"] == pytest.approx(row[f"train_s_{path}"] / 2)
     assert (row["precision_plain"], row["fast_path_plain"]) == ("fp32", False)  # the reference really is fp32 eager
