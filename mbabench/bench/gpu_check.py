@@ -36,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
         print("gpu-check: no CUDA device here (use --tiny to check the script on CPU)", file=sys.stderr)
         return 2
     config = "smoke" if args.tiny else "paper"
+    if args.tiny:  # a check of the script, not a measurement: one thread cannot stall on a busy core's barrier
+        torch.set_num_threads(1)
     repeats = args.repeats or (1 if args.tiny else 5)
     batch = 2 if args.tiny else None
     tiny_ov = {"dp.image_size": "16", "dp.crop_size": "14"} if args.tiny else {}
