@@ -18,9 +18,9 @@ MALLOC_ARENAS = 2  # glibc's M_ARENA_MAX for a mbabench process (measured: 0.2 G
 _M_ARENA_MAX = -8  # mallopt's parameter number (glibc malloc.h)
 
 
-# Peak resident memory of one `cpu`-profile run, 20-episode evaluations (docs/measurements.md, GB).
+# Peak resident memory (GiB) of one `cpu`-profile run with 20-episode evaluations (docs/measurements.md).
 # DP and DP+MBA were not measured; the largest measured value stands in for them.
-RUN_PEAK_GB = {"dp3": 2.4, "dp3_mba": 2.5}
+RUN_PEAK_GB = {"dp3": 2.35, "dp3_mba": 2.45}
 
 
 def run_peak_gb(policy: str) -> float:
@@ -47,8 +47,8 @@ def workers_memory_warning(policies, workers: int, available: int | None = None)
     if need * 2**30 <= available:
         return None
     fits = int(available / 2**30 // max(run_peak_gb(p) for p in policies))
-    return (f"--workers {workers} needs about {need:.1f} GB at a run's peak ({max(run_peak_gb(p) for p in policies):.1f} GB "
-            f"per cpu run, docs/measurements.md) but {available / 2**30:.1f} GB is available: {fits} worker(s) fit")
+    return (f"--workers {workers} needs about {need:.1f} GiB at a run's peak ({max(run_peak_gb(p) for p in policies):.2f} GiB "
+            f"per cpu run, docs/measurements.md) but {available / 2**30:.1f} GiB is available: {fits} worker(s) fit")
 
 
 def _libc():
