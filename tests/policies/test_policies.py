@@ -62,7 +62,8 @@ def fixed_noise_loss(policy, batch):
         return float(np.mean([policy.compute_loss(batch)["loss"].item() for _ in range(4)]))
 
 
-@pytest.mark.parametrize("pid", list(POLICIES))
+# the point-cloud policies' runs are rerun under other CPU kernels (make test-portable); DP's take ~1 min there
+@pytest.mark.parametrize("pid", [pytest.param(p, marks=pytest.mark.numerics) if p.startswith("dp3") else p for p in POLICIES])
 def test_overfits_a_fixed_batch(pid):
     policy = make(pid, **{"dp.crop_size": "16", "dp.image_size": "16"})  # no random crop: a truly fixed batch; small = fast
     batch = fixed_batch()
