@@ -16,6 +16,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.io import check_writable_dir, check_writable_file
 
@@ -203,7 +204,7 @@ def eval_expert_cmd(
                                          "adroit_scripted) or a checkpoint path; default: the task's expert"),
     episodes: int = typer.Option(30, help="episodes (episode k uses demo generation's k-th attempt seed)"),
     seed: int = typer.Option(0, help="base seed (as generate-demos --seed)"),
-    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default results/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
+    out: Optional[Path] = typer.Option(None, help="per-episode Parquet (default runs/experts/<suite>/<task>/<expert>_seed<S>.parquet)"),
 ) -> None:
     """Score a demo expert on fixed seeds: success rate, mean return, first-success step, per-episode Parquet."""
     from mbabench.expert_eval import evaluate_expert
@@ -215,7 +216,7 @@ def eval_expert_cmd(
     with console.status(f"{spec.id}: evaluating") as status:
         res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
                               progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
-    path = out or Path("results/experts") / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
+    path = out or Path(C.DEFAULT_OUT) / "experts" / spec.suite / spec.name / f"{res.expert}_seed{seed}.parquet"
     from mbabench.expert_eval import write_episodes
 
     write_episodes(res.episodes, path)
@@ -373,11 +374,12 @@ def bench_train_cmd(
     res = bench_train(task, tuple(parse_policies(policies)), profile, steps, episodes, demos, device,
                       parse_overrides(set_))
     table = Table(title=f"bench train ({task}, {profile} profile, {steps} steps + {episodes} episodes)")
-    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast"):
+    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast", "peak RSS GB plain", "fast"):
         table.add_column(col)
     for r in res["rows"]:
         table.add_row(r["policy"], f"{r['wall_s_plain']:.1f}", f"{r['wall_s_fast']:.1f}", f"{r['wall_s_speedup']:.2f}x",
-                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}")
+                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}",
+                      f"{r['peak_rss_mb_plain'] / 1024:.2f}", f"{r['peak_rss_mb_fast'] / 1024:.2f}")
     console.print(table)
     path = out or Path("runs/bench") / f"train_{profile}.json"
     write_json(path, res)
@@ -423,7 +425,7 @@ def sweep_cmd(
     demo_seeds: Optional[str] = typer.Option(None, help="demo sets, as --seeds (default 0: one demo set per task, as the "
                                              "paper); each generates its own store"),
     profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
-    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default results)"),
+    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default runs, git-ignored)"),
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
                                         "profile, overrides and folder; --tasks/--policies/--seeds/--demo-seeds then keep a subset"),
     demos: Path = typer.Option(Path("data"), help="demo stores <suite>/<task>.zarr (generated here when missing)"),
@@ -476,7 +478,7 @@ def sweep_cmd(
             return
     else:
         grids = [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, demo_seeds=demo_seeds,
-                            profile=profile or "cpu", out=out or Path("results"), overrides=overrides), overrides)]
+                            profile=profile or "cpu", out=out or Path(C.DEFAULT_OUT), overrides=overrides), overrides)]
     first = grids[0][0]
     plan = Plan(runs=tuple(k for p, _ in grids for k in p.runs),
                 tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=first.out)
@@ -491,6 +493,12 @@ def sweep_cmd(
         _print_plan(plan, progress, estimate(plan, workers=workers if executor == "local" else 1, progress=progress),
                     missing_demos(plan, demos), demos, workers if executor == "local" else None)
         return
+    if executor == "local":
+        from mbabench.memory import workers_memory_warning
+
+        warning = workers_memory_warning({k.policy for k in plan.runs}, workers)
+        if warning:
+            console.print(f"[yellow]warning:[/] {warning}", highlight=False)
     outcome = run_grids(grids, executor=executor, demos=demos, generate=not no_generate, workers=workers,
                         retries=retries, device=device, address=address, cpus_per_run=cpus_per_run,
                         gpus_per_run=gpus_per_run, console=console, logger=logger, slurm=slurm)
@@ -569,7 +577,7 @@ def _print_plan(plan, progress, est, missing, demos: Path, workers) -> None:
 
 @app.command("report")
 def report_cmd(
-    results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default results)"),
+    results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default runs)"),
     fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv or html (one self-contained page with the "
                                                       "tables, learning curves and rollout videos), or several "
                                                       "comma-separated (latex,markdown)"),
@@ -633,7 +641,7 @@ def report_cmd(
     # one build for every format: the runs are read, and the Parquet files and figures written, once
     if pairs is not None and paper_only:
         raise MbabenchError("--pairs compares runs of ours: drop --paper-only")
-    rep = report.build(None if paper_only else (results or Path("results")), out, fmt=formats, paper_only=paper_only,
+    rep = report.build(None if paper_only else (results or Path(C.DEFAULT_OUT)), out, fmt=formats, paper_only=paper_only,
                        profile=profile, compare_paper=not no_paper, scope=scope, from_summary=from_summary,
                        extra_summaries=extra_summaries, task_sets=task_sets,
                        only_runs={(k.task, k.policy, k.profile, k.seed, k.demo_seed) for k in study_runs} if study is not None else None,
@@ -740,6 +748,9 @@ def _interrupted(argv: list[str]) -> None:
 
 
 def main() -> None:
+    from mbabench.memory import limit_malloc_arenas
+
+    limit_malloc_arenas()  # before any thread starts (mbabench.memory)
     try:
         # standalone_mode=False: errors reach the handlers below, and typer *returns* the exit code of a
         # `typer.Exit` (sweep's failed runs) and of a Ctrl-C inside a verb (130) instead of exiting.

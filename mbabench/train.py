@@ -27,8 +27,10 @@ from mbabench.checkpoint import make_ema, rng_state, seed_everything, set_rng_st
 from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
+from mbabench.environment import environment
 from mbabench.errors import MbabenchError, RunFailed
 from mbabench.io import check_writable_dir, read_json, torch_load, torch_save, write_json
+from mbabench.memory import release_freed_memory
 from mbabench.policies import build_task_policy, resolve_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
@@ -115,7 +117,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                             "to discard it and train again, or give another --out")
     check_writable_dir(folder)
     config = {"task": spec.id, "policy": policy, "seed": seed, "demo_seed": demo_seed, "profile": profile_to_dict(prof),
-              "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite]}
+              "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite],
+              "environments": [environment()]}  # one per sitting, never compared on resume (mbabench.environment)
     if not policy_spec.builtin:  # which package (and version) made the policy; not compared on resume
         config[C.RUN_PLUGIN] = policy_spec.origin()
     # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
@@ -133,6 +136,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         if (folder / C.RUN_CONFIG).exists():  # config.json keeps the code (and plug-in) the run started with
             started = read_json(folder / C.RUN_CONFIG)
             config["code_version"] = started.get("code_version", config["code_version"])
+            config["environments"] = [*started.get("environments", []), *config["environments"]]
             if C.RUN_PLUGIN in started:
                 config[C.RUN_PLUGIN] = started[C.RUN_PLUGIN]
     seed_everything(seed)
@@ -236,6 +240,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
             tracker.log_scalars("train", train_row, step)
             evaluated = epoch % prof.eval.rollout_every == 0
             if evaluated:
+                release_freed_memory()  # the epoch's activations and gradients, before the envs render
                 ema.copy_to(eval_policy.parameters())
                 eval_policy.eval()
                 outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color,
@@ -253,6 +258,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
                             "motion_translation_error": outcome.motion_translation_error,
                             "motion_rotation_error_deg": outcome.motion_rotation_error_deg}
                 results.append_evals(folder, [eval_row])
+                release_freed_memory()
                 tracker.log_scalars("eval", eval_row, step)
                 for k, path in enumerate(outcome.videos):
                     tracker.log_video(f"eval/video_{k}", path, step)
