@@ -8,9 +8,9 @@ import json
 import random
 import subprocess
 import sys
-import time
 
 import numpy as np
+from killing import kill_when
 
 from mbabench.demos.partial import PROGRESS, partial_path
 from mbabench.demos.store import DemoStore, is_complete, store_path
@@ -34,14 +34,7 @@ def _kept(progress) -> int:
 def _kill_when(out, kept: int | None, delay: float) -> None:
     """Start a generation and SIGKILL it `delay` s after it has kept `kept` episodes (None: after start)."""
     progress = partial_path(store_path(out, TASK)) / PROGRESS
-    proc = subprocess.Popen(_command(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while kept is not None and _kept(progress) < kept and proc.poll() is None:
-        assert time.time() < deadline, "generation made no progress"
-        time.sleep(0.05)
-    time.sleep(delay)
-    proc.kill()
-    proc.wait()
+    kill_when(_command(out), lambda: _kept(progress), kept, delay, "generation")
     assert not store_path(out, TASK).exists() or is_complete(store_path(out, TASK))  # never a half store
 
 

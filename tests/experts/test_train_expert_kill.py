@@ -8,11 +8,11 @@ from __future__ import annotations
 import random
 import subprocess
 import sys
-import time
 
 import pandas as pd
 import pytest
 import torch
+from killing import kill_when
 
 from mbabench.tasks import get_task
 
@@ -41,14 +41,7 @@ def _rows(log) -> int:
 def _kill_when(out, rows: int | None, delay: float) -> None:
     """Start a training and SIGKILL it `delay` s after its log has `rows` rows (None: after start)."""
     log = out / "dexart" / "laptop" / ppo.LOG
-    proc = subprocess.Popen(_command(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while rows is not None and _rows(log) < rows and proc.poll() is None:
-        assert time.time() < deadline, "training made no progress"
-        time.sleep(0.05)
-    time.sleep(delay)
-    proc.kill()
-    proc.wait()
+    kill_when(_command(out), lambda: _rows(log), rows, delay, "training")
 
 
 def test_a_killed_expert_training_resumes_without_a_duplicate_iteration(tmp_path):
