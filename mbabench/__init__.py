@@ -9,4 +9,4 @@ import os
 # on a headless machine (docs/platform.md#mujoco-rendering-on-cpu). Set it before any suite imports mujoco; users can override.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
