@@ -138,6 +138,9 @@ class LocalExecutor:
             log = folder / S.WORKER_LOG
             env = dict(os.environ)
             env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
+            # `python -m` would put the working directory first on sys.path, so a worker started where another copy
+            # of mbabench lies (a second checkout, an older tree) would import that one instead of the driver's code.
+            env["PYTHONSAFEPATH"] = "1"
             if self.gpus:
                 env["CUDA_VISIBLE_DEVICES"] = self.gpus[slot % len(self.gpus)]  # one GPU per concurrent run
             # K workers share the cores: without a cap each torch would start one thread per core and

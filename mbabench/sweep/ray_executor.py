@@ -67,6 +67,9 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None,
     try:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
+        # `python -m` would put the working directory first on sys.path, so a worker started where another copy
+        # of mbabench lies (a second checkout, an older tree) would import that one instead of the driver's code.
+        env["PYTHONSAFEPATH"] = "1"
         if not gpu:
             env["CUDA_VISIBLE_DEVICES"] = ""
         log = folder / S.WORKER_LOG

@@ -157,3 +157,14 @@ def test_a_sweep_with_other_settings_does_not_count_runs_made_with_the_old_ones(
         cli.main()
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and "training.num_epochs: 3 -> 4" in err and len(err.strip().splitlines()) == 1
+
+
+def test_workers_import_the_drivers_package_not_a_copy_in_the_working_directory(tmp_path, monkeypatch):
+    """A sweep started in a folder holding another mbabench (a second checkout) must not train with it."""
+    decoy = tmp_path / "elsewhere" / "mbabench"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text("raise ImportError('the decoy mbabench in the working directory was imported')\n")
+    monkeypatch.chdir(decoy.parent)
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "out")
+    outcome = _run(plan, retries=0)
+    assert outcome.ok and outcome.ran == list(plan.runs), (plan.folder(plan.runs[0]) / S.WORKER_LOG).read_text()
