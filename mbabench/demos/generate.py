@@ -13,6 +13,7 @@ recorded replay's own infos decide in the end). Other experts are recorded direc
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.metadata
 import shutil
@@ -147,6 +148,23 @@ def _load_agent(spec: TaskSpec, expert: Path | None, dexart_expert: str):
     return load_expert(spec, _expert_checkpoint(spec, expert)), spec.expert
 
 
+def _expert_fingerprint(spec: TaskSpec, expert: Path | None, kind: str) -> str | None:
+    """SHA-256 of a learned expert's files (the checkpoint and the settings/statistics beside it); None
+    for a scripted expert. A store, or a killed run's kept episodes, is only taken up again by the
+    same expert: a retrained checkpoint under the same name must not mix its episodes with the old one's."""
+    from mbabench.experts import LEARNED, find_checkpoint
+
+    if kind not in LEARNED:
+        return None
+    checkpoint = find_checkpoint(spec, _expert_checkpoint(spec, expert), LEARNED[kind], kind)
+    files = [checkpoint, *sorted(p for p in checkpoint.parent.iterdir()
+                                 if p.is_file() and p.suffix in (".json", ".npz") and not p.name.startswith("."))]
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
+
+
 def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path("data"), expert: Path | None = None,
                   filter_demos: bool = True, progress: Callable[[str, int, int], None] | None = None,
                   dexart_expert: str = "auto", resume: bool = True) -> TaskReport:
@@ -163,9 +181,13 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.
     env_kwargs = demo_env_kwargs(suite)
     path = store_path(out, spec.id, seed)
-    partial = PartialStore(path, {"format": 1, "task": spec.id, "episodes": int(episodes), "seed": int(seed),
-                                  "filter": bool(filter_demos), "expert": agent_name,
-                                  "suite_version": C.SUITE_VERSION[spec.suite], **env_kwargs})
+    fingerprint = _expert_fingerprint(spec, expert, agent_name)
+    settings = {"format": 1, "task": spec.id, "episodes": int(episodes), "seed": int(seed),
+                "filter": bool(filter_demos), "expert": agent_name,
+                "suite_version": C.SUITE_VERSION[spec.suite], **env_kwargs}
+    if fingerprint is not None:  # scripted experts' settings stay as they were (their partial folders stay valid)
+        settings["expert_sha256"] = fingerprint
+    partial = PartialStore(path, settings)
     if not resume:
         partial.clear()
     state = partial.resume()
@@ -209,7 +231,10 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     report.steps = int(sum(len(ep[C.ZARR_KEY[C.ACTION]]) for ep in state.episodes))
     report.wall_s = time.perf_counter() - start
     attrs = _store_attrs(spec, suite, seed, state.seeds, report, filter_demos, env)
-    write_store(path, state.episodes, attrs | {"env_protocol": env_kwargs.get("protocol", "mbabench")})
+    attrs["env_protocol"] = env_kwargs.get("protocol", "mbabench")
+    if fingerprint is not None:
+        attrs["expert_sha256"] = fingerprint
+    write_store(path, state.episodes, attrs)
     partial.clear()
     return report
 
@@ -285,7 +310,7 @@ def generate(tasks: list[TaskSpec], episodes: int | None = None, seed: int = 0, 
         n = episodes or spec.num_demos
         path = store_path(out, spec.id, seed)
         if not force and is_complete(path):
-            _check_reusable(path, spec, n, seed, dexart_expert)
+            _check_reusable(path, spec, n, seed, dexart_expert, expert)
             shutil.rmtree(partial_path(path), ignore_errors=True)  # a kill between the store and this cleanup
             reports[spec.id] = TaskReport(task=spec.id, status="skipped")
             continue
@@ -337,10 +362,20 @@ def _run_parallel(todo, seed, out, expert, filter_demos, dexart_expert, resume, 
                     finished(fut.result())  # re-raises a worker's MbabenchError here
 
 
-def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int, dexart_expert: str = "auto") -> None:
+def _check_reusable(path: Path, spec: TaskSpec, episodes: int, seed: int, dexart_expert: str = "auto",
+                    expert: Path | None = None) -> None:
     import zarr
 
     attrs = dict(zarr.open_group(str(path), mode="r").attrs)
+    made_by = attrs.get("expert_sha256")
+    if made_by is not None:
+        try:
+            now = _expert_fingerprint(spec, expert, str(attrs.get("expert")))
+        except MbabenchError:  # that expert's checkpoint is gone: the store is all there is of it
+            now = made_by
+        if now != made_by:
+            raise MbabenchError(f"{path} was made by another checkpoint of the {attrs.get('expert')} expert (its files "
+                                f"have changed since); use --force to regenerate")
     if spec.suite == "dexart" and dexart_expert != "auto":
         asked = DEXART_SCRIPTED if dexart_expert == "scripted" else spec.expert
         if attrs.get("expert") != asked:

@@ -118,3 +118,40 @@ def test_demos_are_made_in_dp3s_fork_of_dexart_and_metaworld_in_its_one_env():
 
     assert demo_env_kwargs(importlib.import_module("mbabench.suites.dexart")) == {"protocol": "dp3"}
     assert demo_env_kwargs(importlib.import_module("mbabench.suites.metaworld")) == {}
+
+
+def test_a_store_is_only_reused_by_the_expert_checkpoint_that_made_it(tmp_path):
+    """A retrained PPO checkpoint under the same folder must not be served the old checkpoint's demos, nor
+    have its episodes mixed with a killed run's kept ones: the store and the partial folder carry the
+    expert files' SHA-256."""
+    import torch
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+    from mbabench.demos.generate import _expert_fingerprint
+    from mbabench.demos.store import DemoStore, store_path
+    from mbabench.experts import expert_dir
+    from mbabench.experts import ppo
+
+    spec = _rendering_task("dexart/laptop")
+    experts = tmp_path / "experts"
+    ppo.train(spec, expert_dir(experts, spec), profile="smoke", budget=128, resume=False)
+    out = tmp_path / "data"
+    args = ["generate-demos", "--tasks", "dexart/laptop", "--episodes", "1", "--no-filter", "--dexart-expert", "ppo",
+            "--expert", str(experts), "--out", str(out)]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    path = store_path(out, spec.id)
+    made_by = DemoStore(path).attrs["expert_sha256"]
+    assert made_by == _expert_fingerprint(spec, experts, "ppo")
+    assert CliRunner().invoke(app, args).exit_code == 0  # the same expert: the store is reused as it is
+
+    checkpoint = expert_dir(experts, spec) / ppo.CHECKPOINT  # "retrain": other weights, same file name
+    state = torch.load(checkpoint, weights_only=True)
+    weights = next(v for v in state["policy"].values() if torch.is_tensor(v) and v.is_floating_point())
+    weights.add_(0.5)
+    torch.save(state, checkpoint)
+    assert _expert_fingerprint(spec, experts, "ppo") != made_by
+    before = {p: p.read_bytes() for p in path.rglob("*") if p.is_file()}
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code != 0 and "another checkpoint of the ppo expert" in str(result.exception)
+    assert {p: p.read_bytes() for p in path.rglob("*") if p.is_file()} == before  # nothing on disk lost
