@@ -14,6 +14,7 @@ exactly the losses the uninterrupted run would have.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -31,7 +32,7 @@ from mbabench.environment import environment
 from mbabench.errors import MbabenchError, RunFailed
 from mbabench.io import check_writable_dir, read_json, torch_load, torch_save, write_json
 from mbabench.memory import release_freed_memory
-from mbabench.policies import build_task_policy, resolve_policy, uses_object_motion
+from mbabench.policies import PolicySpec, build_task_policy, resolve_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
 from mbabench.profiles import Profile, profile_to_dict, stored_profile_differences, task_profile
@@ -94,12 +95,51 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     `logger` (none, tensorboard, wandb) mirrors the Parquet logs and the rollout videos to an
     experiment tracker in the run folder (`mbabench.tracking`).
     """
-    from mbabench.evaluate import evaluate
-    from mbabench.tracking import check_logger, make_tracker
+    run = _check_inputs(task, policy, seed, profile, out, overrides, resume, device, logger, demo_seed, overwrite)
+    config = _run_config(run)
+    if resume and (run.done or run.checkpoint.exists()):
+        _keep_stored_settings(run, config)
+        if run.done:
+            return run.folder
+    training = _Training(run, Path(demos), resume)
+    if resume and run.checkpoint.exists():
+        training.restore(run.checkpoint)
+    _start_logs(run, training, config)
+    _epochs(run, training, config, logger, progress)
+    _write_result(run, training)
+    return run.folder
+
+
+@dataclasses.dataclass(frozen=True)
+class _Run:
+    """What names a run and where it lives, once the inputs are checked: every stage reads it."""
+
+    spec: TaskSpec
+    policy_spec: PolicySpec  # a built-in policy or a plug-in
+    profile_name: str
+    prof: Profile
+    seed: int
+    demo_seed: int
+    dev: torch.device
+    folder: Path
+    done: bool  # the folder holds a finished run (result.json)
+
+    @property
+    def policy(self) -> str:
+        return self.policy_spec.name
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.folder / C.RUN_CHECKPOINT
+
+
+def _check_inputs(task, policy, seed, profile, out, overrides, resume, device, logger, demo_seed, overwrite) -> _Run:
+    """Every refusal that needs no model or demos, in the order a user meets them, before anything
+    is written: a bad seed, profile, device or logger, and a finished run `--no-resume` would discard."""
+    from mbabench.tracking import check_logger
 
     spec = get_task(task)
     policy_spec = resolve_policy(policy)  # a name, or package.module:NAME of a plug-in
-    policy = policy_spec.name
     if not 0 <= seed < 2**32:
         raise MbabenchError(f"--seed must be between 0 and 2**32 - 1, got {seed}")
     if not 0 <= demo_seed < 2**31:
@@ -107,8 +147,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     prof = task_profile(spec, profile, overrides)
     dev = resolve_device(device)
     check_logger(logger)
-    folder = results.run_dir(out, spec.id, policy, profile, seed, demo_seed)
-    ckpt_path = folder / C.RUN_CHECKPOINT
+    folder = results.run_dir(out, spec.id, policy_spec.name, profile, seed, demo_seed)
     if overwrite and resume:
         raise MbabenchError("--overwrite discards a finished run to train it again: give it with --no-resume")
     done = results.is_done(folder)
@@ -116,173 +155,250 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         raise MbabenchError(f"{folder} holds a finished run ({C.RUN_RESULT}); --no-resume keeps it: add --overwrite "
                             "to discard it and train again, or give another --out")
     check_writable_dir(folder)
-    config = {"task": spec.id, "policy": policy, "seed": seed, "demo_seed": demo_seed, "profile": profile_to_dict(prof),
-              "code_version": results.code_version(), "suite_version": C.SUITE_VERSION[spec.suite],
+    return _Run(spec, policy_spec, profile, prof, seed, demo_seed, dev, folder, done)
+
+
+def _run_config(run: _Run) -> dict:
+    """config.json of this sitting: what the run is, the code and suite it runs on, where it runs."""
+    config = {"task": run.spec.id, "policy": run.policy, "seed": run.seed, "demo_seed": run.demo_seed,
+              "profile": profile_to_dict(run.prof), "code_version": results.code_version(),
+              "suite_version": C.SUITE_VERSION[run.spec.suite],
               "environments": [environment()]}  # one per sitting, never compared on resume (mbabench.environment)
-    if not policy_spec.builtin:  # which package (and version) made the policy; not compared on resume
-        config[C.RUN_PLUGIN] = policy_spec.origin()
-    # A finished run, or one with a checkpoint to resume, keeps the settings it was made with: the folder
-    # is named by task, policy, profile and seed only, so other --set values must not reuse or extend it.
-    # Without a checkpoint a run restarts at epoch 0 (its log rows are dropped below), so a config.json
-    # left by a run that died or was refused before checkpointing never blocks a new configuration.
-    if resume and (done or ckpt_path.exists()):
-        differences = stored_profile_differences(folder, prof)
-        if differences:
-            shown = "; ".join(differences[:3]) + (f"; and {len(differences) - 3} more" if len(differences) > 3 else "")
-            raise MbabenchError(f"{folder}: the {'finished' if done else 'existing'} run used other settings ({shown}): "
-                                "give another --out for these settings, or pass --no-resume to train this run over")
-        if done:
-            return folder
-        if (folder / C.RUN_CONFIG).exists():  # config.json keeps the code (and plug-in) the run started with
-            started = read_json(folder / C.RUN_CONFIG)
-            config["code_version"] = started.get("code_version", config["code_version"])
-            config["environments"] = [*started.get("environments", []), *config["environments"]]
-            if C.RUN_PLUGIN in started:
-                config[C.RUN_PLUGIN] = started[C.RUN_PLUGIN]
-    seed_everything(seed)
-    model = build_task_policy(policy, spec, prof)
-    dataset = make_dataset(policy, spec, prof, Path(demos), model, demo_seed)
-    if not resume:  # start over: the user asked to discard this run's progress (once its inputs are known good)
-        for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT):
-            (folder / name).unlink(missing_ok=True)
-    model.fit_normalizer(dataset.fit_arrays())
-    val_dataset = dataset.split_view("val")
-    model.to(dev)
-    t = prof.training
-    precision = resolve_precision(t.precision, dev)
-    set_fast_path(model, t.fast_path)
-    if t.compile:
-        compile_hot_path(model)  # copied into eval_policy below
-    loader_gen = torch.Generator().manual_seed(seed)
+    if not run.policy_spec.builtin:  # which package (and version) made the policy; not compared on resume
+        config[C.RUN_PLUGIN] = run.policy_spec.origin()
+    return config
+
+
+def _keep_stored_settings(run: _Run, config: dict) -> None:
+    """Refuse to reuse or extend a finished or checkpointed run made with other settings; carry the
+    code version, plug-in and earlier sittings the run started with into this sitting's `config`.
+
+    The folder is named by task, policy, profile and seed only, so other --set values must not land in
+    it. Without a checkpoint a run restarts at epoch 0 (its log rows are dropped), so a config.json left
+    by a run that died or was refused before checkpointing never blocks a new configuration.
+    """
+    differences = stored_profile_differences(run.folder, run.prof)
+    if differences:
+        shown = "; ".join(differences[:3]) + (f"; and {len(differences) - 3} more" if len(differences) > 3 else "")
+        raise MbabenchError(f"{run.folder}: the {'finished' if run.done else 'existing'} run used other settings ({shown}): "
+                            "give another --out for these settings, or pass --no-resume to train this run over")
+    if run.done or not (run.folder / C.RUN_CONFIG).exists():
+        return
+    started = read_json(run.folder / C.RUN_CONFIG)  # config.json keeps the code (and plug-in) the run started with
+    config["code_version"] = started.get("code_version", config["code_version"])
+    config["environments"] = [*started.get("environments", []), *config["environments"]]
+    if C.RUN_PLUGIN in started:
+        config[C.RUN_PLUGIN] = started[C.RUN_PLUGIN]
+
+
+class _Training:
+    """One run's training state: the policy, its EMA, the optimizer, LR schedule and data order, and
+    the counters a checkpoint carries (next epoch, step, wall time, every sitting's hardware).
+
+    Built in DP3's order from `seed_everything` on: the RNG draws of building the policy, fitting the
+    normalizer and shuffling are what make a run's losses and scores reproducible.
+    """
+
+    def __init__(self, run: _Run, demos: Path, resume: bool):
+        spec, prof, dev = run.spec, run.prof, run.dev
+        seed_everything(run.seed)
+        self.model = model = build_task_policy(run.policy, spec, prof)
+        dataset = make_dataset(run.policy, spec, prof, demos, model, run.demo_seed)
+        if not resume:  # start over: the user asked to discard this run's progress (once its inputs are known good)
+            for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT):
+                (run.folder / name).unlink(missing_ok=True)
+        model.fit_normalizer(dataset.fit_arrays())
+        self.val_dataset = dataset.split_view("val")
+        model.to(dev)
+        t = prof.training
+        self.precision = resolve_precision(t.precision, dev)
+        set_fast_path(model, t.fast_path)
+        if t.compile:
+            compile_hot_path(model)  # copied into eval_policy (_start_logs)
+        self.loader_gen = torch.Generator().manual_seed(run.seed)
+        self.loader = _loader(dataset, t, dev, self.loader_gen)
+        # foreach: one multi-tensor update instead of a Python loop over ~100 parameters (CPU's default);
+        # bitwise the same parameters here, ~10% of the optimizer step (`fused` was 3x faster but not exact)
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps,
+                                           weight_decay=t.weight_decay, foreach=True)
+        from diffusers.optimization import get_scheduler
+
+        n = len(self.loader)
+        self.steps_per_epoch = n if t.max_steps_per_epoch is None else min(n, t.max_steps_per_epoch)
+        self.lr_scheduler = get_scheduler("cosine", self.optimizer, num_warmup_steps=t.lr_warmup_steps,
+                                          num_training_steps=self.steps_per_epoch * t.num_epochs)
+        self.ema = make_ema(model, prof)
+        self.ema.to(dev)
+        self.dev = dev
+        self.start_epoch, self.step, self.wall = 0, 0, 0.0
+        self.hardware = [hardware_label(dev)]  # every sitting's, in order: `wall` sums over them
+        self.evals_so_far: list[float] = []
+        self.eval_policy = None  # the EMA weights' copy the evaluations run (_start_logs)
+
+    def restore(self, path: Path) -> None:
+        """Continue where the checkpoint left off: weights, EMA, optimizer, schedule, every RNG, counters.
+
+        Loaded on the CPU: the RNG states must come back as CPU tensors (a GPU-mapped checkpoint made
+        every resume on a GPU fail); load_state_dict copies the weights and optimizer state to the device.
+        """
+        ckpt = torch_load(path, map_location="cpu")
+        self.model.load_state_dict(ckpt["model"])
+        self.ema.load_state_dict(ckpt["ema"])
+        self.ema.to(self.dev)
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
+        set_rng_state(ckpt["rng"], loader=self.loader_gen)
+        self.start_epoch, self.step, self.wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
+        self.hardware = [*ckpt.get("hardware", [results.HARDWARE_NOT_RECORDED]), *self.hardware]  # older checkpoints kept none
+
+    def checkpoint(self, path: Path, next_epoch: int) -> None:
+        """Everything `restore` reads, written atomically."""
+        _save_checkpoint(path, {
+            "model": self.model.state_dict(), "ema": self.ema.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "lr_scheduler": self.lr_scheduler.state_dict(), "rng": rng_state(loader=self.loader_gen),
+            "epoch": next_epoch, "step": self.step, "wall_time_s": self.wall, "hardware": self.hardware})
+
+    def train_epoch(self, bar, bar_task) -> tuple[dict, float]:
+        """One pass over (at most `steps_per_epoch` batches of) the shuffled demos: the mean losses and
+        the epoch's wall time. The per-step losses are summed on the host, so the loss check costs no sync."""
+        t0 = time.time()
+        model, dev = self.model, self.dev
+        model.train()
+        sums = {"loss": 0.0, "loss_action": 0.0, "loss_object": 0.0}
+        n_batches = 0
+        for batch in self.loader:
+            if n_batches == self.steps_per_epoch:
+                break
+            batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+            with autocast(dev, self.precision):
+                losses = model.compute_loss(batch)
+            losses["loss"].backward()
+            self.optimizer.step()
+            self.optimizer.zero_grad(set_to_none=True)
+            self.lr_scheduler.step()
+            self.ema.step(model.parameters())
+            self.step += 1
+            n_batches += 1
+            for k in sums:
+                sums[k] += float(losses[k].detach()) if k in losses else float("nan")
+            bar.update(bar_task, loss=float(losses["loss"].detach()))
+        epoch_time = time.time() - t0
+        self.wall += epoch_time
+        return {k: v / max(n_batches, 1) for k, v in sums.items()}, epoch_time
+
+
+def _loader(dataset: DemoDataset, t, dev: torch.device, generator: torch.Generator):
+    """The shuffled demo windows, one gather per key and batch (`DemoDataset.__getitems__`, not
+    batch_size `__getitem__` calls and a collate); the same order as a RandomSampler on `generator`."""
     if dev.type == "cuda" and t.num_workers == 0:
         dataset.to(dev)  # demo stores are MBs to a few GBs: gather the batches on the GPU
-    # The same shuffling as before (RandomSampler on loader_gen); each batch is one gather per key
-    # (DemoDataset.__getitems__), not batch_size __getitem__ calls and a collate.
-    loader = torch.utils.data.DataLoader(dataset, batch_size=t.batch_size, shuffle=True, generator=loader_gen,
-                                         num_workers=t.num_workers, collate_fn=DemoDataset.collate,
-                                         pin_memory=dev.type == "cuda" and dataset.device.type == "cpu",
-                                         persistent_workers=t.num_workers > 0)
-    # foreach: one multi-tensor update instead of a Python loop over ~100 parameters (CPU's default);
-    # bitwise the same parameters here, ~10% of the optimizer step (`fused` was 3x faster but not exact)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=t.lr, betas=t.betas, eps=t.eps, weight_decay=t.weight_decay, foreach=True)
-    from diffusers.optimization import get_scheduler
+    return torch.utils.data.DataLoader(dataset, batch_size=t.batch_size, shuffle=True, generator=generator,
+                                       num_workers=t.num_workers, collate_fn=DemoDataset.collate,
+                                       pin_memory=dev.type == "cuda" and dataset.device.type == "cpu",
+                                       persistent_workers=t.num_workers > 0)
 
-    steps_per_epoch = len(loader) if t.max_steps_per_epoch is None else min(len(loader), t.max_steps_per_epoch)
-    lr_scheduler = get_scheduler("cosine", optimizer, num_warmup_steps=t.lr_warmup_steps,
-                                 num_training_steps=steps_per_epoch * t.num_epochs)
-    ema = make_ema(model, prof)
-    ema.to(dev)
-    start_epoch, step, wall = 0, 0, 0.0
-    hardware = [hardware_label(dev)]  # every sitting's, in order: `wall` sums over them
-    evals_so_far: list[float] = []
-    if resume and ckpt_path.exists():
-        # Loaded on the CPU: the RNG states must come back as CPU tensors (a GPU-mapped checkpoint made
-        # every resume on a GPU fail); load_state_dict copies the weights and optimizer state to `dev`.
-        ckpt = torch_load(ckpt_path, map_location="cpu")
-        model.load_state_dict(ckpt["model"])
-        ema.load_state_dict(ckpt["ema"])
-        ema.to(dev)
-        optimizer.load_state_dict(ckpt["optimizer"])
-        lr_scheduler.load_state_dict(ckpt["lr_scheduler"])
-        set_rng_state(ckpt["rng"], loader=loader_gen)
-        start_epoch, step, wall = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["wall_time_s"])
-        hardware = [*ckpt.get("hardware", [results.HARDWARE_NOT_RECORDED]), *hardware]  # older checkpoints kept none
-    # Rows logged after the checkpoint we resume from (or, with no checkpoint, any row: a run killed
-    # during its epoch-0 evaluation has logged epoch 0 and restarts at 0) are written again below.
+
+def _start_logs(run: _Run, training: _Training, config: dict) -> None:
+    """Drop the log rows written after the checkpoint resumed from (the epochs this sitting trains
+    again), write config.json, and make the copy of the policy that the evaluations load the EMA into.
+
+    With no checkpoint every row goes: a run killed during its epoch-0 evaluation has logged epoch 0
+    and restarts at 0.
+    """
     for name in (C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION):
-        truncate_log(folder / name, "epoch", last=start_epoch - 1)
-    evals_so_far = [float(r) for r in results.read_table(folder, C.RUN_EVALS)["success_rate"]]
-    write_json(folder / C.RUN_CONFIG, config | {"num_parameters": sum(p.numel() for p in model.parameters())})
-    eval_policy = copy.deepcopy(model).eval()
+        truncate_log(run.folder / name, "epoch", last=training.start_epoch - 1)
+    training.evals_so_far = [float(r) for r in results.read_table(run.folder, C.RUN_EVALS)["success_rate"]]
+    n_parameters = sum(p.numel() for p in training.model.parameters())
+    write_json(run.folder / C.RUN_CONFIG, config | {"num_parameters": n_parameters})
+    training.eval_policy = copy.deepcopy(training.model).eval()
 
-    def checkpoint(next_epoch: int) -> None:
-        _save_checkpoint(ckpt_path, {
-            "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
-            "lr_scheduler": lr_scheduler.state_dict(), "rng": rng_state(loader=loader_gen),
-            "epoch": next_epoch, "step": step, "wall_time_s": wall, "hardware": hardware})
 
-    bar = _progress(progress)
-    tracker = make_tracker(logger, folder, str(results.RunKey(spec.id, policy, profile, seed, demo_seed)), config)
+def _epochs(run: _Run, training: _Training, config: dict, logger: str, progress: bool) -> None:
+    """Train from the next epoch to the last: log each epoch, evaluate every `rollout_every`-th,
+    checkpoint after each evaluation, every `checkpoint_every` epochs, at the end and when asked to stop."""
     from mbabench.evaluate import EvalEnvs
+    from mbabench.tracking import make_tracker
 
-    with bar, tracker, EvalEnvs(spec, prof.eval) as envs:
-        task_id = bar.add_task(f"{spec.id} {policy} s{seed}", total=t.num_epochs, completed=start_epoch, loss=float("nan"))
-        for epoch in range(start_epoch, t.num_epochs):
-            t0 = time.time()
-            model.train()
-            sums = {"loss": 0.0, "loss_action": 0.0, "loss_object": 0.0}
-            n_batches = 0
-            for batch in loader:
-                if n_batches == steps_per_epoch:
-                    break
-                batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
-                with autocast(dev, precision):
-                    losses = model.compute_loss(batch)
-                losses["loss"].backward()
-                optimizer.step()
-                optimizer.zero_grad(set_to_none=True)
-                lr_scheduler.step()
-                ema.step(model.parameters())
-                step += 1
-                n_batches += 1
-                for k in sums:
-                    sums[k] += float(losses[k].detach()) if k in losses else float("nan")
-                bar.update(task_id, loss=float(losses["loss"].detach()))
-            epoch_time = time.time() - t0
-            wall += epoch_time
-            means = {k: v / max(n_batches, 1) for k, v in sums.items()}
-            if not math.isfinite(means["loss"]):  # the per-step losses are already summed on the host: no extra sync
-                raise RunFailed(f"{folder}: the training loss became {means['loss']} in epoch {epoch} (step {step}); "
-                                    "the run is stopped (no result written): lower training.lr or check the demos")
-            train_row = {"epoch": epoch, "step": step, **means, "lr": lr_scheduler.get_last_lr()[0],
-                         "epoch_time_s": epoch_time, "wall_time_s": wall}
-            results.append_train_log(folder, [train_row])
-            tracker.log_scalars("train", train_row, step)
-            evaluated = epoch % prof.eval.rollout_every == 0
+    t, spec = run.prof.training, run.spec
+    label = f"{spec.id} {run.policy} s{run.seed}"
+    bar = _progress(progress)
+    tracker = make_tracker(logger, run.folder, str(results.RunKey(spec.id, run.policy, run.profile_name, run.seed,
+                                                                  run.demo_seed)), config)
+    with bar, tracker, EvalEnvs(spec, run.prof.eval) as envs:
+        bar_task = bar.add_task(label, total=t.num_epochs, completed=training.start_epoch, loss=float("nan"))
+        for epoch in range(training.start_epoch, t.num_epochs):
+            means, epoch_time = training.train_epoch(bar, bar_task)
+            if not math.isfinite(means["loss"]):
+                raise RunFailed(f"{run.folder}: the training loss became {means['loss']} in epoch {epoch} "
+                                f"(step {training.step}); the run is stopped (no result written): lower training.lr "
+                                "or check the demos")
+            train_row = {"epoch": epoch, "step": training.step, **means, "lr": training.lr_scheduler.get_last_lr()[0],
+                         "epoch_time_s": epoch_time, "wall_time_s": training.wall}
+            results.append_train_log(run.folder, [train_row])
+            tracker.log_scalars("train", train_row, training.step)
+            evaluated = epoch % run.prof.eval.rollout_every == 0
             if evaluated:
-                release_freed_memory()  # the epoch's activations and gradients, before the envs render
-                ema.copy_to(eval_policy.parameters())
-                eval_policy.eval()
-                outcome = evaluate(eval_policy, spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color,
-                                   video_dir=folder / C.RUN_VIDEOS, video_prefix=f"epoch{epoch:04d}_", precision=precision, envs=envs)
-                with autocast(dev, precision):
-                    val_mse = open_loop_action_mse(eval_policy, val_dataset, dev, seed=seed)
-                wall += outcome.eval_time_s
-                evals_so_far.append(outcome.success_rate)
-                results.append_episodes(folder, [{"epoch": epoch, **row} for row in outcome.episodes])
-                results.append_motion(folder, [{"epoch": epoch, **row} for row in outcome.motion])
-                eval_row = {"epoch": epoch, "step": step, "success_rate": outcome.success_rate,
-                            "n_episodes": len(outcome.episodes), "mean_return": outcome.mean_return,
-                            "top5_so_far": results.top_k_mean(evals_so_far, 5), "eval_time_s": outcome.eval_time_s,
-                            "protocol": outcome.protocol, "val_action_mse": val_mse,
-                            "motion_translation_error": outcome.motion_translation_error,
-                            "motion_rotation_error_deg": outcome.motion_rotation_error_deg}
-                results.append_evals(folder, [eval_row])
-                release_freed_memory()
-                tracker.log_scalars("eval", eval_row, step)
-                for k, path in enumerate(outcome.videos):
-                    tracker.log_video(f"eval/video_{k}", path, step)
+                _evaluate_epoch(run, training, epoch, envs, tracker)
             if evaluated or (epoch + 1) % t.checkpoint_every == 0 or epoch + 1 == t.num_epochs:
-                checkpoint(epoch + 1)
+                training.checkpoint(run.checkpoint, epoch + 1)
             elif preemption.requested():  # pre-empted: an extra checkpoint at this epoch boundary
-                checkpoint(epoch + 1)
+                training.checkpoint(run.checkpoint, epoch + 1)
             if preemption.requested() and epoch + 1 < t.num_epochs:
                 raise preemption.StopRequested(preemption.stop_message(epoch + 1))
-            bar.update(task_id, advance=1, description=f"{spec.id} {policy} s{seed} ep{epoch}"
-                       + (f" sr={evals_so_far[-1]:.2f}" if evaluated else ""))
+            bar.update(bar_task, advance=1, description=f"{label} ep{epoch}"
+                       + (f" sr={training.evals_so_far[-1]:.2f}" if evaluated else ""))
 
-    evals = results.read_table(folder, C.RUN_EVALS)
+
+def _evaluate_epoch(run: _Run, training: _Training, epoch: int, envs, tracker) -> None:
+    """Roll out the EMA policy (DP3's protocol, `mbabench.evaluate`), score its open-loop action error on
+    the held-out episode, and log the episodes, the predicted motion and the evaluation's row.
+
+    The rollouts' time counts in the run's wall time; the freed memory of the epoch (activations,
+    gradients) goes back before the envs render, and the rollouts' before training resumes.
+    """
+    from mbabench.evaluate import evaluate
+
+    prof, dev, folder, step = run.prof, run.dev, run.folder, training.step
+    release_freed_memory()
+    training.ema.copy_to(training.eval_policy.parameters())
+    policy = training.eval_policy.eval()
+    outcome = evaluate(policy, run.spec, prof.eval, device=dev, use_pc_color=prof.dp3.use_pc_color,
+                       video_dir=folder / C.RUN_VIDEOS, video_prefix=f"epoch{epoch:04d}_", precision=training.precision,
+                       envs=envs)
+    with autocast(dev, training.precision):
+        val_mse = open_loop_action_mse(policy, training.val_dataset, dev, seed=run.seed)
+    training.wall += outcome.eval_time_s
+    training.evals_so_far.append(outcome.success_rate)
+    results.append_episodes(folder, [{"epoch": epoch, **row} for row in outcome.episodes])
+    results.append_motion(folder, [{"epoch": epoch, **row} for row in outcome.motion])
+    eval_row = {"epoch": epoch, "step": step, "success_rate": outcome.success_rate,
+                "n_episodes": len(outcome.episodes), "mean_return": outcome.mean_return,
+                "top5_so_far": results.top_k_mean(training.evals_so_far, 5), "eval_time_s": outcome.eval_time_s,
+                "protocol": outcome.protocol, "val_action_mse": val_mse,
+                "motion_translation_error": outcome.motion_translation_error,
+                "motion_rotation_error_deg": outcome.motion_rotation_error_deg}
+    results.append_evals(folder, [eval_row])
+    release_freed_memory()
+    tracker.log_scalars("eval", eval_row, step)
+    for k, path in enumerate(outcome.videos):
+        tracker.log_video(f"eval/video_{k}", path, step)
+
+
+def _write_result(run: _Run, training: _Training) -> None:
+    """result.json, the run's one verdict (top-5 of its evaluations, DP3's metric): written last, so
+    a folder with it holds a finished run."""
+    evals = results.read_table(run.folder, C.RUN_EVALS)
     if len(evals) == 0:
-        raise MbabenchError(f"{folder}: the run finished without any evaluation (eval.rollout_every > num_epochs?)")
-    best = int(evals["success_rate"].values.argmax())
-    results.RunResult(task=spec.id, policy=policy, profile=profile, seed=seed,
-                      top5_success=results.top_k_mean(evals["success_rate"], 5),
-                      final_success=float(evals["success_rate"].iloc[-1]), best_success=float(evals["success_rate"].max()),
-                      best_epoch=int(evals["epoch"].iloc[best]), n_evals=len(evals), epochs=t.num_epochs,
-                      wall_time_s=wall, code_version=results.run_code_version(folder),
-                      suite_version=C.SUITE_VERSION[spec.suite], hardware="; ".join(dict.fromkeys(hardware)),
-                      demo_seed=demo_seed).write(folder)
-    return folder
+        raise MbabenchError(f"{run.folder}: the run finished without any evaluation (eval.rollout_every > num_epochs?)")
+    success = evals["success_rate"]
+    best = int(success.values.argmax())
+    results.RunResult(task=run.spec.id, policy=run.policy, profile=run.profile_name, seed=run.seed,
+                      top5_success=results.top_k_mean(success, 5),
+                      final_success=float(success.iloc[-1]), best_success=float(success.max()),
+                      best_epoch=int(evals["epoch"].iloc[best]), n_evals=len(evals), epochs=run.prof.training.num_epochs,
+                      wall_time_s=training.wall, code_version=results.run_code_version(run.folder),
+                      suite_version=C.SUITE_VERSION[run.spec.suite], hardware="; ".join(dict.fromkeys(training.hardware)),
+                      demo_seed=run.demo_seed).write(run.folder)
 
 
 def _progress(enabled: bool):
