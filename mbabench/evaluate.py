@@ -191,6 +191,127 @@ class EvalEnvs:
         self.close()
 
 
+class ObservationStack:
+    """The vectorised counterpart of DP3's `MultiStepWrapper` observation stacking: per env, the last
+    `n_obs_steps` observations of each key the policy reads (B, To, ...), the reset's repeated."""
+
+    def __init__(self, obs: dict, keys, n_obs_steps: int):
+        self.keys = keys
+        self.stack = {k: np.repeat(obs[k][:, None], n_obs_steps, axis=1) for k in keys}
+
+    def push(self, i: int, obs: dict) -> None:
+        """Env `i`'s newest observation in, its oldest out."""
+        for k in self.keys:
+            self.stack[k][i, :-1] = self.stack[k][i, 1:]
+            self.stack[k][i, -1] = obs[k][i]
+
+    def policy_input(self, device: torch.device, use_pc_color: bool) -> dict[str, torch.Tensor]:
+        return policy_obs(self.stack, self.keys, device, use_pc_color)
+
+
+class RolloutRecorder:
+    """What an evaluation shows besides its score, fed at reset, at every chunk and after every step:
+    the object's actual pose at every env time and each chunk's predicted object motion (the motion
+    log of every episode), and the video frames of the first `n_video` episodes, which draw the same
+    poses and predictions (`mbabench.video.EpisodeRecorder`)."""
+
+    def __init__(self, n: int, n_video: int, has_pose: bool, n_obs_steps: int, lead: int, video_size: int):
+        from mbabench.video import EpisodeRecorder
+
+        self.n_obs_steps, self.lead, self.has_pose, self.video_size = n_obs_steps, lead, has_pose, video_size
+        self.tracks: list[list[np.ndarray]] = [[] for _ in range(n)]
+        self.predicted: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(n)]
+        self.videos = [EpisodeRecorder(n_obs_steps, lead) for _ in range(n_video)]
+
+    def _pose(self, i: int) -> np.ndarray:
+        return self.tracks[i][-1] if self.has_pose else np.full(7, np.nan)
+
+    def frames(self, env, active: np.ndarray | None = None) -> dict:
+        """The video frames of the recorded episodes still running (all at reset), taken before
+        autoreset can move them."""
+        if not self.videos:
+            return {}
+        return _video_frames(env, [i for i in range(len(self.videos)) if active is None or active[i]], self.video_size)
+
+    def observed(self, i: int, obs: dict, frame=None, success: bool = False) -> None:
+        """Episode `i`'s pose after reset or a step, and its video frame if it is recorded."""
+        if self.has_pose:
+            self.tracks[i].append(obs[C.OBJECT_POSE][i].astype(np.float64))
+        if frame is not None:
+            self.videos[i].add_frame(frame, self._pose(i), success)
+
+    def chunk(self, i: int, step: int, motion: np.ndarray) -> None:
+        """The object motion the policy predicted for episode `i`'s chunk starting at `step`."""
+        self.predicted[i].append((step, motion))
+        if i < len(self.videos):
+            self.videos[i].add_chunk(step, motion)
+
+    def motion_rows(self) -> list[dict]:
+        """One row per chunk: the prediction against the poses the object took (`mbabench.motion`)."""
+        from mbabench.motion import chunk_record
+
+        return [{"episode": k, "chunk": c, **chunk_record(pred, np.stack(self.tracks[k]), step, self.n_obs_steps, self.lead)}
+                for k in range(len(self.tracks)) for c, (step, pred) in enumerate(self.predicted[k])]
+
+    def write_videos(self, video_dir, prefix: str, success_any: bool) -> list:
+        from pathlib import Path
+
+        return [video.finish(Path(video_dir) / f"{prefix}episode{k:02d}.mp4", success_any=success_any)
+                for k, video in enumerate(self.videos)]
+
+
+class _UnreadFrames:
+    """Asks the envs to skip the camera keys of the steps whose observations no chunk reads (all but
+    a chunk's last `n_obs_steps`), where the suite can (`observe_keys`)."""
+
+    def __init__(self, env, keys, n_obs_steps: int, n_action_steps: int, enabled: bool):
+        self.env, self.keys = env, tuple(keys)
+        self.read_from = max(0, n_action_steps - n_obs_steps)  # the steps the next chunk reads: the last To
+        self.observed = None  # what the envs compute now (None = every key)
+        self.skipping = enabled and self.read_from > 0 and _observe_keys(env, None)
+
+    def before_step(self, j: int) -> None:
+        """Set what step `j` of a chunk computes."""
+        wanted = self.keys if j >= self.read_from else ()
+        if self.skipping and wanted != self.observed:
+            _observe_keys(self.env, wanted)
+            self.observed = wanted
+
+    def restore(self) -> None:
+        if self.skipping and self.observed is not None:
+            _observe_keys(self.env, None)  # a kept env starts its next evaluation complete
+
+
+class _Episodes:
+    """Every episode's running tally: still running, env steps, return, and the success flags its
+    protocol inspects."""
+
+    def __init__(self, n: int, dp3: bool):
+        self.dp3 = dp3
+        self.active = np.ones(n, dtype=bool)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.returns = np.zeros(n)
+        self.success_any = np.zeros(n, dtype=bool)
+        self.last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
+        # dp3: DP3's MultiStepWrapper keeps the info of the last 3 steps in a deque that only a reset
+        # clears and returns its last 2 after each chunk; so an episode that ends on a chunk's first
+        # step is judged on that step and the previous chunk's last one
+        self.tail: list[list[bool]] = [[] for _ in range(n)]
+
+    def end_chunk(self, flags: list[list[bool]]) -> None:
+        """Inspect the success flags of the chunk just played (`flags[i]`: env i's, one per step)."""
+        for i, chunk_flags in enumerate(flags):
+            if chunk_flags:
+                self.tail[i] = (self.tail[i] + chunk_flags)[-2:]
+                inspected = self.tail[i] if self.dp3 else chunk_flags
+                self.success_any[i] |= any(inspected)
+                self.last_flags[i] = inspected
+
+    def scores(self, score: Callable[[bool, list[bool]], float]) -> np.ndarray:
+        """Each episode's score under its task's rule (`SCORING`)."""
+        return np.array([score(bool(ever), last) for ever, last in zip(self.success_any, self.last_flags)], dtype=np.float64)
+
+
 @torch.no_grad()
 def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = None, device: str | torch.device = "cpu",
              use_pc_color: bool = False, video_episodes: int | None = None, video_dir=None,
@@ -204,116 +325,109 @@ def evaluate(policy, spec: TaskSpec, config: EvalConfig, episodes: int | None = 
     (the trainer's evaluations), else one is built and closed here. `skip_unread_frames=False`
     renders every step's observation (the same results, slower; for tests and `bench eval`).
     """
-    from pathlib import Path
-
-    from mbabench.motion import chunk_record, mean_errors, motion_lead
-    from mbabench.precision import autocast
-    from mbabench.video import EpisodeRecorder
+    from mbabench.motion import mean_errors
 
     n = config.episodes if episodes is None else episodes  # 0 is refused, not read as "the default"
     if n < 1:
         raise MbabenchError(f"episodes must be >= 1, got {n}")
-    device = torch.device(device)
     t0 = time.time()
-    max_steps = min(spec.eval_steps, config.max_steps or spec.eval_steps)
     seeds = episode_seeds(n, config)
-    dp3 = config.protocol == "dp3"
-    # One noise generator per episode, seeded with its reset seed: an episode's actions do not depend
-    # on which other episodes share its batch (so batched and one-by-one evaluation agree).
-    generator = None if dp3 else [torch.Generator(device=device).manual_seed(s) for s in seeds]
-    To, Ta = policy.n_obs_steps, policy.n_action_steps
     n_video = min(n, config.video_episodes if video_episodes is None else video_episodes) if video_dir is not None else 0
-    lead = motion_lead(policy)  # the frames the object head's targets are shifted by (dataset alignment)
-    recorders = [EpisodeRecorder(To, lead) for _ in range(n_video)]
     env = _make_vector_env(spec, n, config) if envs is None else envs.get(n)
-    # The steps of a chunk whose observations the next chunk reads: its last To (all if Ta <= To).
-    read_from = max(0, Ta - To)
-    observed = None  # what the envs compute now (None = every key)
-    skipping = skip_unread_frames and read_from > 0 and _observe_keys(env, None)
+    rollout = _Rollout(policy, env, spec, config, seeds, torch.device(device), precision, use_pc_color)
+    unread = _UnreadFrames(env, policy.obs_keys, policy.n_obs_steps, policy.n_action_steps, skip_unread_frames)
     try:
-        if dp3 and all(env.call("has_wrapper_attr", "episode_index")):
-            # DP3 runs its episodes one after another in one env, and DexArt's env steps through its
-            # object instances on each unseeded reset; fresh envs would all start at the first one
-            env.set_attr("episode_index", list(range(n)))
-        obs, _ = env.reset(seed=None if dp3 else seeds)
-        missing = [k for k in policy.obs_keys if k not in obs]
-        if missing:
-            raise MbabenchError(f"{spec.id}: the env observation lacks {', '.join(missing)} which the policy needs")
-        stack = {k: np.repeat(obs[k][:, None], To, axis=1) for k in policy.obs_keys}
-        # the object's actual pose at every env time of every episode, and each chunk's predicted motion
-        has_pose = C.OBJECT_POSE in obs
-        tracks: list[list[np.ndarray]] = [[obs[C.OBJECT_POSE][i].astype(np.float64)] if has_pose else [] for i in range(n)]
-        predicted: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(n)]
-        first = _video_frames(env, list(range(n_video)), config.video_size) if n_video else {}
-        for i, frame in first.items():
-            recorders[i].add_frame(frame, tracks[i][0] if has_pose else np.full(7, np.nan), False)
-        active = np.ones(n, dtype=bool)
-        steps = np.zeros(n, dtype=np.int64)
-        returns = np.zeros(n)
-        success_any = np.zeros(n, dtype=bool)
-        last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
-        # dp3: DP3's MultiStepWrapper keeps the info of the last 3 steps in a deque that only a reset
-        # clears and returns its last 2 after each chunk; so an episode that ends on a chunk's first
-        # step is judged on that step and the previous chunk's last one
-        tail: list[list[bool]] = [[] for _ in range(n)]
-        while active.any():
-            with autocast(device, precision):
-                out = policy.predict_action(policy_obs(stack, policy.obs_keys, device, use_pc_color), generator)
-            chunk = out["action"].detach().cpu().numpy().astype(np.float32)
-            if "object_motion" in out and has_pose:  # an MBA policy: keep what its object head predicted
-                motion = out["object_motion"].detach().cpu().numpy().astype(np.float64)
-                for i in np.flatnonzero(active):
-                    predicted[i].append((int(steps[i]), motion[i]))
-                    if i < n_video:
-                        recorders[i].add_chunk(int(steps[i]), motion[i])
-            flags: list[list[bool]] = [[] for _ in range(n)]
-            for j in range(Ta):
-                if not active.any():
-                    break
-                wanted = tuple(policy.obs_keys) if j >= read_from else ()
-                if skipping and wanted != observed:
-                    _observe_keys(env, wanted)
-                    observed = wanted
-                obs, reward, terminated, truncated, info = env.step(chunk[:, j])
-                ok = np.asarray(info.get("success", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
-                # frames of the recorded episodes still running, taken before autoreset can move them
-                frames = _video_frames(env, [i for i in range(n_video) if active[i]], config.video_size) if n_video else {}
-                for i in np.flatnonzero(active):
-                    steps[i] += 1
-                    returns[i] += float(reward[i])
-                    flags[i].append(bool(ok[i]))
-                    for k in policy.obs_keys:
-                        stack[k][i, :-1] = stack[k][i, 1:]
-                        stack[k][i, -1] = obs[k][i]
-                    if has_pose:
-                        tracks[i].append(obs[C.OBJECT_POSE][i].astype(np.float64))
-                    if i in frames:
-                        recorders[i].add_frame(frames[i], tracks[i][-1] if has_pose else np.full(7, np.nan), bool(ok[i]))
-                    if terminated[i] or truncated[i] or steps[i] >= max_steps:
-                        active[i] = False
-            for i in range(n):
-                if flags[i]:
-                    tail[i] = (tail[i] + flags[i])[-2:]
-                    inspected = tail[i] if dp3 else flags[i]
-                    success_any[i] |= any(inspected)
-                    last_flags[i] = inspected
+        record, tally = rollout.run(n_video, unread)
     finally:
         if envs is None:
             env.close()
-        elif skipping and observed is not None:
-            _observe_keys(env, None)  # a kept env starts its next evaluation complete
-    score = SCORING[(success_rule(spec, config.protocol), config.protocol)]
-    success = np.array([score(bool(success_any[i]), last_flags[i]) for i in range(n)], dtype=np.float64)
-    rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(returns[k]), "steps": int(steps[k])}
-            for k in range(n)]
-    motion = [{"episode": k, "chunk": c, **chunk_record(pred, np.stack(tracks[k]), step, To, lead)}
-              for k in range(n) for c, (step, pred) in enumerate(predicted[k])]
+        else:
+            unread.restore()
+    rule = success_rule(spec, config.protocol)
+    success = tally.scores(SCORING[(rule, config.protocol)])
+    rows = [{"episode": k, "seed": int(seeds[k]), "success": float(success[k]), "return": float(tally.returns[k]),
+             "steps": int(tally.steps[k])} for k in range(n)]
+    motion = record.motion_rows()
     trans, rot = mean_errors(motion)
-    any_step = success_rule(spec, config.protocol) == "any_step"
-    videos = [recorders[k].finish(Path(video_dir) / f"{video_prefix}episode{k:02d}.mp4", success_any=any_step)
-              for k in range(n_video)]
-    return EvalOutcome(float(success.mean()), float(returns.mean()), rows, time.time() - t0, config.protocol,
+    videos = record.write_videos(video_dir, video_prefix, success_any=rule == "any_step")
+    return EvalOutcome(float(success.mean()), float(tally.returns.mean()), rows, time.time() - t0, config.protocol,
                        motion=motion, motion_translation_error=trans, motion_rotation_error_deg=rot, videos=videos)
+
+
+class _Rollout:
+    """The episodes of one evaluation played side by side: a batched policy call per chunk, then
+    `n_action_steps` vector-env steps of it (DP3's multistep rollout)."""
+
+    def __init__(self, policy, env, spec: TaskSpec, config: EvalConfig, seeds: list[int], device: torch.device,
+                 precision: str, use_pc_color: bool):
+        self.policy, self.env, self.spec, self.config, self.seeds = policy, env, spec, config, seeds
+        self.device, self.precision, self.use_pc_color = device, precision, use_pc_color
+        self.dp3 = config.protocol == "dp3"
+        self.max_steps = min(spec.eval_steps, config.max_steps or spec.eval_steps)
+        # One noise generator per episode, seeded with its reset seed: an episode's actions do not depend
+        # on which other episodes share its batch (so batched and one-by-one evaluation agree).
+        self.generator = None if self.dp3 else [torch.Generator(device=device).manual_seed(s) for s in seeds]
+
+    def reset(self) -> dict:
+        """Reset every env (seeded, or unseeded under the dp3 protocol); the first observations."""
+        env, n = self.env, len(self.seeds)
+        if self.dp3 and all(env.call("has_wrapper_attr", "episode_index")):
+            # DP3 runs its episodes one after another in one env, and DexArt's env steps through its
+            # object instances on each unseeded reset; fresh envs would all start at the first one
+            env.set_attr("episode_index", list(range(n)))
+        obs, _ = env.reset(seed=None if self.dp3 else self.seeds)
+        missing = [k for k in self.policy.obs_keys if k not in obs]
+        if missing:
+            raise MbabenchError(f"{self.spec.id}: the env observation lacks {', '.join(missing)} which the policy needs")
+        return obs
+
+    def run(self, n_video: int, unread: _UnreadFrames) -> tuple[RolloutRecorder, _Episodes]:
+        """Play every episode to its end; what was recorded and each episode's tally."""
+        from mbabench.motion import motion_lead
+
+        policy, n = self.policy, len(self.seeds)
+        obs = self.reset()
+        stack = ObservationStack(obs, policy.obs_keys, policy.n_obs_steps)
+        # the frames the object head's targets are shifted by (dataset alignment)
+        record = RolloutRecorder(n, n_video, C.OBJECT_POSE in obs, policy.n_obs_steps, motion_lead(policy),
+                                 self.config.video_size)
+        first = record.frames(self.env)
+        for i in range(n):
+            record.observed(i, obs, first.get(i))
+        tally = _Episodes(n, self.dp3)
+        while tally.active.any():
+            self.play_chunk(stack, record, tally, unread)
+        return record, tally
+
+    def play_chunk(self, stack: ObservationStack, record: RolloutRecorder, tally: _Episodes, unread: _UnreadFrames) -> None:
+        """One policy call for every running episode, and up to `n_action_steps` env steps of its chunk."""
+        from mbabench.precision import autocast
+
+        env, n = self.env, len(self.seeds)
+        with autocast(self.device, self.precision):
+            out = self.policy.predict_action(stack.policy_input(self.device, self.use_pc_color), self.generator)
+        chunk = out["action"].detach().cpu().numpy().astype(np.float32)
+        if "object_motion" in out and record.has_pose:  # an MBA policy: keep what its object head predicted
+            motion = out["object_motion"].detach().cpu().numpy().astype(np.float64)
+            for i in np.flatnonzero(tally.active):
+                record.chunk(i, int(tally.steps[i]), motion[i])
+        flags: list[list[bool]] = [[] for _ in range(n)]
+        for j in range(self.policy.n_action_steps):
+            if not tally.active.any():
+                break
+            unread.before_step(j)
+            obs, reward, terminated, truncated, info = env.step(chunk[:, j])
+            ok = np.asarray(info.get("success", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
+            frames = record.frames(env, tally.active)
+            for i in np.flatnonzero(tally.active):
+                tally.steps[i] += 1
+                tally.returns[i] += float(reward[i])
+                flags[i].append(bool(ok[i]))
+                stack.push(i, obs)
+                record.observed(i, obs, frames.get(i), bool(ok[i]))
+                if terminated[i] or truncated[i] or tally.steps[i] >= self.max_steps:
+                    tally.active[i] = False
+        tally.end_chunk(flags)
 
 
 def evaluate_run(folder, episodes: int | None = None, protocol: str | None = None, device: str = "auto",
