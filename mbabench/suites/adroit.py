@@ -56,7 +56,7 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.tasks import TaskSpec
-from mbabench.suites.base import ObservedKeys, VideoFrame
+from mbabench.suites.mujoco_base import MujocoSuiteEnv
 from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 
 PROTOCOLS = ("mbabench", "dp3")
@@ -136,15 +136,14 @@ def _v0_env_class(spec: TaskSpec):
     return type(f"{base.__name__}V0Camera", (base,), {"_initialize_simulation": _initialize_simulation})
 
 
-class AdroitEnv(gym.Env):
+class AdroitEnv(MujocoSuiteEnv):
     """One Adroit task with DP3's observation dict, action repeat and v0 success (see the module docstring)."""
-
-    metadata = {"render_modes": []}
 
     def __init__(self, spec: TaskSpec, *, num_points: int | None = None, image_size: int | None = None,
                  render: bool = True, point_cloud: bool = True, protocol: str = "mbabench"):
         if protocol not in PROTOCOLS:
             raise MbabenchError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+        super().__init__()
         self.task_spec = spec
         self.task = _task(spec)
         self.protocol = protocol
@@ -154,10 +153,8 @@ class AdroitEnv(gym.Env):
         self.with_point_cloud = render and point_cloud
         self.sim = _v0_env_class(spec)(reward_type="sparse")
         self.model, self.data = self.sim.model, self.sim.data
-        self.object_id = self.model.body(spec.object).id
+        self._object_id = self.model.body(spec.object).id
         self._camera = OffscreenCamera(self.model, spec.camera, self.image_size) if render else None
-        self._video_camera = None  # built on the first video_frame call
-        self._observed = ObservedKeys()
         if self.with_point_cloud and spec.depth_size != self.image_size:
             # One render pass gives colours and depth; DP3's Adroit uses 84x84 for both.
             raise MbabenchError(f"{spec.id}: depth_size {spec.depth_size} must equal image_size {self.image_size}")
@@ -183,10 +180,6 @@ class AdroitEnv(gym.Env):
             space[C.DEPTH] = gym.spaces.Box(0, inf, (s, s), np.float32)
         return gym.spaces.Dict(space)
 
-    def object_pose(self) -> np.ndarray:
-        """(7,) xyz + wxyz of `spec.object` in the world frame (= the point-cloud frame)."""
-        return np.concatenate([self.data.xpos[self.object_id], self.data.xquat[self.object_id]]).astype(np.float32)
-
     def sim_state(self) -> np.ndarray:
         """qpos, qvel and the reset's randomised model values (door frame position, hammer board position,
         pen target quaternion): everything `set_sim_state` needs to put a copy of the env in this state."""
@@ -201,21 +194,19 @@ class AdroitEnv(gym.Env):
             C.FULL_STATE: self.sim._get_obs().astype(np.float32),
             C.SIM_STATE: self.sim_state(),
         }
-        if self._camera is None:
-            return obs
-        wants = self._observed
-        if wants.any_wanted(every_key):  # else no render at all (a frame nobody reads)
-            cam = self._camera
-            cam.render(d)
-            obs[C.IMAGE] = cam.rgb[::-1].copy()  # OpenGL's bottom-up rows -> upright
-            if self.with_point_cloud:
-                depth = cam.depth()
-                obs[C.DEPTH] = depth[::-1].copy()
-                if wants.wants(C.POINT_CLOUD, every_key):  # crop + FPS, unread by image policies
-                    world = cam.world_points(d, depth).reshape(cam.size, cam.size, 3)[::-1]  # rows top-down like the image
-                    obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
-                                                         self.task_spec.crop_min, self.task_spec.crop_max, self.num_points)
-        return wants.complete(obs)
+        return self._with_camera_keys(obs, every_key)
+
+    def _add_camera_keys(self, obs: dict, every_key: bool) -> None:
+        cam = self._camera
+        obs[C.IMAGE] = cam.rgb[::-1].copy()  # OpenGL's bottom-up rows -> upright
+        if not self.with_point_cloud:
+            return
+        depth = cam.depth()
+        obs[C.DEPTH] = depth[::-1].copy()
+        if self._observed.wants(C.POINT_CLOUD, every_key):  # crop + FPS, unread by image policies
+            world = cam.world_points(self.data, depth).reshape(cam.size, cam.size, 3)[::-1]  # rows top-down like the image
+            obs[C.POINT_CLOUD] = crop_and_sample(world.reshape(-1, 3), obs[C.IMAGE].reshape(-1, 3).astype(np.float32),
+                                                 self.task_spec.crop_min, self.task_spec.crop_max, self.num_points)
 
     # ------------------------------------------------------------------ v0 task semantics
     def _goal_and_reward(self) -> tuple[bool, float]:
@@ -237,7 +228,7 @@ class AdroitEnv(gym.Env):
         return cos > 0.95, 50.0 * (dist < 0.075 and cos > 0.95)
 
     def _pen_dropped(self) -> bool:
-        return self.task_spec.name == "pen" and float(self.data.xpos[self.object_id][2]) < PEN_DROP_Z
+        return self.task_spec.name == "pen" and float(self.data.xpos[self._object_id][2]) < PEN_DROP_Z
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -270,26 +261,7 @@ class AdroitEnv(gym.Env):
     def get_env_state(self) -> dict:
         return self.sim.get_env_state()
 
-    def video_frame(self, size: int = 256) -> VideoFrame:
-        """`spec.camera` at `size` x `size`, upright, in its own GL context (observations untouched)."""
-        if self._video_camera is None or self._video_camera.size != size:
-            if self._video_camera is not None:
-                self._video_camera.close()
-            self._video_camera = OffscreenCamera(self.model, self.task_spec.camera, size)
-        cam = self._video_camera
-        cam.render(self.data)
-        K, T = cam.opencv_matrices(self.data)
-        return VideoFrame(cam.rgb[::-1].copy(), K, T)
-
-    def observe_keys(self, keys=None) -> None:
-        """The camera keys the next steps compute (suite contract, `mbabench.suites.base`); None = all."""
-        self._observed.set(keys)
-
-    def close(self) -> None:
-        for cam in (self._camera, self._video_camera):
-            if cam is not None:
-                cam.close()
-        self._camera = self._video_camera = None
+    def _close_simulator(self) -> None:
         self.sim.close()
 
 

@@ -26,22 +26,18 @@ Deviations from DP3 (docs/protocol.md#metaworld), each explained where it happen
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
+import gymnasium as gym
+import mujoco  # MUJOCO_GL (offscreen EGL) is set by mbabench/__init__.py, which runs before any import of this module
 import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
+from mbabench.suites.base import VideoFrame
+from mbabench.suites.mujoco_base import MujocoSuiteEnv
+from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 from mbabench.tasks import TaskSpec
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: offscreen rendering without X
-
-import gymnasium as gym  # noqa: E402
-import mujoco  # noqa: E402
-
-from mbabench.suites.base import ObservedKeys, VideoFrame  # noqa: E402
-from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample  # noqa: E402
 
 # DP3 moves corner2 closer to the table and sets the clip planes (docs/protocol.md#metaworld).
 CAMERA_POS = (0.6, 0.295, 0.8)
@@ -123,15 +119,16 @@ def upright(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img[:, ::-1])
 
 
-class MetaWorldEnv(gym.Env):
+class MetaWorldEnv(MujocoSuiteEnv):
     """One MetaWorld v3 task with DP3's observations and a seeded, 200-step episode."""
 
-    metadata = {"render_modes": []}
+    video_clip = (ZNEAR, ZFAR)
 
     def __init__(self, spec: TaskSpec, seed: int | None = None, *, num_points: int | None = None,
                  image_size: int | None = None, render: bool = True, protocol: str = "mbabench"):
         if protocol not in PROTOCOLS:
             raise MbabenchError(f"unknown protocol {protocol!r} for MetaWorld; valid: {', '.join(PROTOCOLS)}")
+        super().__init__()
         self.task_spec = spec
         self.num_points = num_points or spec.num_points
         self.image_size = image_size or spec.image_size
@@ -141,9 +138,6 @@ class MetaWorldEnv(gym.Env):
         self._object_id = object_body_id(model, spec)
         self._crop_lo = np.asarray(spec.crop_min, dtype=np.float64)
         self._crop_hi = np.asarray(spec.crop_max, dtype=np.float64)
-        self._camera = None
-        self._video_camera = None  # built on the first video_frame call
-        self._observed = ObservedKeys()
         if render:
             self._camera = OffscreenCamera(model, spec.camera, spec.depth_size, znear=ZNEAR, zfar=ZFAR)
             model.cam_pos[self._camera.cam_id] = CAMERA_POS
@@ -189,36 +183,22 @@ class MetaWorldEnv(gym.Env):
         truncated = self._steps >= self.task_spec.episode_length
         return self._observe(state), float(reward), False, truncated, info
 
-    def observe_keys(self, keys=None) -> None:
-        """The camera keys the next steps compute (suite contract, `mbabench.suites.base`); None = all."""
-        self._observed.set(keys)
-
-    def close(self) -> None:
-        for cam in (self._camera, self._video_camera):
-            if cam is not None:
-                cam.close()
-        self._camera = self._video_camera = None
+    def _close_simulator(self) -> None:
         self._env.close()
 
-    def video_frame(self, size: int = 256) -> VideoFrame:
-        """corner2 at `size` x `size`, upright, in its own GL context (the observation camera and the
-        simulation are untouched), with the matrices that project world points into it."""
-        if self._video_camera is None or self._video_camera.size != size:
-            if self._video_camera is not None:
-                self._video_camera.close()
-            self._video_camera = OffscreenCamera(self._env.model, self.task_spec.camera, size, znear=ZNEAR, zfar=ZFAR)
-        cam, data = self._video_camera, self._env.data
-        cam.render(data)
-        K, T = cam.opencv_matrices(data)
-        # upright = the top-down frame turned by 180° (see `upright`): the camera rolled about its axis.
+    def _video_view(self, rgb: np.ndarray, K: np.ndarray, T: np.ndarray) -> VideoFrame:
+        """corner2 upright = the top-down frame turned by 180° (see `upright`): the camera rolled about its axis."""
         T = np.diag([-1.0, -1.0, 1.0, 1.0]) @ T
-        return VideoFrame(upright(cam.rgb), K, T)
+        return VideoFrame(upright(rgb), K, T)
 
     # ------------------------------------------------------------------ observations
-    def object_pose(self) -> np.ndarray:
-        """(7,) world xyz + wxyz quaternion of `spec.object`, from MuJoCo (not the mixed-convention 39-d obs)."""
-        data = self._env.data
-        return np.concatenate([data.xpos[self._object_id], data.xquat[self._object_id]]).astype(np.float32)
+    @property
+    def model(self):
+        return self._env.model
+
+    @property
+    def data(self):
+        return self._env.data
 
     def agent_pos(self) -> np.ndarray:
         """DP3's 9-d robot state (metaworld_wrapper.get_robot_state)."""
@@ -230,22 +210,19 @@ class MetaWorldEnv(gym.Env):
         obs = {
             C.AGENT_POS: self.agent_pos(),
             C.FULL_STATE: np.asarray(state, dtype=np.float32),
-            C.OBJECT_POSE: self.object_pose(),
+            C.OBJECT_POSE: self.object_pose(),  # from MuJoCo, not the mixed-convention 39-d obs
         }
-        if self._camera is None:
-            return obs
-        wants = self._observed
-        if wants.any_wanted(every_key):  # else no render at all (a frame nobody reads)
-            cam, data = self._camera, self._env.data
-            cam.render(data)
-            depth = cam.depth()
-            if wants.wants(C.POINT_CLOUD, every_key):  # crop + FPS: 3-4 ms a frame, unread by image policies
-                points = cam.world_points(data, depth)
-                obs[C.POINT_CLOUD] = crop_and_sample(points, cam.rgb.reshape(-1, 3), self._crop_lo, self._crop_hi, self.num_points)
-            # Images are stored top-down and upright; the cloud was built from the raw buffers.
-            obs[C.DEPTH] = upright(depth)
-            obs[C.IMAGE] = upright(downsample(cam.rgb, self.image_size))
-        return wants.complete(obs)
+        return self._with_camera_keys(obs, every_key)
+
+    def _add_camera_keys(self, obs: dict, every_key: bool) -> None:
+        cam = self._camera
+        depth = cam.depth()
+        if self._observed.wants(C.POINT_CLOUD, every_key):  # crop + FPS: 3-4 ms a frame, unread by image policies
+            points = cam.world_points(self.data, depth)
+            obs[C.POINT_CLOUD] = crop_and_sample(points, cam.rgb.reshape(-1, 3), self._crop_lo, self._crop_hi, self.num_points)
+        # Images are stored top-down and upright; the cloud was built from the raw buffers.
+        obs[C.DEPTH] = upright(depth)
+        obs[C.IMAGE] = upright(downsample(cam.rgb, self.image_size))
 
     @property
     def unwrapped_metaworld(self):

@@ -1,19 +1,15 @@
 """Adroit suite: the observation contract, object poses from the simulator, v0 semantics, DP3 scoring."""
 
-import os
-
 import numpy as np
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from mbabench import constants as C  # noqa: E402
-from mbabench.errors import MbabenchError  # noqa: E402
-from mbabench.suites import make_env  # noqa: E402
-from mbabench.suites.adroit import keep_demo  # noqa: E402
-from mbabench.suites.mujoco_camera import crop_and_sample  # noqa: E402
-from mbabench.suites.base import check_env  # noqa: E402
-from mbabench.tasks import get_task  # noqa: E402
+from mbabench import constants as C
+from mbabench.errors import MbabenchError
+from mbabench.suites import make_env
+from mbabench.suites.adroit import keep_demo
+from mbabench.suites.mujoco_camera import crop_and_sample
+from mbabench.suites.base import check_env
+from mbabench.tasks import get_task
 
 TASKS = ["adroit/hammer", "adroit/door", "adroit/pen"]
 

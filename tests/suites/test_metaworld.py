@@ -123,3 +123,22 @@ def test_bad_inputs_are_one_line_errors():
         make_env(dataclasses.replace(spec, env_id="reach-v9"), render=False)
     with pytest.raises(MbabenchError, match="protocol"):
         make_env(spec, render=False, protocol="nope")
+
+
+def test_mujoco_gl_is_set_by_the_package_before_a_suite_imports_mujoco():
+    """mbabench/__init__.py sets MUJOCO_GL once: importing a suite (or running `python -m mbabench.sweep`,
+    whose parent package is imported first) renders offscreen without the user setting it."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    probe = ("import sys, mbabench.suites.metaworld, os; "
+             "print(os.environ.get('MUJOCO_GL'), 'mujoco' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["egl", "True"]
+    env["MUJOCO_GL"] = "osmesa"  # the user's choice wins
+    out = subprocess.run([sys.executable, "-c", "import mbabench, os; print(os.environ['MUJOCO_GL'])"], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "osmesa"
