@@ -7,6 +7,8 @@ from report_tree import make_run
 
 from mbabench import report
 from mbabench.errors import MbabenchError
+from mbabench.report.aggregation import GROUPS, METHODS
+from mbabench.report.tables import format_number
 
 
 def test_summary_recomputes_top5_final_and_best_epoch(results):
@@ -39,8 +41,8 @@ def test_aggregate_matches_hand_computed_statistics(results):
 def test_paper_only_group_means_equal_the_csv_per_task_means(tmp_path):
     paper = report.paper_aggregate().set_index(["level", "key", "policy"])
     csv = report.paper_results()
-    for group in (*report.GROUPS, "all"):
-        for policy in report.METHODS:
+    for group in (*GROUPS, "all"):
+        for policy in METHODS:
             members = csv[(csv.policy == policy) & (csv.group == group if group != "all" else True)]
             assert paper.loc["group", group, policy]["mean"] == pytest.approx(members["mean"].mean())
             assert paper.loc["group", group, policy]["std"] == pytest.approx(members["std"].mean())
@@ -49,11 +51,11 @@ def test_paper_only_group_means_equal_the_csv_per_task_means(tmp_path):
                 "medium": (61.6, 75.3, 31.1, 57.8), "hard": (29.7, 36.2, 9.0, 23.8), "very_hard": (49.0, 86.8, 26.6, 79.8),
                 "all": (71.3, 78.7, 53.6, 67.4)}
     for group, values in expected.items():
-        got = tuple(float(report.format_number(paper.loc["group", group, p]["mean"], 1)) for p in ("dp3", "dp3_mba", "dp", "dp_mba"))
+        got = tuple(float(format_number(paper.loc["group", group, p]["mean"], 1)) for p in ("dp3", "dp3_mba", "dp", "dp_mba"))
         assert got == values, group
     # The ± of the paper's Table 1 is the mean per-task std: e.g. DP3 Adroit 3.3, very hard 6.8.
-    assert report.format_number(paper.loc["group", "adroit", "dp3"]["std"], 1) == "3.3"
-    assert report.format_number(paper.loc["group", "very_hard", "dp3"]["std"], 1) == "6.8"
+    assert format_number(paper.loc["group", "adroit", "dp3"]["std"], 1) == "3.3"
+    assert format_number(paper.loc["group", "very_hard", "dp3"]["std"], 1) == "6.8"
     rep = report.build(None, tmp_path / "paper", fmt="markdown", paper_only=True)
     table1 = (tmp_path / "paper" / "table1.md").read_text()
     assert "| DP3+MBA (paper) | **79.7 ± 0.7** | 52.3 ± 2.8 |" in table1  # half-up: 52.25 -> 52.3

@@ -7,6 +7,8 @@ import pytest
 
 from mbabench import report
 from mbabench.errors import MbabenchError
+from mbabench.report.aggregation import GROUPS, SHOWCASE, compute
+from mbabench.report.tables import task_title
 from mbabench.tasks import all_tasks
 from report_tree import make_run
 
@@ -41,8 +43,8 @@ def test_latex_tables_are_structurally_valid_and_complete(results, tmp_path, pap
         assert t.n_cols == len(spec)
     appendix = (out / "appendix.tex").read_text()
     for task in all_tasks():
-        assert report.task_title(task.id) in appendix
-    for title in report.GROUPS.values():
+        assert task_title(task.id) in appendix
+    for title in GROUPS.values():
         assert title in appendix and title in (out / "table1.tex").read_text()
     assert sum(1 for r in _latex_rows(appendix) if not r.startswith(r"\multicolumn")) == 57 + 6  # tasks + group means
     captions = {t.name: t.caption for t in rep.tables}
@@ -69,7 +71,7 @@ def test_missing_runs_are_marked_never_silently_averaged(results, tmp_path):
 def test_csv_tables_hold_the_numbers(results, tmp_path):
     report.build(results, tmp_path / "c", fmt="csv", figures=False)
     t2 = pd.read_csv(tmp_path / "c" / "table2.csv")
-    assert len(t2) == 11 * 4 and set(t2.key) == set(report.SHOWCASE)
+    assert len(t2) == 11 * 4 and set(t2.key) == set(SHOWCASE)
     row = t2[(t2.key == "metaworld/disassemble") & (t2.policy == "dp3")].iloc[0]
     assert (row.ours_mean, row.ours_std, row.paper_mean, row.delta) == (58, 8, 69, -11)
 
@@ -134,16 +136,19 @@ def test_compute_table_says_what_the_hours_ran_on(tmp_path):
     for seed, hardware in enumerate(["NVIDIA H100 80GB HBM3", "NVIDIA H100 80GB HBM3", "cpu, 1 thread"]):
         make_run(tmp_path / "r", "metaworld/disassemble", "dp3", seed, [0.5], hardware=hardware)
     make_run(tmp_path / "r", "metaworld/disassemble", "dp3_mba", 0, [0.5], hardware="cpu, 1 thread")
-    cost = report.compute(report.summarize(tmp_path / "r")).set_index("policy")["hardware"]
+    cost = compute(report.summarize(tmp_path / "r")).set_index("policy")["hardware"]
     assert cost["dp3"] == "NVIDIA H100 80GB HBM3 (2 runs); cpu, 1 thread (1 run)"
     assert cost["dp3_mba"] == "cpu, 1 thread"
     assert cost["all"] == "NVIDIA H100 80GB HBM3 (2 runs); cpu, 1 thread (2 runs)"
 
 
 def test_several_formats_in_one_build_read_the_runs_once_and_write_what_each_format_alone_writes(results, tmp_path, monkeypatch):
+    import importlib
+
+    build_module = importlib.import_module("mbabench.report.build")  # `report.build` is the function
     reads = []
-    summarize = report.summarize
-    monkeypatch.setattr(report, "summarize", lambda *a, **k: reads.append(a) or summarize(*a, **k))
+    summarize = build_module.summarize
+    monkeypatch.setattr(build_module, "summarize", lambda *a, **k: reads.append(a) or summarize(*a, **k))
     report.build(results, tmp_path / "all", fmt=["latex", "markdown", "csv"], figures=False)
     assert len(reads) == 1
     written = {p.name: p.read_text() for p in (tmp_path / "all").iterdir()}
