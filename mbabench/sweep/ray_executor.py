@@ -115,84 +115,112 @@ def run_ray(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto", 
     """Submit every pending run as a Ray task (num_gpus=1 each when the cluster has GPUs); retry failures."""
     ray = _import_ray()
     console = console or Console()
-    if not ray.is_initialized():
-        try:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": forwarded_env()})
-        except (ConnectionError, RuntimeError, ValueError) as e:
-            where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
-            raise MbabenchError(f"cannot start or reach {where}: {str(e).splitlines()[0][:200]}") from None
+    _connect(ray, address)
     if gpus_per_run is None:
         gpus_per_run = 1.0 if device != "cpu" and ray.cluster_resources().get("GPU", 0) > 0 else 0.0
     task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(run_attempt)
     console.print(f"ray: {ray.cluster_resources().get('CPU', 0):g} CPUs, {ray.cluster_resources().get('GPU', 0):g} GPUs; "
                   f"{cpus_per_run:g} CPU + {gpus_per_run:g} GPU per run", highlight=False)
 
-    outcome = SweepOutcome()
-    attempts: dict = {}
-    inflight: dict = {}
-    # Tasks that died while their trainer still looked alive (heart-beating from a node Ray lost but
-    # the storage did not): (when to look again, key, token, error). Retrying at once would start a
-    # second trainer in the run's folder.
-    dead: list = []
+    def jobs(key):
+        return job_for(key, plan, demos, device, overrides, trainer, logger)
 
-    def submit(key):
-        attempts[key] = attempts.get(key, 0) + 1
-        job = job_for(key, plan, demos, device, overrides, trainer, logger)
+    return _RaySweep(ray, task, plan, jobs, retries, gpus_per_run > 0, console).run()
+
+
+def _connect(ray, address: str | None) -> None:
+    """Start a local Ray instance, or join the cluster at `address`, with the driver's environment;
+    a one-line error where neither works."""
+    if ray.is_initialized():
+        return
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": forwarded_env()})
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+        raise MbabenchError(f"cannot start or reach {where}: {str(e).splitlines()[0][:200]}") from None
+
+
+class _RaySweep:
+    """The driver's book of one Ray sweep: the tasks in flight, each run's attempts, and the tasks that
+    died while their trainer still looked alive (heart-beating from a node Ray lost but the storage did
+    not): retrying those at once would start a second trainer in the run's folder, so they wait."""
+
+    def __init__(self, ray, task, plan: Plan, jobs, retries: int, gpu: bool, console: Console):
+        self.ray, self.task, self.plan, self.jobs = ray, task, plan, jobs
+        self.retries, self.gpu, self.console = retries, gpu, console
+        self.outcome = SweepOutcome()
+        self.attempts: dict = {}
+        self.inflight: dict = {}  # Ray object ref -> (key, the attempt's token)
+        self.dead: list = []  # (when to look again, key, token, error)
+
+    def run(self) -> SweepOutcome:
+        """Submit the runs not done yet; collect each task's end until nothing is in flight or watched."""
+        for key in self.plan.runs:
+            if S.read_state(self.plan.folder(key)).status == "done":
+                self.outcome.done.append(key)
+            else:
+                self.submit(key)
+        try:
+            while self.inflight or self.dead:
+                self._look_at_dead()
+                if self.inflight:
+                    self._collect_one()
+                elif self.dead:
+                    time.sleep(max(0.0, min(d[0] for d in self.dead) - time.monotonic()))
+        except BaseException:
+            for ref in self.inflight:
+                self.ray.cancel(ref, force=False)
+            raise
+        return self.outcome
+
+    def submit(self, key) -> None:
+        self.attempts[key] = self.attempts.get(key, 0) + 1
+        job = self.jobs(key)
         token = f"{S.hostname()}:{os.getpid()}:{uuid.uuid4().hex[:12]}"
-        inflight[task.remote(job.to_json(), token, gpus_per_run > 0)] = key, token
+        self.inflight[self.task.remote(job.to_json(), token, self.gpu)] = key, token
 
-    def record(key, status, error):
+    def record(self, key, status: str, error: str) -> None:
+        """An attempt's end: done, owned by another sweep, retried while attempts are left, or failed."""
+        outcome, console = self.outcome, self.console
         if status == "done":
             outcome.ran.append(key)
-            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{total})", highlight=False)
+            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(self.plan)})", highlight=False)
         elif status == "running":
             outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
             console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False)
-        elif attempts[key] <= retries:
+        elif self.attempts[key] <= self.retries:
             console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
-            submit(key)
+            self.submit(key)
         else:
             outcome.failed[key] = error
             console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
 
-    for key in plan.runs:
-        st = S.read_state(plan.folder(key))
-        if st.status == "done":
-            outcome.done.append(key)
-        else:
-            submit(key)
-    total = len(plan)
-    try:
-        while inflight or dead:
-            for entry in [d for d in dead if d[0] <= time.monotonic()]:
-                dead.remove(entry)
-                _, key, token, error = entry
-                if S.release(plan.folder(key), token, error) == "alive":
-                    record(key, "running", "its Ray task died, but its trainer is still heart-beating")
-                else:
-                    record(key, "failed", error)
-            if not inflight:
-                if dead:
-                    time.sleep(max(0.0, min(d[0] for d in dead) - time.monotonic()))
-                continue
-            timeout = max(0.0, min(d[0] for d in dead) - time.monotonic()) if dead else None
-            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=timeout)
-            if not ready:
-                continue
-            key, token = inflight.pop(ready[0])
-            try:
-                status, error = ray.get(ready[0])
-            except Exception as e:  # the task itself died (node lost, worker OOM-killed)
-                status, error = "failed", f"ray task died: {type(e).__name__}"
-                if S.release(plan.folder(key), token, error) == "alive":
-                    dead.append((time.monotonic() + S.STALE_AFTER_S + S.HEARTBEAT_S, key, token, error))
-                    console.print(f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
-                                  f"looking again in {S.STALE_AFTER_S + S.HEARTBEAT_S:.0f} s", highlight=False)
-                    continue
-            record(key, status, error)
-    except BaseException:
-        for ref in inflight:
-            ray.cancel(ref, force=False)
-        raise
-    return outcome
+    def _look_at_dead(self) -> None:
+        """The watched runs whose wait is over: still heart-beating (left running) or released (failed)."""
+        for entry in [d for d in self.dead if d[0] <= time.monotonic()]:
+            self.dead.remove(entry)
+            _, key, token, error = entry
+            if S.release(self.plan.folder(key), token, error) == "alive":
+                self.record(key, "running", "its Ray task died, but its trainer is still heart-beating")
+            else:
+                self.record(key, "failed", error)
+
+    def _collect_one(self) -> None:
+        """Wait for one task to end (at most until a watched run is due) and record how it ended."""
+        timeout = max(0.0, min(d[0] for d in self.dead) - time.monotonic()) if self.dead else None
+        ready, _ = self.ray.wait(list(self.inflight), num_returns=1, timeout=timeout)
+        if not ready:
+            return
+        key, token = self.inflight.pop(ready[0])
+        try:
+            status, error = self.ray.get(ready[0])
+        except Exception as e:  # the task itself died (node lost, worker OOM-killed)
+            status, error = "failed", f"ray task died: {type(e).__name__}"
+            if S.release(self.plan.folder(key), token, error) == "alive":
+                wait = S.STALE_AFTER_S + S.HEARTBEAT_S
+                self.dead.append((time.monotonic() + wait, key, token, error))
+                self.console.print(f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
+                                   f"looking again in {wait:.0f} s", highlight=False)
+                return
+        self.record(key, status, error)
