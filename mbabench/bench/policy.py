@@ -117,8 +117,7 @@ def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metawor
     """Measure every policy on both paths, side by side in one process (the two paths alternate
     within each measurement, so machine load hits both alike); returns {'rows': [...], 'ratios': {...}, ...}."""
     from mbabench.devices import resolve_device
-    from mbabench.policies.encoders import compile_hot_path, set_fast_path
-    from mbabench.precision import autocast, resolve_precision
+    from mbabench.precision import resolve_precision
 
     if config not in ("paper", "cpu", "smoke"):
         raise MbabenchError(f"--config must be paper, cpu or smoke, got {config!r}")
@@ -131,66 +130,93 @@ def bench_policy(device: str = "auto", config: str = "cpu", task: str = "metawor
     profile = resolve_profile(config, overrides)
     precision = {"plain": "fp32", "fast": resolve_precision(profile.training.precision, dev)}
     batch = batch_size if batch_size is not None else profile.training.batch_size
-    rows = []
-    for pid in policies:
+    rows = [_bench_one(pid, spec, profile, dev, precision, batch, repeats) for pid in policies]
+    return {"device": str(dev), "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+            "torch_threads": torch.get_num_threads(), "config": config, "task": task, "repeats": repeats, "rows": rows,
+            "ratios": _ratios(rows),
+            "paper": {"dp_ms": PAPER_DP_MS, "dp_mba_ms": PAPER_DP_MBA_MS, "ratio": PAPER_DP_MBA_MS / PAPER_DP_MS}}
+
+
+class _TwoPaths:
+    """One policy's weights on both paths (`plain`: an fp32 eager copy; `fast`: the profile's precision
+    and hot path), an optimizer each, and the synthetic inputs both read."""
+
+    def __init__(self, pid: str, spec, profile, dev: torch.device, precision: dict[str, str], batch: int):
+        from mbabench.policies.encoders import compile_hot_path, set_fast_path
+
         torch.manual_seed(0)
         fast = build_task_policy(pid, spec, profile)
         fast.fit_normalizer(_fit_arrays(spec))
         fast.to(dev)
-        models = {"plain": set_fast_path(copy.deepcopy(fast), False), "fast": fast}
+        self.models = {"plain": set_fast_path(copy.deepcopy(fast), False), "fast": fast}
         if profile.training.compile:
             compile_hot_path(fast)
-        heads = fast.host if uses_object_motion(pid) else fast
-        obs = synthetic_batch(spec, 1, heads.horizon, heads.n_obs_steps, dev)
-        train_batch = synthetic_batch(spec, batch, heads.horizon, heads.n_obs_steps, dev)
-        optimizers = {k: torch.optim.AdamW(m.parameters(), lr=1e-4) for k, m in models.items()}
+        self.heads = heads = fast.host if uses_object_motion(pid) else fast  # horizons and scheduler
+        self.obs = synthetic_batch(spec, 1, heads.horizon, heads.n_obs_steps, dev)
+        self.train_batch = synthetic_batch(spec, batch, heads.horizon, heads.n_obs_steps, dev)
+        self.optimizers = {k: torch.optim.AdamW(m.parameters(), lr=1e-4) for k, m in self.models.items()}
+        self.dev, self.precision = dev, precision
 
-        def train_step(path):
-            with autocast(dev, precision[path]):
-                loss = models[path].compute_loss(train_batch)["loss"]
-            loss.backward()
-            optimizers[path].step()
-            optimizers[path].zero_grad(set_to_none=True)
+    def train_step(self, path: str) -> None:
+        from mbabench.precision import autocast
 
-        def infer(path):
-            gen = torch.Generator(device=dev).manual_seed(0)
-            with autocast(dev, precision[path]):
-                models[path].predict_action(obs, gen)
+        with autocast(self.dev, self.precision[path]):
+            loss = self.models[path].compute_loss(self.train_batch)["loss"]
+        loss.backward()
+        self.optimizers[path].step()
+        self.optimizers[path].zero_grad(set_to_none=True)
 
-        row = {"policy": pid, "parameters": sum(p.numel() for p in fast.parameters()),
-               "parameters_plain": sum(p.numel() for p in models["plain"].parameters()),
-               "denoising_steps": heads.scheduler_config.num_inference_steps * (2 if uses_object_motion(pid) else 1),
-               "train_batch": batch, "precision": precision["fast"], "compile": profile.training.compile}
-        for path in PATHS:  # peak memory of each path alone: one inference and one training step
-            with PeakMemory(dev) as mem:
-                models[path].eval()
-                infer(path)
-                models[path].train()
-                train_step(path)
-            row[f"peak_memory_mb_{path}"] = mem.peak_mb
-            row["memory_kind"] = mem.kind
-        for m in models.values():
-            m.eval()
-        row.update({f"infer_ms_{k}": v for k, v in _timed_pair(infer, dev, repeats).items()})
-        for m in models.values():
-            m.train()
-        row.update({f"train_step_ms_{k}": v for k, v in _timed_pair(train_step, dev, max(1, repeats // 2)).items()})
-        row["infer_speedup"] = row["infer_ms_plain"] / row["infer_ms_fast"]
-        row["train_speedup"] = row["train_step_ms_plain"] / row["train_step_ms_fast"]
-        row["infer_ms_per_chunk"], row["train_step_ms"] = row["infer_ms_fast"], row["train_step_ms_fast"]
-        row["peak_memory_mb"] = row["peak_memory_mb_fast"]
-        rows.append(row)
-        del models, optimizers, fast
+    def infer(self, path: str) -> None:
+        from mbabench.precision import autocast
+
+        gen = torch.Generator(device=self.dev).manual_seed(0)
+        with autocast(self.dev, self.precision[path]):
+            self.models[path].predict_action(self.obs, gen)
+
+    def set_training(self, mode: bool) -> None:
+        for m in self.models.values():
+            m.train(mode)
+
+
+def _bench_one(pid: str, spec, profile, dev: torch.device, precision: dict[str, str], batch: int, repeats: int) -> dict:
+    """One policy's row: its size, each path's peak memory alone, and the median inference and
+    training-step times of the two paths measured side by side; `fast` is what the row quotes."""
+    paths = _TwoPaths(pid, spec, profile, dev, precision, batch)
+    models = paths.models
+    row = {"policy": pid, "parameters": sum(p.numel() for p in models["fast"].parameters()),
+           "parameters_plain": sum(p.numel() for p in models["plain"].parameters()),
+           "denoising_steps": paths.heads.scheduler_config.num_inference_steps * (2 if uses_object_motion(pid) else 1),
+           "train_batch": batch, "precision": precision["fast"], "compile": profile.training.compile}
+    for path in PATHS:  # peak memory of each path alone: one inference and one training step
+        with PeakMemory(dev) as mem:
+            models[path].eval()
+            paths.infer(path)
+            models[path].train()
+            paths.train_step(path)
+        row[f"peak_memory_mb_{path}"] = mem.peak_mb
+        row["memory_kind"] = mem.kind
+    paths.set_training(False)
+    row.update({f"infer_ms_{k}": v for k, v in _timed_pair(paths.infer, dev, repeats).items()})
+    paths.set_training(True)
+    row.update({f"train_step_ms_{k}": v for k, v in _timed_pair(paths.train_step, dev, max(1, repeats // 2)).items()})
+    row["infer_speedup"] = row["infer_ms_plain"] / row["infer_ms_fast"]
+    row["train_speedup"] = row["train_step_ms_plain"] / row["train_step_ms_fast"]
+    row["infer_ms_per_chunk"], row["train_step_ms"] = row["infer_ms_fast"], row["train_step_ms_fast"]
+    row["peak_memory_mb"] = row["peak_memory_mb_fast"]
+    return row
+
+
+def _ratios(rows: list[dict]) -> dict[str, float]:
+    """MBA's cost over its host's, per path: inference and training step."""
     by = {r["policy"]: r for r in rows}
     ratios = {}
     for host in ("dp", "dp3"):
         if host in by and f"{host}_mba" in by:
+            mba, base = by[f"{host}_mba"], by[host]
             for path in PATHS:
-                ratios[f"{host}_mba/{host} inference ({path})"] = by[f"{host}_mba"][f"infer_ms_{path}"] / by[host][f"infer_ms_{path}"]
-                ratios[f"{host}_mba/{host} train step ({path})"] = by[f"{host}_mba"][f"train_step_ms_{path}"] / by[host][f"train_step_ms_{path}"]
-    return {"device": str(dev), "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
-            "torch_threads": torch.get_num_threads(), "config": config, "task": task, "repeats": repeats, "rows": rows,
-            "ratios": ratios, "paper": {"dp_ms": PAPER_DP_MS, "dp_mba_ms": PAPER_DP_MBA_MS, "ratio": PAPER_DP_MBA_MS / PAPER_DP_MS}}
+                ratios[f"{host}_mba/{host} inference ({path})"] = mba[f"infer_ms_{path}"] / base[f"infer_ms_{path}"]
+                ratios[f"{host}_mba/{host} train step ({path})"] = mba[f"train_step_ms_{path}"] / base[f"train_step_ms_{path}"]
+    return ratios
 
 
 def _timed_pair(fn, device: torch.device, repeats: int, warmup: int = 1) -> dict[str, float]:
