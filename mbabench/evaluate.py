@@ -36,6 +36,10 @@ What an evaluation shows besides its score (none of it touches what the policy o
   (`mbabench.motion`): the motion log rows and the mean translation / rotation error;
 * `video_episodes=k`: an MP4 of each of the first k episodes (`mbabench.video`), rendered by a
   second camera of the suite (`video_frame`), never by the observation camera.
+
+The pieces: `ObservationStack` (DP3's step stacking, one stack per env of the batch), `RolloutRecorder`
+(the poses and predicted motion that feed both the motion log and the videos), `_Rollout` (reset,
+then chunk after chunk), `_Episodes` (each episode's tally and inspected flags) and `_UnreadFrames`.
 """
 
 from __future__ import annotations

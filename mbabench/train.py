@@ -9,6 +9,11 @@ Checkpoints hold state dicts only (model, EMA, optimizer, LR scheduler, the torc
 / dataloader RNG states) and are written atomically after every evaluation, every
 `checkpoint_every` epochs, at the end and when a sweep worker is asked to stop (mbabench.preemption); a resumed run continues at the next epoch and produces
 exactly the losses the uninterrupted run would have.
+
+`train_run` reads as its stages: the inputs checked (`_check_inputs`), the stored settings of a run it
+would resume (`_keep_stored_settings`), the training state built in DP3's order (`_Training`), restored
+from the checkpoint, the logs cut back to it (`_start_logs`), the epochs (`_epochs`, `_evaluate_epoch`)
+and the result (`_write_result`). The order of the RNG draws is the one every run's scores depend on.
 """
 
 from __future__ import annotations
