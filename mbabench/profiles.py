@@ -13,12 +13,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import math
-import typing
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mbabench.errors import MbabenchError
+from mbabench.overrides import (COUNT, FRACTION, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, SEED, Range, apply_tree,
+                                check_ranges, dotted, override_tree)
 from mbabench.policies.diffusion_head import SchedulerConfig
 from mbabench.policies.dp import DPConfig
 from mbabench.policies.dp3 import DP3Config
@@ -156,92 +156,6 @@ PROFILES: dict[str, Profile] = {
 }
 
 
-def _parse(value: Any, typ: Any, path: str) -> Any:
-    """Turn a CLI string (or a Python value) into `typ`, or raise naming the field."""
-    origin = typing.get_origin(typ)
-    args = typing.get_args(typ)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
-            if type(None) in args:
-                return None
-        inner = [a for a in args if a is not type(None)]
-        return _parse(value, inner[0], path)
-    try:
-        if typ is bool:
-            if isinstance(value, bool):
-                return value
-            if str(value).lower() in ("true", "1", "yes"):
-                return True
-            if str(value).lower() in ("false", "0", "no"):
-                return False
-            raise ValueError
-        if typ is int:
-            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
-                raise ValueError
-            return int(str(value)) if isinstance(value, str) else int(value)
-        if typ is float:
-            return float(value)
-        if typ is str:
-            return str(value)
-        if origin is tuple:
-            items = value if isinstance(value, (list, tuple)) else [v for v in str(value).strip("()[] ").split(",") if v.strip()]
-            elem = args[0]
-            parsed = tuple(_parse(v.strip() if isinstance(v, str) else v, elem, path) for v in items)
-            if Ellipsis not in args and len(parsed) != len(args):
-                raise ValueError
-            return parsed
-    except (TypeError, ValueError):
-        pass
-    else:
-        raise MbabenchError(f"override {path}: unsupported field type {typ}")
-    raise MbabenchError(f"override {path}={value!r}: expected {getattr(typ, '__name__', typ)}")
-
-
-@dataclasses.dataclass(frozen=True)
-class Range:
-    """The values a numeric setting may take (every element, for a tuple field); None passes where the
-    field allows it. Checked when a profile is resolved, so that no run starts that could not finish."""
-
-    low: float
-    high: float = math.inf
-    low_open: bool = False
-    high_open: bool = False
-    integer: bool = False
-    even: bool = False
-
-    def check(self, path: str, value: Any) -> None:
-        for v in value if isinstance(value, tuple) else (value,):
-            if v is None or isinstance(v, (bool, str)):
-                continue
-            below = v <= self.low if self.low_open else v < self.low
-            above = v >= self.high if self.high_open else v > self.high
-            if not math.isfinite(v) or below or above or (self.even and v % 2):
-                what = f"every entry of {path}" if isinstance(value, tuple) else path
-                raise MbabenchError(f"{what} must be {self.describe()}, got {_shown(value)}")
-
-    def describe(self) -> str:
-        kind = ("an even integer" if self.even else "an integer") if self.integer else "a finite number"
-        low, high = _number(self.low), _number(self.high)
-        if self.high == math.inf:
-            return f"{kind} {'>' if self.low_open else '>='} {low}"
-        return f"{kind} in {'(' if self.low_open else '['}{low}, {high}{')' if self.high_open else ']'}"
-
-
-def _number(x: float) -> str:
-    return str(int(x)) if float(x).is_integer() else f"{x:g}"
-
-
-def _shown(value: Any) -> str:
-    return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
-
-
-COUNT = Range(1, integer=True)          # epochs, episodes, widths, steps: at least one
-NON_NEGATIVE_INT = Range(0, integer=True)
-POSITIVE = Range(0, low_open=True)      # finite and > 0 (learning rate, eps, EMA warmup constants)
-NON_NEGATIVE = Range(0)
-FRACTION = Range(0, 1, high_open=True)  # Adam's betas: [0, 1)
-SEED = Range(0, 2**32 - 1, integer=True)
-
 # Every numeric field of a profile, by the dataclass that holds it (tests/test_profiles.py checks
 # that none is missing). Choices (precision, protocol, fusion, ...) are checked by the dataclasses.
 RANGES: dict[type, dict[str, Range]] = {
@@ -267,7 +181,7 @@ def check_profile(profile: Profile) -> Profile:
     """Every field in its range, then the rules that tie fields together, in one place: the horizon
     holds the observed frames and the executed chunk, the UNet can halve it, MBA's training chain has
     the steps it samples, the evaluation seeds are valid seeds."""
-    _check_ranges(profile, "")
+    check_ranges(profile, RANGES)
     for name in ("dp3", "dp"):
         c = getattr(profile, name)
         if c.n_obs_steps > c.horizon:
@@ -289,40 +203,6 @@ def check_profile(profile: Profile) -> Profile:
         raise MbabenchError(f"eval.seed_base + eval.episodes - 1 ({e.seed_base + e.episodes - 1}) must be <= 2**32 - 1 "
                             "(episode k resets with seed seed_base + k)")
     return profile
-
-
-def _check_ranges(obj: Any, prefix: str) -> None:
-    rules = RANGES.get(type(obj), {})
-    for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name)
-        if dataclasses.is_dataclass(value):
-            _check_ranges(value, f"{prefix}{f.name}.")
-        elif f.name in rules:
-            rules[f.name].check(f"{prefix}{f.name}", value)
-
-
-def _apply(obj: Any, tree: dict, prefix: str) -> Any:
-    """Apply a nested {field: value-or-subtree} to a dataclass with one `replace` per dataclass, so
-    fields validated together (dp.image_size and dp.crop_size) can change together."""
-    hints = typing.get_type_hints(type(obj))
-    names = [f.name for f in dataclasses.fields(obj)]
-    changes = {}
-    for name, sub in tree.items():
-        path = f"{prefix}{name}"
-        if name not in names:
-            raise MbabenchError(f"override {path}: unknown field {name!r} (choose from {', '.join(names)})")
-        current = getattr(obj, name)
-        if isinstance(sub, dict):
-            if not dataclasses.is_dataclass(current):
-                raise MbabenchError(f"override {path}: has no sub-fields")
-            changes[name] = _apply(current, sub, f"{path}.")
-        elif dataclasses.is_dataclass(current):
-            raise MbabenchError(f"override {path}: is a section; set one of its fields ({', '.join(f.name for f in dataclasses.fields(current))})")
-        else:
-            changes[name] = _parse(sub, hints[name], path)
-            if name in RANGES.get(type(obj), {}):  # before the dataclass's own checks divide by it
-                RANGES[type(obj)][name].check(path, changes[name])
-    return dataclasses.replace(obj, **changes)
 
 
 @functools.lru_cache(maxsize=None)
@@ -365,20 +245,9 @@ def resolve_profile(name: str, overrides: dict[str, Any] | None = None) -> Profi
 def override_profile(profile: Profile, overrides: dict[str, Any] | None = None) -> Profile:
     """`profile` with dotted-path overrides applied (a run's saved profile, re-evaluated with `--set eval.*`)."""
     profile = with_plugin_sections(profile)
-    tree: dict = {}
-    for path, value in (overrides or {}).items():
-        if path == "name":
-            raise MbabenchError("override name: the profile name is fixed (it names the run folder)")
-        parts = path.split(".")
-        node = tree
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise MbabenchError(f"override {path}: conflicts with the override of {part}")
-        if isinstance(node.get(parts[-1]), dict):
-            raise MbabenchError(f"override {path}: conflicts with an override of one of its fields")
-        node[parts[-1]] = value
-    return check_profile(_apply(profile, tree, ""))
+    if "name" in (overrides or {}):
+        raise MbabenchError("override name: the profile name is fixed (it names the run folder)")
+    return check_profile(apply_tree(profile, override_tree(overrides), RANGES))
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, str]:
@@ -410,14 +279,6 @@ LEGACY_DEFAULTS: dict[str, Any] = {
 }
 
 
-def _dotted(tree: dict, prefix: str = "") -> dict[str, Any]:
-    """A profile's nested dict as {"training.lr": 1e-4, ...}, the names `--set` takes."""
-    out: dict[str, Any] = {}
-    for k, v in tree.items():
-        out.update(_dotted(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
 def profile_from_dict(raw: dict, source: Path | str | None = None) -> Profile:
     """Rebuild a profile from its config.json form (values re-checked through the override parser and
     the ranges); fields the stored profile predates take their `LEGACY_DEFAULTS` value. A refused
@@ -425,7 +286,7 @@ def profile_from_dict(raw: dict, source: Path | str | None = None) -> Profile:
     try:
         base = resolve_profile(raw["name"])
         known = section_names()  # a section of a plug-in no longer installed is dropped: it configured nothing here
-        flat = _dotted({k: v for k, v in raw.items() if k != "name" and k in known})
+        flat = dotted({k: v for k, v in raw.items() if k != "name" and k in known})
         for key, value in LEGACY_DEFAULTS.items():
             flat.setdefault(key, value)
         return resolve_profile(base.name, flat)
@@ -441,7 +302,7 @@ def task_profile(spec: "TaskSpec", profile: str, overrides: dict | None = None) 
 
 def profile_differences(saved: Profile, wanted: Profile) -> list[str]:
     """The fields where two profiles differ, as 'field: saved -> wanted' (what a refused resume names)."""
-    a, b = _dotted(profile_to_dict(saved)), _dotted(profile_to_dict(wanted))
+    a, b = dotted(profile_to_dict(saved)), dotted(profile_to_dict(wanted))
     return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)]
 
 
