@@ -150,50 +150,44 @@ def bench_demos_cmd(
 def train_expert_cmd(
     task: str = typer.Option(..., help="an Adroit or DexArt task id, e.g. adroit/door"),
     profile: str = typer.Option("cpu", help="paper, cpu or smoke"),
-    frames: Optional[int] = typer.Option(None, help="VRL3 (Adroit): environment frames to train for"),
-    timesteps: Optional[int] = typer.Option(None, help="PPO (DexArt): environment timesteps to train for"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="override an expert setting, e.g. --set "
+                                             "ppo.warm_start_dagger_rounds=6 (DexArt) or --set vrl3.frames=2400 (Adroit) "
+                                             "(repeatable; the fields: docs/suites-and-experts.md#expert-settings)"),
     out: Path = typer.Option(Path("data/experts"), help="folder for <suite>/<task>/ expert checkpoints"),
     device: str = typer.Option("auto", help="auto (VRL3: a GPU if any; PPO: the CPU), cpu or cuda[:k]"),
-    resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists"),
-    encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1); default from scratch"),
+    resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists (with the settings it "
+                                           "was trained with, but for the budget and evaluation periods)"),
+    encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1), = --set "
+                                           "vrl3.encoder_weights=PATH; default from scratch"),
     demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
                                          "store (data/adroit/<task>.zarr from generate-demos) or DAPG-style paths (.npz)"),
-    stage2_updates: Optional[int] = typer.Option(None, help="VRL3: offline updates on --demos (default: the profile's)"),
-    stage2_bc_weight: Optional[float] = typer.Option(None, help="VRL3: weight of a behaviour-cloning term in the actor "
-                                                     "loss of those updates (VRL3's stage2_bc_weight; default 0)"),
-    eval_every: Optional[int] = typer.Option(None, help="VRL3: frames between evaluations (default: the profile's)"),
-    snapshots: bool = typer.Option(False, "--snapshots", help="VRL3: keep the checkpoint of every evaluation as "
-                                   "<out>/<suite>/<task>/snapshots/frame<N>.pt (the first right after stage 2), "
-                                   "for eval-expert"),
-    warm_start: Optional[int] = typer.Option(None, help="PPO (DexArt): scripted episodes to clone before PPO "
-                                             "(default: the profile's; 0 = from scratch, as DexArt)"),
+    frames: Optional[int] = typer.Option(None, help="= --set vrl3.frames=N: VRL3's environment frames"),
+    timesteps: Optional[int] = typer.Option(None, help="= --set ppo.total_timesteps=N: PPO's environment timesteps"),
+    warm_start: Optional[int] = typer.Option(None, help="= --set ppo.warm_start_episodes=N: scripted episodes PPO "
+                                             "clones first (0 = from scratch, as DexArt)"),
+    stage2_updates: Optional[int] = typer.Option(None, help="= --set vrl3.stage2_updates=N: offline updates on --demos"),
+    stage2_bc_weight: Optional[float] = typer.Option(None, help="= --set vrl3.stage2_bc_weight=W: a behaviour-cloning "
+                                                     "term in the actor loss of those updates"),
+    eval_every: Optional[int] = typer.Option(None, help="= --set vrl3.eval_every_frames=N: frames between evaluations"),
+    snapshots: bool = typer.Option(False, "--snapshots", help="= --set vrl3.snapshots=true: keep the checkpoint of "
+                                   "every evaluation as <out>/<suite>/<task>/snapshots/frame<N>.pt, for eval-expert"),
 ) -> None:
-    """Train the learned expert of an Adroit (VRL3) or DexArt (PPO) task."""
+    """Train the learned expert of an Adroit (VRL3) or DexArt (PPO) task; its settings are recorded beside the checkpoint."""
     from mbabench.experts import train_expert
+    from mbabench.experts.settings import flag_overrides
+    from mbabench.profiles import parse_overrides
     from mbabench.tasks import get_task
 
     spec = get_task(task)
-    if frames is not None and timesteps is not None:
-        raise MbabenchError("give --frames (VRL3) or --timesteps (PPO), not both")
-    if warm_start is not None and spec.suite != "dexart":
-        raise MbabenchError(f"--warm-start is for DexArt's PPO expert, not {spec.id}")
-    vrl3_only = {"--demos": demos, "--stage2-updates": stage2_updates, "--stage2-bc-weight": stage2_bc_weight,
-                 "--eval-every": eval_every, "--snapshots": snapshots or None, "--encoder": encoder,
-                 "--frames": frames}
-    given = [name for name, value in vrl3_only.items() if value is not None]
-    if given and spec.suite != "adroit":
-        raise MbabenchError(f"{', '.join(given)}: for Adroit's VRL3 expert, not {spec.id}")
-    if timesteps is not None and spec.suite != "dexart":
-        raise MbabenchError(f"--timesteps is for DexArt's PPO expert, not {spec.id} (VRL3 takes --frames)")
+    overrides = {**parse_overrides(set_), **flag_overrides(
+        frames=frames, timesteps=timesteps, warm_start=warm_start, stage2_updates=stage2_updates,
+        stage2_bc_weight=stage2_bc_weight, eval_every=eval_every, snapshots=snapshots, encoder=encoder)}
     check_writable_dir(out)
     if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
         from mbabench.demos.store import episode_actions
 
         demos = episode_actions(demos, spec.id)
-    ckpt = train_expert(spec, out=out, profile=profile, budget=frames if frames is not None else timesteps,
-                        device=device, resume=resume, encoder_weights=encoder, demos=demos, warm_start=warm_start,
-                        stage2_updates=stage2_updates, stage2_bc_weight=stage2_bc_weight, eval_every_frames=eval_every,
-                        snapshots=snapshots or None)
+    ckpt = train_expert(spec, out=out, profile=profile, overrides=overrides, device=device, resume=resume, demos=demos)
     console.print(f"expert checkpoint: {ckpt}")
 
 

@@ -99,6 +99,7 @@ NON_NEGATIVE = Range(0)
 FRACTION = Range(0, 1, high_open=True)  # Adam's betas: [0, 1)
 SEED = Range(0, 2**32 - 1, integer=True)
 
+
 def check_ranges(obj: Any, ranges: dict[type, dict[str, Range]], prefix: str = "") -> None:
     """Every field of `obj` (and of its nested dataclasses) in the range `ranges` gives its class."""
     rules = ranges.get(type(obj), {})

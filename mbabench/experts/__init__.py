@@ -4,8 +4,9 @@ privileged-state scripted experts of Adroit and DexArt that stand in where no le
 Each expert module exposes
   `load_expert(spec, checkpoint: Path | None) -> Expert`   (a clear MbabenchError if no checkpoint
                                                             exists, naming the command that trains one)
-  `train(spec, out: Path, profile: str, budget: int | None, device: str, resume: bool) -> Path`
-                                                           (experts that are learned; returns the checkpoint)
+  `train(spec, out: Path, settings: ExpertSettings, device: str, resume: bool) -> Path`
+                                                           (experts that are learned, with the settings
+                                                            `experts.settings` resolves; returns the checkpoint)
 where an `Expert` has `reset()` and `act(obs: dict) -> np.ndarray` (deterministic action for one env),
 and optionally `needs_render = False` when it acts on state only (demo generation then probes
 episodes without cameras and renders only the ones it keeps; the default is True).
@@ -105,13 +106,20 @@ def load_expert(spec: TaskSpec, checkpoint: Path | str | None = None) -> Expert:
     return _module(spec).load_expert(spec, Path(checkpoint) if checkpoint else None)
 
 
-def train_expert(spec: TaskSpec, out: Path | str = DEFAULT_EXPERT_DIR, profile: str = "cpu", budget: int | None = None,
-                 device: str = "auto", resume: bool = True, **options) -> Path:
-    """Train a learned expert; `options` are expert-specific (VRL3: encoder_weights, demos, seed) and only
-    passed on when set, so every expert keeps the common signature."""
+def train_expert(spec: TaskSpec, out: Path | str = DEFAULT_EXPERT_DIR, profile: str = "cpu",
+                 overrides: dict | None = None, device: str = "auto", resume: bool = True, **inputs) -> Path:
+    """Train a learned expert with `profile`'s settings and the `--set` `overrides` over them (`ppo.*` or
+    `vrl3.*`, `mbabench.experts.settings`), all checked before anything is written; `inputs` are what
+    an expert takes besides its settings (VRL3: demos; both: seed, console), passed on only when set."""
+    import inspect
+
+    from mbabench.experts.settings import resolve_settings
+
+    settings = resolve_settings(spec, profile, overrides)  # a scripted expert is refused here
     module = _module(spec)
-    if not hasattr(module, "train"):
-        raise MbabenchError(f"{spec.id}: the {spec.expert} expert is scripted and needs no training")
-    options = {k: v for k, v in options.items() if v is not None}
-    return module.train(spec, out=expert_dir(out, spec), profile=profile, budget=budget, device=device, resume=resume,
-                        **options)
+    inputs = {k: v for k, v in inputs.items() if v is not None}
+    unknown = [k for k in inputs if k not in inspect.signature(module.train).parameters]
+    if unknown:
+        raise MbabenchError(f"{', '.join('--' + k.replace('_', '-') for k in unknown)}: the {spec.expert} expert of "
+                            f"{spec.id} takes none")
+    return module.train(spec, out=expert_dir(out, spec), settings=settings, device=device, resume=resume, **inputs)

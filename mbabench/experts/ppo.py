@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import time
 from pathlib import Path
 
@@ -39,6 +38,8 @@ from mbabench import constants as C
 from mbabench.checkpoint import truncate_log
 from mbabench.errors import MbabenchError
 from mbabench.experts.dexart_state import state_env
+from mbabench.experts.ppo_config import PROFILES, PPOProfile  # noqa: F401  (PROFILES: looked up here too)
+from mbabench.experts.settings import ExpertSettings, record_settings, refuse_other_settings
 from mbabench.io import append_parquet, atomic_path, ensure_dir, read_json, torch_load, torch_save, write_json
 from mbabench.tasks import TaskSpec
 
@@ -48,57 +49,6 @@ LEGACY_CHECKPOINT = "ppo.zip"  # SB3's own format: loading it unpickles, so it i
 NORMALIZE = "ppo_normalize.npz"  # VecNormalize statistics (profiles with normalize=True)
 LOG = "train_log.parquet"
 FORMAT = 1  # of CHECKPOINT + META; a META of another format is refused
-# The fields that shape the model and its optimisation: a resume under other values would train another model.
-MODEL_FIELDS = ("n_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
-                "ent_coef", "vf_coef", "max_grad_norm", "net_arch", "normalize")
-
-
-@dataclasses.dataclass(frozen=True)
-class PPOProfile:
-    """PPO settings; `paper` is DexArt's README command (docs/dexart.md#ppo-hyperparameters)."""
-
-    total_timesteps: int  # env steps to train for (`--timesteps` overrides)
-    n_envs: int  # parallel envs (SubprocVecEnv when > 1)
-    n_steps: int  # rollout length per env per PPO iteration
-    batch_size: int  # minibatch size
-    n_epochs: int  # passes over each rollout
-    learning_rate: float  # constant (DexArt's adaptive-lr bounds are equal, so it never moves)
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    net_arch: tuple[int, ...] = (256, 256)  # pi and vf MLPs on the state (DexArt: 320-d features -> [64, 64])
-    checkpoint_every: int = 1  # PPO iterations between checkpoints
-    torch_threads: int = 1  # MLPs this small gain nothing from more threads
-    normalize: bool = False  # SB3 VecNormalize on observations and rewards (a deviation; module docstring)
-    # Behaviour-clone this many successful scripted-expert episodes into the fresh policy before PPO
-    # (a deviation, `ppo_warmstart`); 0 trains from scratch as DexArt does.
-    warm_start_episodes: int = 0
-    warm_start_log_std: float = -2.5  # the actor's log-std after cloning: PPO's exploration noise
-    warm_start_epochs: int = 100  # passes of behaviour cloning over the scripted steps
-    warm_start_dagger_rounds: int = 0  # then rounds of DAgger relabelling by the scripted expert ...
-    warm_start_dagger_episodes: int = 20  # ... of this many episodes each
-
-
-PROFILES = {
-    # DexArt: --n 100 --workers 10 --iter 5000 --bs 500 --lr 1e-4 -> 10 envs x 2000 steps, 1e8 steps.
-    "paper": PPOProfile(total_timesteps=100_000_000, n_envs=10, n_steps=2000, batch_size=500, n_epochs=10, learning_rate=1e-4),
-    # Two-core machines: 2 envs, shorter rollouts, and a warm start from the scripted expert, which PPO
-    # then fine-tunes at a small learning rate (at 3e-4 its first update undid the cloned policy).
-    "cpu": PPOProfile(total_timesteps=2_000_000, n_envs=2, n_steps=1000, batch_size=500, n_epochs=10, learning_rate=3e-5,
-                      normalize=True, warm_start_episodes=50, warm_start_dagger_rounds=3),
-    # Tests: a few hundred steps in one process.
-    "smoke": PPOProfile(total_timesteps=256, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, learning_rate=3e-4,
-                        net_arch=(32, 32)),
-}
-
-
-def get_profile(name: str) -> PPOProfile:
-    if name not in PROFILES:
-        raise MbabenchError(f"unknown PPO profile {name!r}; expected one of {', '.join(PROFILES)}")
-    return PROFILES[name]
 
 
 # ----------------------------------------------------------------------------- env plumbing
@@ -210,30 +160,21 @@ def _callback(out: Path, spec: TaskSpec, prof: PPOProfile, total: int, console=N
     return Progressive()
 
 
-def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = None, device: str = "auto",
-          resume: bool = True, seed: int = 0, console=None, warm_start: int | None = None) -> Path:
-    """Train (or continue) the PPO expert of a DexArt task; returns `<out>/ppo_policy.pt`.
-
-    `warm_start` overrides the profile's number of scripted episodes to clone first (0: none).
-    """
+def train(spec: TaskSpec, out: Path, settings: ExpertSettings, device: str = "auto", resume: bool = True, seed: int = 0,
+          console=None) -> Path:
+    """Train (or continue) the PPO expert of a DexArt task with `settings` (`mbabench.experts.settings`:
+    a profile with `--set ppo.*` over it); returns `<out>/ppo_policy.pt`."""
     import torch
 
     from mbabench.devices import resolve_device
 
     if spec.suite != "dexart":
         raise MbabenchError(f"{spec.id}: the PPO expert is for DexArt tasks")
-    prof = get_profile(profile)
-    if warm_start is not None:
-        if warm_start < 0:
-            raise MbabenchError(f"--warm-start must be >= 0, got {warm_start}")
-        prof = dataclasses.replace(prof, warm_start_episodes=int(warm_start))
-    total = int(budget) if budget is not None else prof.total_timesteps
-    if total <= 0:
-        raise MbabenchError(f"--timesteps must be positive, got {total}")
+    prof, total = settings.config, settings.config.total_timesteps
     torch_device = resolve_device(device, auto="cpu")  # before anything on disk is touched
     out = ensure_dir(out)
     ckpt = out / CHECKPOINT
-    state, meta = _resume_state(out, spec, prof) if resume else (None, None)
+    state, meta = _resume_state(out, spec, settings) if resume else (None, None)
     if state is not None:
         if state["num_timesteps"] >= total:
             return ckpt
@@ -255,8 +196,9 @@ def train(spec: TaskSpec, out: Path, profile: str = "cpu", budget: int | None = 
         else:
             for name in (CHECKPOINT, LEGACY_CHECKPOINT, META, LOG, NORMALIZE):  # --no-resume: start over
                 (out / name).unlink(missing_ok=True)
-            if prof.warm_start_episodes > 0:
-                _warm_start(model, env, spec, prof, seed, out, console)
+        record_settings(out, spec, settings)
+        if state is None and prof.warm_start_episodes > 0:
+            _warm_start(model, env, spec, prof, seed, out, console)
         model.learn(total_timesteps=total - int(model.num_timesteps), callback=_callback(out, spec, prof, total, console),
                     reset_num_timesteps=False)
         _checkpoint(model, env, out, spec, prof)
@@ -278,20 +220,16 @@ def _new_model(env, prof: PPOProfile, seed: int, device):
                device=device, verbose=0)
 
 
-def _resume_state(out: Path, spec: TaskSpec, prof: PPOProfile) -> tuple[dict | None, dict | None]:
+def _resume_state(out: Path, spec: TaskSpec, settings: ExpertSettings) -> tuple[dict | None, dict | None]:
     """(checkpoint, metadata) to continue from, or (None, None) for a fresh start. Checked before any
-    env is built: an SB3 zip, another task or suite version, or other model settings are one-line errors."""
+    env is built: an SB3 zip, another task or suite version, or other settings are one-line errors."""
     ckpt = out / CHECKPOINT
     if not ckpt.exists():
         if (out / LEGACY_CHECKPOINT).exists():
             raise MbabenchError(_legacy_message(out / LEGACY_CHECKPOINT, spec))
         return None, None
     meta = _read_meta(ckpt, spec)
-    recorded, asked = meta.get("profile") or {}, json.loads(json.dumps(dataclasses.asdict(prof)))
-    changed = [f for f in MODEL_FIELDS if recorded.get(f) != asked[f]]
-    if changed:
-        raise MbabenchError(f"{ckpt} was trained with other {', '.join(changed)} than profile settings asked now; "
-                            "resume with the profile it was trained with, or start over with --no-resume")
+    refuse_other_settings(ckpt, meta.get("profile") or {}, settings)
     state = torch_load(ckpt)
     if not isinstance(state, dict) or not {"policy", "optimizer", "num_timesteps", "n_updates"} <= set(state):
         raise MbabenchError(f"{ckpt}: not a mbabench PPO checkpoint (lacks policy, optimizer or counters)")

@@ -21,22 +21,21 @@ and 4 loader workers; same sampling rule), a resumed run restores networks, opti
 RNGs but not the replay buffer (it is refilled online), and the `cpu`/`smoke` profiles shrink batch,
 width and budget. Checkpoints are state dicts, never pickled agents, so loading one runs no code.
 
-The package follows those seams: `config` (profiles), `networks`, `agent`, `replay`, `rollout` (env
+The package follows those seams: `config` (profiles, ranges; `--set vrl3.FIELD`), `networks`, `agent`, `replay`, `rollout` (env
 I/O, VRL3's evaluation, demos), `training` (the loop) and `expert` (a checkpoint as a demo expert);
 the names below are its public surface (`mbabench.experts` calls `load_expert` and `train`).
 """
 
 from mbabench.experts.vrl3.agent import VRL3Agent
-from mbabench.experts.vrl3.config import (CHECKPOINT, LOG, PROFILE_FILE, PROFILES, SUCCESS_SUBSTEPS, VRL3Profile,
-                                          get_profile)
-from mbabench.experts.vrl3.expert import VRL3Expert, load_expert, read_profile
+from mbabench.experts.vrl3.config import CHECKPOINT, LOG, PROFILES, RANGES, SUCCESS_SUBSTEPS, VRL3Profile
+from mbabench.experts.vrl3.expert import VRL3Expert, load_expert
 from mbabench.experts.vrl3.networks import Actor, Critic, RandomShift, ResNet6Encoder, safe_q_target, sample_action
 from mbabench.experts.vrl3.replay import ReplayBuffer
 from mbabench.experts.vrl3.rollout import (demo_episodes, evaluate, load_demo_paths, replay_demos, replay_store_demos,
                                            run_episode)
 from mbabench.experts.vrl3.training import train
 
-__all__ = ["CHECKPOINT", "LOG", "PROFILE_FILE", "PROFILES", "SUCCESS_SUBSTEPS", "Actor", "Critic", "RandomShift",
+__all__ = ["CHECKPOINT", "LOG", "PROFILES", "RANGES", "SUCCESS_SUBSTEPS", "Actor", "Critic", "RandomShift",
            "ReplayBuffer", "ResNet6Encoder", "VRL3Agent", "VRL3Expert", "VRL3Profile", "demo_episodes", "evaluate",
-           "get_profile", "load_demo_paths", "load_expert", "read_profile", "replay_demos",
-           "replay_store_demos", "run_episode", "safe_q_target", "sample_action", "train"]
+           "load_demo_paths", "load_expert", "replay_demos", "replay_store_demos", "run_episode", "safe_q_target",
+           "sample_action", "train"]

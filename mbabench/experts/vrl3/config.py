@@ -1,4 +1,6 @@
-"""VRL3 hyperparameters (docs/vrl3.md#hyperparameters): the `paper`, `cpu` and `smoke` profiles, file names, success rule."""
+"""VRL3 hyperparameters (docs/vrl3.md#hyperparameters), set with `--set vrl3.FIELD=VALUE`: the `paper`,
+`cpu` and `smoke` profiles, each field's range and the rules that tie fields together (resolved by
+`mbabench.experts.settings`); file names, success rule."""
 
 from __future__ import annotations
 
@@ -6,10 +8,10 @@ import dataclasses
 import math
 
 from mbabench.errors import MbabenchError
+from mbabench.overrides import COUNT, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, Range
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "vrl3_log.parquet"
-PROFILE_FILE = "profile.json"
 # VRL3's evaluation success: raw sub-steps with the goal achieved must exceed this (docs/vrl3.md#the-adroit-v0-tasks).
 SUCCESS_SUBSTEPS = {"hammer": 25, "door": 25, "pen": 20}
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -18,10 +20,9 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 @dataclasses.dataclass(frozen=True)
 class VRL3Profile:
-    """VRL3 hyperparameters (docs/vrl3.md#hyperparameters); `paper` is the released config, the others shrink it."""
+    """VRL3 hyperparameters (docs/vrl3.md#hyperparameters); the defaults are `paper`, the released config."""
 
-    name: str
-    frames: int
+    frames: int = 4_100_000
     """stage-3 environment frames (raw steps = agent steps x action repeat); VRL3: 4.1 M for every task"""
     stage2_updates: int = 30_000
     """offline updates on the demos (only when demos are given)"""
@@ -64,32 +65,45 @@ class VRL3Profile:
     on the demos and its first one or two fresh episodes (the refill's frames count toward `frames`)"""
     encoder_weights: str | None = None
     """stage 1 substitute: a local file of pretrained encoder weights; None trains the encoder from scratch"""
-
-    def __post_init__(self):
-        if self.frames <= 0 or self.batch_size <= 0 or self.nstep <= 0:
-            raise MbabenchError(f"VRL3 profile {self.name}: frames, batch_size and nstep must be positive")
-        if not math.isfinite(self.stage2_bc_weight) or self.stage2_bc_weight < 0:
-            raise MbabenchError(f"--stage2-bc-weight must be a finite number >= 0, got {self.stage2_bc_weight}")
+    snapshots: bool = False
+    """keep the checkpoint of every evaluation as `snapshots/frame<N>.pt` (the first right after stage 2), for
+    `eval-expert`; changes nothing in the training"""
 
 
 PROFILES = {
-    "paper": VRL3Profile("paper", frames=4_100_000),
+    "paper": VRL3Profile(),
     # A CPU run: one task in a few hours on a shared laptop-class CPU. Same algorithm, smaller nets and batch.
-    "cpu": VRL3Profile("cpu", frames=200_000, batch_size=32, replay_size=100_000, hidden_dim=256,
+    "cpu": VRL3Profile(frames=200_000, batch_size=32, replay_size=100_000, hidden_dim=256,
                        eval_every_frames=10_000, eval_episodes=5, checkpoint_every_frames=2_000, min_replay_steps=200,
                        resume_refill_steps=2_000),
     # Plumbing only: seconds.
-    "smoke": VRL3Profile("smoke", frames=400, stage2_updates=2, batch_size=4, replay_size=2_000, hidden_dim=16,
+    "smoke": VRL3Profile(frames=400, stage2_updates=2, batch_size=4, replay_size=2_000, hidden_dim=16,
                          eval_every_frames=200, eval_episodes=1, checkpoint_every_frames=100, min_replay_steps=10,
                          resume_refill_steps=30),
 }
 
 
-def get_profile(name: str, **overrides) -> VRL3Profile:
-    if name not in PROFILES:
-        raise MbabenchError(f"unknown VRL3 profile {name!r}; expected one of {', '.join(PROFILES)}")
-    fields = {f.name for f in dataclasses.fields(VRL3Profile)}
-    bad = set(overrides) - fields
-    if bad:
-        raise MbabenchError(f"unknown VRL3 profile field(s): {', '.join(sorted(bad))}")
-    return dataclasses.replace(PROFILES[name], **{k: v for k, v in overrides.items() if v is not None})
+# Every numeric field (tests/experts/test_settings.py checks that none is missing).
+RANGES: dict[type, dict[str, Range]] = {
+    VRL3Profile: {"frames": COUNT, "stage2_updates": NON_NEGATIVE_INT, "batch_size": COUNT, "replay_size": COUNT,
+                  "hidden_dim": COUNT, "feature_dim": COUNT, "update_every_steps": COUNT, "nstep": COUNT,
+                  "discount": Range(0, 1), "lr": POSITIVE, "encoder_lr_scale": NON_NEGATIVE,
+                  "critic_target_tau": Range(0, 1, low_open=True), "std": NON_NEGATIVE, "stddev_clip": NON_NEGATIVE,
+                  "stage2_std": NON_NEGATIVE, "cql_weight": NON_NEGATIVE, "cql_temp": POSITIVE, "cql_n_random": COUNT,
+                  "stage2_bc_weight": NON_NEGATIVE, "safe_q_threshold": Range(-math.inf), "safe_q_factor": NON_NEGATIVE,
+                  "pretanh_threshold": POSITIVE, "pretanh_penalty": NON_NEGATIVE, "aug_pad": NON_NEGATIVE_INT,
+                  "eval_every_frames": COUNT, "eval_episodes": COUNT, "checkpoint_every_frames": COUNT,
+                  "min_replay_steps": NON_NEGATIVE_INT, "resume_refill_steps": NON_NEGATIVE_INT},
+}
+
+# What a resume may change: how long it trains, how often it evaluates, checkpoints and keeps snapshots,
+# and how much it refills, not what it trains (evaluation episodes are deterministic and use no training RNG).
+FREE_ON_RESUME = frozenset({"frames", "eval_every_frames", "eval_episodes", "checkpoint_every_frames",
+                            "resume_refill_steps", "snapshots"})
+
+
+def check_config(prof: VRL3Profile) -> None:
+    """The rule that ties fields together: updates start once the buffer holds `min_replay_steps`."""
+    if prof.min_replay_steps > prof.replay_size:
+        raise MbabenchError(f"vrl3.min_replay_steps ({prof.min_replay_steps}) must be <= vrl3.replay_size "
+                            f"({prof.replay_size}): the replay buffer would never hold enough steps to start updating")

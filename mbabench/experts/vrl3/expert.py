@@ -9,9 +9,9 @@ import numpy as np
 
 from mbabench.errors import MbabenchError
 from mbabench.experts.vrl3.agent import VRL3Agent
-from mbabench.experts.vrl3.config import CHECKPOINT, PROFILE_FILE, VRL3Profile
+from mbabench.experts.vrl3.config import CHECKPOINT, VRL3Profile
 from mbabench.experts.vrl3.rollout import _pixels
-from mbabench.io import read_json, torch_load
+from mbabench.io import torch_load
 from mbabench import constants as C
 from mbabench.tasks import TaskSpec
 
@@ -48,8 +48,3 @@ def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> VRL3Expert:
     agent = VRL3Agent(spec.action_dim, spec.agent_pos_dim, prof, "cpu")
     agent.load_state(ckpt["agent"], with_optimizers=False)
     return VRL3Expert(agent)
-
-
-def read_profile(out: Path) -> dict:
-    """The resolved profile a training run wrote (for reports)."""
-    return read_json(Path(out) / PROFILE_FILE)
