@@ -65,7 +65,7 @@ def ppo_folder(root: Path, marker: Path, normalize: bool = False) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     write_json(folder / ppo.META, {"format": ppo.FORMAT, "task": "dexart/laptop", "timesteps": 128,
                                    "suite_version": C.SUITE_VERSION["dexart"], "normalize": normalize,
-                                   "profile": dataclasses.asdict(ppo.get_profile("smoke")), "warm_start": None,
+                                   "profile": dataclasses.asdict(ppo.PROFILES["smoke"]), "warm_start": None,
                                    "observation_dim": 74, "action_low": [-1.0] * 22, "action_high": [1.0] * 22})
     (folder / "vecnormalize.pkl").write_bytes(pickle.dumps(Payload(marker)))  # SB3's own format: never opened
     return folder

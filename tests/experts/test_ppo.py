@@ -14,11 +14,18 @@ pytest.importorskip("sapien")
 pytest.importorskip("mani_skill")
 
 from mbabench.experts import ppo  # noqa: E402
+from mbabench.experts.settings import resolve_settings  # noqa: E402
+
+
+def _train(spec, folder, resume=True, **fields):
+    """`ppo.train` on the smoke profile with `--set ppo.FIELD=value` for each of `fields`."""
+    return ppo.train(spec, folder, resolve_settings(spec, "smoke", {f"ppo.{k}": v for k, v in fields.items()}),
+                     resume=resume)
 
 
 def test_smoke_training_writes_a_resumable_checkpoint_and_a_log(tmp_path):
     spec = get_task("dexart/laptop")
-    ckpt = ppo.train(spec, tmp_path, profile="smoke", budget=256, resume=False)
+    ckpt = _train(spec, tmp_path, resume=False, total_timesteps=256)
     assert ckpt == tmp_path / ppo.CHECKPOINT and ckpt.is_file()
     log = ppo.training_log(tmp_path)
     assert list(log.timesteps) == [128, 256]
@@ -26,7 +33,7 @@ def test_smoke_training_writes_a_resumable_checkpoint_and_a_log(tmp_path):
     assert log.episodes.sum() == 1  # one 250-step laptop episode ended within 256 steps
     assert np.isfinite(log.mean_return.dropna()).all()
 
-    ppo.train(spec, tmp_path, profile="smoke", budget=384, resume=True)  # continues, does not restart
+    _train(spec, tmp_path, total_timesteps=384)  # continues, does not restart
     log = ppo.training_log(tmp_path)
     assert list(log.timesteps) == [128, 256, 384]
 
@@ -48,8 +55,8 @@ def test_missing_expert_names_the_training_command(tmp_path):
 
 
 def test_unknown_profile_is_a_clear_error(tmp_path):
-    with pytest.raises(MbabenchError, match="profile"):
-        ppo.train(get_task("dexart/laptop"), tmp_path, profile="huge")
+    with pytest.raises(MbabenchError, match="unknown PPO profile 'huge'"):
+        resolve_settings(get_task("dexart/laptop"), "huge")
 
 
 def test_paper_profile_matches_dexart_readme():
@@ -58,12 +65,9 @@ def test_paper_profile_matches_dexart_readme():
     assert p.n_envs * p.n_steps == 20_000 and p.total_timesteps == 100_000_000
 
 
-def test_vecnormalize_statistics_are_saved_and_applied_when_acting(tmp_path, monkeypatch):
-    import dataclasses
-
-    monkeypatch.setitem(ppo.PROFILES, "smoke", dataclasses.replace(ppo.PROFILES["smoke"], normalize=True))
+def test_vecnormalize_statistics_are_saved_and_applied_when_acting(tmp_path):
     spec = get_task("dexart/laptop")
-    ppo.train(spec, tmp_path, profile="smoke", budget=128, resume=False)
+    _train(spec, tmp_path, resume=False, total_timesteps=128, normalize=True)
     stats = np.load(tmp_path / ppo.NORMALIZE, allow_pickle=False)
     assert stats["obs_mean"].shape == (74,) and float(stats["obs_count"]) > 100
     assert np.any(stats["obs_mean"] != 0), "statistics must have been updated from the rollouts"
@@ -124,31 +128,27 @@ def test_warm_start_clones_the_scripted_expert_into_the_actor(tmp_path):
     assert stats["action_mse"] < 0.2 * before
     assert torch.allclose(model.policy.log_std, torch.full_like(model.policy.log_std, -1.2))
 
-    ppo.train(spec, tmp_path, profile="smoke", budget=128, resume=False, warm_start=1)
+    _train(spec, tmp_path, resume=False, total_timesteps=128, warm_start_episodes=1)
     from mbabench.io import read_json
 
     meta = read_json(tmp_path / ppo.META)
     assert meta["warm_start"]["episodes"] == 1 and meta["profile"]["warm_start_episodes"] == 1
 
 
-def test_negative_warm_start_is_a_clear_error(tmp_path):
-    with pytest.raises(MbabenchError, match="warm-start"):
-        ppo.train(get_task("dexart/faucet"), tmp_path, profile="smoke", warm_start=-1)
+def test_negative_warm_start_is_a_clear_error():
+    with pytest.raises(MbabenchError, match="ppo.warm_start_episodes must be an integer >= 0, got -1"):
+        resolve_settings(get_task("dexart/faucet"), "smoke", {"ppo.warm_start_episodes": "-1"})
 
 
-def test_warm_start_freezes_the_normalisation_it_fitted(tmp_path, monkeypatch):
+def test_warm_start_freezes_the_normalisation_it_fitted(tmp_path):
     """PPO's own rollouts must not move VecNormalize's statistics away from those the cloned actor was
     trained on (they did, and one PPO iteration took the faucet expert from 10/20 to 0/20)."""
-    import dataclasses
-
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
     from mbabench.experts import ppo_warmstart
 
     spec = get_task("dexart/faucet")
-    prof = dataclasses.replace(ppo.get_profile("smoke"), normalize=True, warm_start_episodes=1, warm_start_epochs=2)
-    monkeypatch.setitem(ppo.PROFILES, "smoke_normalized", prof)
-    ppo.train(spec, tmp_path, profile="smoke_normalized", budget=256, resume=False)
+    _train(spec, tmp_path, resume=False, total_timesteps=256, normalize=True, warm_start_episodes=1, warm_start_epochs=2)
     saved = ppo._load_normalize(tmp_path / ppo.NORMALIZE)
 
     expected = RunningMeanStd(shape=saved["obs_mean"].shape)  # VecNormalize's prior, then the scripted steps
@@ -176,20 +176,17 @@ def test_dagger_round_adds_the_scripted_labels_of_the_clones_own_states():
     assert torch.allclose(model.policy.log_std, torch.full_like(model.policy.log_std, -2.0))
 
 
-def test_resume_refuses_other_model_settings_and_the_legacy_zip(tmp_path, monkeypatch):
-    """The model is rebuilt from the asked profile: a resume under other PPO settings would train another
+def test_resume_refuses_other_model_settings_and_the_legacy_zip(tmp_path):
+    """The model is rebuilt from the asked settings: a resume under other PPO settings would train another
     model, and an SB3 zip beside no checkpoint of ours is refused by name (it is never opened)."""
-    import dataclasses
-
     spec = get_task("dexart/laptop")
-    ppo.train(spec, tmp_path, profile="smoke", budget=128, resume=False)
+    _train(spec, tmp_path, resume=False, total_timesteps=128)
     before = (tmp_path / ppo.CHECKPOINT).read_bytes()
-    monkeypatch.setitem(ppo.PROFILES, "smoke", dataclasses.replace(ppo.PROFILES["smoke"], learning_rate=1e-3))
-    with pytest.raises(MbabenchError, match="trained with other learning_rate"):
-        ppo.train(spec, tmp_path, profile="smoke", budget=256)
+    with pytest.raises(MbabenchError, match=r"trained with other settings \(ppo.learning_rate: 0.0003 -> 0.001\)"):
+        _train(spec, tmp_path, total_timesteps=256, learning_rate=1e-3)
     assert (tmp_path / ppo.CHECKPOINT).read_bytes() == before
     (tmp_path / ppo.CHECKPOINT).rename(tmp_path / ppo.LEGACY_CHECKPOINT)
     with pytest.raises(MbabenchError, match="an SB3 zip checkpoint, which mbabench no longer reads"):
-        ppo.train(spec, tmp_path, profile="smoke", budget=256)
+        _train(spec, tmp_path, total_timesteps=256)
     with pytest.raises(MbabenchError, match="an SB3 zip checkpoint"):
         ppo.load_expert(spec, tmp_path)

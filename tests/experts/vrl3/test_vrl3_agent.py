@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from mbabench.errors import MbabenchError
-from mbabench.experts.vrl3 import (PROFILES, ReplayBuffer, VRL3Agent, get_profile, load_expert, safe_q_target)
+from mbabench.experts.settings import resolve_settings
+from mbabench.experts.vrl3 import PROFILES, ReplayBuffer, VRL3Agent, load_expert, safe_q_target
 from mbabench.io import torch_load, torch_save
 from mbabench.tasks import get_task
 
@@ -100,12 +101,13 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
 
 
 def test_profiles():
-    assert get_profile("paper").frames == 4_100_000 and get_profile("paper").batch_size == 256
-    assert get_profile("cpu", frames=123).frames == 123
-    with pytest.raises(MbabenchError):
-        get_profile("gpu")
-    with pytest.raises(MbabenchError):
-        get_profile("cpu", batchsize=3)
+    door = get_task("adroit/door")
+    assert PROFILES["paper"].frames == 4_100_000 and PROFILES["paper"].batch_size == 256
+    assert resolve_settings(door, "cpu", {"vrl3.frames": "123"}).config.frames == 123
+    with pytest.raises(MbabenchError, match="unknown VRL3 profile 'gpu'"):
+        resolve_settings(door, "gpu")
+    with pytest.raises(MbabenchError, match="unknown field 'batchsize'"):
+        resolve_settings(door, "cpu", {"vrl3.batchsize": "3"})
 
 
 def test_pretrained_weights_load_from_our_own_encoders_state_dict(tmp_path):

@@ -40,8 +40,9 @@ def test_smoke_training_with_demos_resumes_and_loads(tmp_path, monkeypatch):
     spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)
     demos = _demo_file(tmp_path, spec)
     assert len(load_demo_paths(demos, spec)) == 2
-    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=200, device="cpu", demos=demos,
-                        stage2_bc_weight=1.0, eval_every_frames=100, snapshots=True)
+    settings = {"vrl3.stage2_bc_weight": 1.0, "vrl3.eval_every_frames": 100, "vrl3.snapshots": True}
+    ckpt = train_expert(spec, out=tmp_path / "experts", profile="smoke", overrides={"vrl3.frames": 200, **settings},
+                        device="cpu", demos=demos)
     assert ckpt.name == CHECKPOINT and ckpt.is_file()
     # a snapshot right after stage 2 (frame 0) and one per evaluation (at the end of the 40-frame episode
     # that crosses each 100 frames, and at the end), each loadable as an expert
@@ -54,11 +55,13 @@ def test_smoke_training_with_demos_resumes_and_loads(tmp_path, monkeypatch):
     assert {"stage2", "train", "eval"} <= set(log["kind"])
     assert log.loc[log.kind == "train", "critic_loss"].notna().any()  # stage 3 updated the critic
     assert torch_load(ckpt)["counters"]["frame"] == 200
-    # resume to a larger budget: continues from frame 200, stage 2 is not redone, the demos are back in replay
+    # resume to a larger budget (the same settings otherwise): continues from frame 200, stage 2 is not redone,
+    # the demos are back in replay
     added = []
     monkeypatch.setattr("mbabench.experts.vrl3.training.ReplayBuffer.add_episode",
                         lambda self, ep, _orig=ReplayBuffer.add_episode: (added.append(len(ep["action"])), _orig(self, ep)))
-    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=280, device="cpu", demos=demos)
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", overrides={"vrl3.frames": 280, **settings}, device="cpu",
+                 demos=demos)
     assert added[:2] == [6, 6]  # the two 6-step demos first, then online episodes
     log2 = pd.read_parquet(ckpt.parent / LOG)
     assert torch_load(ckpt)["counters"]["frame"] == 280 and (log2.kind == "stage2").sum() == 1
@@ -73,7 +76,8 @@ def test_smoke_training_with_demos_resumes_and_loads(tmp_path, monkeypatch):
 def test_bad_inputs(tmp_path):
     spec = get_task("adroit/door")
     with pytest.raises(MbabenchError, match="encoder weights not found"):
-        train_expert(spec, out=tmp_path, profile="smoke", device="cpu", encoder_weights=tmp_path / "none.pt")
+        train_expert(spec, out=tmp_path, profile="smoke", overrides={"vrl3.encoder_weights": tmp_path / "none.pt"},
+                     device="cpu")
     with pytest.raises(MbabenchError, match="not a readable"):
         load_demo_paths(tmp_path / "none.npz", spec)
     with pytest.raises(MbabenchError, match="is a VRL3 checkpoint of|no VRL3 expert"):
@@ -105,10 +109,29 @@ def test_a_resumed_run_refills_its_replay_buffer_before_updating(tmp_path, monke
 
     spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)
     demos = _demo_file(tmp_path, spec)
-    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=200, device="cpu", demos=demos)
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", overrides={"vrl3.frames": 200}, device="cpu", demos=demos)
     sampled_at = []
     monkeypatch.setattr("mbabench.experts.vrl3.training.ReplayBuffer.sample",
                         lambda self, *a, _orig=ReplayBuffer.sample, **k: (sampled_at.append(len(self)), _orig(self, *a, **k))[1])
-    train_expert(spec, out=tmp_path / "experts", profile="smoke", budget=360, device="cpu", demos=demos)
+    train_expert(spec, out=tmp_path / "experts", profile="smoke", overrides={"vrl3.frames": 360}, device="cpu", demos=demos)
     demo_steps, refill = 12, PROFILES["smoke"].resume_refill_steps  # two 6-step demos; 30 steps
     assert sampled_at and min(sampled_at) >= demo_steps + refill  # the second fresh episode's end, not the first's
+
+
+def test_the_settings_are_recorded_and_a_resume_under_other_settings_is_refused(tmp_path):
+    from mbabench.experts.settings import read_settings
+
+    spec = dataclasses.replace(get_task("adroit/door"), episode_length=20)  # 40 frames per episode
+    out, folder = tmp_path / "experts", tmp_path / "experts" / "adroit" / "door"
+    train_expert(spec, out=out, profile="smoke", overrides={"vrl3.frames": 40}, device="cpu")
+    record = read_settings(folder)
+    assert (record["task"], record["expert"], record["profile"]) == ("adroit/door", "vrl3", "smoke")
+    assert record["vrl3"]["frames"] == 40 and record["vrl3"]["hidden_dim"] == 16
+    before = (folder / CHECKPOINT).read_bytes()
+    with pytest.raises(MbabenchError, match=r"other settings \(vrl3.hidden_dim: 16 -> 32; vrl3.nstep: 3 -> 2\)"):
+        train_expert(spec, out=out, profile="smoke", overrides={"vrl3.frames": 80, "vrl3.hidden_dim": 32,
+                                                                 "vrl3.nstep": 2}, device="cpu")
+    assert (folder / CHECKPOINT).read_bytes() == before and read_settings(folder) == record
+    # more frames and another evaluation period train the same agent further
+    train_expert(spec, out=out, profile="smoke", overrides={"vrl3.frames": 80, "vrl3.eval_every_frames": 40}, device="cpu")
+    assert torch_load(folder / CHECKPOINT)["counters"]["frame"] == 80 and read_settings(folder)["vrl3"]["frames"] == 80
