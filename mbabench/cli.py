@@ -179,9 +179,9 @@ def train_expert_cmd(
     from mbabench.tasks import get_task
 
     spec = get_task(task)
-    overrides = {**parse_overrides(set_), **flag_overrides(
-        frames=frames, timesteps=timesteps, warm_start=warm_start, stage2_updates=stage2_updates,
-        stage2_bc_weight=stage2_bc_weight, eval_every=eval_every, snapshots=snapshots, encoder=encoder)}
+    overrides = {**flag_overrides(frames=frames, timesteps=timesteps, warm_start=warm_start, stage2_updates=stage2_updates,
+                                  stage2_bc_weight=stage2_bc_weight, eval_every=eval_every, snapshots=snapshots,
+                                  encoder=encoder), **parse_overrides(set_)}  # a field's --set wins over its flag
     check_writable_dir(out)
     if demos is not None and (demos.is_dir() or demos.suffix == ".zarr"):  # a generate-demos store
         from mbabench.demos.store import episode_actions

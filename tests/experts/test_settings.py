@@ -142,3 +142,9 @@ def test_the_settings_are_recorded_and_a_resume_under_other_settings_is_refused(
     assert code == 0, err
     assert read_settings(folder)["ppo"]["total_timesteps"] == 256
     assert ppo.training_log(folder).timesteps.tolist() == [128, 256]
+
+
+def test_a_fields_set_wins_over_its_shorthand_flag(monkeypatch, capsys, tmp_path):
+    s = _captured_settings(monkeypatch, capsys, tmp_path, "ppo", "--task", "dexart/laptop", "--timesteps", "100",
+                           "--set", "ppo.total_timesteps=200")
+    assert s.config.total_timesteps == 200
