@@ -60,21 +60,24 @@ def test_a_corrupt_run_folder_is_a_one_line_error(toy_demos, toy_env, tmp_path):
 
 def test_expert_training_checks_its_inputs_before_clearing_a_fresh_start(tmp_path):
     from mbabench.experts import ppo
+    from mbabench.experts.settings import resolve_settings
     from mbabench.experts.vrl3 import training as vrl3
 
+    door, laptop = get_task("adroit/door"), get_task("dexart/laptop")
     out = tmp_path / "vrl3"
     out.mkdir()
     (out / vrl3.LOG).write_text("an earlier run's log")
     with pytest.raises(MbabenchError, match="encoder weights not found"):
-        vrl3.train(get_task("adroit/door"), out, profile="smoke", resume=False, encoder_weights=tmp_path / "none.pt", device="cpu")
+        vrl3.train(door, out, resolve_settings(door, "smoke", {"vrl3.encoder_weights": tmp_path / "none.pt"}), resume=False,
+                   device="cpu")
     assert (out / vrl3.LOG).read_text() == "an earlier run's log"
     with pytest.raises(MbabenchError, match="is a file, not a folder"):
-        vrl3.train(get_task("adroit/door"), out / vrl3.LOG, profile="smoke", device="cpu")
+        vrl3.train(door, out / vrl3.LOG, resolve_settings(door, "smoke"), device="cpu")
     out = tmp_path / "ppo"
     out.mkdir()
     (out / ppo.CHECKPOINT).write_text("an earlier checkpoint")
     with pytest.raises(MbabenchError, match="unknown device 'tpu'"):
-        ppo.train(get_task("dexart/laptop"), out, profile="smoke", resume=False, device="tpu")
+        ppo.train(laptop, out, resolve_settings(laptop, "smoke"), resume=False, device="tpu")
     assert (out / ppo.CHECKPOINT).read_text() == "an earlier checkpoint"
 
 

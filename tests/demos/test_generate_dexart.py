@@ -36,10 +36,11 @@ def test_generate_demos_cli_writes_a_dexart_store_the_dataset_accepts(tmp_path):
     from mbabench.demos.store import DemoStore, store_path
     from mbabench.experts import expert_dir
     from mbabench.experts import ppo
+    from mbabench.experts.settings import resolve_settings
 
     spec = _rendering_task("dexart/laptop")
     experts = tmp_path / "experts"
-    ppo.train(spec, expert_dir(experts, spec), profile="smoke", budget=128, resume=False)
+    ppo.train(spec, expert_dir(experts, spec), resolve_settings(spec, "smoke", {"ppo.total_timesteps": 128}), resume=False)
 
     out = tmp_path / "data"
     result = CliRunner().invoke(app, ["generate-demos", "--tasks", "dexart/laptop", "--episodes", "1", "--no-filter",
