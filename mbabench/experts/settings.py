@@ -26,7 +26,8 @@ RECORD = "expert_config.json"
 FORMAT = 1
 # The learned kinds' settings modules (each with PROFILES, RANGES, FREE_ON_RESUME and check_config) and
 # the expert's name in messages; the kind is also the `--set` section.
-_CONFIGS = {"ppo": ("mbabench.experts.ppo_config", "PPO (DexArt)"), "vrl3": ("mbabench.experts.vrl3.config", "VRL3 (Adroit)")}
+_CONFIGS = {"ppo": ("mbabench.experts.ppo_config", "PPO (DexArt)"),
+            "vrl3": ("mbabench.experts.vrl3.config", "VRL3 (Adroit)")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,18 +55,26 @@ def resolve_settings(spec: TaskSpec, profile: str = "cpu", overrides: dict[str, 
     module, title = config_module(kind), _CONFIGS[kind][1]
     if profile not in module.PROFILES:
         raise MbabenchError(f"unknown {title.split()[0]} profile {profile!r}; expected one of {', '.join(module.PROFILES)}")
-    tree = override_tree(overrides)
-    for section in tree:
-        if section != kind:
-            key = next(k for k in overrides if k.split(".")[0] == section)
-            flag = next((f" (or --{f.replace('_', '-')})" for f, k in FLAG_FIELDS.items() if k == key), "")
-            other = f"a setting of the {_CONFIGS[section][1]} expert; " if section in _CONFIGS else ""
-            raise MbabenchError(f"--set {key}{flag}: {other}{spec.id} trains the {title} expert, whose settings are "
-                                f"{kind}.FIELD (e.g. {kind}.{dataclasses.fields(module.PROFILES[profile])[0].name})")
-    config = apply_tree(module.PROFILES[profile], tree.get(kind, {}), module.RANGES, f"{kind}.")
+    fields = _own_section(spec, kind, override_tree(overrides), overrides or {})
+    config = apply_tree(module.PROFILES[profile], fields, module.RANGES, f"{kind}.")
     check_ranges(config, module.RANGES, f"{kind}.")
     module.check_config(config)
     return ExpertSettings(kind, profile, config)
+
+
+def _own_section(spec: TaskSpec, kind: str, tree: dict, overrides: dict) -> dict:
+    """The `kind.*` overrides as a tree of fields; any other section, or `kind` set as a whole, is refused,
+    naming the section this task's expert takes."""
+    title = _CONFIGS[kind][1]
+    first_field = dataclasses.fields(config_module(kind).PROFILES["paper"])[0].name
+    for section, value in tree.items():
+        if section != kind or not isinstance(value, dict):
+            key = next(k for k in overrides if k.split(".")[0] == section)
+            flag = next((f" (or --{f.replace('_', '-')})" for f, k in FLAG_FIELDS.items() if k == key), "")
+            other = f"a setting of the {_CONFIGS[section][1]} expert; " if section in _CONFIGS and section != kind else ""
+            raise MbabenchError(f"--set {key}{flag}: {other}{spec.id} trains the {title} expert, whose settings are "
+                                f"{kind}.FIELD (e.g. {kind}.{first_field})")
+    return tree.get(kind, {})
 
 
 def record_settings(folder: Path, spec: TaskSpec, settings: ExpertSettings) -> None:

@@ -103,7 +103,8 @@ def _tree(root: Path) -> dict[str, str]:
     (("--task", "adroit/door", "--set", "vrl3.nstep=0"), "vrl3.nstep must be an integer >= 1, got 0"),
     (("--task", "adroit/door", "--set", "vrl3.snapshots=maybe"), "override vrl3.snapshots='maybe': expected bool"),
     (("--task", "adroit/door", "--set", "ppo.n_envs=2"), "whose settings are vrl3.FIELD"),
-], ids=["ppo-value", "ppo-field", "ppo-suite", "vrl3-value", "vrl3-type", "vrl3-suite"])
+    (("--task", "adroit/door", "--set", "vrl3=2"), "--set vrl3: adroit/door trains the VRL3 (Adroit) expert"),
+], ids=["ppo-value", "ppo-field", "ppo-suite", "vrl3-value", "vrl3-type", "vrl3-suite", "vrl3-whole"])
 def test_a_bad_set_is_one_line_exit_2_and_changes_nothing(args, message, monkeypatch, capsys, tmp_path):
     (tmp_path / "dexart" / "laptop").mkdir(parents=True)
     (tmp_path / "dexart" / "laptop" / RECORD).write_text("{}")
