@@ -2,7 +2,7 @@
 
 DexArt trains PPO with a small PointNet on the point cloud + imagined hand points + robot state,
 10 SubprocVecEnvs, 2000 steps each per iteration, minibatch 500, 10 epochs, lr 1e-4, γ 0.99,
-λ 0.95, clip 0.2 (docs/dexart.md#ppo-expert). We keep SB3 and those hyperparameters (profile `paper`), with
+λ 0.95, clip 0.2 (docs/dexart.md#ppo-expert). We keep SB3 and those hyperparameters (profile `paper`, `ppo_config`), with
 two changes, both because the expert only has to produce successful demonstrations, not be a
 vision policy itself:
 * the policy is an MLP on `full_state` (robot state + object pose, joint value, handle point and
