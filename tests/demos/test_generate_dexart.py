@@ -133,10 +133,11 @@ def test_a_store_is_only_reused_by_the_expert_checkpoint_that_made_it(tmp_path):
     from mbabench.demos.store import DemoStore, store_path
     from mbabench.experts import expert_dir
     from mbabench.experts import ppo
+    from mbabench.experts.settings import resolve_settings
 
     spec = _rendering_task("dexart/laptop")
     experts = tmp_path / "experts"
-    ppo.train(spec, expert_dir(experts, spec), profile="smoke", budget=128, resume=False)
+    ppo.train(spec, expert_dir(experts, spec), resolve_settings(spec, "smoke", {"ppo.total_timesteps": 128}), resume=False)
     out = tmp_path / "data"
     args = ["generate-demos", "--tasks", "dexart/laptop", "--episodes", "1", "--no-filter", "--dexart-expert", "ppo",
             "--expert", str(experts), "--out", str(out)]
