@@ -28,3 +28,15 @@ def list_policies(profile: str, task: str) -> tuple[list[dict], list[str]]:
             continue
         rows.append(dict(policy=name, parameters=n, package=p.package, version=p.version, description=p.description))
     return rows, failures
+
+
+def policies_table(rows: list[dict], profile: str, task: str):
+    """`list_policies`' rows as the table `mbabench policies` prints."""
+    from rich.table import Table
+
+    table = Table(title=f"policies ({profile} profile, sized for {task})")
+    for col in ("policy", "parameters", "package", "version", "description"):
+        table.add_column(col, justify="right" if col == "parameters" else "left")
+    for r in rows:
+        table.add_row(r["policy"], f"{r['parameters']:,}", r["package"], r["version"], r["description"])
+    return table

@@ -69,3 +69,16 @@ def bench_eval(run: Path, episodes: int = 20, modes: tuple[str, ...] = MODES, de
                                                    and m[mode]["steps"] == m["batched"]["steps"])
             m[mode]["max_return_diff_vs_batched"] = max(abs(a - b) for a, b in zip(m[mode]["returns"], m["batched"]["returns"]))
     return out
+
+
+def eval_table(res: dict, episodes: int):
+    """`bench_eval`'s result as the table `bench eval` prints: per mode the wall time, score and agreement."""
+    from rich.table import Table
+
+    table = Table(title=f"bench eval ({res['task']} {res['policy']}, {episodes} episodes)")
+    for col in ("mode", "wall s", "vs batched", "success", "same episodes as batched", "max |Δ return|"):
+        table.add_column(col)
+    for mode, r in res["modes"].items():
+        table.add_row(mode, f"{r['wall_s']:.1f}", f"{r.get('wall_vs_batched', float('nan')):.2f}x", f"{r['success_rate']:.0%}",
+                      str(r.get("same_episodes_as_batched", "")), f"{r.get('max_return_diff_vs_batched', float('nan')):.3g}")
+    return table

@@ -202,3 +202,23 @@ def _timed_pair(fn, device: torch.device, repeats: int, warmup: int = 1) -> dict
             if i >= warmup:
                 times[path].append(ms)
     return {p: statistics.median(t) for p, t in times.items()}
+
+
+def policy_lines(res: dict) -> list:
+    """What `bench policy` prints of `bench_policy`'s result: the table of both paths, the ratios, the paper's."""
+    from rich.table import Table
+
+    r0 = res["rows"][0]
+    table = Table(title=f"bench policy ({res['config']} config, {res['device_name']}, {res['torch_threads']} threads): "
+                        f"plain fp32 eager vs fast ({r0['precision']}{', compiled' if r0['compile'] else ''})")
+    for col in ("policy", "params", "denoise steps", "infer ms/chunk plain", "fast", "ratio",
+                f"train ms/step (B={r0['train_batch']}) plain", "fast", "ratio", "peak MB plain", "fast"):
+        table.add_column(col)
+    for r in res["rows"]:
+        table.add_row(r["policy"], f"{r['parameters'] / 1e6:.2f}M", str(r["denoising_steps"]),
+                      f"{r['infer_ms_plain']:.1f}", f"{r['infer_ms_fast']:.1f}", f"{r['infer_speedup']:.2f}x",
+                      f"{r['train_step_ms_plain']:.0f}", f"{r['train_step_ms_fast']:.0f}", f"{r['train_speedup']:.2f}x",
+                      f"{r['peak_memory_mb_plain']:.0f}", f"{r['peak_memory_mb_fast']:.0f}")
+    paper = res["paper"]
+    return [table, *(f"{k}: {v:.2f}x" for k, v in res["ratios"].items()),
+            f"paper (DP, excluding the backbone): {paper['dp_mba_ms']} / {paper['dp_ms']} ms = {paper['ratio']:.2f}x"]

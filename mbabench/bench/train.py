@@ -61,3 +61,17 @@ def bench_train(task: str = "metaworld/drawer-open", policies: tuple[str, ...] =
                 row |= {f"{k}_speedup": row[f"{k}_plain"] / row[f"{k}_fast"] for k in ("wall_s", "train_s", "eval_s")}
             rows.append(row)
     return {"task": task, "profile": profile, "rows": rows}
+
+
+def train_table(res: dict, steps: int, episodes: int):
+    """`bench_train`'s result as the table `bench train` prints: wall, step and evaluation times of both paths."""
+    from rich.table import Table
+
+    table = Table(title=f"bench train ({res['task']}, {res['profile']} profile, {steps} steps + {episodes} episodes)")
+    for col in ("policy", "wall s plain", "fast", "ratio", "s/step plain", "fast", "eval s plain", "fast", "peak RSS GB plain", "fast"):
+        table.add_column(col)
+    for r in res["rows"]:
+        table.add_row(r["policy"], f"{r['wall_s_plain']:.1f}", f"{r['wall_s_fast']:.1f}", f"{r['wall_s_speedup']:.2f}x",
+                      f"{r['s_per_step_plain']:.2f}", f"{r['s_per_step_fast']:.2f}", f"{r['eval_s_plain']:.1f}", f"{r['eval_s_fast']:.1f}",
+                      f"{r['peak_rss_mb_plain'] / 1024:.2f}", f"{r['peak_rss_mb_fast'] / 1024:.2f}")
+    return table

@@ -1,4 +1,5 @@
-"""Renderers of a Table: LaTeX (booktabs), Markdown, and the tidy CSV of a table's numbers."""
+"""Renderers of a Table: LaTeX (booktabs), Markdown, HTML, the console (rich), and the tidy CSV of a table's
+numbers. Every renderer formats a number cell with `_number_text`, so the files and the console agree."""
 
 from __future__ import annotations
 
@@ -63,15 +64,19 @@ def to_latex(t: Table) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _cell_md(c: Cell) -> str:
+def _number_text(c: Cell) -> str:
+    """A number cell's mean (± std), half-up rounded: the text Markdown, HTML and the console show."""
+    body = format_number(c.mean, c.decimals, c.signed)
+    return body + (" ± " + format_number(c.std, c.decimals) if c.std is not None else "")
+
+
+def _cell_md(c: Cell, bold: str = "**") -> str:
     if c.label is not None:
         return c.label
     if c.missing:
         return "—"
-    body = format_number(c.mean, c.decimals, c.signed)
-    if c.std is not None:
-        body += " ± " + format_number(c.std, c.decimals)
-    body = f"**{body}**" if c.bold else body
+    body = _number_text(c)
+    body = f"{bold}{body}{bold}" if c.bold else body
     return f"{body} ({c.note})" if c.note else body
 
 
@@ -79,12 +84,17 @@ def _md_escape(s: str) -> str:
     return s.replace("|", r"\|")  # a pipe inside a cell would end it
 
 
-def to_markdown(t: Table) -> str:
-    # Markdown has no column spans: a spanning header is prefixed to the names below it.
-    names = [_md_escape(text) for text, _ in t.header[-1]]
+def _flat_header(t: Table) -> list[str]:
+    """One name per column, for renderers without column spans: a spanning header prefixed to the names below it."""
+    names = [text for text, _ in t.header[-1]]
     if len(t.header) > 1:
-        top = [_md_escape(text) for text, span in t.header[0] for _ in range(span)]
+        top = [text for text, span in t.header[0] for _ in range(span)]
         names = [f"{a} {b}".strip() if a else b for a, b in zip(top, names)]
+    return names
+
+
+def to_markdown(t: Table) -> str:
+    names = [_md_escape(text) for text in _flat_header(t)]
     lines = [f"**{t.name}.** {t.caption}", "", "| " + " | ".join(names) + " |",
              "|" + "|".join([":--"] + ["--:"] * (len(names) - 1)) + "|"]
     lines += _body(t, None, lambda text: "| " + " | ".join([f"*{text}*"] + [""] * (len(names) - 1)) + " |",
@@ -121,9 +131,7 @@ def _cell_html(c: Cell, tag: str = "td") -> str:
         return f"<{tag} class=label>{escape(c.label)}</{tag}>"
     if c.missing:
         return f"<{tag} class=missing>—</{tag}>"
-    body = format_number(c.mean, c.decimals, c.signed)
-    if c.std is not None:
-        body += " ± " + format_number(c.std, c.decimals)
+    body = _number_text(c)
     body = f"<b>{body}</b>" if c.bold else body
     note = f" <span class=note>({escape(c.note)})</span>" if c.note else ""
     return f"<{tag}>{body}{note}</{tag}>"
@@ -144,3 +152,24 @@ def to_html(t: Table) -> str:
                    lambda row: "<tr>" + "".join(_cell_html(c) for c in row) + "</tr>")
     lines.append("</tbody></table>")
     return "\n".join(lines) + "\n"
+
+
+def to_console(t: Table, title: str | None = None):
+    """A rich table for the terminal (default title: the caption): each cell's text as in the Markdown file, bold
+    as bold, never read as rich markup; a column of words left-aligned, a column of numbers right-aligned."""
+    from rich.table import Table as RichTable
+    from rich.text import Text
+
+    rows = [r for r in t.rows if isinstance(r, list)]
+    table = RichTable(title=Text(t.caption if title is None else title))
+    for i, name in enumerate(_flat_header(t)):
+        words = all(c.label is not None and c.label[:1].isalpha() for r in rows for c in r[i:i + 1] if not c.missing)
+        table.add_column(Text(name), justify="left" if words else "right")
+    for row in t.rows:
+        if row == "rule":
+            table.add_section()
+        elif isinstance(row, tuple):
+            table.add_row(Text(row[1], style="italic"), *[""] * (t.n_cols - 1))
+        else:
+            table.add_row(*(Text(_cell_md(c, bold=""), style="bold" if c.bold else "") for c in row))
+    return table

@@ -9,7 +9,8 @@ import dataclasses
 import math
 from decimal import ROUND_HALF_UP, Decimal
 
-from mbabench.report.aggregation import ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, TOP_K, group_members, method_name
+from mbabench.report.aggregation import (ALL, GROUPS, METHODS, PAIRS, SHOWCASE, SUITE_NAMES, TOP_K, group_members, method_name,
+                                         policy_order)
 from mbabench.report.stats import TIE_POINTS
 from mbabench.tasks import all_tasks
 
@@ -217,6 +218,29 @@ def appendix(ours, paper, note: str) -> Table:
     rows.pop()  # no rule after the last group
     caption = f"Per-task success rates (%) on all {len(tasks)} tasks, with each group's mean. {note}."
     return Table("appendix", caption, header, rows, rules)
+
+
+def overview(agg, paper, note: str) -> Table:
+    """What ran, at a glance (`mbabench report` prints it): a row per task and group with a finished run, a column
+    per policy that ran (plug-ins too) with the paper's beside ours where it has one; cells as the appendix's."""
+    ours, theirs = by_key(agg), by_key(paper)
+    policies = policy_order(agg["policy"])
+    with_paper = {p for p in policies if paper is not None and p in METHODS}
+    header = [[("Task / group", 1)] + [(method_name(p), 2 if p in with_paper else 1) for p in policies]]
+    if with_paper:
+        header = [[("", 1)] + header[0][1:], [("Task / group", 1)] + [(s, 1) for p in policies
+                                                                     for s in (("ours", "paper") if p in with_paper else ("ours",))]]
+    shown = agg[(agg["level"] == "task") | (agg["n_tasks"] > 0)]
+    rows: list = []
+    for key, level in dict.fromkeys(zip(shown["key"], shown["level"])):
+        cells = {p: _value_cell(ours, key, p, 1) for p in policies}
+        _bold_pairs(cells)
+        row = [Cell(label=key if level == "task" else f"{key} (mean over tasks)")]
+        for p in policies:
+            row += [cells[p], _value_cell(theirs, key, p, 0 if level == "task" else 1)] if p in with_paper else [cells[p]]
+        rows.append(row)
+    caption = f"Top-5 success (%), mean ± std over seeds, of each task and group with a finished run; {note}"
+    return Table("overview", caption, header, rows)
 
 
 # ---------------------------------------------------------------- statistics tables (mbabench.report.paired)

@@ -8,7 +8,8 @@
     ray_executor.py  the same plan as Ray tasks (one GPU per run when the cluster has GPUs)
     slurm_executor.py  the same plan as a Slurm job array through submitit (pre-emption checkpoints and requeues)
 
-`run_grids` (one or several grids, a study's) is what the `mbabench sweep` verb calls; `run_sweep` runs one.
+`sweep_grids` (the grids of a study or of the filters), then `dry_run` or `run_grids` (one or several grids, a
+study's) and `outcome_lines` are what the `mbabench sweep` verb calls; `run_sweep` runs one grid.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from rich.console import Console
 
 from mbabench.errors import MbabenchError
 from mbabench.sweep.local import SweepOutcome, run_local
-from mbabench.sweep.plan import Estimate, Plan, estimate, make_plan
+from mbabench.sweep.plan import Estimate, Plan, combined, estimate, make_plan
 
 EXECUTORS = ("local", "ray", "slurm")
 
-__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "ensure_demos", "estimate", "generate_command", "make_plan", "run_grids",
-           "run_sweep"]
+__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "combined", "dry_run",
+           "ensure_demos", "estimate", "generate_command", "make_plan", "outcome_lines", "run_grids", "run_sweep",
+           "sweep_grids"]
 
 
 def missing_demos(plan: Plan, demos: Path | str) -> list[tuple]:
@@ -186,3 +188,58 @@ def run_grids(grids, *, executor: str = "local", **kwargs) -> SweepOutcome:
         sweep([(dataclasses.replace(p, runs=tuple(k for k in p.runs if k in busy)), o)
                for p, o in grids if any(k in busy for k in p.runs)], True)
     return outcome
+
+
+def sweep_grids(*, study: str | None = None, suite: str | None = None, group: str | None = None,
+                tasks: str | None = None, policies: str | None = None, seeds: str | None = None,
+                demo_seeds: str | None = None, profile: str | None = None, out: Path | str | None = None,
+                overrides: dict | None = None) -> tuple[list[tuple[Plan, dict | None]], list[str]]:
+    """The (plan, overrides) grids a sweep runs and the lines that introduce them: a named study's runs not yet
+    finished (none once every selected one is), or the one grid of the filters (profile cpu, folder runs)."""
+    if study is None:
+        from mbabench import constants as C
+
+        return [(make_plan(suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds, demo_seeds=demo_seeds,
+                           profile=profile or "cpu", out=out or Path(C.DEFAULT_OUT), overrides=overrides), overrides)], []
+    from mbabench.sweep.study import load_study
+
+    if suite is not None or group is not None or profile is not None:
+        raise MbabenchError("--study fixes the tasks and the profile: use --tasks/--policies/--seeds to run a subset, "
+                            "not --suite/--group/--profile")
+    st = load_study(study)
+    grids, reused = st.pending_plans(out=out, tasks=tasks, policies=policies, seeds=seeds, demo_seeds=demo_seeds,
+                                     extra_overrides=overrides)
+    lines = [f"study {st.name} ({st.path}): {len(grids)} grid(s), profile {st.profile}"
+             + (f"; {reused} finished run(s) taken from {', '.join(map(str, st.summaries(out)))}" if reused else "")]
+    return grids, lines + ([] if grids else [f"every selected run of study {st.name} is finished"])
+
+
+def dry_run(grids, demos: Path | str, workers: int | None) -> list:
+    """What `sweep --dry-run` prints, after the checks the real sweep would make: the progress tables, the time
+    estimate (`workers` None: a cluster executor) and the demo stores it would generate first."""
+    from mbabench.sweep.progress import estimate_text, plan_progress, progress_tables
+
+    for p, o in grids:  # what the real sweep would refuse
+        check_settings(p, o)
+    plan = combined(grids)
+    progress = plan_progress(plan.runs, plan.out)  # read once: the tables and the estimate both use it
+    est = estimate(plan, workers=workers or 1, progress=progress)
+    lines = [*progress_tables(progress, plan.out), estimate_text(est, progress, workers)]
+    if missing := missing_demos(plan, demos):
+        lines.append(f"demos missing for {len(missing)} store(s): generated first, or run "
+                     f"`{generate_command(missing, demos)}`")
+    return lines
+
+
+def outcome_lines(outcome: SweepOutcome, plan: Plan) -> tuple[list[str], list[str]]:
+    """(for stdout, for stderr): how many runs are done, and each failure with its log, and the runs another
+    live sweep holds."""
+    from rich.markup import escape
+
+    done = [f"{len(outcome.done) + len(outcome.ran)}/{len(plan)} runs done ({len(outcome.ran)} by this invocation), "
+            f"{len(outcome.failed)} failed, results in {plan.out}"]
+    errors = [f"[red]failed[/] {key}: {escape(error)}  (log: {plan.folder(key) / 'worker.log'})"
+              for key, error in outcome.failed.items()]
+    if outcome.busy:
+        errors.append(f"{len(outcome.busy)} run(s) are owned by another live sweep; run this command again later")
+    return done, errors

@@ -121,6 +121,13 @@ def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str 
     return Plan(runs=runs, tasks=tuple(chosen), out=Path(out))
 
 
+def combined(grids) -> Plan:
+    """The runs of several (plan, overrides) grids, a study's, as one plan in the first grid's folder: what a
+    dry run shows and a sweep's outcome counts."""
+    return Plan(runs=tuple(k for p, _ in grids for k in p.runs),
+                tasks=tuple({t.id: t for p, _ in grids for t in p.tasks}.values()), out=grids[0][0].out)
+
+
 @dataclasses.dataclass(frozen=True)
 class Estimate:
     """Expected wall time of the runs still to do, and where the per-run figure came from."""

@@ -7,6 +7,7 @@ interrupted (they resume from their last checkpoint) or failed, and how long the
 
 Read-only: sweep_state.json (through `state.read_state`, which applies its truth order),
 config.json (the run's epoch count), train_log.parquet (epochs trained) and evals.parquet.
+`progress_tables` and `estimate_text` put it into words for the dry run.
 """
 
 from __future__ import annotations
@@ -73,3 +74,51 @@ def run_progress(key: RunKey, out: Path | str) -> RunProgress:
 def plan_progress(runs, out: Path | str) -> list[RunProgress]:
     """`run_progress` of every run, in the plan's order."""
     return [run_progress(k, out) for k in runs]
+
+
+def progress_tables(progress: list[RunProgress], out: Path | str) -> list:
+    """The dry run's tables: per task the policies, seeds and counts of done / running / to-do runs, then each
+    run started and not done (where it stands, what re-running does to it: what a user asks between sittings)."""
+    from rich.table import Table
+
+    todo = sum(p.status != "done" for p in progress)
+    table = Table(title=f"{len(progress)} runs planned, {todo} to do, under {out}")
+    demo_sets = any(p.key.demo_seed for p in progress)  # the column only when a run is on another demo set than 0
+    for col in ("task", "policies", "seeds", *(("demo seeds",) if demo_sets else ()), "done", "running", "to do"):
+        table.add_column(col)
+    by_task: dict[str, list[RunProgress]] = {}
+    for p in progress:
+        by_task.setdefault(p.key.task, []).append(p)
+    for task, rows in by_task.items():
+        demo_col = (",".join(str(s) for s in sorted({p.key.demo_seed for p in rows})),) if demo_sets else ()
+        table.add_row(task, ",".join(dict.fromkeys(p.key.policy for p in rows)),
+                      ",".join(str(s) for s in dict.fromkeys(p.key.seed for p in rows)), *demo_col,
+                      str(sum(p.status == "done" for p in rows)), str(sum(p.status == "running" for p in rows)),
+                      str(sum(p.status != "done" for p in rows)))
+    started = [p for p in progress if p.status in ("running", "interrupted", "failed")]
+    if not started:
+        return [table]
+    runs = Table(title="started, not done")
+    for col in ("run", "state", "epochs", "last evaluation"):
+        runs.add_column(col)
+    for p in started:
+        state = {"running": f"running ({p.owner})", "interrupted": "interrupted: resumes from its checkpoint",
+                 "failed": f"failed: {p.error}"}[p.status]
+        epochs = f"{p.epochs_done}/{p.num_epochs}" if p.num_epochs else str(p.epochs_done)
+        last = f"{p.last_eval[1]:.0%} at epoch {p.last_eval[0]}" if p.last_eval else "-"
+        runs.add_row(str(p.key), state, epochs, last)
+    return [table, runs]
+
+
+def estimate_text(est, progress: list[RunProgress], workers: int | None) -> str:
+    """The dry run's time estimate (`plan.Estimate`) in words; `workers` None: a cluster executor (ray, slurm)."""
+    if est.wall_seconds is None:
+        return f"time estimate: unknown ({est.basis}); run one task first to measure it"
+    slots = f" on {workers} worker(s)" if workers else " (ray, slurm: divide by the runs the cluster holds at once)"
+    # Other sweeps (another core, another machine on shared storage) may be running the plan's runs:
+    # the time left at that many runs at a time is what their user asks for.
+    in_flight = sum(p.status == "running" for p in progress)
+    also = (f"; {est.wall_at(in_flight) / 3600:.2f} h at the {in_flight} runs in flight now"
+            if in_flight > 1 and in_flight != workers else "")
+    return (f"time estimate: {est.wall_seconds / 3600:.2f} h{slots}{also}, "
+            f"{(est.seconds_per_run or 0) / 60:.1f} min per run ({est.basis})")

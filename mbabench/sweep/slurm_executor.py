@@ -79,6 +79,17 @@ def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> No
         raise MbabenchError(f"the Slurm executor gives each run a whole GPU or none: --gpus-per-run 0 or 1, got {gpus_per_run:g}")
 
 
+def slurm_options(executor: str, partition: str | None, account: str | None, time_min: int, args: list[str] | None,
+                  cluster: str, workers: int, gpus_per_run: float | None) -> SlurmOptions | None:
+    """The `sweep --slurm-*` options as the executor's job settings, checked (None for another executor)."""
+    if executor != "slurm":
+        return None
+    options = SlurmOptions(partition=partition, account=account, time_min=time_min, extra=parse_slurm_args(args),
+                           cluster=cluster, array_parallelism=workers if workers > 1 else None)
+    check_slurm_options(options, gpus_per_run)
+    return options
+
+
 def check_can_submit(options: SlurmOptions | None) -> None:
     """Refuse at once, before demos are generated for it, a Slurm sweep that could not submit."""
     import shutil

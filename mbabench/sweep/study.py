@@ -32,6 +32,9 @@ committed summary are never re-run, and `report --study` merges those rows with 
 A reused row must have been trained and scored with the grid's schedule (its epochs and evaluation set),
 or the study is refused. A run's key includes its demo seed: a summary row without a `demo_seed` column
 (written before demo sets were an axis) is a demo-seed-0 run and stands for no other demo set.
+
+`report --study` takes from a study (`Study.report_inputs`) its folder, profile, runs and task sets, and how many
+of its runs have finished, which every caption of an unfinished study states.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ import dataclasses
 from pathlib import Path
 
 from mbabench.errors import MbabenchError
-from mbabench.results import RunKey
+from mbabench.results import RunKey, is_done
 from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_demo_seeds, parse_policies, parse_seeds
 from mbabench.tasks import split_commas
 
@@ -59,6 +62,37 @@ class Grid:
     overrides: dict  # the study's overrides with this grid's on top (strings, as from --set)
     label: str = ""  # names a task set the report analyses on its own (the first label: the primary endpoint)
     demo_seeds: tuple[int, ...] = (0,)  # demo sets (generate-demos --seed); 0 alone: one per task, as the paper
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyReport:
+    """What `report --study` reports: the study's runs, where they are, and how many of them have finished."""
+
+    name: str
+    asked: str  # the study as the command named it (a name or a file)
+    results: Path
+    profile: str
+    runs: tuple[RunKey, ...]
+    finished: int
+    extra_summaries: list[Path]  # summaries holding finished runs that have no run folder under `results`
+    task_sets: dict[str, list[str]]
+
+    @property
+    def scope(self) -> str:
+        """For every caption of ours: a table of an unfinished study says it is one."""
+        if self.finished == len(self.runs):
+            return f"study {self.name}, all {self.finished} runs"
+        return f"study {self.name}: INTERIM, {self.finished} of its {len(self.runs)} runs finished"
+
+    @property
+    def console_line(self) -> str:
+        hint = f" (`mbabench sweep --study {self.asked} --dry-run` shows the others)"
+        return self.scope + ("" if self.finished == len(self.runs) else hint)
+
+    def build_args(self) -> dict:
+        """The arguments of `report.build` that restrict it to the study's runs and add its endpoints."""
+        return dict(scope=self.scope, extra_summaries=self.extra_summaries, task_sets=self.task_sets,
+                    only_runs={(k.task, k.policy, k.profile, k.seed, k.demo_seed) for k in self.runs})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +135,24 @@ class Study:
                 _check_schedule(path, key, epochs, evals, plan, overrides)
                 found[key] = path
         return found
+
+    def report_inputs(self, results: Path | None = None, profile: str | None = None,
+                      from_summary: Path | None = None, asked: str | None = None) -> StudyReport:
+        """The study's report: its runs under `results` (default its folder; its own and reused summaries count)
+        or, with `from_summary`, those that summary holds; `profile`, if given, must be the study's."""
+        if profile is not None and profile != self.profile:
+            raise MbabenchError(f"study {self.name!r} is profile {self.profile!r}, not {profile!r}")
+        results = results if results is not None else self.out  # elsewhere: the run folders moved (`sweep --out`)
+        runs, extra = tuple(self.runs()), []
+        if from_summary is not None:
+            held = {key for key, _, _ in _summary_runs(from_summary)}
+            finished = sum(k in held for k in runs)
+        else:  # run folders, and the runs of the summaries the study reuses (its own committed one included)
+            reused = self.reused(results)
+            extra = sorted(set(reused.values()), key=str)
+            finished = sum(is_done(k.folder(results)) or k in reused for k in runs)
+        return StudyReport(self.name, asked or self.name, Path(results), self.profile, runs, finished, extra,
+                           self.task_sets())
 
     def pending_plans(self, out: Path | str | None = None, **filters) -> tuple[list[tuple[Plan, dict]], int]:
         """`plans(out, **filters)` without the runs a summary file records as finished, and how many those were.

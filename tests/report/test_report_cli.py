@@ -17,7 +17,7 @@ def test_console_table_gives_each_policy_its_own_task_count(tmp_path):
     res = CliRunner().invoke(app, ["report", "--results", str(out), "--format", "markdown"], env={"COLUMNS": "250"})
     assert res.exit_code == 0, res.output
     row = next(line for line in res.output.splitlines() if line.startswith("│ all"))
-    assert "[2/57 tasks]" in row and "[1/57 tasks]" in row
+    assert "(2/57 tasks, top-5 of 1)" in row and "(1/57 tasks, top-5 of 1)" in row
 
 
 def test_console_paired_statistics_round_like_the_files(tmp_path):
@@ -37,3 +37,27 @@ def test_console_paired_statistics_round_like_the_files(tmp_path):
     row = next(ln for ln in (out / "report" / "stats.md").read_text().splitlines() if "| ours |" in ln)
     cell = row.split("|")[4].strip()  # "mean Δ [95% CI]"
     assert cell == "-5.4" and f" {cell} │" in res.output, (cell, res.output)  # 2 tasks: no interval
+
+
+def test_console_cells_are_the_files_cells(results):
+    """Each task's number on the console is the appendix file's cell for it (bold marks aside), and each row of
+    the console's statistics table is a row of stats.md: one builder, two renderers."""
+    from typer.testing import CliRunner
+
+    from mbabench.cli import app
+    from mbabench.report.tables import task_title
+
+    res = CliRunner().invoke(app, ["report", "--results", str(results), "--format", "markdown", "--no-paper"],
+                             env={"COLUMNS": "250"})
+    assert res.exit_code == 0, res.output
+    rep = results / "report"
+    appendix = {ln.split("|")[1].strip(): [c.strip().replace("**", "") for c in ln.split("|")[2:-1]]
+                for ln in (rep / "appendix.md").read_text().splitlines() if ln.startswith("| ")}
+    for task in ("metaworld/disassemble", "metaworld/shelf-place"):
+        console = next(ln for ln in res.output.splitlines() if ln.startswith(f"│ {task} "))
+        dp3, dp3_mba = [c.strip() for c in console.split("│")[2:4]]
+        assert [dp3, dp3_mba] == appendix[task_title(task)][:2], (console, appendix[task_title(task)])
+    stats = [[c.strip() for c in ln.split("|")[1:-1]] for ln in (rep / "stats.md").read_text().splitlines()
+             if ln.startswith("| DP3")]
+    shown = [[c.strip() for c in ln.split("│")[1:-1]] for ln in res.output.splitlines() if ln.startswith("│ DP3")]
+    assert stats and shown == stats

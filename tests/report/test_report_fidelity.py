@@ -49,8 +49,8 @@ def test_a_top5_of_fewer_than_5_evaluations_is_marked_in_tables_and_console(resu
     assert "'top-5 of k' = a run with only k < 5 evaluations" in appendix
     res = _cli(results)
     row = next(line for line in res.output.splitlines() if "shelf-place" in line)
-    assert "[top-5 of 1]" in row
-    assert "[top-5 of" not in next(line for line in res.output.splitlines() if "disassemble" in line)
+    assert "top-5 of 1" in row
+    assert "top-5 of" not in next(line for line in res.output.splitlines() if "disassemble" in line)
 
 
 def test_console_rounds_half_up_like_the_files(tmp_path):
