@@ -2,12 +2,11 @@
 
 Every verb parses its options (the shared ones are declared once, in `cli_options`), calls the library and prints
 what it returns with rich. Library errors (`MbabenchError`) become a one-line message and exit code 2; `main`
-maps every outcome to the exit status of docs/exit-codes.md.
+maps every outcome to the exit status of docs/exit-codes.md (`exit_status`).
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -19,6 +18,7 @@ from mbabench import constants as C
 from mbabench.cli_options import (BenchOutOption, DemosOption, DeviceOption, EvalSetOption, GroupOption, LeRobotFormatOption,
                                   LoggerOption, ProfileOption, RunOption, SetOption, StoresOutOption, SuiteOption, TasksOption)
 from mbabench.errors import MbabenchError
+from mbabench.exit_status import add_epilogs, run
 from mbabench.io import check_writable_dir, check_writable_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Benchmark harness for Motion Before Action (MBA).")
@@ -51,18 +51,14 @@ def tasks_cmd(suite: SuiteOption = None, group: GroupOption = None) -> None:
 # ---------------------------------------------------------------- demos (suites, experts, demo store)
 @app.command("generate-demos")
 def generate_demos_cmd(
-    suite: SuiteOption = None,
-    tasks: TasksOption = None,
-    group: GroupOption = None,
+    suite: SuiteOption = None, tasks: TasksOption = None, group: GroupOption = None,
     episodes: Optional[int] = typer.Option(None, help="demos per task (default: the registry's num_demos)"),
-    seed: int = typer.Option(0, help="base seed of the episodes; seed k > 0 makes demo set k, "
-                                     "<suite>/<task>.demo<k>.zarr (train --demo-seed)"),
+    seed: int = typer.Option(0, help="base seed; k > 0 makes demo set k, <suite>/<task>.demo<k>.zarr (train --demo-seed)"),
     out: StoresOutOption = Path("data"),
     workers: int = typer.Option(1, help="tasks generated in parallel processes"),
     expert: Optional[Path] = typer.Option(None, help="an expert kind (e.g. adroit_scripted) or the learned experts' "
                                           "folder (default data/experts; Adroit without VRL3: adroit_scripted)"),
-    dexart_expert: str = typer.Option("auto", help="DexArt: ppo, scripted (privileged controller) or auto (PPO if "
-                                                   "it has a checkpoint)"),
+    dexart_expert: str = typer.Option("auto", help="DexArt: ppo, scripted (privileged controller) or auto (PPO if trained)"),
     no_filter: bool = typer.Option(False, "--no-filter", help="keep every episode (skip DP3's success filter; for tests)"),
     force: bool = typer.Option(False, help="regenerate stores that are already complete"),
 ) -> None:
@@ -86,8 +82,7 @@ def generate_demos_cmd(
 @app.command("export-demos")
 def export_demos_cmd(
     tasks: str = typer.Option(..., help="comma-separated task ids (e.g. metaworld/drawer-open,dexart/laptop)"),
-    format_: LeRobotFormatOption = "lerobot",
-    demos: DemosOption = Path("data"),
+    format_: LeRobotFormatOption = "lerobot", demos: DemosOption = Path("data"),
     out: Path = typer.Option(..., help="folder for <suite>/<task>/ (one dataset per task)"),
     fps: int = typer.Option(10, help="frame rate written into the dataset and its videos"),
     force: bool = typer.Option(False, help="write over datasets that already exist"),
@@ -234,20 +229,17 @@ def eval_expert_cmd(
 @app.command("train")
 def train_cmd(
     task: str = typer.Option(..., help="task id, e.g. metaworld/hammer"),
-    policy: str = typer.Option(..., help="dp, dp_mba, dp3, dp3_mba, an installed plug-in (`mbabench policies`) or "
-                                         "package.module:NAME"),
+    policy: str = typer.Option(..., help="dp, dp_mba, dp3, dp3_mba, a plug-in (`mbabench policies`) or package.module:NAME"),
     seed: int = typer.Option(0, help="training seed (DP3: 0, 1, 2)"),
-    demo_seed: int = typer.Option(0, help="the demo set: the store `generate-demos --seed` made (0: <suite>/<task>.zarr, "
-                                          "k: <suite>/<task>.demo<k>.zarr)"),
+    demo_seed: int = typer.Option(0, help="the demo set: generate-demos --seed's store (0: <suite>/<task>.zarr, k: "
+                                          "<suite>/<task>.demo<k>.zarr)"),
     profile: ProfileOption = "cpu",
-    out: Path = typer.Option(Path("runs"), help="runs folder; the run goes to <out>/<suite>/<task>/<policy>/<profile>/seed<k> "
-                                                "(seed<k>-demo<d> on demo set d)"),
-    demos: DemosOption = Path("data"),
-    set_: SetOption = None,
-    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume discards an unfinished "
-                                           "run's progress and starts over"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="with --no-resume: also discard a finished run (its "
-                                   "result.json, logs and checkpoint), once the new run's settings and demos are checked"),
+    out: Path = typer.Option(Path("runs"), help="runs folder: the run goes to <out>/<suite>/<task>/<policy>/<profile>/"
+                                                "seed<k> (seed<k>-demo<d> on demo set d)"),
+    demos: DemosOption = Path("data"), set_: SetOption = None,
+    resume: bool = typer.Option(True, help="continue from the run's checkpoint; --no-resume starts an unfinished run over"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="with --no-resume: also discard a finished run (result, "
+                                   "logs, checkpoint), once the new run's settings and demos are checked"),
     device: DeviceOption = "auto",
     progress: bool = typer.Option(True, help="show a progress bar"),
     logger: LoggerOption = "none",
@@ -306,9 +298,11 @@ def eval_cmd(
     _print(*(f"wrote {path}" for path in outcome.videos))
 
 
-def _write_bench(path: Path, res: dict) -> None:
+def _bench_done(lines: list, path: Path, res: dict) -> None:
+    """A bench's tables and lines, then its result as JSON."""
     from mbabench.io import write_json
 
+    _print(*lines)
     write_json(path, res)
     console.print(f"written: {path}")
 
@@ -320,8 +314,7 @@ def bench_policy_cmd(
     task: str = typer.Option("metaworld/hammer", help="task whose observation/action shapes are used"),
     batch: Optional[int] = typer.Option(None, help="training batch size (default: the profile's)"),
     repeats: int = typer.Option(5, help="timed repetitions (median reported)"),
-    out: BenchOutOption = None,
-    set_: SetOption = None,
+    out: BenchOutOption = None, set_: SetOption = None,
 ) -> None:
     """Per-chunk inference latency, training step time and peak memory of dp, dp_mba, dp3, dp3_mba:
     the plain fp32 eager path and the fast path side by side."""
@@ -331,8 +324,7 @@ def bench_policy_cmd(
     check_writable_file(out) if out is not None else check_writable_dir(Path("runs/bench"))
     res = bench_policy(device=device, config=config, task=task, batch_size=batch, repeats=repeats,
                        overrides=parse_overrides(set_))
-    _print(*policy_lines(res))
-    _write_bench(out or Path("runs/bench") / f"policy_{config}_{res['device'].replace(':', '')}.json", res)
+    _bench_done(policy_lines(res), out or Path("runs/bench") / f"policy_{config}_{res['device'].replace(':', '')}.json", res)
 
 
 @bench_app.command("train")
@@ -342,22 +334,16 @@ def bench_train_cmd(
     profile: ProfileOption = "cpu",
     steps: int = typer.Option(10, help="training steps per run"),
     episodes: int = typer.Option(2, help="episodes of the one evaluation"),
-    demos: DemosOption = Path("data"),
-    device: DeviceOption = "auto",
-    set_: SetOption = None,
-    out: BenchOutOption = None,
+    demos: DemosOption = Path("data"), device: DeviceOption = "auto", set_: SetOption = None, out: BenchOutOption = None,
 ) -> None:
     """Whole short runs (N steps + one evaluation), plain fp32 eager path vs the fast path, timed end to end."""
     from mbabench.bench.train import bench_train, train_table
     from mbabench.profiles import parse_overrides
     from mbabench.sweep.plan import parse_policies
 
-    path = out or Path("runs/bench") / f"train_{profile}.json"
-    check_writable_file(path)
-    res = bench_train(task, tuple(parse_policies(policies)), profile, steps, episodes, demos, device,
-                      parse_overrides(set_))
-    console.print(train_table(res, steps, episodes))
-    _write_bench(path, res)
+    path = check_writable_file(out or Path("runs/bench") / f"train_{profile}.json")
+    res = bench_train(task, tuple(parse_policies(policies)), profile, steps, episodes, demos, device, parse_overrides(set_))
+    _bench_done([train_table(res, steps, episodes)], path, res)
 
 
 @bench_app.command("eval")
@@ -365,58 +351,47 @@ def bench_eval_cmd(
     run: RunOption,
     episodes: int = typer.Option(20, help="episodes (seeds seed_base + k)"),
     modes: str = typer.Option("batched,sequential,async", help="comma-separated: batched, every_frame, sequential, async"),
-    device: DeviceOption = "auto",
-    out: BenchOutOption = None,
+    device: DeviceOption = "auto", out: BenchOutOption = None,
 ) -> None:
     """One checkpoint, the same episodes: batched vs one after another (DP3) vs async envs; wall times and scores."""
     from mbabench.bench.eval import bench_eval, eval_table
     from mbabench.tasks import split_commas
 
-    path = out or Path("runs/bench") / "eval.json"
-    check_writable_file(path)
+    path = check_writable_file(out or Path("runs/bench") / "eval.json")
     res = bench_eval(run, episodes, tuple(split_commas(modes)), device)
-    console.print(eval_table(res, episodes))
-    _write_bench(path, res)
+    _bench_done([eval_table(res, episodes)], path, res)
 
 
 # ---------------------------------------------------------------- sweep and report
 @app.command("sweep")
 def sweep_cmd(
-    suite: SuiteOption = None,
-    tasks: TasksOption = None,
-    group: GroupOption = None,
-    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba, installed plug-ins (`mbabench policies`) "
-                                           "or package.module:NAME, comma-separated; all = the four built-ins (default)"),
+    suite: SuiteOption = None, tasks: TasksOption = None, group: GroupOption = None,
+    policies: Optional[str] = typer.Option(None, help="dp, dp_mba, dp3, dp3_mba, plug-ins (`mbabench policies`) or "
+                                           "package.module:NAME, comma-separated; all = the four built-ins (default)"),
     seeds: Optional[str] = typer.Option(None, help="comma-separated seeds or a range like 0-2 (default 0,1,2, the paper's)"),
-    demo_seeds: Optional[str] = typer.Option(None, help="demo sets, as --seeds (default 0: one demo set per task, as the "
-                                             "paper); each generates its own store"),
+    demo_seeds: Optional[str] = typer.Option(None, help="demo sets, as --seeds (default 0, as the paper); each its own store"),
     profile: Optional[str] = typer.Option(None, help="paper (the full protocol), cpu or smoke (default cpu, as for train)"),
-    out: Optional[Path] = typer.Option(None, help="results folder: <suite>/<task>/<policy>/<profile>/seed<k>/ (default runs, git-ignored)"),
+    out: Optional[Path] = typer.Option(None, help="results folder of <suite>/<task>/<policy>/<profile>/seed<k>/ (default runs)"),
     study: Optional[str] = typer.Option(None, "--study", help="a named study (studies/NAME.yaml) or a study file: its grids, "
-                                        "profile, overrides and folder; --tasks/--policies/--seeds/--demo-seeds then keep a subset"),
+                                        "profile, overrides and folder; --tasks/--policies/--seeds/--demo-seeds keep a subset"),
     demos: DemosOption = Path("data"),
     executor: str = typer.Option("local", help="local (worker processes on this machine), ray or slurm (submitit)"),
-    workers: int = typer.Option(1, help="local executor: runs in parallel (one GPU each when GPUs exist); slurm: jobs "
-                                "running at once (default: as many as Slurm allows)"),
+    workers: int = typer.Option(1, help="local: runs in parallel (a GPU each when GPUs exist); slurm: jobs at once"),
     retries: int = typer.Option(1, help="extra attempts for a run that fails, per invocation"),
-    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:k (passed to every run; auto and cuda give each "
-                               "local worker its own GPU)"),
+    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:k for every run (auto, cuda: a GPU per local worker)"),
     address: Optional[str] = typer.Option(None, help="ray executor: cluster address ('auto' = the running cluster)"),
     cpus_per_run: float = typer.Option(1.0, help="ray and slurm executors: CPUs reserved per run"),
-    gpus_per_run: Optional[float] = typer.Option(None, help="ray executor: GPUs per run (default 1 if the cluster has GPUs); "
+    gpus_per_run: Optional[float] = typer.Option(None, help="ray: GPUs per run (default 1 if the cluster has GPUs); "
                                                  "slurm: 0 or 1 (default 1 unless --device cpu)"),
     no_generate: bool = typer.Option(False, "--no-generate", help="do not generate missing demos; say which command would"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan and a time estimate; run nothing"),
-    set_: SetOption = None,
-    logger: LoggerOption = "none",
+    set_: SetOption = None, logger: LoggerOption = "none",
     slurm_partition: Optional[str] = typer.Option(None, help="slurm executor: the partition of every job"),
     slurm_account: Optional[str] = typer.Option(None, help="slurm executor: the account jobs are charged to"),
-    slurm_time: int = typer.Option(24 * 60, help="slurm executor: time limit per job in minutes (a longer run checkpoints "
-                                   "and is requeued)"),
-    slurm_arg: Optional[list[str]] = typer.Option(None, "--slurm-arg", help="slurm executor: any other sbatch option as "
+    slurm_time: int = typer.Option(24 * 60, help="slurm executor: minutes per job (a longer run checkpoints, is requeued)"),
+    slurm_arg: Optional[list[str]] = typer.Option(None, "--slurm-arg", help="slurm executor: another sbatch option as "
                                                   "key=value, e.g. qos=high (repeatable)"),
-    slurm_cluster: str = typer.Option("slurm", help="slurm executor: slurm, or submitit's stand-ins local / debug to try "
-                                      "a sweep on this machine"),
+    slurm_cluster: str = typer.Option("slurm", help="slurm executor: slurm, or submitit's local / debug on this machine"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench import sweep
@@ -455,18 +430,16 @@ def sweep_cmd(
 @app.command("report")
 def report_cmd(
     results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default runs)"),
-    fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv or html (one self-contained page with the "
-                                                      "tables, learning curves and rollout videos), or several "
-                                                      "comma-separated (latex,markdown)"),
+    fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv or html (one page with the tables, curves "
+                                                      "and rollout videos), or several comma-separated (latex,markdown)"),
     out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report)"),
     profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
     paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),
     no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),
-    study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder (unless --results) "
-                                        "and profile; the captions say how many of its runs have finished"),
-    from_summary: Optional[Path] = typer.Option(None, "--from-summary", help="re-make every table, statistic and "
-                                                "figure from a summary.parquet (e.g. the one committed in results/), "
-                                                "without the run folders"),
+    study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder (unless --results) and "
+                                        "profile; the captions say how many of its runs have finished"),
+    from_summary: Optional[Path] = typer.Option(None, "--from-summary", help="re-make every table, statistic and figure "
+                                                "from a summary.parquet (e.g. one committed in results/), no run folders"),
     pairs: Optional[str] = typer.Option(None, "--pairs", help="compare these pairs instead of each base with its +MBA "
                                         "variant: A:B[,C:D] (Δ = B − A), e.g. dp3:flow,flow:flow_mba"),
 ) -> None:
@@ -491,68 +464,15 @@ def report_cmd(
 
 
 # ---------------------------------------------------------------- entry point
-# The exit status a script can trust (docs/exit-codes.md).
-EXIT_DONE, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-EXIT_EPILOG = ("Exit status: 0 done; 1 the work failed (sweep: a run failed or is held by another sweep); "
-               "2 bad input; 130 interrupted (docs/exit-codes.md).")
 RESUMABLE = ("train", "sweep", "train-expert", "generate-demos")  # verbs that continue where a killed run stopped
-for _info in (*app.registered_commands, *bench_app.registered_commands):
-    _info.epilog = _info.epilog or EXIT_EPILOG
-
-
-def _interrupted(argv: list[str]) -> None:
-    """Ctrl-C: one line saying what to do next, and 130 (128 + SIGINT, as shells report it)."""
-    verb = next((a for a in argv if not a.startswith("-")), "")
-    hint = ("run the same command again to continue from its last checkpoint" if verb in RESUMABLE
-            else "nothing was finished; run the same command again")
-    err_console.print(f"[bold red]interrupted:[/] {hint}", highlight=False, soft_wrap=True)
-    sys.exit(EXIT_INTERRUPTED)
-
-
-def _error(message: str, code: int) -> None:
-    from rich.markup import escape  # a message like "pip install 'mbabench[ray]'" must not be read as rich markup
-
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    sys.exit(code)
-
-
-def _usage_error(e: Exception) -> None:
-    """A bad option or argument (click's, as typer vendors it): one line pointing at the verb's --help instead of
-    click's three-line usage block; a bare `mbabench` or `mbabench bench` printed its help already."""
-    if not e.format_message():
-        sys.exit(EXIT_BAD_INPUT)
-    ctx, names = getattr(e, "ctx", None), []
-    c = ctx
-    while c is not None and c.parent is not None:  # the verb's path below the program, however it was run
-        names.append(c.info_name)
-        c = c.parent
-    what = "verbs" if ctx is None or hasattr(ctx.command, "commands") else "options"
-    _error(f"{e.format_message()} (`{' '.join(['mbabench', *reversed(names)])} --help` lists the {what})", EXIT_BAD_INPUT)
+add_epilogs(app, bench_app)
 
 
 def main() -> None:
-    from mbabench.errors import RunFailed
     from mbabench.memory import limit_malloc_arenas
 
     limit_malloc_arenas()  # before any thread starts (mbabench.memory)
-    try:
-        # standalone_mode=False: errors reach the handlers below, and typer *returns* the exit code of a
-        # `typer.Exit` (sweep's failed runs) and of a Ctrl-C inside a verb (130) instead of exiting.
-        code = app(standalone_mode=False)
-    except MbabenchError as e:
-        _error(str(e), EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
-    except typer.Exit as e:
-        code = e.exit_code
-    except (typer.Abort, KeyboardInterrupt):
-        _interrupted(sys.argv[1:])
-    except Exception as e:
-        if hasattr(e, "format_message") and hasattr(e, "exit_code"):
-            _usage_error(e)
-        raise
-    if code == EXIT_INTERRUPTED:
-        _interrupted(sys.argv[1:])
-    if isinstance(code, int) and code != EXIT_DONE:
-        sys.exit(code)
+    run(app, resumable=RESUMABLE)  # the exit status of docs/exit-codes.md
 
 
 if __name__ == "__main__":
