@@ -156,14 +156,14 @@ def to_html(t: Table) -> str:
 
 def to_console(t: Table, title: str | None = None):
     """A rich table for the terminal (default title: the caption): each cell's text as in the Markdown file, bold
-    as bold, never read as rich markup; a column of words left-aligned, a column of numbers right-aligned."""
+    as bold, never read as rich markup; the row labels and any column of words left-aligned, numbers right-aligned."""
     from rich.table import Table as RichTable
     from rich.text import Text
 
     rows = [r for r in t.rows if isinstance(r, list)]
     table = RichTable(title=Text(t.caption if title is None else title))
     for i, name in enumerate(_flat_header(t)):
-        words = all(c.label is not None and c.label[:1].isalpha() for r in rows for c in r[i:i + 1] if not c.missing)
+        words = i == 0 or all(c.label is not None and c.label[:1].isalpha() for r in rows for c in r[i:i + 1] if not c.missing)
         table.add_column(Text(name), justify="left" if words else "right")
     for row in t.rows:
         if row == "rule":

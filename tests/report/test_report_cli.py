@@ -61,3 +61,20 @@ def test_console_cells_are_the_files_cells(results):
              if ln.startswith("| DP3")]
     shown = [[c.strip() for c in ln.split("│")[1:-1]] for ln in res.output.splitlines() if ln.startswith("│ DP3")]
     assert stats and shown == stats
+
+
+def test_console_renderer_prints_cells_literally_and_aligns_numbers_right():
+    from rich.console import Console
+
+    from mbabench.report.render import to_console
+    from mbabench.report.tables import Cell, Table
+
+    t = Table("t", "a caption [not markup]", [[("Name", 1), ("Value", 1)]],
+              [[Cell(label="[bold]x[/]"), Cell(mean=52.25, std=1.0, note="n=2")], "rule", ("section", "group"),
+               [Cell(label="y"), Cell()]])
+    console = Console(width=80, record=True)
+    console.print(to_console(t))
+    text = console.export_text()
+    assert "a caption [not markup]" in text and "[bold]x[/]" in text and "52.3 ± 1.0 (n=2)" in text
+    row = next(line for line in text.splitlines() if line.startswith("│ y"))
+    assert row.rstrip().endswith("— │")  # a number column is right-aligned, a missing cell is "—"
