@@ -495,6 +495,14 @@ def variance_quantity(r: dict) -> str:
     return f"Δ {pair_name(r['base'], r['policy'])}" if r["quantity"] == "delta" else f"{METHODS[r['policy']]} top-5"
 
 
+def _design_label(r: dict, tasks: int) -> str:
+    """"demo sets × seeds", and how many runs (pairs for a Δ) the fit had when the grid is not full yet,
+    so an interim's "2 × 3" is not read as six runs per demo set."""
+    label = f"{r['n_demo_sets']} × {r['n_seeds']}"
+    full = r["n_demo_sets"] * r["n_seeds"] * tasks
+    return label if r["n_runs"] >= full else f"{label} ({r['n_runs']} of {full})"
+
+
 def variance_table(rows, note: str) -> Table:
     """Per task (and pooled) and per policy's top-5 and pair's Δ: the demo-set, training-seed and residual shares
     of the variance with their intervals, beside the evaluation episodes' binomial noise."""
@@ -510,7 +518,7 @@ def variance_table(rows, note: str) -> Table:
             signed = r["quantity"] == "delta"
             total = sum(r[f"{c}_var"] for c in ("demo", "seed", "residual"))
             per_demo = " / ".join(format_number(m, 1, signed=signed) for m in r["per_demo_mean"])
-            body.append([Cell(label=variance_quantity(r)), Cell(label=f"{r['n_demo_sets']} × {r['n_seeds']}"),
+            body.append([Cell(label=variance_quantity(r)), Cell(label=_design_label(r, tasks if pooled else 1)),
                          Cell(mean=r["mean"], signed=signed), Cell(mean=math.sqrt(total) if total >= 0 else math.nan),
                          *(Cell(label=_share_text(r, c)) for c in ("demo", "seed", "residual")),
                          Cell(mean=math.sqrt(r["episodes_var"]) if r["episodes_var"] >= 0 else math.nan),

@@ -121,8 +121,17 @@ def test_the_report_adds_the_decomposition_only_with_several_demo_sets(tmp_path,
     rep = build(from_summary=tmp_path / "three" / "summary.parquet", out=tmp_path / "three" / "report",
                 fmt=["markdown", "latex"])
     table = (tmp_path / "three" / "report" / "variance.md").read_text()
-    assert "Pooled over 2 tasks" in table and "Δ DP3 → DP3+MBA" in table and "3 × 3" in table
+    assert "Pooled over 2 tasks" in table and "Δ DP3 → DP3+MBA" in table and "3 × 3 |" in table  # a full grid
     assert (tmp_path / "three" / "report" / "variance.png").exists() and (tmp_path / "three" / "variance.parquet").exists()
     assert "Demo set" in (tmp_path / "three" / "report" / "runs.md").read_text()
     assert "9 runs (training seeds × 3 demo sets" in (tmp_path / "three" / "report" / "table1.md").read_text()
     assert rep.missing == 0
+
+
+def test_an_unfinished_grid_says_how_many_runs_the_fit_had():
+    """An interim study's "2 × 3" must not read as six runs per demo set when demo set 1 has one so far."""
+    from mbabench.report.tables import _design_label
+
+    assert _design_label({"n_demo_sets": 2, "n_seeds": 3, "n_runs": 6}, tasks=1) == "2 × 3"
+    assert _design_label({"n_demo_sets": 2, "n_seeds": 3, "n_runs": 4}, tasks=1) == "2 × 3 (4 of 6)"
+    assert _design_label({"n_demo_sets": 2, "n_seeds": 3, "n_runs": 8}, tasks=2) == "2 × 3 (8 of 12)"  # pooled
