@@ -8,10 +8,12 @@ work go into filling it.
 from __future__ import annotations
 
 import errno
+import glob
 import json
 import os
 import shutil
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -87,6 +89,8 @@ def atomic_path(path: Path | str, suffix: str = "", folder: bool = False) -> Ite
             path.parent.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):
         raise MbabenchError(f"cannot write {path}: a file stands where a folder of its path should be") from None
+    if folder:
+        _recover_folder_swap(path, suffix)
     with refused_writes(path):
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
         os.close(fd)
@@ -108,6 +112,25 @@ def atomic_path(path: Path | str, suffix: str = "", folder: bool = False) -> Ite
                 shutil.rmtree(tmp_path, ignore_errors=True)
             elif tmp_path.exists():
                 tmp_path.unlink()
+
+
+STALE_TMP_S = 3600.0  # a folder write's temp copy untouched this long belongs to a killed writer
+
+
+def _recover_folder_swap(path: Path, suffix: str) -> None:
+    """Undo what a kill mid-write of a folder left: the old folder moved aside with no new one in its place
+    (killed between the two renames) is put back, and temp copies of killed writers are removed once they
+    are an hour old (a live writer's copy is younger: a store is written in seconds to minutes)."""
+    old = path.with_name(f".{path.name}.old")
+    if old.is_dir() and not path.exists():
+        os.replace(old, path)
+    now = time.time()
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*{suffix}.tmp"):
+        try:
+            if stale.is_dir() and now - stale.stat().st_mtime > STALE_TMP_S:
+                shutil.rmtree(stale, ignore_errors=True)
+        except OSError:  # another process removed it first
+            pass
 
 
 def ensure_dir(path: Path | str) -> Path:

@@ -52,3 +52,35 @@ def test_a_file_write_never_replaces_a_folder_or_goes_through_a_file(tmp_path):
     with pytest.raises(MbabenchError, match="a file stands where a folder of its path should be"):
         write_json(victim / "keep.parquet" / "x.json", {})
     assert not list(tmp_path.glob(".*")) and not list(victim.glob(".*"))  # no temp files left behind
+
+
+def test_a_folder_write_killed_between_its_renames_or_mid_copy_leaves_nothing_behind(tmp_path):
+    """A kill between moving the old store aside and moving the new one in leaves only `.X.old`: the next
+    write puts it back first (so a reader is never left without a store by a failed rewrite), and the
+    temp copies of killed writers do not pile up (a DexArt store is hundreds of MB)."""
+    import os
+    import time
+
+    from mbabench.io import STALE_TMP_S, atomic_path
+
+    store = tmp_path / "task.zarr"
+    aside = tmp_path / ".task.zarr.old"
+    aside.mkdir()
+    (aside / "zarr.json").write_text("the previous store")
+    killed = tmp_path / ".task.zarr.abc123.zarr.tmp"  # what tempfile names a folder write's copy
+    killed.mkdir()
+    (killed / "half").write_text("x")
+    live = tmp_path / ".task.zarr.def456.zarr.tmp"  # another writer's copy, still young
+    live.mkdir()
+    old_time = time.time() - STALE_TMP_S - 60
+    os.utime(killed, (old_time, old_time))
+
+    class Failed(Exception):
+        pass
+
+    with pytest.raises(Failed):
+        with atomic_path(store, suffix=".zarr", folder=True) as tmp:
+            tmp.mkdir()
+            raise Failed  # this write fails too: the store put back is all there is
+    assert (store / "zarr.json").read_text() == "the previous store" and not aside.exists()
+    assert not killed.exists() and live.exists()
