@@ -43,7 +43,16 @@ class Job:
 
     @classmethod
     def from_json(cls, text: str) -> "Job":
-        return cls(**json.loads(text))
+        """The job a sweep driver wrote; anything else (a hand-typed or truncated argument) is a one-line error."""
+        try:
+            fields = json.loads(text)
+            if not isinstance(fields, dict):
+                raise TypeError(f"a JSON {type(fields).__name__}, not an object")
+            return cls(**fields)
+        except (ValueError, TypeError) as e:
+            known = ", ".join(f.name for f in dataclasses.fields(cls))
+            raise MbabenchError(f"not a sweep job ({e}); a job is a JSON object with the fields {known}, written "
+                                f"by `mbabench sweep`") from None
 
 
 def load_trainer(spec: str) -> Callable[..., Path]:
@@ -69,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     preemption.listen()  # Slurm's warning signal checkpoints the run and stops it (mbabench.preemption)
     try:
+        if len(argv) != 1:
+            raise MbabenchError("usage: python -m mbabench.sweep '<job as JSON>' (started by `mbabench sweep`)")
         job = Job.from_json(argv[0])
         folder = run_job(job)
     except MbabenchError as e:
