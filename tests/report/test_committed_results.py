@@ -47,8 +47,16 @@ def _study_params():
     return studies
 
 
-def _same_text_files(made: Path, committed: Path, remake: str) -> None:
-    names = sorted(p.name for p in committed.iterdir() if p.suffix in TEXT)
+# The variance decomposition's intervals are a parametric bootstrap of 200 refits per row (a minute for two
+# tasks); the check re-makes them with a few refits and compares everything the bootstrap does not touch:
+# every other table, and the variance's point estimates. Its intervals are tested in tests/report/test_variance.py.
+CHECK_BOOTSTRAP = 3
+BOOTSTRAPPED = ("variance.md", "variance.tex")
+INTERVAL_COLUMNS = re.compile(r".*_(low|high)$|n_bootstrap")
+
+
+def _same_text_files(made: Path, committed: Path, remake: str, skip: tuple[str, ...] = ()) -> None:
+    names = sorted(p.name for p in committed.iterdir() if p.suffix in TEXT and p.name not in skip)
     assert names, f"nothing committed under {committed}"
     stale = [n for n in names if not (made / n).exists() or (made / n).read_text() != (committed / n).read_text()]
     assert not stale, f"{committed} is stale ({', '.join(stale)}): re-make it with `{remake}`"
@@ -74,14 +82,21 @@ def test_the_committed_study_tables_are_what_the_code_makes_from_its_summary(tmp
 def check_study(tmp_path: Path, study: str) -> None:
     tmp_path.mkdir(parents=True, exist_ok=True)
     shutil.copy(RESULTS / study / "summary.parquet", tmp_path / "summary.parquet")
-    res = CliRunner().invoke(app, ["report", "--study", study, "--from-summary", str(tmp_path / "summary.parquet"),
-                                   "--out", str(tmp_path / "report"), "--format", "latex,markdown"], env={"COLUMNS": "200"})
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("mbabench.report.variance.N_BOOTSTRAP", CHECK_BOOTSTRAP)
+        res = CliRunner().invoke(app, ["report", "--study", study, "--from-summary", str(tmp_path / "summary.parquet"),
+                                       "--out", str(tmp_path / "report"), "--format", "latex,markdown"],
+                                 env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
     _same_text_files(tmp_path / "report", RESULTS / study / "report",
-                     f"mbabench report --study {study} --format latex,markdown (from the run folders)")
+                     f"mbabench report --study {study} --format latex,markdown (from the run folders)", skip=BOOTSTRAPPED)
     for name in ("aggregate", "paired", "paired_summary", "sensitivity"):
         pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / f"{name}.parquet"),
                                       pd.read_parquet(RESULTS / study / f"{name}.parquet"))
+    if (RESULTS / study / "variance.parquet").exists():
+        made, committed = (pd.read_parquet(d / "variance.parquet") for d in (tmp_path, RESULTS / study))
+        points = [c for c in committed.columns if not INTERVAL_COLUMNS.fullmatch(c)]
+        pd.testing.assert_frame_equal(made[points], committed[points])
 
 
 def _quickstart_report_step() -> tuple[str, list[str]]:
