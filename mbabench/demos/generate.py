@@ -152,11 +152,13 @@ def _expert_fingerprint(spec: TaskSpec, expert: Path | None, kind: str) -> str |
     """SHA-256 of a learned expert's files (the checkpoint and the settings/statistics beside it); None
     for a scripted expert. A store, or a killed run's kept episodes, is only taken up again by the
     same expert: a retrained checkpoint under the same name must not mix its episodes with the old one's."""
-    from mbabench.experts import LEARNED, find_checkpoint
+    from mbabench.experts import KINDS, LEARNED, find_checkpoint
 
     if kind not in LEARNED:
         return None
-    checkpoint = find_checkpoint(spec, _expert_checkpoint(spec, expert), LEARNED[kind], kind)
+    # `--expert vrl3` (a kind name) loads the default folder's checkpoint, as `_load_agent` does
+    where = None if expert is not None and str(expert) in KINDS else _expert_checkpoint(spec, expert)
+    checkpoint = find_checkpoint(spec, where, LEARNED[kind], kind)
     files = [checkpoint, *sorted(p for p in checkpoint.parent.iterdir()
                                  if p.is_file() and p.suffix in (".json", ".npz") and not p.name.startswith("."))]
     digest = hashlib.sha256()

@@ -121,7 +121,7 @@ def test_demos_are_made_in_dp3s_fork_of_dexart_and_metaworld_in_its_one_env():
     assert demo_env_kwargs(importlib.import_module("mbabench.suites.metaworld")) == {}
 
 
-def test_a_store_is_only_reused_by_the_expert_checkpoint_that_made_it(tmp_path):
+def test_a_store_is_only_reused_by_the_expert_checkpoint_that_made_it(tmp_path, monkeypatch):
     """A retrained PPO checkpoint under the same folder must not be served the old checkpoint's demos, nor
     have its episodes mixed with a killed run's kept ones: the store and the partial folder carry the
     expert files' SHA-256."""
@@ -133,10 +133,12 @@ def test_a_store_is_only_reused_by_the_expert_checkpoint_that_made_it(tmp_path):
     from mbabench.demos.store import DemoStore, store_path
     from mbabench.experts import expert_dir
     from mbabench.experts import ppo
+    from pathlib import Path
+
     from mbabench.experts.settings import resolve_settings
 
     spec = _rendering_task("dexart/laptop")
-    experts = tmp_path / "experts"
+    experts = tmp_path / "data" / "experts"  # the default folder, seen from tmp_path
     ppo.train(spec, expert_dir(experts, spec), resolve_settings(spec, "smoke", {"ppo.total_timesteps": 128}), resume=False)
     out = tmp_path / "data"
     args = ["generate-demos", "--tasks", "dexart/laptop", "--episodes", "1", "--no-filter", "--dexart-expert", "ppo",
@@ -145,6 +147,8 @@ def test_a_store_is_only_reused_by_the_expert_checkpoint_that_made_it(tmp_path):
     path = store_path(out, spec.id)
     made_by = DemoStore(path).attrs["expert_sha256"]
     assert made_by == _expert_fingerprint(spec, experts, "ppo")
+    monkeypatch.chdir(tmp_path)  # `--expert ppo` names a kind: its checkpoint is the default folder's
+    assert _expert_fingerprint(spec, Path("ppo"), "ppo") == made_by
     assert CliRunner().invoke(app, args).exit_code == 0  # the same expert: the store is reused as it is
 
     checkpoint = expert_dir(experts, spec) / ppo.CHECKPOINT  # "retrain": other weights, same file name
