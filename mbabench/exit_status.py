@@ -3,11 +3,19 @@
 `run` calls the Typer app and maps every outcome to one of them, with at most one line on stderr: a library error
 (`MbabenchError`; `RunFailed` is a failure, not bad input), a usage error of click (as typer vendors it), a Ctrl-C
 (with what to do next: the verbs in `resumable` continue where they stopped).
+
+A Ctrl-C is answered by `CtrlC`: the first one unwinds the verb (closing its envs and trackers); if that unwind
+hangs, or a second Ctrl-C comes, the process ends at once, still with 130. Nothing is lost by ending it: every
+file is written atomically, so a run stopped mid-write resumes from its last checkpoint.
 """
 
 from __future__ import annotations
 
+import faulthandler
+import os
+import signal
 import sys
+import threading
 
 import typer
 from rich.console import Console
@@ -15,6 +23,8 @@ from rich.console import Console
 from mbabench.errors import MbabenchError, RunFailed
 
 EXIT_DONE, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+STOP_GRACE_S = 30.0
+"""How long a Ctrl-C'd verb may take to unwind before it is ended (`CtrlC`); a sweep stopping its workers needs ~10 s."""
 EXIT_EPILOG = ("Exit status: 0 done; 1 the work failed (sweep: a run failed or is held by another sweep); "
                "2 bad input; 130 interrupted (docs/exit-codes.md).")
 err_console = Console(stderr=True)
@@ -26,13 +36,56 @@ def add_epilogs(*apps: typer.Typer) -> None:
         info.epilog = info.epilog or EXIT_EPILOG
 
 
+def _resume_hint(argv: list[str], resumable) -> str:
+    verb = next((a for a in argv if not a.startswith("-")), "")
+    return ("run the same command again to continue from its last checkpoint" if verb in resumable
+            else "nothing was finished; run the same command again")
+
+
 def _interrupted(argv: list[str], resumable) -> None:
     """Ctrl-C: one line saying what to do next, and 130 (128 + SIGINT, as shells report it)."""
-    verb = next((a for a in argv if not a.startswith("-")), "")
-    hint = ("run the same command again to continue from its last checkpoint" if verb in resumable
-            else "nothing was finished; run the same command again")
-    err_console.print(f"[bold red]interrupted:[/] {hint}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]interrupted:[/] {_resume_hint(argv, resumable)}", highlight=False, soft_wrap=True)
     sys.exit(EXIT_INTERRUPTED)
+
+
+class CtrlC:
+    """The SIGINT handler of a verb: the first Ctrl-C raises KeyboardInterrupt, as Python's own handler does, and
+    starts a watchdog; a second Ctrl-C, or an unwind still going after `grace_s`, ends the process with 130.
+
+    Why a watchdog: an unwind can block where the verb cannot help it (a C library's cleanup, an import cut short),
+    and a script waiting on the status would then wait forever. The watchdog writes every thread's stack first,
+    so such a hang can be reported.
+    """
+
+    def __init__(self, hint: str, grace_s: float):
+        self.hint, self.grace_s, self.seen = hint, grace_s, False
+
+    def install(self):
+        """Become the SIGINT handler, returning the one it replaces (None off the main thread, where Python
+        allows no handler to be set and the caller's stays)."""
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        return signal.signal(signal.SIGINT, self._on_sigint)
+
+    def _on_sigint(self, signum, frame) -> None:
+        if self.seen:
+            self._exit_now("a second Ctrl-C")
+        self.seen = True
+        watchdog = threading.Timer(self.grace_s, self._stuck)
+        watchdog.daemon = True
+        watchdog.start()
+        raise KeyboardInterrupt
+
+    def _stuck(self) -> None:
+        os.write(2, f"interrupted: still stopping after {self.grace_s:.0f} s; where it was stuck:\n".encode())
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        self._exit_now(f"stopping took over {self.grace_s:.0f} s")
+
+    def _exit_now(self, why: str) -> None:
+        # os.write and os._exit, not print and sys.exit: this may run in the signal handler or the watchdog thread
+        # while the main thread is blocked, and must not wait on anything.
+        os.write(2, f"interrupted ({why}, stopped at once): {self.hint}\n".encode())
+        os._exit(EXIT_INTERRUPTED)
 
 
 def _error(message: str, code: int) -> None:
@@ -58,20 +111,33 @@ def _usage_error(e) -> None:
 
 def run(app: typer.Typer, resumable=()) -> None:
     """Run `app` on sys.argv and exit with the status of its outcome (returning only when it is 0)."""
+    ctrl_c = CtrlC(_resume_hint(sys.argv[1:], resumable), STOP_GRACE_S)
+    previous = ctrl_c.install()
+    try:
+        _run(app, resumable, ctrl_c)
+    finally:
+        if previous is not None:  # in-process callers (tests, notebooks) get their own Ctrl-C back
+            signal.signal(signal.SIGINT, previous)
+
+
+def _run(app: typer.Typer, resumable, ctrl_c: CtrlC) -> None:
     try:
         # standalone_mode=False: errors reach the handlers below, and typer *returns* the exit code of a
         # `typer.Exit` (sweep's failed runs) and of a Ctrl-C inside a verb (130) instead of exiting.
         code = app(standalone_mode=False)
-    except MbabenchError as e:
-        _error(str(e), EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
-    except typer.Exit as e:
-        code = e.exit_code
     except (typer.Abort, KeyboardInterrupt):
         _interrupted(sys.argv[1:], resumable)
     except Exception as e:
-        if hasattr(e, "format_message") and hasattr(e, "exit_code"):  # a usage error
+        if ctrl_c.seen:  # raised by the interrupt itself: an extension module whose import it cut short says ImportError
+            _interrupted(sys.argv[1:], resumable)
+        if isinstance(e, MbabenchError):
+            _error(str(e), EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
+        if isinstance(e, typer.Exit):
+            code = e.exit_code
+        elif hasattr(e, "format_message") and hasattr(e, "exit_code"):  # a usage error
             _usage_error(e)
-        raise
+        else:
+            raise
     if code == EXIT_INTERRUPTED:
         _interrupted(sys.argv[1:], resumable)
     if isinstance(code, int) and code != EXIT_DONE:

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import pytest
 import torch
@@ -204,8 +205,13 @@ def test_sigint_stops_a_training_with_130_and_the_resume_hint(tmp_path):
         time.sleep(0.1)
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=50)
+    try:
+        _, err = proc.communicate(timeout=50)
+    finally:
+        proc.kill()
     assert proc.returncode == 130, err
     assert RESUME_HINT in err and "Traceback" not in err
+    if "still stopping" in err:  # the status held, but only through exit_status.CtrlC's watchdog: show where it hung
+        warnings.warn(f"train's unwind after Ctrl-C hung until the watchdog ended it:\n{err}")
     assert not (folder / C.RUN_RESULT).exists()
     assert os.path.isdir(folder)
