@@ -110,10 +110,13 @@ def import_demos_cmd(
     """Build a demo store from a LeRobotDataset (docs/lerobot.md)."""
     from mbabench.demos.lerobot import import_into
     from mbabench.policies import POLICIES
-    from mbabench.tasks import get_task
+    from mbabench.tasks import get_task, split_commas
 
     _check_format(format_)
-    chosen = list(POLICIES) if policies == "all" else [p.strip() for p in policies.split(",") if p.strip()]
+    chosen = list(POLICIES) if policies == "all" else split_commas(policies)
+    unknown = sorted(set(chosen) - set(POLICIES))
+    if unknown:
+        raise MbabenchError(f"unknown policy {unknown[0]!r} in --policies; valid: {', '.join(POLICIES)}, all")
     _print(f"wrote {import_into(source, get_task(task).id, out, chosen, force=force)}")
 
 

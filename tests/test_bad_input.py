@@ -226,6 +226,11 @@ CASES = [
     Case("gen-out-under-file", "generate-demos --tasks metaworld/reach --out {ws}/a-file/data", "a-file is a file"),
     Case("gen-out-rofs", "generate-demos --tasks metaworld/reach --out {ws}/ro/data", "cannot write .*read-only", fault=ROFS),
     # train-expert
+    Case("imp-format", "import-demos --from {ws} --task metaworld/reach --format hdf5", "unknown --format 'hdf5'"),
+    Case("imp-policies-empty", "import-demos --from {ws} --task metaworld/reach --policies ,", "empty list ','"),
+    Case("imp-policies-unknown", "import-demos --from {ws} --task metaworld/reach --policies dp3,dp5",
+         "unknown policy 'dp5' in --policies"),
+    Case("exp-format", "export-demos --tasks metaworld/reach --format hdf5 --out {ws}/lr", "unknown --format 'hdf5'"),
     Case("texp-metaworld", "train-expert --task metaworld/reach", "metaworld/reach"),
     Case("texp-vrl3-timesteps", "train-expert --task adroit/door --timesteps 10",
          r"ppo.total_timesteps \(or --timesteps\): a setting of the PPO \(DexArt\) expert; adroit/door trains the VRL3"),
