@@ -185,8 +185,19 @@ def _ours_note(summary, scope: str) -> str:
     if n_demo > 1:
         seeds += f" (training seeds × {n_demo} demo sets: ± includes the demo set)"
     return (f"Ours{f' ({scope})' if scope else ''}: profile '{summary['profile'].iloc[0]}', {seeds}, "
-            f"code {', '.join(sorted(summary['code_version'].unique()))}, {protocol_note(summary['protocol'])}"
+            f"{_code_note(summary['code_version'])}, {protocol_note(summary['protocol'])}"
             + (f", {mixed}" if (mixed := suite_version_note(summary)) else ""))
+
+
+def _code_note(code_versions) -> str:
+    """The code the runs were made with: a few versions by name; many (a long study, resumed across commits,
+    'a..b' where a run started on a and finished on b) by count, each run's being in the runs table."""
+    versions = sorted(set(code_versions))
+    if len(versions) <= 3:
+        return f"code {', '.join(versions)}"
+    dirty = sum(v.endswith(".dirty") or ".dirty.." in v for v in versions)
+    changed = f", {dirty} of them with uncommitted changes" if dirty else ""
+    return f"code of {len(versions)} versions (each run's is in the runs table{changed})"
 
 
 def _result_tables(src: _Inputs, compare_paper: bool) -> None:

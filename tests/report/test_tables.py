@@ -163,3 +163,11 @@ def test_several_formats_in_one_build_read_the_runs_once_and_write_what_each_for
     with pytest.raises(MbabenchError, match="unknown format 'pdf'"):
         report.build(results, tmp_path / "bad", fmt=["latex", "pdf"])
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_caption_names_a_few_code_versions_and_counts_many():
+    from mbabench.report.build import _code_note
+
+    assert _code_note(["0.2.0+b", "0.2.0+a", "0.2.0+b"]) == "code 0.2.0+a, 0.2.0+b"
+    many = ["0.1.0+a1", "0.1.0+a1..b2.dirty", "0.1.0+b2.dirty..c3", "0.1.0+c3", "0.1.0+d4"]
+    assert _code_note(many) == "code of 5 versions (each run's is in the runs table, 2 of them with uncommitted changes)"
