@@ -1,8 +1,13 @@
-"""Test-wide settings: headless rendering, one torch thread (the CI machine has 2 cores)."""
+"""Test-wide settings: headless rendering, one torch thread (the CI machine has 2 cores).
+
+One thread in the test processes that tests start too (`OMP_NUM_THREADS`): with torch's default of a
+thread per core, a subprocess beside any other busy process crawls (a VRL3 smoke `train-expert` took 136 s
+instead of 7 s with one of the two cores taken, docs/platform.md#torch-threads-beside-other-work)."""
 
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("RAY_AUTH_MODE", "disabled")
 _icd = os.path.expanduser("~/.cache/mbabench-vulkan/lvp_icd_local.json")
 if "VK_ICD_FILENAMES" not in os.environ and os.path.exists(_icd):
