@@ -114,9 +114,6 @@ def import_demos_cmd(
 
     _check_format(format_)
     chosen = list(POLICIES) if policies == "all" else split_commas(policies)
-    unknown = sorted(set(chosen) - set(POLICIES))
-    if unknown:
-        raise MbabenchError(f"unknown policy {unknown[0]!r} in --policies; valid: {', '.join(POLICIES)}, all")
     _print(f"wrote {import_into(source, get_task(task).id, out, chosen, force=force)}")
 
 

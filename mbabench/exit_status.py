@@ -42,9 +42,9 @@ def _resume_hint(argv: list[str], resumable) -> str:
             else "nothing was finished; run the same command again")
 
 
-def _interrupted(argv: list[str], resumable) -> None:
+def _interrupted(hint: str) -> None:
     """Ctrl-C: one line saying what to do next, and 130 (128 + SIGINT, as shells report it)."""
-    err_console.print(f"[bold red]interrupted:[/] {_resume_hint(argv, resumable)}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]interrupted:[/] {hint}", highlight=False, soft_wrap=True)
     sys.exit(EXIT_INTERRUPTED)
 
 
@@ -114,22 +114,22 @@ def run(app: typer.Typer, resumable=()) -> None:
     ctrl_c = CtrlC(_resume_hint(sys.argv[1:], resumable), STOP_GRACE_S)
     previous = ctrl_c.install()
     try:
-        _run(app, resumable, ctrl_c)
+        _run(app, ctrl_c)
     finally:
         if previous is not None:  # in-process callers (tests, notebooks) get their own Ctrl-C back
             signal.signal(signal.SIGINT, previous)
 
 
-def _run(app: typer.Typer, resumable, ctrl_c: CtrlC) -> None:
+def _run(app: typer.Typer, ctrl_c: CtrlC) -> None:
     try:
         # standalone_mode=False: errors reach the handlers below, and typer *returns* the exit code of a
         # `typer.Exit` (sweep's failed runs) and of a Ctrl-C inside a verb (130) instead of exiting.
         code = app(standalone_mode=False)
     except (typer.Abort, KeyboardInterrupt):
-        _interrupted(sys.argv[1:], resumable)
+        _interrupted(ctrl_c.hint)
     except Exception as e:
         if ctrl_c.seen:  # raised by the interrupt itself: an extension module whose import it cut short says ImportError
-            _interrupted(sys.argv[1:], resumable)
+            _interrupted(ctrl_c.hint)
         if isinstance(e, MbabenchError):
             _error(str(e), EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
         if isinstance(e, typer.Exit):
@@ -139,6 +139,6 @@ def _run(app: typer.Typer, resumable, ctrl_c: CtrlC) -> None:
         else:
             raise
     if code == EXIT_INTERRUPTED:
-        _interrupted(sys.argv[1:], resumable)
+        _interrupted(ctrl_c.hint)
     if isinstance(code, int) and code != EXIT_DONE:
         sys.exit(code)

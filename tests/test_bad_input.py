@@ -229,7 +229,7 @@ CASES = [
     Case("imp-format", "import-demos --from {ws} --task metaworld/reach --format hdf5", "unknown --format 'hdf5'"),
     Case("imp-policies-empty", "import-demos --from {ws} --task metaworld/reach --policies ,", "empty list ','"),
     Case("imp-policies-unknown", "import-demos --from {ws} --task metaworld/reach --policies dp3,dp5",
-         "unknown policy 'dp5' in --policies"),
+         "unknown policy 'dp5'; valid: dp, dp_mba, dp3, dp3_mba"),
     Case("exp-format", "export-demos --tasks metaworld/reach --format hdf5 --out {ws}/lr", "unknown --format 'hdf5'"),
     Case("texp-metaworld", "train-expert --task metaworld/reach", "metaworld/reach"),
     Case("texp-vrl3-timesteps", "train-expert --task adroit/door --timesteps 10",

@@ -83,7 +83,7 @@ def test_a_second_ctrl_c_ends_a_blocked_unwind_at_once():
     proc.send_signal(signal.SIGINT)
     assert proc.stdout.readline().strip() == "unwinding"
     proc.send_signal(signal.SIGINT)
-    err, took = _finish(proc, within_s=20)
+    err, _ = _finish(proc, within_s=20)
     assert proc.returncode == 130, err
     assert err.strip().splitlines() == [f"interrupted (a second Ctrl-C, stopped at once): {HINT}"]
     assert "still stopping" not in err  # it did not wait for the grace

@@ -345,6 +345,7 @@ def import_dataset(root: Path | str, task_id: str, out: Path | str, policies: li
 
     root = Path(root)
     spec = get_task(task_id)
+    needed_features(policies)  # an unknown policy name is refused before the dataset is read
     info = read_info(root)
     check_features(root, info["features"], policies)
     keep = tuple(k for k in info["features"] if zarr_key(k) is not None)

@@ -195,7 +195,7 @@ def _code_note(code_versions) -> str:
     versions = sorted(set(code_versions))
     if len(versions) <= 3:
         return f"code {', '.join(versions)}"
-    dirty = sum(v.endswith(".dirty") or ".dirty.." in v for v in versions)
+    dirty = sum(".dirty" in v for v in versions)
     changed = f", {dirty} of them with uncommitted changes" if dirty else ""
     return f"code of {len(versions)} versions (each run's is in the runs table{changed})"
 
