@@ -7,7 +7,7 @@ wins / ties / losses, signed-rank test), `paired` (MBA against its base policy p
 and over tasks, ours and the paper's), `tables` (the table model: cells, Table 1, Table 2, the appendix,
 the statistics tables), `render` (LaTeX, Markdown, CSV), `figures` (learning curves per group and per task, the forest plot),
 `variance` (the spread split into demo set, training seed and residual, beside the evaluation episodes' noise),
-and `build` (`build.py`), which ties them together for `mbabench report`. The package itself exports
+and `pipeline`, whose `build` ties them together for `mbabench report`. The package itself exports
 what a user calls: `build` and its `Report`, and the summaries, aggregates and paired statistics it
 is made of (`__all__`); everything else is imported from its module.
 
@@ -21,11 +21,9 @@ Missing runs are never averaged away silently: a task with fewer seeds than the 
 from __future__ import annotations
 
 from mbabench.report.aggregation import aggregate, paper_aggregate, paper_results, read_summary, summarize
-from mbabench.report.build import FORMATS, Report, build
+from mbabench.report.pipeline import FORMATS, Report, build
 from mbabench.report.paired import paired_deltas, parse_pairs, unpaired
 from mbabench.report.tables import protocol_note
 
-# `build` names the function: the module of the same name is `mbabench.report.build` in sys.modules
-# (import from it with `from mbabench.report.build import ...`).
 __all__ = ["FORMATS", "Report", "aggregate", "build", "paired_deltas", "paper_aggregate", "paper_results", "parse_pairs",
            "protocol_note", "read_summary", "summarize", "unpaired"]

@@ -143,9 +143,8 @@ def test_compute_table_says_what_the_hours_ran_on(tmp_path):
 
 
 def test_several_formats_in_one_build_read_the_runs_once_and_write_what_each_format_alone_writes(results, tmp_path, monkeypatch):
-    import importlib
+    from mbabench.report import pipeline as build_module
 
-    build_module = importlib.import_module("mbabench.report.build")  # `report.build` is the function
     reads = []
     summarize = build_module.summarize
     monkeypatch.setattr(build_module, "summarize", lambda *a, **k: reads.append(a) or summarize(*a, **k))
@@ -166,7 +165,7 @@ def test_several_formats_in_one_build_read_the_runs_once_and_write_what_each_for
 
 
 def test_a_caption_names_a_few_code_versions_and_counts_many():
-    from mbabench.report.build import _code_note
+    from mbabench.report.pipeline import _code_note
 
     assert _code_note(["0.2.0+b", "0.2.0+a", "0.2.0+b"]) == "code 0.2.0+a, 0.2.0+b"
     many = ["0.1.0+a1", "0.1.0+a1..b2.dirty", "0.1.0+b2.dirty..c3", "0.1.0+c3", "0.1.0+d4"]
