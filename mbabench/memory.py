@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import resource
 import sys
 
@@ -36,6 +37,14 @@ def available_memory_bytes(meminfo: str = "/proc/meminfo") -> int | None:
     except OSError:
         pass
     return None
+
+
+def physical_memory_bytes() -> int | None:
+    """This machine's RAM; None where the OS does not say."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def workers_memory_warning(policies, workers: int, available: int | None = None) -> str | None:

@@ -193,6 +193,11 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     if not resume:
         partial.clear()
     state = partial.resume()
+    if len(state.episodes) > episodes:
+        raise MbabenchError(f"{spec.id}: {partial.folder} already holds {len(state.episodes)} kept episodes, more than "
+                            f"--episodes {episodes}; give --episodes {len(state.episodes)} or more, or delete that "
+                            "folder to start over")
+    _refuse_a_store_too_big_for_memory(spec, state.episodes, episodes)
     probe_env = make_env(spec, render=False, **env_kwargs) if not getattr(agent, "needs_render", True) else None
     env = make_env(spec, render=True, **env_kwargs)
     report = TaskReport(task=spec.id, status="generated", expert=agent_name)
@@ -222,6 +227,8 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
                     state.seeds.append(s)
                     kept = True
             partial.save(state, new_episode=kept)
+            if kept and len(state.episodes) == 1:
+                _refuse_a_store_too_big_for_memory(spec, state.episodes, episodes)
             if progress:
                 progress(spec.id, len(state.episodes), state.attempts)
     finally:
@@ -239,6 +246,24 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     write_store(path, state.episodes, attrs)
     partial.clear()
     return report
+
+
+def _refuse_a_store_too_big_for_memory(spec: TaskSpec, kept: list[dict[str, np.ndarray]], episodes: int,
+                                       memory: int | None = None) -> None:
+    """A store is held in memory until it is written at the end, so a count of episodes whose store
+    cannot fit in this machine's RAM (a typo in --episodes, most often) would fail only after hours.
+    It is refused as soon as one kept episode shows the size; the kept ones stay for a smaller count."""
+    from mbabench.memory import physical_memory_bytes
+
+    memory = physical_memory_bytes() if memory is None else memory
+    if memory is None or not kept:
+        return
+    per_episode = sum(a.nbytes for episode in kept for a in episode.values()) / len(kept)
+    if per_episode * episodes > memory:
+        raise MbabenchError(
+            f"{spec.id}: a store of {episodes} episodes needs about {per_episode * episodes / 2**30:.3g} GiB of memory "
+            f"({per_episode / 2**20:.1f} MiB per episode, held until the store is written) and this machine has "
+            f"{memory / 2**30:.1f} GiB: lower --episodes (the {len(kept)} kept so far are kept for the next run)")
 
 
 def _store_attrs(spec: TaskSpec, suite, seed: int, kept_seeds: list[int], report: TaskReport, filter_demos: bool, env) -> dict:

@@ -6,7 +6,9 @@ first-success steps counted so far, the kept episodes' seeds and CRC-32s, and th
 made with. Each episode file is written atomically before the `progress.json` that lists it, so a
 kill at any moment loses at most the attempt in flight. A re-run with the same settings continues at
 the next attempt; since attempt seeds depend only on (seed, task, attempt), the store it writes is the
-one an uninterrupted run writes. The folder goes once the store is written.
+one an uninterrupted run writes. The number of episodes asked for is not one of those settings: it only
+says where a generation stops, so a re-run with another `--episodes` continues too. The folder goes
+once the store is written.
 """
 
 from __future__ import annotations
@@ -24,6 +26,14 @@ from mbabench.errors import MbabenchError
 from mbabench.io import atomic_path, read_json, write_json
 
 PROGRESS = "progress.json"
+# Settings that do not change which episodes are kept, only how many: the attempts, their seeds and the
+# filter are the same for any count, so the episodes kept for one count are the first ones of another.
+STOPPING_SETTINGS = ("episodes",)
+
+
+def _same_generation(a: dict, b: dict) -> bool:
+    return ({k: v for k, v in a.items() if k not in STOPPING_SETTINGS}
+            == {k: v for k, v in b.items() if k not in STOPPING_SETTINGS})
 
 
 @dataclass
@@ -56,7 +66,7 @@ class PartialStore:
             return Progress()
         try:
             state = read_json(path)
-            if state.get("settings") != self.settings:
+            if not _same_generation(state["settings"], self.settings):
                 print(f"notice: {self.folder}: made with other settings; starting this task over", file=sys.stderr,
                       flush=True)
                 self.clear()

@@ -81,6 +81,29 @@ def test_same_seed_gives_identical_arrays_and_another_seed_differs(tmp_path):
     assert not np.array_equal(a.arrays["object_pose"], c.arrays["object_pose"])
 
 
+def test_another_episode_count_continues_a_stopped_generation_and_a_typo_is_refused_early(tmp_path, monkeypatch):
+    task, out = short("metaworld/pick-place"), tmp_path / "resumed"
+    with pytest.raises(MbabenchError, match=r"a store of 1000000000000 episodes needs about .* lower --episodes"):
+        gen.generate([task], episodes=10**12, out=out, filter_demos=False)  # refused after its first episode
+
+    def stopped_at_the_write(*args):
+        raise RuntimeError("stopped before the store was written")
+
+    monkeypatch.setattr(gen, "write_store", stopped_at_the_write)
+    with pytest.raises(RuntimeError):
+        gen.generate([task], episodes=3, out=out, filter_demos=False)
+    monkeypatch.undo()
+    with pytest.raises(MbabenchError, match="already holds 3 kept episodes, more than --episodes 2"):
+        gen.generate([task], episodes=2, out=out, filter_demos=False)
+    gen.generate([task], episodes=3, out=out, filter_demos=False)
+    gen.generate([task], episodes=3, out=tmp_path / "clean", filter_demos=False)
+
+    resumed, clean = (DemoStore(store_path(tmp_path / name, task.id)) for name in ("resumed", "clean"))
+    assert resumed.attrs == clean.attrs  # seeds and attempts: the runs of 10**12 and 3 were one generation
+    for k in clean.arrays:
+        assert np.array_equal(resumed.arrays[k], clean.arrays[k]), k
+
+
 def test_episode_seeds_depend_on_seed_task_and_attempt_only():
     s = gen.episode_seed(0, "metaworld/reach", 0)
     assert s == gen.episode_seed(0, "metaworld/reach", 0)

@@ -44,6 +44,14 @@ def test_other_settings_start_over(tmp_path, capsys):
     assert "made with other settings" in capsys.readouterr().err
 
 
+def test_another_episode_count_continues_the_same_generation(tmp_path, capsys):
+    store = tmp_path / "reach.zarr"
+    saved = _saved(store, np.random.default_rng(0))
+    back = PartialStore(store, {**SETTINGS, "episodes": 10}).resume()
+    assert (back.attempts, back.seeds, len(back.episodes)) == (saved.attempts, saved.seeds, 2)
+    assert "other settings" not in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("damage", ["bytes", "pickle", "progress"])
 def test_a_damaged_or_pickled_episode_starts_over(tmp_path, capsys, damage):
     store = tmp_path / "reach.zarr"
