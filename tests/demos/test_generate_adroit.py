@@ -1,19 +1,15 @@
 """Adroit end to end through the CLI: train a smoke VRL3 expert, generate one demo, read it for training."""
 
-import os
-
 import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from mbabench import constants as C  # noqa: E402
-from mbabench.cli import app  # noqa: E402
-from mbabench.demos.dataset import DemoDataset  # noqa: E402
-from mbabench.demos.store import store_path  # noqa: E402
-from mbabench.errors import MbabenchError  # noqa: E402
+from mbabench import constants as C
+from mbabench.cli import app
+from mbabench.demos.dataset import DemoDataset
+from mbabench.demos.store import store_path
+from mbabench.errors import MbabenchError
 
 torch.set_num_threads(1)
 
