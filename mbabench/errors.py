@@ -8,3 +8,8 @@ class MbabenchError(Exception):
 class RunFailed(MbabenchError):
     """Valid work that started and then failed (a training loss that turned non-finite): exit status 1, so a
     script can tell a run that broke from a command it should not have given."""
+
+
+class RunBusy(RunFailed):
+    """Valid work that another process is doing right now (a run another trainer holds): exit status 1,
+    as for a sweep run held by another live sweep; re-running later resumes or finds it done."""

@@ -41,6 +41,7 @@ from mbabench.policies import PolicySpec, build_task_policy, resolve_policy, use
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
 from mbabench.precision import autocast, resolve_precision
 from mbabench.profiles import Profile, profile_to_dict, stored_profile_differences, task_profile
+from mbabench.run_lock import one_trainer
 from mbabench.tasks import TaskSpec, get_task
 
 
@@ -102,16 +103,17 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     """
     run = _check_inputs(task, policy, seed, profile, out, overrides, resume, device, logger, demo_seed, overwrite)
     config = _run_config(run)
-    if resume and (run.done or run.checkpoint.exists()):
-        _keep_stored_settings(run, config)
-        if run.done:
-            return run.folder
-    training = _Training(run, Path(demos), resume)
-    if resume and run.checkpoint.exists():
-        training.restore(run.checkpoint)
-    _start_logs(run, training, config)
-    _epochs(run, training, config, logger, progress)
-    _write_result(run, training)
+    with one_trainer(run.folder):  # from here on the folder is read and written: by this process only
+        if resume and (run.done or run.checkpoint.exists()):
+            _keep_stored_settings(run, config)
+            if run.done:
+                return run.folder
+        training = _Training(run, Path(demos), resume)
+        if resume and run.checkpoint.exists():
+            training.restore(run.checkpoint)
+        _start_logs(run, training, config)
+        _epochs(run, training, config, logger, progress)
+        _write_result(run, training)
     return run.folder
 
 

@@ -1,0 +1,55 @@
+"""One trainer per run folder: `train` holds an exclusive lock on `RUN/.train.lock` while it trains.
+
+Two trainers in one folder would append the same epochs to its logs and overwrite each other's
+checkpoints. That happens when someone starts `mbabench train` by hand on a run a sweep is training,
+or when a sweep on another node judges a live run dead (its heartbeat went stale during a storage
+outage) and starts it again. The sweep's claims cannot see the first case and can be fooled in the
+second; the lock sees both, and the second trainer stops before it has read or written anything.
+
+The lock is an `flock`, which the kernel drops when its holder dies in any way (SIGKILL, out of
+memory), so a killed run is never left locked; on NFS the server holds it, for every host.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import socket
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from mbabench.errors import RunBusy
+
+TRAIN_LOCK = ".train.lock"
+
+
+@contextmanager
+def one_trainer(folder: Path | str) -> Iterator[None]:
+    """Hold `folder`'s trainer lock for the block; `RunBusy` (exit 1) when another process holds it.
+    A folder this call had to create is removed again if the block leaves nothing else in it."""
+    folder = Path(folder)
+    created = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / TRAIN_LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "a process that did not say which"
+            raise RunBusy(f"{folder} is being trained by another process ({holder}); wait for it to end, or stop "
+                          "it and re-run (the run resumes from its last checkpoint)") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        try:
+            yield
+        finally:
+            if created and [p.name for p in folder.iterdir()] == [TRAIN_LOCK]:
+                path.unlink()  # still locked: a trainer that opens it now gets a new file, after this one
+                folder.rmdir()
+    finally:
+        os.close(fd)

@@ -1,0 +1,73 @@
+"""One trainer per run folder: a second `train` of a run another process is training stops at once
+(exit 1, one line naming the holder) and touches nothing; a holder killed with SIGKILL frees the run."""
+
+from __future__ import annotations
+
+import hashlib
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from cli_main import assert_one_line_error, run_main
+
+from mbabench.errors import RunBusy
+from mbabench.run_lock import TRAIN_LOCK, one_trainer
+
+FAST = ["--set", "training.num_epochs=1", "--set", "eval.episodes=1", "--set", "eval.max_steps=8"]
+
+
+def _holder(folder: Path) -> subprocess.Popen:
+    """Another process that holds `folder`'s trainer lock until it is killed."""
+    code = ("import sys, time; from mbabench.run_lock import one_trainer\n"
+            "with one_trainer(sys.argv[1]):\n    print('held', flush=True); time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def _files(folder: Path) -> dict[str, str]:
+    """The run's files (the lock's own says who holds it)."""
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.rglob("*")
+            if p.is_file() and p.name != TRAIN_LOCK}
+
+
+def test_a_second_train_of_a_run_being_trained_stops_and_changes_nothing(tmp_path, toy_demos, toy_env, monkeypatch,
+                                                                         capsys):
+    args = ["train", "--task", "metaworld/drawer-open", "--policy", "dp3", "--profile", "smoke", "--out",
+            str(tmp_path / "runs"), "--demos", str(toy_demos), *FAST]
+    assert run_main(monkeypatch, capsys, *args)[0] == 0
+    folder = next((tmp_path / "runs").rglob("result.json")).parent
+    before = _files(folder)
+    holder = _holder(folder)
+    try:
+        for extra in ([], ["--no-resume", "--overwrite"]):  # resuming, and discarding the finished run
+            code, err = run_main(monkeypatch, capsys, *args, *extra)
+            assert_one_line_error(code, err, f"is being trained by another process (pid {holder.pid} on", status=1)
+            assert _files(folder) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    code, err = run_main(monkeypatch, capsys, *args, "--no-resume", "--overwrite")  # SIGKILL freed the lock
+    assert code == 0, err
+    assert holder.returncode == -signal.SIGKILL
+
+
+def test_the_lock_is_one_process_at_a_time_and_a_folder_it_made_for_nothing_goes(tmp_path):
+    folder = tmp_path / "runs" / "new"
+    with pytest.raises(RuntimeError):
+        with one_trainer(folder):
+            raise RuntimeError("refused before anything was written")
+    assert not folder.exists()
+    with one_trainer(folder):
+        (folder / "config.json").write_text("{}")
+    assert sorted(p.name for p in folder.iterdir()) == [TRAIN_LOCK, "config.json"]  # kept once the run wrote
+    holder = _holder(folder)
+    try:
+        with pytest.raises(RunBusy, match=f"pid {holder.pid}"):
+            with one_trainer(folder):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
