@@ -35,7 +35,7 @@ from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
 from mbabench.demos.store import store_path
 from mbabench.environment import environment
 from mbabench.errors import MbabenchError, RunFailed
-from mbabench.io import check_writable_dir, read_json, torch_load, torch_save, write_json
+from mbabench.io import check_writable_dir, read_json, remove_cut_writes, torch_load, torch_save, write_json
 from mbabench.memory import release_freed_memory
 from mbabench.policies import PolicySpec, build_task_policy, resolve_policy, uses_object_motion
 from mbabench.policies.encoders import compile_hot_path, set_fast_path
@@ -88,6 +88,10 @@ def _save_checkpoint(path: Path, state: dict) -> None:
     torch_save(state, path)  # one seam, so the tests can crash a run between two checkpoints
 
 
+# The files of a run folder that only its trainer writes (eval --run writes only videos/).
+TRAINER_FILES = (C.RUN_CONFIG, C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT)
+
+
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
               overrides: dict | None = None, resume: bool = True, device: str = "auto", progress: bool = True,
               logger: str = "none", demo_seed: int = 0, overwrite: bool = False) -> Path:
@@ -104,6 +108,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     run = _check_inputs(task, policy, seed, profile, out, overrides, resume, device, logger, demo_seed, overwrite)
     config = _run_config(run)
     with one_trainer(run.folder):  # from here on the folder is read and written: by this process only
+        remove_cut_writes(run.folder, TRAINER_FILES)  # what a killed sitting's last atomic write left
         if resume and (run.done or run.checkpoint.exists()):
             _keep_stored_settings(run, config)
             if run.done:

@@ -71,3 +71,21 @@ def test_the_lock_is_one_process_at_a_time_and_a_folder_it_made_for_nothing_goes
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_trainer_removes_the_temp_files_a_killed_one_left_and_nothing_else(tmp_path, toy_demos, toy_env):
+    from mbabench.train import train_run
+
+    def train():
+        return train_run("metaworld/drawer-open", "dp3", 0, "smoke", out=tmp_path / "runs", demos=toy_demos,
+                         overrides={"training.num_epochs": "1", "eval.episodes": "1", "eval.max_steps": "8"},
+                         progress=False)
+
+    folder = train()
+    cut = [folder / ".checkpoint.pt.k3j9x1.tmp", folder / ".evals.parquet.a8f2q0.parquet.tmp"]
+    kept = [folder / ".notes.txt.z1.tmp", folder / "my.checkpoint.pt.tmp", folder / "videos" / ".eval_episode00.mp4.q.tmp"]
+    for path in cut + kept:
+        path.parent.mkdir(exist_ok=True)
+        path.write_bytes(b"half a file")
+    assert train() == folder  # done already: it only looks, and cleans up
+    assert [p.exists() for p in cut + kept] == [False, False, True, True, True]
