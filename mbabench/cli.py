@@ -183,7 +183,7 @@ def eval_expert_cmd(
 
     spec = get_task(task)
     # before the episodes: the default file's folder (named after the resolved expert) lies under this one
-    check_writable_file(out) if out is not None else check_writable_dir(Path("results/experts") / spec.suite / spec.name)
+    check_writable_file(out) if out is not None else check_writable_dir(Path(C.DEFAULT_OUT) / "experts" / spec.suite / spec.name)
     with console.status(f"{spec.id}: evaluating") as status:
         res = evaluate_expert(spec, expert=expert, episodes=episodes, seed=seed,
                               progress=lambda k, n: status.update(f"{spec.id}: episode {k}/{n}"))
@@ -288,7 +288,7 @@ def sweep_cmd(
                                         "profile, overrides and folder; --tasks/--policies/--seeds/--demo-seeds keep a subset"),
     demos: DemosOption = Path("data"),
     executor: str = typer.Option("local", help="local (worker processes on this machine), ray or slurm (submitit)"),
-    workers: int = typer.Option(1, help="local: runs in parallel (a GPU each when GPUs exist); slurm: jobs at once"),
+    workers: int = typer.Option(1, help="local: runs in parallel (a GPU each when GPUs exist); slurm: jobs at once (the default, 1, puts no cap)"),
     retries: int = typer.Option(1, help="extra attempts for a run that fails, per invocation"),
     device: DeviceOption = "auto",
     address: Optional[str] = typer.Option(None, help="ray executor: cluster address ('auto' = the running cluster)"),
