@@ -447,11 +447,14 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     from mbabench.checkpoint import load_ema_policy
     from mbabench.devices import resolve_device
     from mbabench.io import check_writable_dir
+    from mbabench.overrides import COUNT
     from mbabench.profiles import override_profile
 
     folder = Path(folder)
     if episodes is not None and episodes < 1:
         raise MbabenchError(f"episodes must be >= 1, got {episodes}")
+    if episodes is not None:
+        COUNT.check("--episodes", episodes)  # before the checkpoint is loaded; the seed rule comes with the profile
     others = [k for k in (overrides or {}) if not k.startswith("eval.")]
     if others:
         raise MbabenchError(f"eval --set changes evaluation settings only (eval.*), not {', '.join(others)}")
@@ -463,6 +466,8 @@ def evaluate_run(folder, episodes: int | None = None, protocol: str | None = Non
     if video:
         check_writable_dir(folder / C.RUN_VIDEOS)  # before the episodes are run
     policy, _, profile, spec, _ = load_ema_policy(folder, dev)
+    if episodes is not None:  # checked as the setting it is (its range, the seed rule)
+        overrides = {**(overrides or {}), "eval.episodes": episodes}
     config = override_profile(profile, overrides).eval
     config = config if protocol is None else dc.replace(config, protocol=protocol)
     n = config.episodes if episodes is None else episodes

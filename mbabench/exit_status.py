@@ -11,6 +11,7 @@ file is written atomically, so a run stopped mid-write resumes from its last che
 
 from __future__ import annotations
 
+import errno
 import faulthandler
 import os
 import signal
@@ -132,6 +133,8 @@ def _run(app: typer.Typer, ctrl_c: CtrlC) -> None:
             _interrupted(ctrl_c.hint)
         if isinstance(e, MbabenchError):
             _error(str(e), EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
+        if isinstance(e, OSError) and e.errno == errno.ENAMETOOLONG:  # a path the user gave, wherever it is met
+            _error(f"file name too long: {e.filename}", EXIT_BAD_INPUT)
         if isinstance(e, typer.Exit):
             code = e.exit_code
         elif hasattr(e, "format_message") and hasattr(e, "exit_code"):  # a usage error

@@ -54,6 +54,11 @@ def parse_value(value: Any, typ: Any, path: str) -> Any:
     raise MbabenchError(f"override {path}={value!r}: expected {getattr(typ, '__name__', typ)}")
 
 
+# The largest integer setting without a bound of its own: a count past what an int32 holds is a typo, and past sys.maxsize it
+# breaks inside Python's own iteration (islice), after a run's old results were discarded.
+MAX_INT = 2**31 - 1
+
+
 @dataclasses.dataclass(frozen=True)
 class Range:
     """The values a numeric setting may take (every element, for a tuple field); None passes where the
@@ -67,14 +72,18 @@ class Range:
     even: bool = False
 
     def check(self, path: str, value: Any) -> None:
+        if isinstance(value, tuple) and not value:
+            raise MbabenchError(f"{path} needs at least one entry, got none")
         for v in value if isinstance(value, tuple) else (value,):
             if v is None or isinstance(v, (bool, str)):
                 continue
             below = v <= self.low if self.low_open else v < self.low
             above = v >= self.high if self.high_open else v > self.high
+            what = f"every entry of {path}" if isinstance(value, tuple) else path
             if not math.isfinite(v) or below or above or (self.even and v % 2):
-                what = f"every entry of {path}" if isinstance(value, tuple) else path
                 raise MbabenchError(f"{what} must be {self.describe()}, got {_shown(value)}")
+            if self.integer and self.high == math.inf and v > MAX_INT:
+                raise MbabenchError(f"{what} must be at most {MAX_INT}, got {_shown(value)}")
 
     def describe(self) -> str:
         kind = ("an even integer" if self.even else "an integer") if self.integer else "a finite number"

@@ -135,7 +135,7 @@ class RunResult:
 
         # Plug-in policies are registered above this module, so a policy is checked by its form only; the
         # folder check below ties it to the folder it sits in.
-        if self.task not in {t.id for t in all_tasks()} or not _POLICY_NAME.fullmatch(self.policy):
+        if self.task not in {t.id for t in all_tasks()} or not POLICY_NAME.fullmatch(self.policy):
             raise MbabenchError(f"{path}: task {self.task!r} / policy {self.policy!r} is not one of the benchmark's "
                                 "(`mbabench tasks` lists the tasks, `mbabench policies` the policies)")
         key = RunKey(self.task, self.policy, self.profile, self.seed, self.demo_seed)
@@ -145,7 +145,7 @@ class RunResult:
 
 
 _JSON_TYPES = {"str": (str,), "int": (int,), "float": (int, float)}
-_POLICY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a built-in's or a registered plug-in's name
+POLICY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a built-in's or a registered plug-in's name
 
 
 def _has_type(value, annotation: str) -> bool:

@@ -28,9 +28,9 @@ TRAIN_LOCK = ".train.lock"
 @contextmanager
 def one_trainer(folder: Path | str) -> Iterator[None]:
     """Hold `folder`'s trainer lock for the block; `RunBusy` (exit 1) when another process holds it.
-    A folder this call had to create is removed again if the block leaves nothing else in it."""
+    The folders this call had to create are removed again if the block leaves nothing else in them."""
     folder = Path(folder)
-    created = not folder.exists()
+    made = [p for p in (folder, *folder.parents) if not p.exists()]  # deepest first
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / TRAIN_LOCK
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -48,8 +48,12 @@ def one_trainer(folder: Path | str) -> Iterator[None]:
         try:
             yield
         finally:
-            if created and [p.name for p in folder.iterdir()] == [TRAIN_LOCK]:
+            if made and [p.name for p in folder.iterdir()] == [TRAIN_LOCK]:
                 path.unlink()  # still locked: a trainer that opens it now gets a new file, after this one
-                folder.rmdir()
+                for empty in made:
+                    try:
+                        empty.rmdir()
+                    except OSError:  # another run's files arrived meanwhile
+                        break
     finally:
         os.close(fd)

@@ -212,7 +212,7 @@ def select_tasks(suite: str | None = None, group: str | None = None, tasks: str 
     for g in groups:
         if g not in GROUPS:
             raise MbabenchError(f"unknown group {g!r}; valid: {', '.join(GROUPS)}")
-    chosen = [get_task(t) for t in split_commas(tasks)] if tasks is not None else all_tasks()
+    chosen = [get_task(t) for t in dict.fromkeys(split_commas(tasks))] if tasks is not None else all_tasks()
     if suites and "all" not in suites:
         chosen = [t for t in chosen if t.suite in suites]
     if groups:

@@ -85,6 +85,10 @@ def workspace(tmp_path_factory) -> Path:
     summary.assign(top5_pct=summary["top5_pct"].map(str)).to_parquet(ws / "text-summary.parquet")
     summary.drop(columns=["top5_pct"]).to_parquet(ws / "short-summary.parquet")
     (ws / "not-parquet.parquet").write_text("a,b\n1,2\n")
+    import pandas as pd
+
+    pd.concat([summary, summary.iloc[:1]]).to_parquet(ws / "twice-summary.parquet")
+    summary.assign(task="metaworld/nosuch").to_parquet(ws / "task-summary.parquet")
     (ws / "a-file").write_text("a regular file where a folder is expected")
     (ws / "ro").mkdir()
     (ws / "full").mkdir()
@@ -94,6 +98,8 @@ def workspace(tmp_path_factory) -> Path:
     (ws / "studies" / "extra.yaml").write_text("name: extra\nprofile: smoke\nout: r\ngrids: []\ncolour: blue\n")
     (ws / "studies" / "badlr.yaml").write_text("name: badlr\nprofile: smoke\nout: r\noverrides: {training.lr: .nan}\n"
                                                f"grids: [{{tasks: [{TASK}], policies: [dp3], seeds: [0]}}]\n")
+    (ws / "studies" / "outint.yaml").write_text("name: outint\nprofile: smoke\nout: 5\n"
+                                                f"grids: [{{tasks: [{TASK}], policies: [dp3], seeds: [0]}}]\n")
     return ws
 
 
@@ -289,6 +295,13 @@ CASES = [
     Case("train-set-syntax", f"train {T} --set training.lr", "expected FIELD=VALUE"),
     Case("train-set-name", f"train {T} --set name=x", "profile name is fixed"),
     Case("train-set-type", f"train {T} --set training.batch_size=big", "expected int"),
+    Case("train-batch-huge", f"train {T} --set training.batch_size=100000000000000000000000",
+         "training.batch_size must be at most 2147483647"),
+    Case("train-overwrite-batch-huge", f"train {T} --no-resume --overwrite --out {{ws}}/runs --demos {{ws}}/data "
+         "--set training.batch_size=100000000000000000000000", "training.batch_size must be at most"),
+    Case("train-empty-widths", f"train {T} --set dp3.state_mlp=", "dp3.state_mlp needs at least one entry"),
+    Case("train-beta-schedule", f"train {T} --set dp3.scheduler.beta_schedule=bogus", "beta_schedule must be one of"),
+    Case("train-name-too-long", f"train {T} --out {{ws}}/{'a' * 300} --demos {{ws}}/data", "file name too long"),
     Case("train-device", f"train {T} --device tpu", "unknown device 'tpu'"),
     Case("train-logger", f"train {T} --logger mlflow", "mlflow"),
     Case("train-demos", f"train {T} --demos {{ws}}/no-demos --out {{ws}}/fresh", "mbabench generate-demos --tasks"),
@@ -309,6 +322,8 @@ CASES = [
     Case("eval-missing", "eval --run {ws}/nowhere", "no checkpoint.pt"),
     Case("eval-not-a-run", "eval --run {ws}/data", "no checkpoint.pt"),
     Case("eval-episodes", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --episodes 0", "episodes must be >= 1"),
+    Case("eval-episodes-huge", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --episodes 99999999999999999999",
+         "--episodes must be at most 2147483647"),
     Case("eval-set-training", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --set training.lr=1", "eval.\\*"),
     Case("eval-protocol", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --protocol dp4", "dp4"),
     Case("eval-corrupt-checkpoint", f"eval --run {{ws}}/runs/{TASK}/dp3/smoke/seed0 --device cpu", "checkpoint"),
@@ -337,6 +352,10 @@ CASES = [
     Case("sweep-study-binary", "sweep --study {ws}/studies/binary.yaml --dry-run", "is not text"),
     Case("sweep-study-yaml", "sweep --study {ws}/studies/broken.yaml --dry-run", "broken.yaml"),
     Case("sweep-study-key", "sweep --study {ws}/studies/extra.yaml --dry-run", "colour"),
+    Case("sweep-study-out", "sweep --study {ws}/studies/outint.yaml --dry-run", "'out' must be a folder path, got 5"),
+    Case("sweep-cpus-nan", f"sweep --tasks {TASK} --executor slurm --cpus-per-run nan --dry-run",
+         "--cpus-per-run must be a positive number, got nan"),
+    Case("sweep-cpus-inf", f"sweep --tasks {TASK} --executor ray --cpus-per-run inf --dry-run", "--cpus-per-run must be"),
     Case("sweep-study-lr", "sweep --study {ws}/studies/badlr.yaml --dry-run", "training.lr must be a finite number"),
     Case("sweep-other-settings", f"sweep --tasks {TASK} --policies dp3 --seeds 0 --profile smoke --out {{ws}}/results "
          "--set training.lr=0.001 --dry-run", "other settings"),
@@ -355,6 +374,12 @@ CASES = [
          "text-summary.parquet: column top5_pct"),
     Case("report-summary-short", "report --from-summary {ws}/short-summary.parquet --out {ws}/rep", "missing column.*top5_pct"),
     Case("report-summary-csv", "report --from-summary {ws}/not-parquet.parquet --out {ws}/rep", "not a readable Parquet"),
+    Case("report-summary-twice", "report --from-summary {ws}/twice-summary.parquet --out {ws}/rep", "more than once"),
+    Case("report-summary-task", "report --from-summary {ws}/task-summary.parquet --out {ws}/rep",
+         "task 'metaworld/nosuch' is not one of"),
+    Case("report-pairs-unknown", "report --results {ws}/results --pairs dp3:nosuch --out {ws}/rep-pairs", "nosuch"),
+    Case("report-name-too-long", f"report --results {{ws}}/results --out {{ws}}/{'b' * 300} --format csv",
+         "file name too long"),
     Case("report-summary-folder", "report --from-summary {ws}/results --out {ws}/rep", "summary file not found"),
     Case("report-result-type", "report --results {dmg}", r"result.json: field seed is 'zero'", setup=dmg(_wrong_type)),
     Case("report-result-nan", "report --results {dmg}", r"field top5_success is nan, expected a finite", setup=dmg(_nan_score)),

@@ -55,11 +55,11 @@ def test_a_second_train_of_a_run_being_trained_stops_and_changes_nothing(tmp_pat
 
 
 def test_the_lock_is_one_process_at_a_time_and_a_folder_it_made_for_nothing_goes(tmp_path):
-    folder = tmp_path / "runs" / "new"
+    folder = tmp_path / "runs" / "metaworld" / "new"
     with pytest.raises(RuntimeError):
         with one_trainer(folder):
             raise RuntimeError("refused before anything was written")
-    assert not folder.exists()
+    assert not (tmp_path / "runs").exists()
     with one_trainer(folder):
         (folder / "config.json").write_text("{}")
     assert sorted(p.name for p in folder.iterdir()) == [TRAIN_LOCK, "config.json"]  # kept once the run wrote

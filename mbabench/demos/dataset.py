@@ -169,6 +169,9 @@ class DemoDataset(torch.utils.data.Dataset):
         chosen = {"train": train, "val": val, "all": np.ones(n, dtype=bool)}[split]
         self.split = split
         self.episodes = np.flatnonzero(chosen)
+        if not len(self.episodes):
+            raise MbabenchError(f"{self.store.path}: its {n} episode(s) leave none for the {split} split (one is held "
+                                "out for validation): generate at least 2")
         self.indices = window_indices(self.store.episode_ends, self.episodes, self.horizon, self.n_obs_steps - 1,
                                       self.n_action_steps - 1)
         # Row i of `motion_indices` holds the frames whose poses are window i's motion targets.

@@ -19,6 +19,7 @@ from mbabench.errors import MbabenchError
 from mbabench.policies.unet1d import ConditionalUnet1D, UNetConfig
 
 PREDICTION_TYPES = ("sample", "epsilon")
+BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")  # what diffusers' DDIMScheduler implements
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +34,8 @@ class SchedulerConfig:
     def __post_init__(self):
         if self.prediction_type not in PREDICTION_TYPES:
             raise MbabenchError(f"prediction_type must be one of {', '.join(PREDICTION_TYPES)}, got {self.prediction_type!r}")
+        if self.beta_schedule not in BETA_SCHEDULES:
+            raise MbabenchError(f"beta_schedule must be one of {', '.join(BETA_SCHEDULES)}, got {self.beta_schedule!r}")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise MbabenchError(f"num_inference_steps must be in 1..{self.num_train_timesteps}, got {self.num_inference_steps}")
 

@@ -195,10 +195,31 @@ def read_summary(path: Path | str, profile: str | None = None):
     for c in ("top5_pct", "final_pct", "best_pct", "wall_time_s"):
         if not np.isfinite(df[c].to_numpy(dtype=float)).all():
             raise MbabenchError(f"{path}: column {c} holds a non-finite value")
+    _check_summary_runs(df, path)
     df = pd.DataFrame(df, columns=list(SUMMARY_COLUMNS))
     for col in ("eval_epochs", "eval_success_pct"):  # Parquet gives arrays back; the summary holds lists
         df[col] = df[col].map(list)
     return _one_profile(df, profile, path)
+
+
+def _check_summary_runs(df, path: Path) -> None:
+    """The rules a run folder's result.json meets, for a summary's rows: a benchmark task, a policy name,
+    and each run once (a row twice would count one run as two seeds)."""
+    from mbabench.results import POLICY_NAME
+    from mbabench.tasks import all_tasks
+
+    unknown = sorted(set(df["task"]) - {t.id for t in all_tasks()})
+    if unknown:
+        raise MbabenchError(f"{path}: task {unknown[0]!r} is not one of the benchmark's (`mbabench tasks` lists them)")
+    bad = sorted(p for p in set(df["policy"]) if not POLICY_NAME.fullmatch(str(p)))
+    if bad:
+        raise MbabenchError(f"{path}: {bad[0]!r} is not a policy name")
+    key = ["task", "policy", "profile", "seed", "demo_seed"]
+    twice = df[df.duplicated(key)]
+    if len(twice):
+        row = twice.iloc[0]
+        raise MbabenchError(f"{path}: the run {row['task']} {row['policy']} {row['profile']} seed {row['seed']} "
+                            f"(demo set {row['demo_seed']}) is in it more than once")
 
 
 def merge_summaries(results: Path | str, extra: list | tuple = (), profile: str | None = None, only=None):

@@ -85,7 +85,7 @@ def build(results: Path | str | None = Path(C.DEFAULT_OUT), out: Path | str | No
     """
     formats = _check_formats(fmt)
     src = (_paper_inputs(out) if paper_only else
-           _our_inputs(results, out, profile, compare_paper, scope, from_summary, extra_summaries, only_runs))
+           _our_inputs(results, out, profile, compare_paper, scope, from_summary, extra_summaries, only_runs, pairs))
     _result_tables(src, compare_paper)
     paired = _paired_statistics(src, compare_paper, tie, pairs, task_sets)
     variance_rows = _variance(src)
@@ -144,9 +144,11 @@ def _paper_inputs(out) -> _Inputs:
     return src
 
 
-def _our_inputs(results, out, profile, compare_paper, scope, from_summary, extra_summaries, only_runs) -> _Inputs:
+def _our_inputs(results, out, profile, compare_paper, scope, from_summary, extra_summaries, only_runs,
+                pairs=None) -> _Inputs:
     """Ours: the runs' summary (from the run folders, the summaries they extend, or one summary.parquet),
-    its aggregate written into `results`, and the captions saying what the runs are."""
+    its aggregate written into `results`, and the captions saying what the runs are. `pairs` naming a
+    policy the runs do not have is refused here, before any folder or file is made."""
     if from_summary is not None:
         summary = read_summary(from_summary, profile)
         results = Path(from_summary).parent
@@ -156,6 +158,8 @@ def _our_inputs(results, out, profile, compare_paper, scope, from_summary, extra
         results = Path(results)
         summary = (merge_summaries(results, extra_summaries, profile, only=only_runs) if extra_summaries
                    else summarize(results, profile))
+    if pairs is not None:
+        check_pairs(summary, pairs)
     out = ensure_dir(out if out is not None else results / "report")  # before anything is written
     check_writable_dir(results)
     check_writable_dir(out)
@@ -246,9 +250,7 @@ def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, tas
         rows = paired_summary(deltas, tie)
         note, parquet_dir = "The paper's per-task numbers", src.out
     else:
-        if pairs is not None:
-            check_pairs(summary, pairs)
-        ours_deltas = deltas = paired_deltas(summary, tie, pairs=pairs)
+        ours_deltas = deltas = paired_deltas(summary, tie, pairs=pairs)  # `pairs` was checked with the summary
         if compare_paper and len(ours_deltas):  # the paper's numbers for the pairs we ran
             deltas = pd.concat([ours_deltas, paper_deltas(tie, pairs_in(ours_deltas))], ignore_index=True)
         rows = paired_summary(deltas, tie, same_tasks_as=ours_deltas)

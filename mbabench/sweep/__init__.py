@@ -14,6 +14,7 @@ study's) and `outcome_lines` are what the `mbabench sweep` verb calls; `run_swee
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from rich.console import Console
@@ -109,9 +110,9 @@ def check_sweep_args(*, executor: str = "local", workers: int = 1, retries: int 
         raise MbabenchError(f"--workers must be at least 1, got {workers}")
     if retries < 0:
         raise MbabenchError(f"--retries must be non-negative, got {retries}")
-    if cpus_per_run <= 0:
-        raise MbabenchError(f"--cpus-per-run must be positive, got {cpus_per_run:g}")
-    if gpus_per_run is not None and not 0 <= gpus_per_run <= 1:
+    if not (math.isfinite(cpus_per_run) and cpus_per_run > 0):
+        raise MbabenchError(f"--cpus-per-run must be a positive number, got {cpus_per_run:g}")
+    if gpus_per_run is not None and not 0 <= gpus_per_run <= 1:  # NaN fails this too
         # a run trains on one device: more would sit idle; a fraction packs runs onto a GPU
         raise MbabenchError(f"--gpus-per-run must be between 0 and 1 (a run trains on one GPU), got {gpus_per_run:g}")
     from mbabench.devices import check_device_name, resolve_device

@@ -76,3 +76,12 @@ def test_actions_are_clipped_to_the_action_space_only_when_asked(tmp_path):
     assert raw.fit_arrays()[C.ACTION][:, 2].max() == pytest.approx(5.0)
     assert clipped.fit_arrays()[C.ACTION][:, 2].max() == 1.0 and clipped.fit_arrays()[C.ACTION][:, 2].min() == -1.0
     assert float(clipped[20][C.ACTION][:, 2].abs().max()) <= 1.0
+
+
+def test_a_one_episode_store_trains_but_has_no_validation_episode_and_says_so(tmp_path):
+    from mbabench.errors import MbabenchError
+
+    train = DemoDataset(_store(tmp_path / "one.zarr", n_episodes=1, length=30))
+    assert len(train) > 0
+    with pytest.raises(MbabenchError, match=r"its 1 episode\(s\) leave none for the val split .*generate at least 2"):
+        train.split_view("val")
