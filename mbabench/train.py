@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 from mbabench import constants as C
-from mbabench import preemption, results
+from mbabench import preemption, results, run_discard
 from mbabench.checkpoint import make_ema, rng_state, seed_everything, set_rng_state, truncate_log
 from mbabench.devices import hardware_label, resolve_device
 from mbabench.demos.dataset import MOTION_LEAD, DemoDataset
@@ -86,6 +87,7 @@ def open_loop_action_mse(policy, dataset: DemoDataset, device: torch.device, max
 
 def _save_checkpoint(path: Path, state: dict) -> None:
     torch_save(state, path)  # one seam, so the tests can crash a run between two checkpoints
+    run_discard.complete(path.parent)  # the new run trains: what --no-resume set aside can go
 
 
 # The files of a run folder that only its trainer writes (eval --run writes only videos/).
@@ -101,25 +103,44 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     replication next to the training `seed`, recorded in config.json and result.json.
 
     `resume=False` discards an unfinished run's progress; a finished run (result.json) is discarded
-    only with `overwrite` as well, and only once the new run's settings, demos and device are known good.
+    only with `overwrite` as well, and only once the new run's settings, demos and device are known good;
+    the discarded files are kept aside until the new run's first checkpoint (`mbabench.run_discard`).
     `logger` (none, tensorboard, wandb) mirrors the Parquet logs and the rollout videos to an
     experiment tracker in the run folder (`mbabench.tracking`).
     """
-    run = _check_inputs(task, policy, seed, profile, out, overrides, resume, device, logger, demo_seed, overwrite)
-    config = _run_config(run)
+    inputs = (task, policy, seed, profile, out, overrides, resume, device, logger, demo_seed, overwrite)
+    run = _check_inputs(*inputs)
     with one_trainer(run.folder):  # from here on the folder is read and written: by this process only
         remove_cut_writes(run.folder, TRAINER_FILES)  # what a killed sitting's last atomic write left
-        if resume and (run.done or run.checkpoint.exists()):
-            _keep_stored_settings(run, config)
-            if run.done:
-                return run.folder
-        training = _Training(run, Path(demos), resume)
-        if resume and run.checkpoint.exists():
-            training.restore(run.checkpoint)
-        _start_logs(run, training, config)
-        _epochs(run, training, config, logger, progress)
-        _write_result(run, training)
+        if _put_back_a_discard(run.folder, "a --no-resume was stopped before the new run's first checkpoint"):
+            run = _check_inputs(*inputs)  # the folder holds the earlier run again: its checks once more
+        try:
+            _train(run, Path(demos), resume, logger, progress)
+        except BaseException:
+            _put_back_a_discard(run.folder, "the new run stopped before its first checkpoint")
+            raise
     return run.folder
+
+
+def _train(run: "_Run", demos: Path, resume: bool, logger: str, progress: bool) -> None:
+    config = _run_config(run)
+    if resume and (run.done or run.checkpoint.exists()):
+        _keep_stored_settings(run, config)
+        if run.done:
+            return
+    training = _Training(run, demos, resume)
+    if resume and run.checkpoint.exists():
+        training.restore(run.checkpoint)
+    _start_logs(run, training, config)
+    _epochs(run, training, config, logger, progress)
+    _write_result(run, training)
+
+
+def _put_back_a_discard(folder: Path, why: str) -> bool:
+    if not run_discard.restore(folder, TRAINER_FILES):
+        return False
+    print(f"notice: {folder}: put back the run that --no-resume had set aside ({why})", file=sys.stderr, flush=True)
+    return True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,8 +238,7 @@ class _Training:
         self.model = model = build_task_policy(run.policy, spec, prof)
         dataset = make_dataset(run.policy, spec, prof, demos, model, run.demo_seed)
         if not resume:  # start over: the user asked to discard this run's progress (once its inputs are known good)
-            for name in (C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT):
-                (run.folder / name).unlink(missing_ok=True)
+            run_discard.set_aside(run.folder, TRAINER_FILES)  # gone at the new run's first checkpoint
         model.fit_normalizer(dataset.fit_arrays())
         self.val_dataset = dataset.split_view("val")
         model.to(dev)
