@@ -16,6 +16,7 @@ import errno
 import fcntl
 import os
 import socket
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -31,24 +32,15 @@ def one_trainer(folder: Path | str) -> Iterator[None]:
     The folders this call had to create are removed again if the block leaves nothing else in them."""
     folder = Path(folder)
     made = [p for p in (folder, *folder.parents) if not p.exists()]  # deepest first
-    folder.mkdir(parents=True, exist_ok=True)
+    fd, locked = _lock(folder)
     path = folder / TRAIN_LOCK
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
-            if e.errno not in (errno.EAGAIN, errno.EACCES):
-                raise
-            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "a process that did not say which"
-            raise RunBusy(f"{folder} is being trained by another process ({holder}); wait for it to end, or stop "
-                          "it and re-run (the run resumes from its last checkpoint)") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
         try:
             yield
         finally:
-            if made and [p.name for p in folder.iterdir()] == [TRAIN_LOCK]:
+            if made and locked and [p.name for p in folder.iterdir()] == [TRAIN_LOCK]:
                 path.unlink()  # still locked: a trainer that opens it now gets a new file, after this one
                 for empty in made:
                     try:
@@ -57,3 +49,36 @@ def one_trainer(folder: Path | str) -> Iterator[None]:
                         break
     finally:
         os.close(fd)
+
+
+def _lock(folder: Path) -> tuple[int, bool]:
+    """An fd of `folder`'s lock file, locked; (fd, False) where the file system has no locks (a warning
+    says so). A lock on a file another holder unlinked meanwhile (its folder's clean-up) is retried on the new one."""
+    path = folder / TRAIN_LOCK
+    while True:
+        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except FileNotFoundError:  # the folder went between the mkdir and the open
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EACCES):
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "a process that did not say which"
+                os.close(fd)
+                raise RunBusy(f"{folder} is being trained by another process ({holder}); wait for it to end, or "
+                              "stop it and re-run (the run resumes from its last checkpoint)") from None
+            if e.errno in (errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP):  # NFS `nolock`, Lustre without flock
+                print(f"warning: {folder}: this file system has no file locks ({os.strerror(e.errno)}), so a second "
+                      "trainer of this run would not be stopped", file=sys.stderr, flush=True)
+                return fd, False
+            os.close(fd)
+            raise
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd, True
+        os.close(fd)  # locked a file that was unlinked after we opened it: lock the one there now

@@ -44,6 +44,7 @@ from mbabench.precision import autocast, resolve_precision
 from mbabench.profiles import Profile, profile_to_dict, stored_profile_differences, task_profile
 from mbabench.run_lock import one_trainer
 from mbabench.tasks import TaskSpec, get_task
+from mbabench.tracking import TENSORBOARD_DIR, WANDB_DIR
 
 
 def make_dataset(policy_id: str, spec: TaskSpec, profile: Profile, demos: Path, policy, demo_seed: int = 0) -> DemoDataset:
@@ -92,6 +93,8 @@ def _save_checkpoint(path: Path, state: dict) -> None:
 
 # The files of a run folder that only its trainer writes (eval --run writes only videos/).
 TRAINER_FILES = (C.RUN_CONFIG, C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_MOTION, C.RUN_RESULT)
+# What `--no-resume` discards: the run's files, its videos and its tracker logs.
+DISCARDED_BY_NO_RESUME = (*TRAINER_FILES, C.RUN_VIDEOS, TENSORBOARD_DIR, WANDB_DIR)
 
 
 def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Path = Path("runs"), demos: Path = Path("data"),
@@ -112,8 +115,8 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
     run = _check_inputs(*inputs)
     with one_trainer(run.folder):  # from here on the folder is read and written: by this process only
         remove_cut_writes(run.folder, TRAINER_FILES)  # what a killed sitting's last atomic write left
-        if _put_back_a_discard(run.folder, "a --no-resume was stopped before the new run's first checkpoint"):
-            run = _check_inputs(*inputs)  # the folder holds the earlier run again: its checks once more
+        _put_back_a_discard(run.folder, "a --no-resume was stopped before the new run's first checkpoint")
+        run = _check_inputs(*inputs)  # again, under the lock: the folder may have changed since (done, put back)
         try:
             _train(run, Path(demos), resume, logger, progress)
         except BaseException:
@@ -137,7 +140,7 @@ def _train(run: "_Run", demos: Path, resume: bool, logger: str, progress: bool) 
 
 
 def _put_back_a_discard(folder: Path, why: str) -> bool:
-    if not run_discard.restore(folder, TRAINER_FILES):
+    if not run_discard.recover(folder, DISCARDED_BY_NO_RESUME):
         return False
     print(f"notice: {folder}: put back the run that --no-resume had set aside ({why})", file=sys.stderr, flush=True)
     return True
@@ -238,7 +241,7 @@ class _Training:
         self.model = model = build_task_policy(run.policy, spec, prof)
         dataset = make_dataset(run.policy, spec, prof, demos, model, run.demo_seed)
         if not resume:  # start over: the user asked to discard this run's progress (once its inputs are known good)
-            run_discard.set_aside(run.folder, TRAINER_FILES)  # gone at the new run's first checkpoint
+            run_discard.set_aside(run.folder, DISCARDED_BY_NO_RESUME)  # gone at the new run's first checkpoint
         model.fit_normalizer(dataset.fit_arrays())
         self.val_dataset = dataset.split_view("val")
         model.to(dev)

@@ -10,7 +10,7 @@ import pytest
 
 from mbabench import run_discard
 from mbabench.run_lock import TRAIN_LOCK
-from mbabench.train import TRAINER_FILES, train_run
+from mbabench.train import DISCARDED_BY_NO_RESUME, train_run
 
 FAST = {"training.num_epochs": "1", "eval.episodes": "1", "eval.max_steps": "8"}
 
@@ -41,11 +41,74 @@ def test_a_new_run_that_fails_before_its_first_checkpoint_gives_the_finished_run
     assert _files(folder) == finished
     monkeypatch.undo()
 
-    run_discard.set_aside(folder, TRAINER_FILES)  # as a kill after the discard, before the first checkpoint
+    run_discard.set_aside(folder, DISCARDED_BY_NO_RESUME)  # as a kill after the discard, before the first checkpoint
     assert not (folder / "result.json").exists()
     assert _train(tmp_path, toy_demos) == folder  # put back, and found finished: nothing is trained
     assert _files(folder) == finished
 
     _train(tmp_path, toy_demos, resume=False, overwrite=True)  # a new run that checkpoints: the old one goes
-    assert not list(folder.glob(f"{run_discard.PREFIX}*"))
+    assert not list(folder.glob(".discard*")) and not (folder / run_discard.RESTORING).exists()
     assert (folder / "result.json").exists()
+
+
+NAMES = ("config.json", "checkpoint.pt", "evals.parquet", "result.json", "videos")
+
+
+def _old_run(folder):
+    folder.mkdir(parents=True)
+    for name in NAMES[:-1]:
+        (folder / name).write_text(f"old {name}")
+    (folder / "videos").mkdir()
+    (folder / "videos" / "epoch0000_episode00.mp4").write_text("old video")
+    return _tree(folder)
+
+
+def _tree(folder):
+    """The run's files, outside the discard's own folders."""
+    return {str(p.relative_to(folder)): p.read_text() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.relative_to(folder).parts[0].startswith(".")}
+
+
+def _new_files(folder, checkpoint=False):
+    (folder / "config.json").write_text("new config")
+    (folder / "evals.parquet").write_text("new evals")
+    (folder / "videos").mkdir(exist_ok=True)
+    (folder / "videos" / "epoch0000_episode00.mp4").write_text("new video")
+    if checkpoint:
+        (folder / "checkpoint.pt").write_text("new checkpoint")
+
+
+@pytest.mark.parametrize("stop", ["setting-aside", "set-aside", "new-files", "restoring", "restored-all-but-the-end"])
+def test_a_kill_at_any_step_before_the_first_checkpoint_gives_the_old_run_back(tmp_path, stop):
+    folder = tmp_path / "run"
+    old = _old_run(folder)
+    if stop == "setting-aside":  # two of the files moved when the kill came
+        (folder / run_discard.DISCARDING).mkdir()
+        for name in ("checkpoint.pt", "result.json"):
+            (folder / name).rename(folder / run_discard.DISCARDING / name)
+    else:
+        run_discard.set_aside(folder, NAMES)
+        assert _tree(folder) == {}
+    if stop in ("new-files", "restoring", "restored-all-but-the-end"):
+        _new_files(folder)
+    if stop in ("restoring", "restored-all-but-the-end"):  # the put-back itself was killed part-way
+        (folder / run_discard.DISCARDED).rename(folder / run_discard.RESTORING)
+        (folder / "config.json").unlink()
+        (folder / run_discard.RESTORING / "config.json").rename(folder / "config.json")
+        if stop == "restored-all-but-the-end":
+            run_discard.recover(folder, NAMES)
+            (folder / run_discard.RESTORING).mkdir()  # as if killed before its last rmdir
+    assert run_discard.recover(folder, NAMES)
+    assert _tree(folder) == old
+    assert sorted(p.name for p in folder.iterdir()) == sorted(NAMES)  # no discard folder left
+    assert not run_discard.recover(folder, NAMES)  # nothing left to do
+
+
+def test_a_kill_after_the_first_checkpoint_keeps_the_new_run(tmp_path):
+    folder = tmp_path / "run"
+    _old_run(folder)
+    run_discard.set_aside(folder, NAMES)
+    _new_files(folder, checkpoint=True)  # killed between the checkpoint and `complete`
+    new = _tree(folder)
+    assert not run_discard.recover(folder, NAMES)
+    assert _tree(folder) == new and not (folder / run_discard.DISCARDED).exists()

@@ -89,3 +89,16 @@ def test_a_trainer_removes_the_temp_files_a_killed_one_left_and_nothing_else(tmp
         path.write_bytes(b"half a file")
     assert train() == folder  # done already: it only looks, and cleans up
     assert [p.exists() for p in cut + kept] == [False, False, True, True, True]
+
+
+def test_a_file_system_without_locks_trains_with_a_warning(tmp_path, monkeypatch, capsys):
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    with one_trainer(tmp_path / "run"):
+        (tmp_path / "run" / "config.json").write_text("{}")
+    assert "has no file locks" in capsys.readouterr().err

@@ -32,6 +32,8 @@ STOPPING_SETTINGS = ("episodes",)
 
 
 def _same_generation(a: dict, b: dict) -> bool:
+    if not isinstance(a, dict):
+        raise TypeError("settings are not a mapping")
     return ({k: v for k, v in a.items() if k not in STOPPING_SETTINGS}
             == {k: v for k, v in b.items() if k not in STOPPING_SETTINGS})
 

@@ -370,7 +370,7 @@ def load_study(name: str) -> Study:
         reuse = [reuse]
     if not isinstance(reuse, list) or not all(isinstance(x, str) and x for x in reuse):
         raise MbabenchError(f"study file {path}: 'reuse' must be a list of summary.parquet paths")
-    if raw.get("out") is not None and not (isinstance(raw["out"], str) and raw["out"]):
+    if raw.get("out") and not isinstance(raw["out"], str):  # empty or absent: the default folder
         raise MbabenchError(f"study file {path}: 'out' must be a folder path, got {raw['out']!r}")
     study = Study(name=raw["name"], path=path, description=str(raw.get("description", "")).strip(), profile=profile,
                   out=Path(raw.get("out") or Path("results") / raw["name"]), grids=tuple(grids),

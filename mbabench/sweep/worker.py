@@ -2,7 +2,8 @@
 
 The worker calls the trainer with `resume=True`, so a run interrupted at any point continues from
 its last checkpoint; a finished run returns at once. Exit codes: 0 done, 2 `MbabenchError` (one line
-on stderr, `error: ...`), 1 anything else (traceback on stderr). The executor records the outcome.
+on stderr, `error: ...`), 1 a run that failed or another process trains (`RunFailed`, one line too) and
+anything else (a traceback on stderr). The executor records the outcome.
 
 The worker calls `mbabench.train.train_run`. Only the sweep's own tests set the job's `trainer`
 ("module:function", `train_run`'s signature) to substitute a small fake trainer that can be made
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from mbabench import preemption
-from mbabench.errors import MbabenchError
+from mbabench.errors import MbabenchError, RunFailed
 
 @dataclasses.dataclass(frozen=True)
 class Job:
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         folder = run_job(job)
     except MbabenchError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
-        return 2
+        return 1 if isinstance(e, RunFailed) else 2  # as the CLI: a run that failed or is busy, or bad input
     except Exception:
         traceback.print_exc()
         sys.stderr.flush()
