@@ -193,7 +193,9 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     if not resume:
         partial.clear()
     state = partial.resume()
-    if len(state.episodes) > episodes:
+    # A generation asked for fewer episodes than are kept (or for as many, after further failed attempts)
+    # is cut back to where a run with that count would have stopped: the same store, statistics included.
+    if len(state.episodes) >= episodes and not state.cut_to(episodes) and len(state.episodes) > episodes:
         raise MbabenchError(f"{spec.id}: {partial.folder} already holds {len(state.episodes)} kept episodes, more than "
                             f"--episodes {episodes}; give --episodes {len(state.episodes)} or more, or delete that "
                             "folder to start over")
@@ -223,8 +225,7 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
                 if episode is None:
                     infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
                 if not filter_demos or suite.keep_demo(infos):  # the recorded episode decides
-                    state.episodes.append(episode)
-                    state.seeds.append(s)
+                    state.keep(episode, s)
                     kept = True
             partial.save(state, new_episode=kept)
             if kept and len(state.episodes) == 1:

@@ -47,6 +47,25 @@ class Progress:
     first_success_steps: list[int] = field(default_factory=list)
     episodes: list[dict[str, np.ndarray]] = field(default_factory=list)
     seeds: list[int] = field(default_factory=list)
+    # (attempts, successes, first-success steps counted) when each kept episode was kept: a generation
+    # asked for fewer episodes than are kept is cut back to where a run with that count stops. None: a
+    # folder from before these were recorded.
+    marks: list[tuple[int, int, int]] | None = field(default_factory=list)
+
+    def keep(self, episode: dict[str, np.ndarray], seed: int) -> None:
+        self.episodes.append(episode)
+        self.seeds.append(seed)
+        if self.marks is not None:
+            self.marks.append((self.attempts, self.successes, len(self.first_success_steps)))
+
+    def cut_to(self, n: int) -> bool:
+        """The progress of a generation that stops at its `n`-th kept episode; False where unknown (no marks)."""
+        if self.marks is None or len(self.marks) < n:
+            return False
+        self.attempts, self.successes, first = self.marks[n - 1]
+        self.first_success_steps = self.first_success_steps[:first]
+        del self.episodes[n:], self.seeds[n:], self.marks[n:]
+        return True
 
 
 def partial_path(store: Path) -> Path:
@@ -79,6 +98,10 @@ class PartialStore:
                 progress.episodes.append(self._read(i, kept["crc32"]))
                 progress.seeds.append(int(kept["seed"]))
                 self._crcs.append(kept["crc32"])
+                if "mark" in kept and progress.marks is not None:
+                    progress.marks.append(tuple(int(x) for x in kept["mark"]))
+                else:
+                    progress.marks = None
         except (MbabenchError, KeyError, TypeError, ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
             print(f"notice: {self.folder}: unreadable ({str(e)[:120]}); starting this task over", file=sys.stderr,
                   flush=True)
@@ -98,7 +121,13 @@ class PartialStore:
         write_json(self.folder / PROGRESS, {
             "settings": self.settings, "attempts": progress.attempts, "successes": progress.successes,
             "first_success_steps": progress.first_success_steps,
-            "kept": [{"seed": s, "crc32": c} for s, c in zip(progress.seeds, self._crcs)]})
+            "kept": [{"seed": s, "crc32": c, **({"mark": list(m)} if m is not None else {})}
+                     for s, c, m in zip(progress.seeds, self._crcs, self._marks(progress))]})
+
+    @staticmethod
+    def _marks(progress: Progress) -> list:
+        marks = progress.marks
+        return marks if marks is not None and len(marks) == len(progress.seeds) else [None] * len(progress.seeds)
 
     def clear(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)

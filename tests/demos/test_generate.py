@@ -93,13 +93,11 @@ def test_another_episode_count_continues_a_stopped_generation_and_a_typo_is_refu
     with pytest.raises(RuntimeError):
         gen.generate([task], episodes=3, out=out, filter_demos=False)
     monkeypatch.undo()
-    with pytest.raises(MbabenchError, match="already holds 3 kept episodes, more than --episodes 2"):
-        gen.generate([task], episodes=2, out=out, filter_demos=False)
-    gen.generate([task], episodes=3, out=out, filter_demos=False)
-    gen.generate([task], episodes=3, out=tmp_path / "clean", filter_demos=False)
+    gen.generate([task], episodes=2, out=out, filter_demos=False)  # fewer than kept: cut back to the 2nd
+    gen.generate([task], episodes=2, out=tmp_path / "clean", filter_demos=False)
 
     resumed, clean = (DemoStore(store_path(tmp_path / name, task.id)) for name in ("resumed", "clean"))
-    assert resumed.attrs == clean.attrs  # seeds and attempts: the runs of 10**12 and 3 were one generation
+    assert resumed.attrs == clean.attrs  # seeds and expert statistics: the three runs were one generation
     for k in clean.arrays:
         assert np.array_equal(resumed.arrays[k], clean.arrays[k]), k
 

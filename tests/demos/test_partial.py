@@ -19,10 +19,9 @@ def _saved(store, rng) -> Progress:
     for seed in (11, 12):
         progress.attempts += 2
         partial.save(progress, new_episode=False)  # an attempt the filter dropped
-        progress.episodes.append(_episode(rng))
-        progress.seeds.append(seed)
         progress.successes += 1
         progress.first_success_steps.append(seed)
+        progress.keep(_episode(rng), seed)
         partial.save(progress, new_episode=True)
     return progress
 
@@ -50,6 +49,22 @@ def test_another_episode_count_continues_the_same_generation(tmp_path, capsys):
     back = PartialStore(store, {**SETTINGS, "episodes": 10}).resume()
     assert (back.attempts, back.seeds, len(back.episodes)) == (saved.attempts, saved.seeds, 2)
     assert "other settings" not in capsys.readouterr().err
+    assert back.cut_to(1)  # where a generation asked for one episode stopped
+    assert (back.attempts, back.successes, back.first_success_steps, back.seeds, len(back.episodes)) == (2, 1, [11], [11], 1)
+
+
+def test_a_folder_without_marks_cannot_be_cut_back(tmp_path):
+    import json
+
+    store = tmp_path / "reach.zarr"
+    _saved(store, np.random.default_rng(0))
+    progress = partial_path(store) / PROGRESS
+    raw = json.loads(progress.read_text())
+    for kept in raw["kept"]:
+        del kept["mark"]  # as written before marks were recorded
+    progress.write_text(json.dumps(raw))
+    back = PartialStore(store, SETTINGS).resume()
+    assert len(back.episodes) == 2 and back.marks is None and not back.cut_to(1)
 
 
 @pytest.mark.parametrize("damage", ["bytes", "pickle", "progress"])
