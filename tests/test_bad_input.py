@@ -374,6 +374,9 @@ CASES = [
          "text-summary.parquet: column top5_pct"),
     Case("report-summary-short", "report --from-summary {ws}/short-summary.parquet --out {ws}/rep", "missing column.*top5_pct"),
     Case("report-summary-csv", "report --from-summary {ws}/not-parquet.parquet --out {ws}/rep", "not a readable Parquet"),
+    Case("report-run-twice", "report --results {ws}/two-studies --out {ws}/rep", r"seed 0 \(demo set 0\) is under .* twice",
+         setup=lambda ws: "" if (ws / "two-studies").exists() else
+         [_finished_run(ws / "two-studies" / study) for study in ("a", "b")] and ""),
     Case("report-summary-twice", "report --from-summary {ws}/twice-summary.parquet --out {ws}/rep", "more than once"),
     Case("report-summary-task", "report --from-summary {ws}/task-summary.parquet --out {ws}/rep",
          "task 'metaworld/nosuch' is not one of"),

@@ -164,9 +164,17 @@ def summarize(results: Path | str, profile: str | None = None):
     results = Path(results)
     if not results.is_dir():
         raise MbabenchError(f"results folder not found: {results}")
-    rows = [summarize_run(f) for f in run_folders(results)]
+    folders = run_folders(results)
+    rows = [summarize_run(f) for f in folders]
     if not rows:
         raise MbabenchError(f"no finished run (result.json) under {results}")
+    first: dict[tuple, Path] = {}
+    for folder, r in zip(folders, rows):  # e.g. --results results/ over two studies that share a run's key
+        key = (r["task"], r["policy"], r["profile"], int(r["seed"]), int(r["demo_seed"]))
+        if key in first:
+            raise MbabenchError(f"the run {' '.join(map(str, key[:3]))} seed {key[3]} (demo set {key[4]}) is under "
+                                f"{results} twice: {first[key]} and {folder}; give --results one of their folders")
+        first[key] = folder
     return _one_profile(pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS)), profile, results)
 
 
