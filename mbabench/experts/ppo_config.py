@@ -53,7 +53,8 @@ PROFILES = {
 
 # Every numeric field (tests/experts/test_settings.py checks that none is missing).
 RANGES: dict[type, dict[str, Range]] = {
-    PPOProfile: {"total_timesteps": COUNT, "n_envs": COUNT, "n_steps": COUNT,
+    # env steps may pass 2**31 at a cluster's budget: a bound of their own, so COUNT's int32 cap does not apply
+    PPOProfile: {"total_timesteps": Range(1, 2**53, integer=True), "n_envs": COUNT, "n_steps": COUNT,
                  "batch_size": Range(2, integer=True),  # SB3 normalises advantages within a minibatch
                  "n_epochs": COUNT, "learning_rate": POSITIVE, "gamma": Range(0, 1), "gae_lambda": Range(0, 1),
                  "clip_range": POSITIVE, "ent_coef": NON_NEGATIVE, "vf_coef": NON_NEGATIVE, "max_grad_norm": POSITIVE,

@@ -85,7 +85,7 @@ PROFILES = {
 
 # Every numeric field (tests/experts/test_settings.py checks that none is missing).
 RANGES: dict[type, dict[str, Range]] = {
-    VRL3Profile: {"frames": COUNT, "stage2_updates": NON_NEGATIVE_INT, "batch_size": COUNT, "replay_size": COUNT,
+    VRL3Profile: {"frames": Range(1, 2**53, integer=True), "stage2_updates": NON_NEGATIVE_INT, "batch_size": COUNT, "replay_size": COUNT,
                   "hidden_dim": COUNT, "feature_dim": COUNT, "update_every_steps": COUNT, "nstep": COUNT,
                   "discount": Range(0, 1), "lr": POSITIVE, "encoder_lr_scale": NON_NEGATIVE,
                   "critic_target_tau": Range(0, 1, low_open=True), "std": NON_NEGATIVE, "stddev_clip": NON_NEGATIVE,
