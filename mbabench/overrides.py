@@ -70,9 +70,10 @@ class Range:
     high_open: bool = False
     integer: bool = False
     even: bool = False
+    empty: bool = False  # a tuple field may have no entries (an MLP with no hidden layer)
 
     def check(self, path: str, value: Any) -> None:
-        if isinstance(value, tuple) and not value:
+        if isinstance(value, tuple) and not value and not self.empty:
             raise MbabenchError(f"{path} needs at least one entry, got none")
         for v in value if isinstance(value, tuple) else (value,):
             if v is None or isinstance(v, (bool, str)):

@@ -58,7 +58,8 @@ RANGES: dict[type, dict[str, Range]] = {
                  "batch_size": Range(2, integer=True),  # SB3 normalises advantages within a minibatch
                  "n_epochs": COUNT, "learning_rate": POSITIVE, "gamma": Range(0, 1), "gae_lambda": Range(0, 1),
                  "clip_range": POSITIVE, "ent_coef": NON_NEGATIVE, "vf_coef": NON_NEGATIVE, "max_grad_norm": POSITIVE,
-                 "net_arch": COUNT, "checkpoint_every": COUNT, "torch_threads": COUNT,
+                 "net_arch": Range(1, integer=True, empty=True),  # () = a linear policy, as SB3 allows
+                 "checkpoint_every": COUNT, "torch_threads": COUNT,
                  "warm_start_episodes": NON_NEGATIVE_INT, "warm_start_log_std": Range(-math.inf),
                  "warm_start_epochs": COUNT, "warm_start_dagger_rounds": NON_NEGATIVE_INT,
                  "warm_start_dagger_episodes": COUNT},

@@ -54,6 +54,7 @@ def test_overrides_are_parsed_and_checked_by_field():
                                          "ppo.normalize": "false"})
     assert (s.config.warm_start_dagger_rounds, s.config.net_arch, s.config.normalize) == (6, (64, 64), False)
     assert s.config.warm_start_episodes == 50  # the rest stays the cpu profile's
+    assert resolve_settings(LAPTOP, "cpu", {"ppo.net_arch": ""}).config.net_arch == ()  # a linear policy, as SB3 allows
     with pytest.raises(MbabenchError, match=r"vrl3.frames \(or --frames\): a setting of the VRL3 \(Adroit\) expert; "
                                             r"dexart/laptop trains the PPO \(DexArt\) expert, whose settings are ppo.FIELD"):
         resolve_settings(LAPTOP, "cpu", {"vrl3.frames": "10"})
