@@ -126,7 +126,9 @@ def _run(app: typer.Typer, ctrl_c: CtrlC) -> None:
         # standalone_mode=False: errors reach the handlers below, and typer *returns* the exit code of a
         # `typer.Exit` (sweep's failed runs) and of a Ctrl-C inside a verb (130) instead of exiting.
         code = app(standalone_mode=False)
-    except (typer.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt) as e:
+        if isinstance(e.__cause__, EOFError) and not ctrl_c.seen:  # click makes any EOFError an Abort: a cut file
+            _error(f"a file ended before its data did (empty or cut short): {e.__cause__ or 'EOFError'}", EXIT_BAD_INPUT)
         _interrupted(ctrl_c.hint)
     except Exception as e:
         if ctrl_c.seen:  # raised by the interrupt itself: an extension module whose import it cut short says ImportError

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mbabench.errors import MbabenchError
+from mbabench.overrides import COUNT
 from mbabench.tasks import TaskSpec
 
 EPISODE_COLUMNS = {"task": "string", "expert": "string", "episode": "int64", "seed": "int64", "success": "float64",
@@ -58,6 +59,7 @@ def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: 
 
     if episodes <= 0:
         raise MbabenchError(f"--episodes must be positive, got {episodes}")
+    COUNT.check("--episodes", episodes)  # at most an int32's worth, as every count
     episode_seed(seed, spec.id, 0)  # a bad --seed fails before the expert and the env are built
     kind, agent = resolve_expert(spec, expert)
     suite = importlib.import_module(f"mbabench.suites.{spec.suite}")

@@ -98,6 +98,8 @@ def workspace(tmp_path_factory) -> Path:
     (ws / "studies" / "extra.yaml").write_text("name: extra\nprofile: smoke\nout: r\ngrids: []\ncolour: blue\n")
     (ws / "studies" / "badlr.yaml").write_text("name: badlr\nprofile: smoke\nout: r\noverrides: {training.lr: .nan}\n"
                                                f"grids: [{{tasks: [{TASK}], policies: [dp3], seeds: [0]}}]\n")
+    (ws / "studies" / "twice.yaml").write_text(f"name: twice\nprofile: smoke\nprofile: paper\n"
+                                               f"grids: [{{tasks: [{TASK}], policies: [dp3], seeds: [0]}}]\n")
     (ws / "studies" / "outint.yaml").write_text("name: outint\nprofile: smoke\nout: 5\n"
                                                 f"grids: [{{tasks: [{TASK}], policies: [dp3], seeds: [0]}}]\n")
     return ws
@@ -352,6 +354,7 @@ CASES = [
     Case("sweep-study-binary", "sweep --study {ws}/studies/binary.yaml --dry-run", "is not text"),
     Case("sweep-study-yaml", "sweep --study {ws}/studies/broken.yaml --dry-run", "broken.yaml"),
     Case("sweep-study-key", "sweep --study {ws}/studies/extra.yaml --dry-run", "colour"),
+    Case("sweep-study-twice", "sweep --study {ws}/studies/twice.yaml --dry-run", r"not valid YAML \(line 3\): key 'profile' given twice"),
     Case("sweep-study-out", "sweep --study {ws}/studies/outint.yaml --dry-run", "'out' must be a folder path, got 5"),
     Case("sweep-cpus-nan", f"sweep --tasks {TASK} --executor slurm --cpus-per-run nan --dry-run",
          "--cpus-per-run must be a positive number, got nan"),

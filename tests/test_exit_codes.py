@@ -156,6 +156,17 @@ def test_ctrl_c_is_130_with_what_to_do_next(verb, tmp_path, monkeypatch, capsys)
     assert (RESUME_HINT in err) == (verb in cli.RESUMABLE)
 
 
+def test_a_file_that_ends_too_soon_is_bad_input_not_an_interrupt(tmp_path, monkeypatch, capsys):
+    """click turns any EOFError into the Abort a Ctrl-C raises; a cut or empty file must not read as 130."""
+
+    def cut_file(*a, **k):
+        raise EOFError("No data left in file")
+
+    monkeypatch.setattr("mbabench.tasks.select_tasks", cut_file)
+    code, err = run_main(monkeypatch, capsys, "tasks")
+    assert_one_line_error(code, err, "a file ended before its data did (empty or cut short): No data left in file")
+
+
 @pytest.mark.parametrize("verb", DONE)
 def test_finished_work_is_0(verb, tmp_path, monkeypatch, capsys, toy_demos, toy_env):
     monkeypatch.chdir(tmp_path)

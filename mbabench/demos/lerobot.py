@@ -50,6 +50,7 @@ VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.m
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
 # What each policy reads besides action and state (the import refuses a dataset without it).
 NEEDS = {"dp": (VIDEO_KEY,), "dp3": ("observation.point_cloud",), "mba": ("observation.object_pose",)}
+MAX_FPS = 1000  # frames per second of the exported videos; ffmpeg's encoder fails far above it
 
 
 def feature_name(zarr_key: str) -> str:
@@ -182,8 +183,8 @@ def export_store(store_path: Path | str, out: Path | str, task_id: str, fps: int
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    if fps < 1:
-        raise MbabenchError(f"--fps must be a positive integer, got {fps}")
+    if not 1 <= fps <= MAX_FPS:
+        raise MbabenchError(f"--fps must be an integer from 1 to {MAX_FPS}, got {fps}")
     store = DemoStore(store_path)
     out = Path(out)
     with atomic_path(out, folder=True) as tmp:

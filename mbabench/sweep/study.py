@@ -311,13 +311,35 @@ def _label(raw, where: str) -> str:
     return raw.strip()
 
 
+def _load_yaml(text: str):
+    """`yaml.safe_load`, except that a key given twice in one mapping is an error: YAML keeps the last
+    one silently, so a study with `profile: smoke` and later `profile: paper` would plan paper runs."""
+    import yaml
+
+    class UniqueKeys(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    duplicate = key in seen
+                    seen.add(key)
+                except TypeError:  # an unhashable key: SafeLoader's own error says so
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(None, None, f"key {key!r} given twice", key_node.start_mark)
+            return super().construct_mapping(node, deep)
+
+    return yaml.load(text, Loader=UniqueKeys)
+
+
 def load_study(name: str) -> Study:
     """Read and check a study file; every problem is one line naming the file."""
     import yaml
 
     path = find_study(name)
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = _load_yaml(path.read_text())
     except UnicodeDecodeError:
         raise MbabenchError(f"study file {path} is not text (UTF-8 YAML)") from None
     except yaml.YAMLError as e:

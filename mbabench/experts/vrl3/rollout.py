@@ -65,7 +65,7 @@ def load_demo_paths(path: Path, spec: TaskSpec) -> list[dict]:
     extra = {"hammer": "board_pos", "door": "door_body_pos", "pen": "desired_orien"}[spec.name]
     try:
         data = np.load(path, allow_pickle=False)  # an object array (a pickle) is refused, never unpickled
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, EOFError) as e:  # EOFError: an empty or cut file
         raise MbabenchError(f"{path}: not a readable .npz of demos ({e})") from None
     paths, k = [], 0
     while f"actions_{k}" in data:
