@@ -348,9 +348,19 @@ def import_dataset(root: Path | str, task_id: str, out: Path | str, policies: li
     spec = get_task(task_id)
     needed_features(policies)  # an unknown policy name is refused before the dataset is read
     info = read_info(root)
+    ours = info.get("mbabench")
+    if ours is not None and not isinstance(ours, dict):
+        raise MbabenchError(f"{root}: meta/info.json's `mbabench` section is not a mapping")
+    declared = (ours or {}).get("task")
+    if declared is not None and declared != task_id:  # an export names its task; a foreign dataset takes --task
+        raise MbabenchError(f"{root}: holds demos of {declared}, not {task_id} (give --task {declared})")
     check_features(root, info["features"], policies)
     keep = tuple(k for k in info["features"] if zarr_key(k) is not None)
-    _, episodes, tasks = read_dataset(root, wanted=keep)
+    try:  # a file-format reader: a damaged field shows as any of these, deep in numpy or pyarrow
+        _, episodes, tasks = read_dataset(root, wanted=keep)
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError) as e:
+        raise MbabenchError(f"{root}: a damaged or unsupported LeRobot dataset ({type(e).__name__}: "
+                            f"{str(e).splitlines()[0] if str(e) else ''})") from None
     if not episodes:
         raise MbabenchError(f"{root}: the dataset has no episodes")
     store_eps = []
@@ -360,8 +370,9 @@ def import_dataset(root: Path | str, task_id: str, out: Path | str, policies: li
         if "img" in arrays:
             arrays["img"] = arrays["img"].astype(np.uint8)
         store_eps.append({k: (v if k == "img" else v.astype(np.float32)) for k, v in arrays.items()})
+    source = (ours or {}).get("source_attrs") or {}
     attrs = {"task": task_id, "imported_from": f"LeRobotDataset {info['codebase_version']}",
-             "lerobot_tasks": tasks, **{k: v for k, v in (info.get("mbabench", {}).get("source_attrs") or {}).items()
+             "lerobot_tasks": tasks, **{k: v for k, v in (source.items() if isinstance(source, dict) else ())
                                         if k not in ("task", "num_episodes", "num_steps")}}
     return write_store(store_path(out, task_id), store_eps, attrs)
 

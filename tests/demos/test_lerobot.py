@@ -117,12 +117,43 @@ def test_import_refuses_other_layouts_and_shapes(tmp_path):
     with pytest.raises(MbabenchError, match="not a LeRobotDataset"):
         L.import_dataset(tmp_path, TASK, tmp_path / "imported", ["dp3"])
     out = L.export_store(smooth_store(tmp_path / "data"), tmp_path / "lr", TASK)
+    with pytest.raises(MbabenchError, match="holds demos of metaworld/drawer-open, not adroit/door"):
+        L.import_dataset(out, "adroit/door", tmp_path / "imported", ["dp3"])  # an export keeps its task
+    info = json.loads((out / "meta" / "info.json").read_text())
+    (out / "meta" / "info.json").write_text(json.dumps(info | {"mbabench": {}}))  # a dataset of another origin
     with pytest.raises(MbabenchError, match=r"action has shape \(4,\), adroit/door needs \(28,\)"):
         L.import_dataset(out, "adroit/door", tmp_path / "imported", ["dp3"])
-    info = json.loads((out / "meta" / "info.json").read_text())
     (out / "meta" / "info.json").write_text(json.dumps(info | {"codebase_version": "v2.1"}))
     with pytest.raises(MbabenchError, match="LeRobotDataset v2.1; this reader reads v3.x"):
         L.import_dataset(out, TASK, tmp_path / "imported", ["dp3"])
+
+
+@pytest.mark.parametrize("damage", ["feature-not-a-mapping", "shape", "no-shape", "no-fps", "fps-text", "no-video-path",
+                                    "section-a-list"])
+def test_a_damaged_dataset_is_refused_in_one_line(tmp_path, damage):
+    out = L.export_store(smooth_store(tmp_path / "data"), tmp_path / "lr", TASK)
+    path = out / "meta" / "info.json"
+    info = json.loads(path.read_text())
+    features = info["features"]
+    if damage == "feature-not-a-mapping":
+        features["action"] = 5
+    elif damage == "shape":
+        features["action"]["shape"] = [7]
+    elif damage == "no-shape":
+        del features["action"]["shape"]
+    elif damage == "no-fps":
+        del info["fps"]
+    elif damage == "fps-text":
+        info["fps"] = "ten"
+    elif damage == "no-video-path":
+        del info["video_path"]
+    else:
+        info["mbabench"] = [1, 2]
+    path.write_text(json.dumps(info))
+    with pytest.raises(MbabenchError) as e:
+        L.import_dataset(out, TASK, tmp_path / "imported", ["dp3", "dp"])
+    assert "\n" not in str(e.value) and str(out) in str(e.value)
+    assert not (tmp_path / "imported").exists()
 
 
 def test_an_export_that_fails_leaves_nothing_half_written(tmp_path, monkeypatch):
