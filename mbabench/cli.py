@@ -134,6 +134,8 @@ def train_expert_cmd(
     device: str = typer.Option("auto", help="auto (VRL3: a GPU if any; PPO: the CPU), cpu or cuda[:k]"),
     resume: bool = typer.Option(True, help="continue from the latest checkpoint if one exists (with the settings it "
                                            "was trained with, but for the budget and evaluation periods)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="with --no-resume: discard a trained expert's checkpoint "
+                                   "(refused without it) and train it again"),
     encoder: Optional[Path] = typer.Option(None, help="VRL3: pretrained encoder weights (stage 1), = --set "
                                            "vrl3.encoder_weights=PATH; default from scratch"),
     demos: Optional[Path] = typer.Option(None, help="VRL3: demos for the offline stage 2 and the replay buffer: a demo "
@@ -164,7 +166,8 @@ def train_expert_cmd(
         from mbabench.demos.store import episode_actions
 
         demos = episode_actions(demos, spec.id)
-    ckpt = train_expert(spec, out=out, profile=profile, overrides=overrides, device=device, resume=resume, demos=demos)
+    ckpt = train_expert(spec, out=out, profile=profile, overrides=overrides, device=device, resume=resume, demos=demos,
+                        overwrite=overwrite)
     console.print(f"expert checkpoint: {ckpt}")
 
 

@@ -57,6 +57,14 @@ def _store(data: Path, nan_action: bool = False) -> None:
     write_store(store_path(data, TASK), episodes, {"task": TASK})
 
 
+def _trained_expert(ws: Path) -> str:
+    """A DexArt expert folder as `train-expert` leaves it (its bytes are never loaded here)."""
+    folder = ws / "experts" / "dexart" / "laptop"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "ppo_policy.pt").write_bytes(b"hours of PPO")
+    return ""
+
+
 def _store_as(ws: Path, task: str) -> str:
     """A demo folder whose store for `task` holds another task's demos (copied under the wrong name)."""
     import shutil
@@ -240,6 +248,10 @@ CASES = [
          "unknown policy 'dp5'; valid: dp, dp_mba, dp3, dp3_mba"),
     Case("exp-format", "export-demos --tasks metaworld/reach --format hdf5 --out {ws}/lr", "unknown --format 'hdf5'"),
     Case("texp-metaworld", "train-expert --task metaworld/reach", "metaworld/reach"),
+    Case("texp-no-resume-trained", "train-expert --task dexart/laptop --profile smoke --no-resume --out {ws}/experts",
+         r"experts/dexart/laptop holds a trained expert \(ppo_policy.pt\); --no-resume keeps it: add --overwrite",
+         setup=lambda ws: _trained_expert(ws)),
+    Case("texp-overwrite-alone", "train-expert --task dexart/laptop --overwrite --out {ws}/experts", "--overwrite .*--no-resume"),
     Case("texp-vrl3-timesteps", "train-expert --task adroit/door --timesteps 10",
          r"ppo.total_timesteps \(or --timesteps\): a setting of the PPO \(DexArt\) expert; adroit/door trains the VRL3"),
     Case("texp-ppo-frames", "train-expert --task dexart/laptop --frames 10", r"vrl3.frames \(or --frames\): a setting of the VRL3"),

@@ -107,15 +107,25 @@ def load_expert(spec: TaskSpec, checkpoint: Path | str | None = None) -> Expert:
 
 
 def train_expert(spec: TaskSpec, out: Path | str = DEFAULT_EXPERT_DIR, profile: str = "cpu",
-                 overrides: dict | None = None, device: str = "auto", resume: bool = True, **inputs) -> Path:
+                 overrides: dict | None = None, device: str = "auto", resume: bool = True, overwrite: bool = False,
+                 **inputs) -> Path:
     """Train a learned expert with `profile`'s settings and the `--set` `overrides` over them (`ppo.*` or
     `vrl3.*`, `mbabench.experts.settings`), all checked before anything is written; `inputs` are what
-    an expert takes besides its settings (VRL3: demos; both: seed, console), passed on only when set."""
+    an expert takes besides its settings (VRL3: demos; both: seed, console), passed on only when set.
+
+    `resume=False` starts over; over a trained expert's checkpoint (hours of training, and the source of
+    the demos) only with `overwrite` as well, as `train` treats a finished run."""
     import inspect
 
     from mbabench.experts.settings import resolve_settings
 
+    if overwrite and resume:
+        raise MbabenchError("--overwrite discards a trained expert to train it again: give it with --no-resume")
     settings = resolve_settings(spec, profile, overrides)  # a scripted expert is refused here
+    trained = expert_dir(out, spec) / LEARNED.get(spec.expert, "")
+    if not resume and not overwrite and trained.is_file():
+        raise MbabenchError(f"{trained.parent} holds a trained expert ({trained.name}); --no-resume keeps it: add "
+                            "--overwrite to discard it and train again, or give another --out")
     module = _module(spec)
     inputs = {k: v for k, v in inputs.items() if v is not None}
     unknown = [k for k in inputs if k not in inspect.signature(module.train).parameters]

@@ -242,7 +242,7 @@ def _restore_model(model, state: dict, path: Path) -> None:
         model.policy.optimizer.load_state_dict(state["optimizer"])
     except (KeyError, RuntimeError, ValueError, TypeError) as e:
         raise MbabenchError(f"{path}: its weights do not fit the PPO model ({type(e).__name__}); "
-                            "--no-resume starts over") from None
+                            "--no-resume --overwrite starts over") from None
     model.num_timesteps, model._n_updates = int(state["num_timesteps"]), int(state["n_updates"])
 
 

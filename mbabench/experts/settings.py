@@ -99,7 +99,7 @@ def refuse_other_settings(checkpoint: Path, stored: dict, settings: ExpertSettin
                if k in stored and k not in free and stored[k] != asked[k]]
     if changed:
         raise MbabenchError(f"{checkpoint} was trained with other settings ({'; '.join(changed)}); resume with the "
-                            f"settings it was trained with (its folder's {RECORD}) or start over with --no-resume")
+                            f"settings it was trained with (its folder's {RECORD}) or start over with --no-resume --overwrite")
 
 
 # `train-expert`'s shorthand flags and the `--set` field each stands for.

@@ -135,7 +135,7 @@ def test_the_settings_are_recorded_and_a_resume_under_other_settings_is_refused(
                          "--set", "ppo.learning_rate=0.001")
     assert_one_line_error(code, err, f"{folder / ppo.CHECKPOINT} was trained with other settings "
                                      "(ppo.learning_rate: 0.0003 -> 0.001); resume with the settings it was trained "
-                                     f"with (its folder's {RECORD}) or start over with --no-resume")
+                                     f"with (its folder's {RECORD}) or start over with --no-resume --overwrite")
     code, err = run_main(monkeypatch, capsys, *base, "--timesteps", "256")  # net_arch left out: other settings too
     assert_one_line_error(code, err, "(ppo.net_arch: [16, 16] -> [32, 32])")
     assert _tree(tmp_path) == before
