@@ -64,15 +64,29 @@ def parse_slurm_args(items: list[str] | None) -> dict[str, str]:
         key = key.strip().lstrip("-").replace("-", "_")  # submitit writes `exclusive_user` as --exclusive-user
         if not eq or not key:
             raise MbabenchError(f"--slurm-arg wants key=value (an sbatch option, e.g. qos=high), got {item!r}")
+        if key in OWN_SBATCH_OPTIONS:  # submitit would let it win over the job settings the sweep relies on
+            raise MbabenchError(f"--slurm-arg {key.replace('_', '-')}=... is set by mbabench itself: "
+                                f"{OWN_SBATCH_OPTIONS[key]}")
         out[key] = value.strip()
     return out
+
+
+# sbatch options the executor sets, and what sets them instead of --slurm-arg.
+OWN_SBATCH_OPTIONS = {
+    "time": "give --slurm-time", "partition": "give --slurm-partition", "account": "give --slurm-account",
+    "cpus_per_task": "give --cpus-per-run", "gpus_per_node": "give --gpus-per-run", "gres": "give --gpus-per-run",
+    "signal": "the warning before the time limit, which checkpoints the run", "array": "one job array per sweep",
+    "output": "the job logs under the results folder", "error": "the job logs under the results folder",
+    "job_name": "the job name", "ntasks_per_node": "one task per job",
+}
 
 
 def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> None:
     if options.cluster not in CLUSTERS:
         raise MbabenchError(f"unknown --slurm-cluster {options.cluster!r}; valid: {', '.join(CLUSTERS)}")
-    if options.time_min < 1:
-        raise MbabenchError(f"--slurm-time must be at least 1 minute, got {options.time_min}")
+    if options.time_min * 60 < options.signal_delay_s + 60:  # the warning must leave the job time to train
+        raise MbabenchError(f"--slurm-time must be at least {options.signal_delay_s // 60 + 1} minutes (Slurm warns each "
+                            f"job {options.signal_delay_s} s before its end, to checkpoint), got {options.time_min}")
     if options.array_parallelism is not None and options.array_parallelism < 1:
         raise MbabenchError(f"--workers must be at least 1, got {options.array_parallelism}")
     if gpus_per_run is not None and gpus_per_run not in (0, 1):

@@ -123,7 +123,10 @@ def test_a_killed_sweep_and_its_jobs_resume_from_the_checkpoint_when_run_again(t
     (["--slurm-arg", "qos"], "--slurm-arg wants key=value"),
     (["--gpus-per-run", "0.5"], "a whole GPU or none"),
     (["--slurm-cluster", "moon"], "unknown --slurm-cluster 'moon'"),
-    (["--slurm-time", "0"], "--slurm-time must be at least 1 minute"),
+    (["--slurm-time", "0"], "--slurm-time must be at least 3 minutes"),
+    (["--slurm-time", "2"], "Slurm warns each job 120 s before its end"),
+    (["--slurm-arg", "time=5"], "--slurm-arg time=... is set by mbabench itself: give --slurm-time"),
+    (["--slurm-arg", "--job-name=x"], "--slurm-arg job-name=... is set by mbabench itself"),
 ])
 def test_bad_slurm_options_are_one_line_errors(monkeypatch, capsys, tmp_path, args, message):
     from mbabench import cli
