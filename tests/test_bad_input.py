@@ -236,6 +236,8 @@ CASES = [
     Case("gen-episodes-text", "generate-demos --tasks metaworld/reach --episodes many", "Invalid value for '--episodes'"),
     Case("gen-workers", "generate-demos --tasks metaworld/reach --workers 0", "--workers must be positive"),
     Case("gen-seed", "generate-demos --tasks metaworld/reach --seed -1", "seed"),
+    Case("gen-seed-huge", "generate-demos --tasks metaworld/reach --seed 99999999999999999999",
+         "--seed must be between 0 and 2147483647"),
     Case("gen-dexart-expert", "generate-demos --tasks dexart/laptop --dexart-expert magic", "magic"),
     Case("gen-expert", "generate-demos --tasks metaworld/reach --expert nosuch_kind", "nosuch_kind"),
     Case("gen-out-file", "generate-demos --tasks metaworld/reach --out {ws}/a-file", "a-file is a file"),
@@ -244,6 +246,8 @@ CASES = [
     # train-expert
     Case("imp-format", "import-demos --from {ws} --task metaworld/reach --format hdf5", "unknown --format 'hdf5'"),
     Case("imp-policies-empty", "import-demos --from {ws} --task metaworld/reach --policies ,", "empty list ','"),
+    Case("imp-policies-trailing", "import-demos --from {ws}/data --task metaworld/reach --policies dp3_ --out {ws}/imp",
+         "unknown policy 'dp3_'"),
     Case("imp-policies-unknown", "import-demos --from {ws} --task metaworld/reach --policies dp3,dp5",
          "unknown policy 'dp5'; valid: dp, dp_mba, dp3, dp3_mba"),
     Case("exp-format", "export-demos --tasks metaworld/reach --format hdf5 --out {ws}/lr", "unknown --format 'hdf5'"),

@@ -64,7 +64,7 @@ def test_negative_seed_is_a_one_line_error_before_anything_is_built():
     for args in (["eval-expert", "--task", "dexart/laptop", "--expert", "dexart_scripted", "--seed", "-1"],
                  ["generate-demos", "--tasks", "adroit/door", "--seed", "-1", "--out", "unused"]):
         res = runner.invoke(app, args)
-        assert isinstance(res.exception, MbabenchError) and str(res.exception) == "--seed must be >= 0, got -1"
+        assert isinstance(res.exception, MbabenchError) and str(res.exception) == "--seed must be between 0 and 2147483647, got -1"
 
 
 def test_dp3_rule_scores_a_last_step_success_half_on_adroit(monkeypatch):

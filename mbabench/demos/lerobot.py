@@ -312,9 +312,9 @@ def needed_features(policies: list[str]) -> list[str]:
     """The features a store must carry for `policies` (dp, dp3, dp_mba, dp3_mba)."""
     need = ["action", "observation.state"]
     for policy in policies:
-        base, _, mba = policy.partition("_")
-        if base not in ("dp", "dp3") or mba not in ("", "mba"):
+        if policy not in ("dp", "dp_mba", "dp3", "dp3_mba"):
             raise MbabenchError(f"unknown policy {policy!r}; valid: dp, dp_mba, dp3, dp3_mba")
+        base, _, mba = policy.partition("_")
         need += [*NEEDS.get(base, ()), *(NEEDS["mba"] if mba else ())]
     return list(dict.fromkeys(need))
 

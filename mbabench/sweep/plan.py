@@ -47,8 +47,7 @@ def parse_policies(value: str | None) -> list[str]:
     from mbabench.policies import policy_name
 
     names = split_commas(value) or ["all"]
-    if names == ["all"]:
-        return list(POLICIES)
+    names = [p for n in names for p in (POLICIES if n == "all" else [n])]  # `all,flow`: the built-ins and a plug-in
     return list(dict.fromkeys(policy_name(n) for n in names))
 
 

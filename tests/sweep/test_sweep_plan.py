@@ -20,6 +20,7 @@ def test_grid_expands_in_stable_order_with_key_named_folders(tmp_path):
 
 def test_filters_combine():
     assert len(make_plan(suite="all", policies="all", seeds="0,1,2")) == 57 * 4 * 3  # the paper's 684 runs
+    assert [k.policy for k in make_plan(tasks="metaworld/reach", policies="dp3,all", seeds="0").runs] == ["dp3", "dp", "dp_mba", "dp3_mba"]
     assert len(make_plan(suite="adroit,dexart", policies="dp", seeds="0")) == 7
     plan = make_plan(tasks="metaworld/reach,adroit/door", group="adroit", policies="dp_mba", seeds="3")
     assert plan.runs == (RunKey("adroit/door", "dp_mba", "smoke", 3),)
