@@ -41,8 +41,10 @@ class VRL3Expert:
 def load_expert(spec: TaskSpec, checkpoint: Path | None = None) -> VRL3Expert:
     path = _checkpoint_path(spec, checkpoint)
     ckpt = torch_load(path)
-    if ckpt.get("task") != spec.id:
-        raise MbabenchError(f"{path} is a VRL3 checkpoint of {ckpt.get('task')}, not {spec.id}")
+    if not isinstance(ckpt, dict) or "task" not in ckpt:  # e.g. a PPO policy's state dicts
+        raise MbabenchError(f"{path} is not a VRL3 checkpoint (no task recorded in it)")
+    if ckpt["task"] != spec.id:
+        raise MbabenchError(f"{path} is a VRL3 checkpoint of {ckpt['task']}, not {spec.id}")
     fields = {f.name for f in dataclasses.fields(VRL3Profile)}
     prof = VRL3Profile(**{k: v for k, v in ckpt["profile"].items() if k in fields})
     agent = VRL3Agent(spec.action_dim, spec.agent_pos_dim, prof, "cpu")
