@@ -17,6 +17,7 @@ import fcntl
 import os
 import socket
 import sys
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -62,7 +63,7 @@ def _lock(folder: Path) -> tuple[int, bool]:
         except FileNotFoundError:  # the folder went between the mkdir and the open
             continue
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _flock_retrying(fd)
         except OSError as e:
             if e.errno in (errno.EAGAIN, errno.EACCES):
                 holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "a process that did not say which"
@@ -82,3 +83,35 @@ def _lock(folder: Path) -> tuple[int, bool]:
         if same:
             return fd, True
         os.close(fd)  # locked a file that was unlinked after we opened it: lock the one there now
+
+
+def _flock_retrying(fd: int, tries: int = 5, wait_s: float = 0.1) -> None:
+    """flock, tried a few times: a sweep's `held` probe takes the lock for an instant, and a trainer that
+    starts then must not take the probe for another trainer."""
+    for attempt in range(tries):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except OSError as e:
+            if e.errno not in (errno.EAGAIN, errno.EACCES) or attempt == tries - 1:
+                raise
+            time.sleep(wait_s)
+
+
+def held(folder: Path | str) -> bool:
+    """Does a live process train the run in `folder` (hold its lock)? The sweep asks before it judges a
+    run whose heartbeat stopped dead: a storage stall delays heartbeats, not the lock. False where there
+    is no lock file, or the file system has no locks."""
+    try:
+        fd = os.open(Path(folder) / TRAIN_LOCK, os.O_RDWR)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        return e.errno in (errno.EAGAIN, errno.EACCES)
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)

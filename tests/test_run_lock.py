@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import signal
 import subprocess
 import sys
@@ -102,3 +103,28 @@ def test_a_file_system_without_locks_trains_with_a_warning(tmp_path, monkeypatch
     with one_trainer(tmp_path / "run"):
         (tmp_path / "run" / "config.json").write_text("{}")
     assert "has no file locks" in capsys.readouterr().err
+
+
+def test_a_sweep_never_takes_over_a_run_whose_trainer_holds_the_lock(tmp_path):
+    """A heartbeat that stopped (a storage stall, another host's clock) does not make a run stale while a
+    process still holds its trainer lock; once that process is gone, it does."""
+    import dataclasses
+
+    from mbabench.sweep import state as S
+    from mbabench.sweep.state import RunState, write_state
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    long_ago = 1.0  # a heartbeat from 1970: dead by every clock
+    write_state(folder, dataclasses.replace(RunState(), status="running", pid=4242, host="another-node",
+                                            started_at=long_ago, heartbeat=long_ago))
+    os.utime(folder / S.STATE_FILE, (long_ago, long_ago))  # and by the storage's clock, written long ago
+    assert S.read_state(folder).stale  # no lock held: stale, as before
+    holder = _holder(folder)
+    try:
+        state = S.read_state(folder)
+        assert state.status == "running" and not state.stale
+    finally:
+        holder.kill()
+        holder.wait()
+    assert S.read_state(folder).stale

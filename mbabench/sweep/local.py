@@ -25,6 +25,7 @@ from rich.table import Table
 from rich.text import Text
 
 from mbabench.results import RunKey
+from mbabench.run_lock import held
 from mbabench.sweep import state as S
 from mbabench.sweep.plan import Plan
 from mbabench.sweep.worker import Job
@@ -133,7 +134,7 @@ class LocalExecutor:
         folder = self.plan.folder(key)
         with S.claim_lock(folder):
             st = S.read_state(folder)
-            if st.status in ("done", "running"):
+            if st.status in ("done", "running") or held(folder):  # held: trained by a process no claim names
                 return None
             log = folder / S.WORKER_LOG
             env = dict(os.environ)

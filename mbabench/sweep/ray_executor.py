@@ -21,6 +21,7 @@ from rich.markup import escape
 
 from mbabench.errors import MbabenchError
 from mbabench.results import RunKey
+from mbabench.run_lock import held
 from mbabench.sweep import state as S
 from mbabench.sweep.local import PACKAGE_ROOT, SweepOutcome, _die_with_parent, job_for
 from mbabench.sweep.plan import Plan
@@ -58,8 +59,8 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None,
     folder = RunKey(job.task, job.policy, job.profile, job.seed, job.demo_seed).folder(job.out)
     with S.claim_lock(folder):
         st = S.read_state(folder)
-        if st.status in ("done", "running"):
-            return st.status, ""
+        if st.status in ("done", "running") or held(folder):  # held: trained by a process no claim names
+            return ("running" if st.status != "done" else "done"), ""
         attempt = S.mark_running(folder, os.getpid(), token=token)
     # From here on every way out records this attempt's end: a pooled Ray worker outlives it, so a
     # "running" left behind under its pid would block the run on this node until the worker exits.

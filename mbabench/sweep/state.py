@@ -6,7 +6,8 @@ the results and a cluster of machines sharing one results folder sees the same p
 Truth order, which makes a kill -9 at any moment harmless:
   1. `result.json` exists            -> done (the trainer writes it last and atomically), whatever the state file says;
   2. state "running" and its owner is alive -> running (another sweep or worker has it: leave it alone);
-  3. state "running" and its owner is gone   -> stale: resumable, counted as an interrupted attempt;
+  3. state "running" and its owner is gone, and no process holds the run's trainer lock
+     (`mbabench.run_lock`)       -> stale: resumable, counted as an interrupted attempt;
   4. otherwise the recorded status (pending, or failed with its error text).
 Owner liveness: on the same machine (hostname, boot and pid namespace all ours) the pid is checked,
 with its start time (a new process that got the same pid does not keep a dead claim alive);
@@ -37,6 +38,7 @@ from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.io import read_json, write_json
 from mbabench.results import is_done
+from mbabench.run_lock import held
 
 STATE_FILE = "sweep_state.json"
 LOCK_FILE = ".sweep.lock"  # flock held while an executor checks and claims a run
@@ -170,7 +172,8 @@ def read_state(folder: Path | str) -> RunState:
     state = _recorded(folder) or RunState()
     if is_done(folder):
         state.status = "done"
-    elif state.status == "running" and not owner_alive(state, age=None if _same_machine(state) else storage_age(path)):
+    elif state.status == "running" and not owner_alive(state, age=None if _same_machine(state) else storage_age(path)) \
+            and not held(folder):  # a trainer still holds the run's lock: its heartbeat is late, it is not dead
         state.status, state.stale = "pending", True
     elif state.status == "done":
         # A state file says done but result.json is gone (deleted by hand): run it again.
