@@ -252,6 +252,8 @@ CASES = [
          "unknown policy 'dp5'; valid: dp, dp_mba, dp3, dp3_mba"),
     Case("exp-format", "export-demos --tasks metaworld/reach --format hdf5 --out {ws}/lr", "unknown --format 'hdf5'"),
     Case("texp-metaworld", "train-expert --task metaworld/reach", "metaworld/reach"),
+    Case("texp-demos-empty", "train-expert --task adroit/door --profile smoke --demos {ws}/empty.npz --out {ws}/experts-e",
+         "empty.npz: not a readable .npz of demos", setup=lambda ws: (ws / "empty.npz").write_bytes(b"") or ""),
     Case("texp-no-resume-trained", "train-expert --task dexart/laptop --profile smoke --no-resume --out {ws}/experts",
          r"experts/dexart/laptop holds a trained expert \(ppo_policy.pt\); --no-resume keeps it: add --overwrite",
          setup=lambda ws: _trained_expert(ws)),

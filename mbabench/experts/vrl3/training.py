@@ -25,7 +25,7 @@ from mbabench.experts.settings import ExpertSettings, record_settings, refuse_ot
 from mbabench.experts.vrl3.agent import VRL3Agent
 from mbabench.experts.vrl3.config import CHECKPOINT, LOG, SUCCESS_SUBSTEPS, VRL3Profile
 from mbabench.experts.vrl3.replay import ReplayBuffer
-from mbabench.experts.vrl3.rollout import _make_env, _pixels, demo_episodes, evaluate
+from mbabench.experts.vrl3.rollout import _make_env, _pixels, demo_episodes, evaluate, load_demo_paths
 from mbabench.io import append_parquet, atomic_path, ensure_dir, torch_load, torch_save
 from mbabench.tasks import TaskSpec
 
@@ -51,6 +51,8 @@ def train(spec: TaskSpec, out: Path, settings: ExpertSettings, device: str = "au
         raise MbabenchError(f"encoder weights not found: {prof.encoder_weights}")
     if isinstance(demos, (str, Path)) and not Path(demos).exists():
         raise MbabenchError(f"demos not found: {demos}")
+    if isinstance(demos, (str, Path)):
+        load_demo_paths(Path(demos), spec)  # a damaged or empty file is refused before the folder is written
     out = ensure_dir(out)
     torch.manual_seed(seed)
     run = _Run(spec, prof, out, VRL3Agent(spec.action_dim, spec.agent_pos_dim, prof, dev), np.random.default_rng(seed))
