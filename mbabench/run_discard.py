@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from pathlib import Path
 
 from mbabench import constants as C
@@ -43,8 +44,16 @@ def set_aside(folder: Path, names) -> None:
 def complete(folder: Path) -> None:
     """The new run has checkpointed: what was set aside goes."""
     if (folder / DISCARDED).exists():
+        _remove_gone(folder)  # an earlier one that could not all go (a file held open on NFS) must not block this
         os.replace(folder / DISCARDED, folder / GONE)
-    shutil.rmtree(folder / GONE, ignore_errors=True)
+    _remove_gone(folder)
+
+
+def _remove_gone(folder: Path) -> None:
+    gone = folder / GONE
+    shutil.rmtree(gone, ignore_errors=True)
+    if gone.exists():  # still there: out of the way under a name of its own, for later
+        os.replace(gone, folder / f"{GONE}.{os.getpid()}.{time.monotonic_ns()}")
 
 
 def recover(folder: Path, names) -> bool:
@@ -53,8 +62,8 @@ def recover(folder: Path, names) -> bool:
     if (folder / DISCARDING).exists():  # stopped while setting aside: nothing new exists yet
         _move_back(folder / DISCARDING, folder)
         return True
-    if (folder / GONE).exists():
-        complete(folder)
+    if (folder / GONE).exists():  # a completed discard whose deletion was stopped: only the deletion is left
+        _remove_gone(folder)
     if (folder / DISCARDED).exists():
         if (folder / C.RUN_CHECKPOINT).exists():  # the new run checkpointed, then stopped before `complete`
             complete(folder)

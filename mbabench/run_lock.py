@@ -107,7 +107,7 @@ def held(folder: Path | str) -> bool:
     except OSError:
         return False
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # shared: two probes never take each other for a trainer
     except OSError as e:
         return e.errno in (errno.EAGAIN, errno.EACCES)
     else:

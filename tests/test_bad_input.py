@@ -255,7 +255,7 @@ CASES = [
     Case("texp-demos-empty", "train-expert --task adroit/door --profile smoke --demos {ws}/empty.npz --out {ws}/experts-e",
          "empty.npz: not a readable .npz of demos", setup=lambda ws: (ws / "empty.npz").write_bytes(b"") or ""),
     Case("texp-no-resume-trained", "train-expert --task dexart/laptop --profile smoke --no-resume --out {ws}/experts",
-         r"experts/dexart/laptop holds a trained expert \(ppo_policy.pt\); --no-resume keeps it: add --overwrite",
+         r"experts/dexart/laptop holds an expert's checkpoint \(ppo_policy.pt, trained or part-trained\); --no-resume keeps it",
          setup=lambda ws: _trained_expert(ws)),
     Case("texp-overwrite-alone", "train-expert --task dexart/laptop --overwrite --out {ws}/experts", "--overwrite .*--no-resume"),
     Case("texp-vrl3-timesteps", "train-expert --task adroit/door --timesteps 10",

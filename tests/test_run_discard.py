@@ -112,3 +112,19 @@ def test_a_kill_after_the_first_checkpoint_keeps_the_new_run(tmp_path):
     new = _tree(folder)
     assert not run_discard.recover(folder, NAMES)
     assert _tree(folder) == new and not (folder / run_discard.DISCARDED).exists()
+
+
+def test_a_deletion_left_unfinished_blocks_nothing_and_is_not_taken_for_a_checkpoint(tmp_path):
+    folder = tmp_path / "run"
+    old = _old_run(folder)
+    (folder / run_discard.GONE).mkdir()  # an earlier discard's deletion that could not finish
+    run_discard.set_aside(folder, NAMES)
+    _new_files(folder)  # no checkpoint yet
+    assert run_discard.recover(folder, NAMES)  # the old run comes back: an old deletion is no checkpoint
+    assert _tree(folder) == old
+    run_discard.set_aside(folder, NAMES)
+    (folder / run_discard.GONE).mkdir()
+    (folder / run_discard.GONE / "held-open").write_text("a file the file system would not delete yet")
+    _new_files(folder, checkpoint=True)
+    run_discard.complete(folder)  # the first checkpoint's clean-up is not blocked by the leftover
+    assert not (folder / run_discard.DISCARDED).exists() and (folder / "checkpoint.pt").read_text() == "new checkpoint"

@@ -124,8 +124,8 @@ def train_expert(spec: TaskSpec, out: Path | str = DEFAULT_EXPERT_DIR, profile: 
     settings = resolve_settings(spec, profile, overrides)  # a scripted expert is refused here
     trained = expert_dir(out, spec) / LEARNED.get(spec.expert, "")
     if not resume and not overwrite and trained.is_file():
-        raise MbabenchError(f"{trained.parent} holds a trained expert ({trained.name}); --no-resume keeps it: add "
-                            "--overwrite to discard it and train again, or give another --out")
+        raise MbabenchError(f"{trained.parent} holds an expert's checkpoint ({trained.name}, trained or part-trained); "
+                            "--no-resume keeps it: add --overwrite to discard it and train again, or give another --out")
     module = _module(spec)
     inputs = {k: v for k, v in inputs.items() if v is not None}
     unknown = [k for k in inputs if k not in inspect.signature(module.train).parameters]

@@ -204,3 +204,15 @@ def test_a_run_owned_by_another_sweep_does_not_hold_up_the_next_grid(monkeypatch
     # grid 2's run was done before the run the other sweep held was taken over and finished
     assert finished(g2.runs[0], g2) < finished(owned, g1)
     assert S.read_state(g1.folder(owned)).attempts == 2  # the dead owner's attempt, then ours
+
+
+def test_study_files_may_use_yaml_merge_keys_but_not_give_a_key_twice():
+    import yaml
+
+    from mbabench.sweep.study import _load_yaml
+
+    doc = _load_yaml("base: &b {tasks: [metaworld/reach], seeds: [0]}\ngrid:\n  <<: *b\n  seeds: [1]\n")
+    assert doc["grid"] == {"tasks": ["metaworld/reach"], "seeds": [1]}
+
+    with pytest.raises(yaml.YAMLError, match="key 'seeds' given twice"):
+        _load_yaml("grid:\n  seeds: [0]\n  seeds: [1]\n")
