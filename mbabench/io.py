@@ -72,17 +72,14 @@ def check_writable_file(path: Path | str) -> Path:
     return path
 
 
-def remove_cut_writes(folder: Path | str, names) -> list[Path]:
+def remove_cut_writes(folder: Path | str, names) -> None:
     """Remove the temp files that `atomic_path` writes of `names` in `folder` and that a process killed
     mid-write (SIGKILL, a node lost) left behind; each can be as big as the file, a checkpoint. Only
     for a caller that is the sole writer of those files (the trainer, under its lock)."""
-    removed = []
     for name in names:
         for tmp in Path(folder).glob(f".{name}.*.tmp"):
             if tmp.is_file():
                 tmp.unlink(missing_ok=True)
-                removed.append(tmp)
-    return removed
 
 
 @contextmanager

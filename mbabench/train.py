@@ -139,11 +139,9 @@ def _train(run: "_Run", demos: Path, resume: bool, logger: str, progress: bool) 
     _write_result(run, training)
 
 
-def _put_back_a_discard(folder: Path, why: str) -> bool:
-    if not run_discard.recover(folder, DISCARDED_BY_NO_RESUME):
-        return False
-    print(f"notice: {folder}: put back the run that --no-resume had set aside ({why})", file=sys.stderr, flush=True)
-    return True
+def _put_back_a_discard(folder: Path, why: str) -> None:
+    if run_discard.recover(folder, DISCARDED_BY_NO_RESUME):
+        print(f"notice: {folder}: put back the run that --no-resume had set aside ({why})", file=sys.stderr, flush=True)
 
 
 @dataclasses.dataclass(frozen=True)

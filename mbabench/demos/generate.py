@@ -195,7 +195,8 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     state = partial.resume()
     # A generation asked for fewer episodes than are kept (or for as many, after further failed attempts)
     # is cut back to where a run with that count would have stopped: the same store, statistics included.
-    if len(state.episodes) >= episodes and not state.cut_to(episodes) and len(state.episodes) > episodes:
+    cut = len(state.episodes) >= episodes and state.cut_to(episodes)
+    if not cut and len(state.episodes) > episodes:  # a folder from before the marks: no way to cut it back
         raise MbabenchError(f"{spec.id}: {partial.folder} already holds {len(state.episodes)} kept episodes, more than "
                             f"--episodes {episodes}; give --episodes {len(state.episodes)} or more, or delete that "
                             "folder to start over")
