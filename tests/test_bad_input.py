@@ -280,6 +280,8 @@ CASES = [
     Case("texp-demos-ppo", "train-expert --task dexart/laptop --demos {ws}/none.npz --out {ws}/experts",
          "--demos: the ppo expert of dexart/laptop takes none"),
     Case("texp-encoder", "train-expert --task adroit/door --encoder {ws}/none.pt --out {ws}/experts", "none.pt"),
+    Case("texp-encoder-empty", "train-expert --task adroit/door --profile smoke --encoder {ws}/empty.pt --out {ws}/experts-e",
+         "corrupt or not a mbabench checkpoint: .*empty.pt", setup=lambda ws: (ws / "empty.pt").write_bytes(b"") or ""),
     Case("texp-bc-weight", "train-expert --task adroit/door --stage2-bc-weight nan --out {ws}/experts",
          "vrl3.stage2_bc_weight must be a finite number >= 0, got nan"),
     Case("texp-device", "train-expert --task dexart/laptop --device tpu --out {ws}/experts", "tpu"),
@@ -423,7 +425,7 @@ CASES = [
     Case("report-out-rofs", "report --from-summary {ws}/summary.parquet --out {ws}/ro/rep", "cannot write .*read-only",
          fault=ROFS),
     Case("report-out-full", "report --from-summary {ws}/summary.parquet --out {ws}/full/rep --format markdown",
-         "cannot write .*full/rep.*no space left", fault=("full", errno.ENOSPC)),
+         "cannot write .*full/rep.*no space left", fault=FULL),
     # bench
     Case("bench-demos-steps", "bench demos --steps 0", "--steps and --baseline-steps must be positive"),
     Case("bench-demos-suite", "bench demos --tasks adroit/door", "MetaWorld tasks only"),
@@ -467,6 +469,7 @@ def test_bad_input_is_refused_in_one_line_and_changes_nothing(case, workspace, c
     monkeypatch.setenv("COLUMNS", "400")  # one line is one line, however long the path
     extra = case.setup(workspace) if case.setup else ""
     before = _checksums(workspace)
+    folders = {p for p in workspace.rglob("*") if p.is_dir()}
     if case.fault:
         _fail_writes_under(monkeypatch, workspace / case.fault[0], case.fault[1],
                            calls=("open", "mkdir") if case.fault[1] == errno.EROFS else ("replace",))
@@ -479,6 +482,8 @@ def test_bad_input_is_refused_in_one_line_and_changes_nothing(case, workspace, c
     assert re.search(case.match, lines[0]), (case.match, lines[0])
     after = _checksums(workspace)
     assert {k: after.get(k) for k in before} == before
+    if case.fault != FULL:  # a full disk shows only at a write, after the output's folder was made
+        assert {p for p in workspace.rglob("*") if p.is_dir()} <= folders  # no folder made for a refused command
 
 
 def test_the_suite_covers_every_verb():

@@ -242,5 +242,5 @@ def outcome_lines(outcome: SweepOutcome, plan: Plan) -> tuple[list[str], list[st
     errors = [f"[red]failed[/] {key}: {escape(error)}  (log: {plan.folder(key) / 'worker.log'})"
               for key, error in outcome.failed.items()]
     if outcome.busy:
-        errors.append(f"{len(outcome.busy)} run(s) are owned by another live sweep; run this command again later")
+        errors.append(f"{len(outcome.busy)} run(s) are owned by another live sweep or trainer; run this command again later")
     return done, errors

@@ -127,7 +127,7 @@ class LocalExecutor:
         self._free_slots = list(range(self.workers))
         self._slot_of: dict[RunKey, int] = {}
         self._queue: collections.deque[RunKey] = collections.deque()  # to start (in plan order)
-        self._waiting: list[RunKey] = []  # owned by another live sweep: watched until it lets go
+        self._waiting: list[RunKey] = []  # owned by another live sweep or a trainer started by hand: watched until it lets go
 
     # ---------------------------------------------------------------- process management
     def _spawn(self, key: RunKey, slot: int) -> _Running | None:
@@ -194,7 +194,7 @@ class LocalExecutor:
         head = Text.from_markup(
             f"[bold]{done}/{total} done[/] · [cyan]{len(self._running)} running[/] · "
             f"[red]{len(self.outcome.failed)} failed[/] · {len(self._queue)} queued"
-            f"{f' · {len(self._waiting)} owned by another sweep' if self._waiting else ''} · ETA {self._eta()}")
+            f"{f' · {len(self._waiting)} trained elsewhere' if self._waiting else ''} · ETA {self._eta()}")
         table = Table(box=None, show_header=bool(self._running), pad_edge=False)
         table.add_column("running")
         table.add_column("attempt", justify="right")
@@ -240,7 +240,7 @@ class LocalExecutor:
             if st.status == "done":
                 self._waiting.remove(key)
                 self.outcome.done.append(key)
-            elif st.status != "running":
+            elif st.status != "running" and not held(self.plan.folder(key)):  # a trainer started by hand: wait
                 self._waiting.remove(key)
                 self._queue.append(key)
         while self._queue and len(self._running) < self.workers:

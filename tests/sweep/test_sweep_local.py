@@ -168,3 +168,28 @@ def test_workers_import_the_drivers_package_not_a_copy_in_the_working_directory(
     plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "out")
     outcome = _run(plan, retries=0)
     assert outcome.ok and outcome.ran == list(plan.runs), (plan.folder(plan.runs[0]) / S.WORKER_LOG).read_text()
+
+
+def test_a_run_trained_by_hand_is_waited_for_not_retried_at_every_poll(tmp_path, monkeypatch):
+    """A `mbabench train` started by hand holds the run's lock but writes no sweep state: the sweep leaves
+    the run alone until the trainer lets go, then runs it, without asking to start it at every poll."""
+    from mbabench.sweep import local
+
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path)
+    (key,) = plan.runs
+    folder = plan.folder(key)
+    folder.mkdir(parents=True)
+    code = ("import sys, time; from mbabench.run_lock import one_trainer\n"
+            "with one_trainer(sys.argv[1]):\n    print('held', flush=True); time.sleep(1.5)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    spawns = []
+    spawn = local.LocalExecutor._spawn
+    monkeypatch.setattr(local.LocalExecutor, "_spawn", lambda self, *a: spawns.append(1) or spawn(self, *a))
+    try:
+        outcome = _run(plan)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert outcome.ran == [key] and outcome.ok
+    assert len(spawns) == 2  # refused once while held, started once the holder was gone (30 polls meanwhile)

@@ -53,10 +53,13 @@ def train(spec: TaskSpec, out: Path, settings: ExpertSettings, device: str = "au
         raise MbabenchError(f"demos not found: {demos}")
     if isinstance(demos, (str, Path)):
         load_demo_paths(Path(demos), spec)  # a damaged or empty file is refused before the folder is written
-    out = ensure_dir(out)
     torch.manual_seed(seed)
-    run = _Run(spec, prof, out, VRL3Agent(spec.action_dim, spec.agent_pos_dim, prof, dev), np.random.default_rng(seed))
-    _restore_or_start(run, settings, resume)
+    agent = VRL3Agent(spec.action_dim, spec.agent_pos_dim, prof, dev)
+    fresh = not (resume and (Path(out) / CHECKPOINT).exists())
+    if fresh and prof.encoder_weights:
+        agent.encoder.load_pretrained(Path(prof.encoder_weights))  # a damaged file is refused before the folder is made
+    run = _Run(spec, prof, ensure_dir(out), agent, np.random.default_rng(seed))
+    _restore_or_start(run, settings, fresh)
     replay = ReplayBuffer(prof.replay_size, prof.nstep, prof.discount, run.rng)
     train_env = _make_env(spec)
     eval_env = _make_env(spec)
@@ -115,11 +118,11 @@ class _Run:
             self.rows.clear()
 
 
-def _restore_or_start(run: _Run, settings: ExpertSettings, resume: bool) -> None:
-    """Continue from the checkpoint (same task, settings that train the same thing) or start afresh; then
-    record the settings (`expert_config.json`)."""
+def _restore_or_start(run: _Run, settings: ExpertSettings, fresh: bool) -> None:
+    """Continue from the checkpoint (same task, settings that train the same thing) or start afresh (the
+    pretrained encoder, if any, is loaded already); then record the settings (`expert_config.json`)."""
     path = run.checkpoint
-    if resume and path.exists():
+    if not fresh:
         ckpt = torch_load(path, map_location="cpu")  # RNG states stay CPU tensors; load_state moves the rest
         if ckpt["task"] != run.spec.id:
             raise MbabenchError(f"{path} is a checkpoint of {ckpt['task']}, not {run.spec.id}")
@@ -129,8 +132,6 @@ def _restore_or_start(run: _Run, settings: ExpertSettings, resume: bool) -> None
         set_rng_state(ckpt["rng"], numpy_rng=run.rng)
         truncate_log(run.out / LOG, "frame", last=run.counters["frame"])  # rows written after that checkpoint will be redone
     else:
-        if run.prof.encoder_weights:
-            run.agent.encoder.load_pretrained(Path(run.prof.encoder_weights))
         (run.out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log (every input checked above)
     record_settings(run.out, run.spec, settings)
 
