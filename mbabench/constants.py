@@ -10,10 +10,10 @@ FULL_STATE = "full_state"  # (D,) float32 the simulator's raw observation (MetaW
 SIM_STATE = "sim_state"  # (D,) float64 Adroit physics state (qpos, qvel, the reset's randomised model values), for privileged experts; never recorded
 IMAGINED_ROBOT = "imagin_robot"  # (96, 7) float32 DexArt imagined hand points (DP3's key name)
 
-OBS_KEYS = (POINT_CLOUD, IMAGE, AGENT_POS, OBJECT_POSE)
 
 # Training-sample keys (produced by mbabench.demos.dataset, consumed by policies).
 ACTION = "action"  # (horizon, A)
+MBA_SUFFIX = "_mba"  # the +MBA variant of policy `<name>` is `<name>_mba` (built-ins and plug-ins alike)
 ACTION_BOUNDS = (-1.0, 1.0)  # every suite's action space is the box [-1, 1]^A (suites/*: gym.spaces.Box(-1, 1))
 OBJECT_MOTION = "object_motion"  # (horizon, 9): translation + 6D rotation, aligned with the action window
 

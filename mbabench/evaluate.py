@@ -13,9 +13,10 @@ Two protocols:
   same score, and an episode plays out the same alone or in a batch; every env step is inspected.
 * `dp3`: DP3's behaviour. Resets are unseeded (each env's own `np_random`, seeded by gymnasium from
   OS entropy; DP3's MetaWorld draws from the global `np.random` seeded by the training seed instead:
-  statistically the same scenes, not the same ones), the policy noise comes from torch's global RNG, and only the last 2 steps of each
-  chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns 2 entries); for Adroit
-  the score is the mean of the last 2 flags (0, 0.5 or 1, `mean_of_last_two`), as DP3's Adroit runner.
+  statistically the same scenes, not the same ones), the policy noise comes from torch's global RNG, and only the last
+  `n_obs_steps` (2) steps of each chunk are inspected (DP3's info deque of length n_obs_steps + 1 returns
+  n_obs_steps entries); for Adroit the score is the mean of those flags at the episode's end (0, 0.5 or
+  1 at 2, `mean_of_last_two`), as DP3's Adroit runner.
 
 Frames nobody reads are not rendered: the policy reads the last `n_obs_steps` observations before
 each chunk, so of a chunk's `n_action_steps` env steps only the last `n_obs_steps` need the camera
@@ -73,7 +74,9 @@ def _last_flag(ever: bool, last: list[bool]) -> float:
 
 
 def _mean_of_last_two(ever: bool, last: list[bool]) -> float:
-    return float(np.mean(last[-2:])) if last else 0.0
+    """DP3's Adroit score: the mean of the flags its wrapper returns at the episode's end, the last
+    `n_obs_steps` (2 by default, hence the rule's name; `last` holds exactly those under the dp3 protocol)."""
+    return float(np.mean(last)) if last else 0.0
 
 
 # An episode's score, keyed by (success rule, protocol), from `ever` (success at any inspected step)
@@ -290,23 +293,23 @@ class _Episodes:
     """Every episode's running tally: still running, env steps, return, and the success flags its
     protocol inspects."""
 
-    def __init__(self, n: int, dp3: bool):
-        self.dp3 = dp3
+    def __init__(self, n: int, dp3: bool, n_obs_steps: int):
+        self.dp3, self.n_obs_steps = dp3, n_obs_steps
         self.active = np.ones(n, dtype=bool)
         self.steps = np.zeros(n, dtype=np.int64)
         self.returns = np.zeros(n)
         self.success_any = np.zeros(n, dtype=bool)
         self.last_flags: list[list[bool]] = [[] for _ in range(n)]  # inspected flags of each env's latest chunk
-        # dp3: DP3's MultiStepWrapper keeps the info of the last 3 steps in a deque that only a reset
-        # clears and returns its last 2 after each chunk; so an episode that ends on a chunk's first
-        # step is judged on that step and the previous chunk's last one
+        # dp3: DP3's MultiStepWrapper keeps the info of the last n_obs_steps + 1 steps in a deque that only
+        # a reset clears and returns its last n_obs_steps after each chunk; so (at 2) an episode that ends
+        # on a chunk's first step is judged on that step and the previous chunk's last one
         self.tail: list[list[bool]] = [[] for _ in range(n)]
 
     def end_chunk(self, flags: list[list[bool]]) -> None:
         """Inspect the success flags of the chunk just played (`flags[i]`: env i's, one per step)."""
         for i, chunk_flags in enumerate(flags):
             if chunk_flags:
-                self.tail[i] = (self.tail[i] + chunk_flags)[-2:]
+                self.tail[i] = (self.tail[i] + chunk_flags)[-self.n_obs_steps:]
                 inspected = self.tail[i] if self.dp3 else chunk_flags
                 self.success_any[i] |= any(inspected)
                 self.last_flags[i] = inspected
@@ -398,7 +401,7 @@ class _Rollout:
         first = record.frames(self.env)
         for i in range(n):
             record.observed(i, obs, first.get(i))
-        tally = _Episodes(n, self.dp3)
+        tally = _Episodes(n, self.dp3, policy.n_obs_steps)
         while tally.active.any():
             self.play_chunk(stack, record, tally, unread)
         return record, tally

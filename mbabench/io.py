@@ -240,8 +240,39 @@ def append_parquet(path: Path | str, rows: list[dict]) -> None:
     """Append rows to a small Parquet log by rewrite + rename (logs are KBs; atomicity beats speed)."""
     import pandas as pd
 
+    from mbabench.errors import MbabenchError
+
     path = Path(path)
     new = pd.DataFrame(rows)
     if path.exists():
-        new = pd.concat([pd.read_parquet(path), new], ignore_index=True)
+        try:
+            old = pd.read_parquet(path)
+        except Exception as e:  # a damaged log: say so in one line, and leave it for the user to look at
+            raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__}); nothing was appended") from None
+        new = pd.concat([old, new], ignore_index=True)
     write_parquet(new, path)
+
+
+def load_yaml(text: str):
+    """`yaml.safe_load`, except that a key given twice in one mapping is an error: YAML keeps the last
+    one silently, so a study with `profile: smoke` and later `profile: paper` would plan paper runs, and
+    a task entry with two `eval_steps` would use the second."""
+    import yaml
+
+    class UniqueKeys(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *defaults`: the parent flattens it
+                    continue
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    duplicate = key in seen
+                    seen.add(key)
+                except TypeError:  # an unhashable key: SafeLoader's own error says so
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(None, None, f"key {key!r} given twice", key_node.start_mark)
+            return super().construct_mapping(node, deep)
+
+    return yaml.load(text, Loader=UniqueKeys)

@@ -1,5 +1,5 @@
-"""Run profiles: `paper` (the full DP3 protocol), `cpu` (small, one MetaWorld run in <= 20 min on 2
-cores) and `smoke` (seconds, for tests), as typed dataclasses. Any field can be overridden with a
+"""Run profiles: `paper` (the full DP3 protocol), `cpu` (small, one MetaWorld run in <= 20 min on one
+core) and `smoke` (seconds, for tests), as typed dataclasses. Any field can be overridden with a
 dotted path (`--set training.num_epochs=3`, `--set dp3.unet.down_dims=64,128`); overrides are
 checked against field names and types. The resolved profile is written to every run folder.
 
@@ -308,8 +308,8 @@ def profile_differences(saved: Profile, wanted: Profile) -> list[str]:
 
 def stored_profile_differences(folder: Path | str, wanted: Profile) -> list[str]:
     """How the profile a run folder was made with (its config.json) differs from `wanted`; [] when it
-    does not, or when the folder has no config.json yet. A run folder is named by task, policy, profile
-    and seed, not by overrides: this is what keeps `--set` from silently reusing runs of other settings."""
+    does not, or when the folder has no config.json yet. A run folder is named by task, policy, profile,
+    seed and demo set, not by overrides: this is what keeps `--set` from silently reusing runs of other settings."""
     from mbabench import constants as C
     from mbabench.io import read_json
 

@@ -30,8 +30,6 @@ from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.io import append_parquet, read_json, write_json
 
-POLICIES = ("dp", "dp_mba", "dp3", "dp3_mba")
-
 TRAIN_LOG_COLUMNS = {
     "epoch": "int64", "step": "int64", "loss": "float64", "loss_action": "float64",
     "loss_object": "float64", "lr": "float64", "epoch_time_s": "float64", "wall_time_s": "float64",
@@ -156,6 +154,14 @@ def _has_type(value, annotation: str) -> bool:
 HARDWARE_NOT_RECORDED = "not recorded"  # a run's (or a sitting's) hardware from before it was recorded
 
 
+def eval_set_label(ev: dict) -> str:
+    """Which evaluation episodes a run is scored on, from its profile's `eval` section: "mbabench:100000+20"
+    (protocol, first reset seed, episodes; DP3's protocol is unseeded: "dp3:unseeded+20"), with
+    " max_steps=N" when episodes are cut short. Paired runs and reused runs must share it."""
+    start = "unseeded" if ev["protocol"] == "dp3" else ev["seed_base"]
+    return f"{ev['protocol']}:{start}+{ev['episodes']}" + (f" max_steps={ev['max_steps']}" if ev.get("max_steps") else "")
+
+
 def is_done(folder: Path | str) -> bool:
     return (Path(folder) / C.RUN_RESULT).exists()
 
@@ -244,7 +250,9 @@ def check_columns(df, columns: dict[str, str], path: Path | str) -> None:
 
 def code_version() -> str:
     """Package version plus the git commit when run from a checkout (every results row carries it),
-    with `.dirty` when tracked files differ from that commit: such a result cannot be re-made from it."""
+    with `.dirty` when tracked files of the package or the task registry at the checkout's root (which
+    sets episode lengths, point counts and success rules) differ from that commit: such a result cannot
+    be re-made from it."""
     import subprocess
 
     from mbabench import __version__
@@ -253,8 +261,8 @@ def code_version() -> str:
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
                              capture_output=True, text=True, timeout=5).stdout.strip()
-        if sha and subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."], cwd=here,
-                                  capture_output=True, text=True, timeout=10).stdout.strip():
+        if sha and subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", "../tasks.yaml"],
+                                  cwd=here, capture_output=True, text=True, timeout=10).stdout.strip():
             sha += ".dirty"
     except Exception:
         sha = ""

@@ -13,6 +13,7 @@ from pathlib import Path
 import yaml
 
 from mbabench.errors import MbabenchError
+from mbabench.io import load_yaml
 
 SUITES = ("metaworld", "adroit", "dexart")
 GROUPS = ("adroit", "dexart", "easy", "medium", "hard", "very_hard")
@@ -150,7 +151,7 @@ def load_registry(path: Path | str | None = None) -> dict[str, TaskSpec]:
     """Parse and validate the registry; the error names the bad entry."""
     path = Path(path) if path else registry_path()
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = load_yaml(path.read_text())
     except FileNotFoundError:
         raise MbabenchError(f"task registry not found: {path}") from None
     except yaml.YAMLError as e:

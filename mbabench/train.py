@@ -207,7 +207,7 @@ def _keep_stored_settings(run: _Run, config: dict) -> None:
     """Refuse to reuse or extend a finished or checkpointed run made with other settings; carry the
     code version, plug-in and earlier sittings the run started with into this sitting's `config`.
 
-    The folder is named by task, policy, profile and seed only, so other --set values must not land in
+    The folder is named by task, policy, profile, seed and demo set only, so other --set values must not land in
     it. Without a checkpoint a run restarts at epoch 0 (its log rows are dropped), so a config.json left
     by a run that died or was refused before checkpointing never blocks a new configuration.
     """

@@ -124,7 +124,8 @@ class EpisodeRecorder:
             self.chunks.append((int(step), np.asarray(predicted, dtype=np.float64)))
 
     def render(self, success_any: bool = True) -> list[np.ndarray]:
-        """The annotated frames. The success flag shown is `any step so far` (MetaWorld's rule)."""
+        """The annotated frames. The success flag shown is `any step so far` (MetaWorld's rule) with
+        `success_any`, else the current step's (the end-of-episode rule of Adroit and DexArt)."""
         track = np.stack(self.poses)
         out, ok_so_far, c = [], False, -1
         for t, frame in enumerate(self.frames):

@@ -133,6 +133,22 @@ def test_end_of_episode_and_dp3_adroit_scores(monkeypatch, task, protocol, flags
     assert outcome.success_rate == expected
 
 
+class ThreeObsPolicy(AnyBatchZeroPolicy):
+    n_obs_steps = 3
+
+
+@pytest.mark.parametrize("task, expected", [("metaworld/drawer-open", 1.0), ("adroit/door", 1 / 3)])
+def test_the_dp3_protocol_inspects_as_many_steps_as_the_policy_observes(monkeypatch, task, expected):
+    """DP3's wrapper returns the last n_obs_steps infos: with 3, the chunk's 3rd-last step counts too
+    (flags at step 14 of 16: any_step sees it; Adroit's score is the mean of (True, False, False))."""
+    env = type("Env", (FlagsAtEnv,), {"FLAGS": frozenset({14})})
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
+    outcome = evaluate(ThreeObsPolicy(), get_task(task), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
+    assert outcome.success_rate == pytest.approx(expected)
+    two = evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
+    assert two.success_rate == 0.0  # the default 2 steps do not reach step 14
+
+
 class EndsAtStep9Env(FlagsAtEnv):
     """Terminates at env step 9, the first step of the second 8-step chunk (a pen drop, say)."""
 

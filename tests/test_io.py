@@ -84,3 +84,17 @@ def test_a_folder_write_killed_between_its_renames_or_mid_copy_leaves_nothing_be
             raise Failed  # this write fails too: the store put back is all there is
     assert (store / "zarr.json").read_text() == "the previous store" and not aside.exists()
     assert not killed.exists() and live.exists()
+
+
+def test_appending_to_a_damaged_log_is_one_line_and_keeps_the_file(tmp_path):
+    from mbabench.io import append_parquet
+
+    log = tmp_path / "evals.parquet"
+    log.write_bytes(b"PAR1 cut short by a full disk")
+    with pytest.raises(MbabenchError, match=r"evals.parquet: unreadable Parquet \(\w+\); nothing was appended"):
+        append_parquet(log, [{"epoch": 1}])
+    assert log.read_bytes() == b"PAR1 cut short by a full disk"
+    log.unlink()
+    append_parquet(log, [{"epoch": 0}])
+    append_parquet(log, [{"epoch": 1}])
+    assert pd.read_parquet(log)["epoch"].tolist() == [0, 1]

@@ -58,3 +58,34 @@ def test_result_round_trip_and_corrupt_file(tmp_path):
     write_json(tmp_path / C.RUN_RESULT, {k: v for k, v in old.items() if k != "top5_success"})
     with pytest.raises(MbabenchError, match="missing field.s. top5_success"):
         RunResult.read(tmp_path)
+
+
+def test_code_version_is_dirty_when_the_package_or_the_task_registry_changed(tmp_path, monkeypatch):
+    """A result made with an edited tasks.yaml (episode lengths, success rules) cannot be re-made from the
+    commit it names, so its code version says `.dirty`; untracked files do not count."""
+    import subprocess
+
+    from mbabench import __version__, results
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    (tmp_path / "mbabench").mkdir()
+    (tmp_path / "mbabench" / "results.py").write_text("# the package\n")
+    (tmp_path / "tasks.yaml").write_text("tasks: {}\n")
+    (tmp_path / "README.md").write_text("not code\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "c")
+    monkeypatch.setattr(results, "__file__", str(tmp_path / "mbabench" / "results.py"))
+    clean = results.code_version()
+    assert clean.startswith(f"{__version__}+") and not clean.endswith(".dirty")
+    (tmp_path / "README.md").write_text("edited, outside the package\n")
+    (tmp_path / "mbabench" / "new.py").write_text("untracked\n")
+    assert results.code_version() == clean
+    (tmp_path / "tasks.yaml").write_text("tasks: {edited: 1}\n")
+    assert results.code_version() == clean + ".dirty"
+    git("checkout", "-q", "tasks.yaml")
+    (tmp_path / "mbabench" / "results.py").write_text("# edited\n")
+    assert results.code_version() == clean + ".dirty"

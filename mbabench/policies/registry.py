@@ -24,11 +24,11 @@ import keyword
 import os
 from typing import Any, Callable
 
+from mbabench.constants import MBA_SUFFIX
 from mbabench.errors import MbabenchError
 
 ENTRY_POINT_GROUP = "mbabench.policies"
 REFERENCES_ENV = "MBABENCH_POLICIES"
-MBA_SUFFIX = "_mba"
 BUILTIN_PACKAGE = "mbabench"
 # The profile's own sections (mbabench.profiles.Profile's fields): no plug-in may be named like one.
 RESERVED_SECTIONS = ("name", "training", "eval", "dp3", "dp", "mba")

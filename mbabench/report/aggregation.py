@@ -26,12 +26,12 @@ import numpy as np
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.report.stats import bootstrap_ci, mean_std_ci
-from mbabench.results import HARDWARE_NOT_RECORDED, RunResult, check_columns, read_table, top_k_mean
+from mbabench.results import HARDWARE_NOT_RECORDED, RunResult, check_columns, eval_set_label, read_table, top_k_mean
 from mbabench.tasks import all_tasks
 
 METHODS = {"dp3": "DP3", "dp3_mba": "DP3+MBA", "dp": "DP", "dp_mba": "DP+MBA"}  # the paper's column order
 PAIRS = (("dp3", "dp3_mba"), ("dp", "dp_mba"))  # base, +MBA: the better one is set in bold
-MBA_SUFFIX = "_mba"  # a plug-in `<name>`'s +MBA variant is `<name>_mba` (mbabench.policies.registry)
+MBA_SUFFIX = C.MBA_SUFFIX
 
 
 def method_name(policy: str) -> str:
@@ -121,18 +121,14 @@ def summarize_run(folder: Path) -> dict:
 
 
 def eval_set(folder: Path) -> str:
-    """Which evaluation episodes a run was scored on, from its config.json: "mbabench:100000+20" (protocol,
-    first reset seed, episodes; DP3's protocol is unseeded: "dp3:unseeded+20"); "" without a config.
-    Paired comparisons need both runs of a pair on the same set."""
+    """A run's `results.eval_set_label`, from its config.json; "" without one."""
     from mbabench.io import read_json
 
     path = Path(folder) / C.RUN_CONFIG
     if not path.exists():
         return ""
     try:
-        ev = read_json(path)["profile"]["eval"]
-        start = "unseeded" if ev["protocol"] == "dp3" else ev["seed_base"]
-        return f"{ev['protocol']}:{start}+{ev['episodes']}" + (f" max_steps={ev['max_steps']}" if ev.get("max_steps") else "")
+        return eval_set_label(read_json(path)["profile"]["eval"])
     except (KeyError, TypeError, MbabenchError):
         return ""
 

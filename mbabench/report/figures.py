@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mbabench import constants as C
+
 from mbabench.report.aggregation import GROUPS, METHODS, SUITE_NAMES, method_name, policy_order
 from mbabench.report.tables import task_title
 
@@ -15,7 +17,7 @@ OTHER_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", 
 def _color(policy: str) -> str:
     if policy in COLORS:
         return COLORS[policy]
-    base = policy.removesuffix("_mba")
+    base = policy.removesuffix(C.MBA_SUFFIX)
     return OTHER_COLORS[(sum(map(ord, base)) * 2 + (base != policy)) % len(OTHER_COLORS)]
 
 
@@ -33,7 +35,7 @@ def _eval_curves(summary):
 
 
 def _plot_policy(ax, c, policy: str) -> None:
-    ax.plot(c["epoch"], c["success"], color=_color(policy), linestyle="-" if "mba" in policy else "--",
+    ax.plot(c["epoch"], c["success"], color=_color(policy), linestyle="-" if policy.endswith(C.MBA_SUFFIX) else "--",
             marker="o", markersize=2.5, label=method_name(policy))
 
 

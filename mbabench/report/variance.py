@@ -64,7 +64,7 @@ def episodes_var(success_pct, eval_set: str) -> float:
 
 
 def episode_count(eval_set: str) -> int | None:
-    """"mbabench:100000+20" -> 20 (aggregation.eval_set's format); None when not recorded."""
+    """"mbabench:100000+20" -> 20 (`results.eval_set_label`'s format); None when not recorded."""
     try:
         return int(str(eval_set).split(" ")[0].rsplit("+", 1)[1])
     except (IndexError, ValueError):

@@ -62,7 +62,7 @@ from mbabench.suites.mujoco_camera import OffscreenCamera, crop_and_sample
 PROTOCOLS = ("mbabench", "dp3")
 # DP3's demo filter: keep an episode whose goal was achieved on at least this many raw sub-steps.
 MIN_GOAL_SUBSTEPS = 10
-# Pen falls off the hand: v0 ends the episode (pen_v0.py).
+# The pen fell off the hand: Adroit's v0 pen env ends the episode below this height (docs/protocol.md#adroit).
 PEN_DROP_Z = 0.075
 
 

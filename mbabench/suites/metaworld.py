@@ -46,7 +46,7 @@ PROTOCOLS = ("mbabench",)
 
 
 def keep_demo(step_infos: list[dict]) -> bool:
-    """DP3's MetaWorld demo filter: the expert succeeded on at least 5 steps (gen_demonstration_expert.py)."""
+    """DP3's MetaWorld demo filter: the expert succeeded on at least 5 steps (docs/protocol.md#metaworld)."""
     return sum(bool(info.get("success", False)) for info in step_infos) >= 5
 
 

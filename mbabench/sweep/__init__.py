@@ -77,7 +77,7 @@ def ensure_demos(plan: Plan, demos: Path | str, generate: bool = True, console: 
 def check_settings(plan: Plan, overrides: dict | None) -> None:
     """Refuse a sweep whose settings differ from those its finished or checkpointed runs were made with.
 
-    Run folders are named by task, policy, profile and seed, not by `--set` values: without this a
+    Run folders are named by task, policy, profile, seed and demo set, not by `--set` values: without this a
     sweep with other overrides (`--set mba.fusion=official`) into the same `--out` counted the runs
     made with the old ones as done and reported them as its own."""
     from mbabench import constants as C

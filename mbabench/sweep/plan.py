@@ -14,7 +14,7 @@ from pathlib import Path
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.results import HARDWARE_NOT_RECORDED, POLICIES, RunKey, RunResult, is_done
+from mbabench.results import HARDWARE_NOT_RECORDED, RunKey, RunResult, is_done
 from mbabench.tasks import TaskSpec, select_tasks, split_commas
 
 # Profiles the trainer knows; `mbabench.profiles` is the authority when it is importable.
@@ -45,9 +45,10 @@ def parse_policies(value: str | None) -> list[str]:
     are installed, so that `all` means the same grid everywhere). A plug-in is named like a built-in, or
     as `package.module:NAME` (`NAME_mba` for its +MBA variant), which becomes its name."""
     from mbabench.policies import policy_name
+    from mbabench.policies.registry import builtin_names
 
     names = split_commas(value) or ["all"]
-    names = [p for n in names for p in (POLICIES if n == "all" else [n])]  # `all,flow`: the built-ins and a plug-in
+    names = [p for n in names for p in (builtin_names() if n == "all" else [n])]  # `all,flow`: the built-ins and a plug-in
     return list(dict.fromkeys(policy_name(n) for n in names))
 
 

@@ -43,7 +43,8 @@ import dataclasses
 from pathlib import Path
 
 from mbabench.errors import MbabenchError
-from mbabench.results import RunKey, is_done
+from mbabench.io import load_yaml
+from mbabench.results import RunKey, eval_set_label, is_done
 from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_demo_seeds, parse_policies, parse_seeds
 from mbabench.tasks import split_commas
 
@@ -228,14 +229,14 @@ def _summary_runs(path: Path) -> list[tuple[RunKey, int, str]]:
 
 
 def _check_schedule(path: Path, key: RunKey, epochs: int, evals: str, plan: Plan, overrides: dict) -> None:
-    """A reused run must have trained for the grid's epochs and been scored on its evaluation episodes."""
+    """A reused run must have trained for the grid's epochs and been scored on its evaluation episodes (the
+    same episodes, cut at the same length)."""
     from mbabench.profiles import task_profile
 
     spec = next(t for t in plan.tasks if t.id == key.task)
     prof = task_profile(spec, key.profile, overrides or None)
-    ev = prof.eval
-    want_evals = f"{ev.protocol}:{'unseeded' if ev.protocol == 'dp3' else ev.seed_base}+{ev.episodes}"
-    if epochs != prof.training.num_epochs or evals.split(" ")[0] != want_evals:
+    want_evals = eval_set_label(dataclasses.asdict(prof.eval))
+    if epochs != prof.training.num_epochs or evals != want_evals:
         raise MbabenchError(f"{path}: run {key} was made with {epochs} epochs on evaluation set {evals!r}, the study's "
                             f"grid has {prof.training.num_epochs} epochs on {want_evals!r}; it cannot be reused")
 
@@ -311,37 +312,13 @@ def _label(raw, where: str) -> str:
     return raw.strip()
 
 
-def _load_yaml(text: str):
-    """`yaml.safe_load`, except that a key given twice in one mapping is an error: YAML keeps the last
-    one silently, so a study with `profile: smoke` and later `profile: paper` would plan paper runs."""
-    import yaml
-
-    class UniqueKeys(yaml.SafeLoader):
-        def construct_mapping(self, node, deep=False):
-            seen = set()
-            for key_node, _ in node.value:
-                if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *defaults`: the parent flattens it
-                    continue
-                key = self.construct_object(key_node, deep=deep)
-                try:
-                    duplicate = key in seen
-                    seen.add(key)
-                except TypeError:  # an unhashable key: SafeLoader's own error says so
-                    continue
-                if duplicate:
-                    raise yaml.constructor.ConstructorError(None, None, f"key {key!r} given twice", key_node.start_mark)
-            return super().construct_mapping(node, deep)
-
-    return yaml.load(text, Loader=UniqueKeys)
-
-
 def load_study(name: str) -> Study:
     """Read and check a study file; every problem is one line naming the file."""
     import yaml
 
     path = find_study(name)
     try:
-        raw = _load_yaml(path.read_text())
+        raw = load_yaml(path.read_text())
     except UnicodeDecodeError:
         raise MbabenchError(f"study file {path} is not text (UTF-8 YAML)") from None
     except yaml.YAMLError as e:

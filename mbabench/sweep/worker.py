@@ -22,6 +22,7 @@ from typing import Any, Callable
 
 from mbabench import preemption
 from mbabench.errors import MbabenchError, RunFailed
+from mbabench.exit_status import EXIT_BAD_INPUT, EXIT_DONE, EXIT_FAILED
 
 @dataclasses.dataclass(frozen=True)
 class Job:
@@ -85,10 +86,10 @@ def main(argv: list[str] | None = None) -> int:
         folder = run_job(job)
     except MbabenchError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
-        return 1 if isinstance(e, RunFailed) else 2  # as the CLI: a run that failed or is busy, or bad input
+        return EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT  # as the CLI: failed or busy; bad input
     except Exception:
         traceback.print_exc()
         sys.stderr.flush()
-        return 1
+        return EXIT_FAILED
     print(f"done: {folder}", flush=True)
-    return 0
+    return EXIT_DONE

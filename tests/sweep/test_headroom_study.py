@@ -58,7 +58,7 @@ def _summary(tmp_path, name, rows):
     return path
 
 
-def _row(task, policy, seed, top5, epochs=2, eval_set="mbabench:100000+3"):
+def _row(task, policy, seed, top5, epochs=2, eval_set="mbabench:100000+3 max_steps=16"):  # smoke cuts at 16
     cols = dict(task=task, suite="metaworld", group="easy", policy=policy, profile="smoke", seed=seed, top5_pct=top5,
                 final_pct=top5, trained_mean_pct=top5, best_pct=top5, best_epoch=1, n_evals=2, epochs=epochs,
                 wall_time_s=1.0, code_version="v", suite_version=1, eval_set=eval_set, motion_translation_cm=float("nan"),
@@ -86,6 +86,14 @@ def _study(tmp_path, reuse):
 def test_a_reused_run_of_another_schedule_is_refused(tmp_path):
     path = _summary(tmp_path, "old", [_row("metaworld/reach", "dp3", 0, 50.0, epochs=99)])
     with pytest.raises(MbabenchError, match="99 epochs.*cannot be reused"):
+        _study(tmp_path, path).reused()
+
+
+@pytest.mark.parametrize("eval_set", ["mbabench:100000+5", "mbabench:100000+3", "dp3:unseeded+3 max_steps=16"])
+def test_a_reused_run_scored_on_other_episodes_is_refused(tmp_path, eval_set):
+    """Other episodes, episodes cut shorter, another protocol: not the grid's scores."""
+    path = _summary(tmp_path, "old", [_row("metaworld/reach", "dp3", 0, 50.0, eval_set=eval_set)])
+    with pytest.raises(MbabenchError, match="evaluation set .*cannot be reused"):
         _study(tmp_path, path).reused()
 
 

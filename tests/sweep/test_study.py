@@ -209,10 +209,10 @@ def test_a_run_owned_by_another_sweep_does_not_hold_up_the_next_grid(monkeypatch
 def test_study_files_may_use_yaml_merge_keys_but_not_give_a_key_twice():
     import yaml
 
-    from mbabench.sweep.study import _load_yaml
+    from mbabench.io import load_yaml
 
-    doc = _load_yaml("base: &b {tasks: [metaworld/reach], seeds: [0]}\ngrid:\n  <<: *b\n  seeds: [1]\n")
+    doc = load_yaml("base: &b {tasks: [metaworld/reach], seeds: [0]}\ngrid:\n  <<: *b\n  seeds: [1]\n")
     assert doc["grid"] == {"tasks": ["metaworld/reach"], "seeds": [1]}
 
     with pytest.raises(yaml.YAMLError, match="key 'seeds' given twice"):
-        _load_yaml("grid:\n  seeds: [0]\n  seeds: [1]\n")
+        load_yaml("grid:\n  seeds: [0]\n  seeds: [1]\n")
