@@ -414,6 +414,10 @@ class _Rollout:
         with autocast(self.device, self.precision):
             out = self.policy.predict_action(stack.policy_input(self.device, self.use_pc_color), self.generator)
         chunk = out["action"].detach().cpu().numpy().astype(np.float32)
+        want = (n, self.policy.n_action_steps, self.spec.action_dim)
+        if chunk.shape != want:  # a plug-in's head that squeezes a batch of one, say: the env would fail obscurely
+            raise MbabenchError(f"{self.spec.id}: predict_action's 'action' is {chunk.shape} for {n} episode(s), "
+                                f"expected {want}")
         if "object_motion" in out and record.has_pose:  # an MBA policy: keep what its object head predicted
             motion = out["object_motion"].detach().cpu().numpy().astype(np.float64)
             for i in np.flatnonzero(tally.active):

@@ -129,7 +129,9 @@ def _train(run: "_Run", demos: Path, resume: bool, logger: str, progress: bool) 
     config = _run_config(run)
     if resume and (run.done or run.checkpoint.exists()):
         _keep_stored_settings(run, config)
-        if run.done:
+        if run.done:  # a sweep asks this of every run; a person should know nothing was trained
+            print(f"notice: {run.folder} is finished; nothing trained (--no-resume --overwrite trains it again)",
+                  file=sys.stderr, flush=True)
             return
     training = _Training(run, demos, resume)
     if resume and run.checkpoint.exists():

@@ -31,10 +31,13 @@ class ZeroPolicy:
     obs_keys, n_obs_steps, n_action_steps = ("agent_pos",), 2, 8
     calls = 0
 
+    def __init__(self, action_dim: int = 4):
+        self.action_dim = action_dim
+
     def predict_action(self, obs, generator=None):
         ZeroPolicy.calls += 1
         assert obs["agent_pos"].shape == (3, 2, 9)  # all episodes in one batched call
-        return {"action": torch.zeros(3, 8, 4)}
+        return {"action": torch.zeros(3, 8, self.action_dim)}
 
 
 def test_dp3_protocol_inspects_only_the_last_two_steps_of_a_chunk(monkeypatch):
@@ -61,7 +64,7 @@ class LastStepFlagEnv(FlagEnv):
     ("dexart/laptop", "dp3", 1.0), ("metaworld/drawer-open", "dp3", 1.0)])
 def test_scoring_follows_the_rule_of_the_task_and_protocol(monkeypatch, task, protocol, expected):
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: LastStepFlagEnv())
-    outcome = evaluate(ZeroPolicy(), get_task(task), EvalConfig(episodes=3, protocol=protocol))
+    outcome = evaluate(ZeroPolicy(get_task(task).action_dim), get_task(task), EvalConfig(episodes=3, protocol=protocol))
     assert outcome.success_rate == expected
 
 
@@ -114,7 +117,7 @@ class FlagsAtEnv(FlagEnv):
 
 class AnyBatchZeroPolicy(ZeroPolicy):
     def predict_action(self, obs, generator=None):
-        return {"action": torch.zeros(obs["agent_pos"].shape[0], 8, 4)}
+        return {"action": torch.zeros(obs["agent_pos"].shape[0], self.n_action_steps, self.action_dim)}
 
 
 @pytest.mark.parametrize("task, protocol, flags, expected", [
@@ -129,8 +132,25 @@ class AnyBatchZeroPolicy(ZeroPolicy):
 def test_end_of_episode_and_dp3_adroit_scores(monkeypatch, task, protocol, flags, expected):
     env = type("Env", (FlagsAtEnv,), {"FLAGS": frozenset(flags)})
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
-    outcome = evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=2, protocol=protocol, max_steps=16))
+    outcome = evaluate(AnyBatchZeroPolicy(get_task(task).action_dim), get_task(task), EvalConfig(episodes=2, protocol=protocol, max_steps=16))
     assert outcome.success_rate == expected
+
+
+class SqueezingPolicy(AnyBatchZeroPolicy):
+    """A head ending in `.squeeze()`: right for a batch of two, wrong for one episode."""
+
+    def predict_action(self, obs, generator=None):
+        return {"action": super().predict_action(obs)["action"].squeeze()}
+
+
+def test_an_action_chunk_of_the_wrong_shape_is_refused_in_one_line(monkeypatch):
+    from mbabench.errors import MbabenchError
+
+    monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: FlagEnv())
+    spec = get_task("metaworld/drawer-open")
+    assert evaluate(SqueezingPolicy(), spec, EvalConfig(episodes=2, max_steps=16)).success_rate == 1.0
+    with pytest.raises(MbabenchError, match=r"predict_action's 'action' is \(8, 4\) for 1 episode\(s\), expected \(1, 8, 4\)"):
+        evaluate(SqueezingPolicy(), spec, EvalConfig(episodes=1, max_steps=16))
 
 
 class ThreeObsPolicy(AnyBatchZeroPolicy):
@@ -143,9 +163,9 @@ def test_the_dp3_protocol_inspects_as_many_steps_as_the_policy_observes(monkeypa
     (flags at step 14 of 16: any_step sees it; Adroit's score is the mean of (True, False, False))."""
     env = type("Env", (FlagsAtEnv,), {"FLAGS": frozenset({14})})
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
-    outcome = evaluate(ThreeObsPolicy(), get_task(task), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
+    outcome = evaluate(ThreeObsPolicy(get_task(task).action_dim), get_task(task), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
     assert outcome.success_rate == pytest.approx(expected)
-    two = evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
+    two = evaluate(AnyBatchZeroPolicy(get_task(task).action_dim), get_task(task), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
     assert two.success_rate == 0.0  # the default 2 steps do not reach step 14
 
 
@@ -168,7 +188,7 @@ def test_dp3_inspects_the_last_two_steps_across_a_chunk_boundary(monkeypatch, fl
     ending on a chunk's first step is judged on that step and the previous chunk's last one."""
     env = type("Env", (EndsAtStep9Env,), {"FLAGS": frozenset(flags)})
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: env())
-    outcome = evaluate(AnyBatchZeroPolicy(), get_task("adroit/door"), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
+    outcome = evaluate(AnyBatchZeroPolicy(get_task("adroit/door").action_dim), get_task("adroit/door"), EvalConfig(episodes=2, protocol="dp3", max_steps=16))
     assert [e["steps"] for e in outcome.episodes] == [9, 9] and outcome.success_rate == expected
 
 
@@ -182,7 +202,7 @@ def test_the_dp3_protocol_reaches_the_envs_that_implement_part_of_it(monkeypatch
     """`--set eval.protocol=dp3` used to leave DexArt on upstream DexArt's stricter thresholds."""
     built = []
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: built.append(kw) or FlagEnv())
-    evaluate(AnyBatchZeroPolicy(), get_task(task), EvalConfig(episodes=1, protocol=protocol, max_steps=8))
+    evaluate(AnyBatchZeroPolicy(get_task(task).action_dim), get_task(task), EvalConfig(episodes=1, protocol=protocol, max_steps=8))
     assert built and built[0].get("protocol") == passed
 
 
@@ -204,5 +224,5 @@ def test_an_unseeded_evaluation_hands_each_env_its_episode_index(monkeypatch, pr
     20-episode evaluation saw one object; DP3's one env steps through them episode by episode."""
     built = []
     monkeypatch.setattr(mbabench.evaluate, "make_env", lambda spec, **kw: built.append(CyclingEnv()) or built[-1])
-    evaluate(AnyBatchZeroPolicy(), get_task("dexart/faucet"), EvalConfig(episodes=3, protocol=protocol, max_steps=8))
+    evaluate(AnyBatchZeroPolicy(get_task("dexart/faucet").action_dim), get_task("dexart/faucet"), EvalConfig(episodes=3, protocol=protocol, max_steps=8))
     assert [e.seen[0] for e in built] == indices

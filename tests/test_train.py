@@ -62,7 +62,7 @@ def test_resume_reproduces_the_exact_next_losses(toy_demos, toy_env, tmp_path, m
     assert hardware_label(torch.device("cpu")) == f"cpu, {torch.get_num_threads()} thread" + ("" if torch.get_num_threads() == 1 else "s")
 
 
-def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_path):
+def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_path, capsys):
     folder = train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False)
     assert folder == tmp_path / "metaworld" / "drawer-open" / "dp3" / "smoke" / "seed1"
     for name in (C.RUN_CONFIG, C.RUN_CHECKPOINT, C.RUN_TRAIN_LOG, C.RUN_EVALS, C.RUN_EPISODES, C.RUN_RESULT):
@@ -72,8 +72,10 @@ def test_logs_result_and_done_runs_are_not_retrained(toy_demos, toy_env, tmp_pat
     episodes = pd.read_parquet(folder / C.RUN_EPISODES)
     assert len(episodes) == 2 and set(episodes["epoch"]) == {0, 2}
     mtime = (folder / C.RUN_RESULT).stat().st_mtime
+    capsys.readouterr()
     assert train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos, overrides=FAST, progress=False) == folder
     assert (folder / C.RUN_RESULT).stat().st_mtime == mtime
+    assert capsys.readouterr().err == f"notice: {folder} is finished; nothing trained (--no-resume --overwrite trains it again)\n"
     # The folder is named without the overrides: other settings must neither reuse the finished run...
     with pytest.raises(MbabenchError, match=r"the finished run used other settings \(training.lr: 0.0001 -> 0.1\)"):
         train_run("metaworld/drawer-open", "dp3", 1, "smoke", out=tmp_path, demos=toy_demos,

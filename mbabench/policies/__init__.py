@@ -16,6 +16,7 @@ from mbabench.policies.registry import (MBA_SUFFIX, PolicySpec, builtin_names, b
 POLICIES = {name: spec.build for name, spec in builtin_specs().items()}
 
 __all__ = ["MBA_SUFFIX", "POLICIES", "MBAHost", "MotionBeforeAction", "PolicySpec", "build_policy", "build_task_policy",
+           "check_task_policy",
            "builtin_names", "plugin_sections", "policy_name", "get_registry", "reset_registry", "resolve_policy",
            "uses_object_motion"]
 
@@ -31,25 +32,39 @@ def policy_name(policy_id: str) -> str:
 
 
 def build_policy(policy_id: str, action_dim: int, agent_pos_dim: int, profile, *, imagined_points: bool = False,
-                 point_cloud_norm: str = "limits"):
+                 point_cloud_norm: str = "limits", num_points: int | None = None):
     """The policy `policy_id` for a task with these action / agent_pos widths, configured by `profile`.
 
-    A plug-in (or its +MBA variant) is first exercised on a tiny batch (`contract.check_contract`), once
-    per name and process; the built-ins are not (their tests hold them to the contract)."""
+    A plug-in (or its +MBA variant) is first exercised on a tiny batch with the task's `num_points`
+    (`contract.check_contract`), once per name, widths and point count in a process; the built-ins are
+    not (their tests hold them to the contract)."""
     spec = resolve_policy(policy_id)
     inputs = dict(imagined_points=imagined_points, point_cloud_norm=point_cloud_norm)
-    reg = get_registry()
-    if not spec.builtin and spec.name not in reg.checked:
-        from mbabench.policies.contract import check_contract
-
-        where = f"policy plug-in {spec.name!r} from package {spec.package}"
-        check_contract(lambda: spec.build(action_dim, agent_pos_dim, profile, **inputs), where, action_dim, agent_pos_dim,
-                       spec.object_motion, pc_channels=6 if profile.dp3.use_pc_color else 3)
-        reg.checked.add(spec.name)
+    _check_plugin(spec, action_dim, agent_pos_dim, profile, inputs, num_points)
     return spec.build(action_dim, agent_pos_dim, profile, **inputs)
+
+
+def _check_plugin(spec: PolicySpec, action_dim: int, agent_pos_dim: int, profile, inputs: dict, num_points: int | None) -> None:
+    reg = get_registry()
+    checked = (spec.name, action_dim, agent_pos_dim, num_points)
+    if spec.builtin or checked in reg.checked:
+        return
+    from mbabench.policies.contract import POINTS, check_contract
+
+    where = f"policy plug-in {spec.name!r} from package {spec.package}"
+    check_contract(lambda: spec.build(action_dim, agent_pos_dim, profile, **inputs), where, action_dim, agent_pos_dim,
+                   spec.object_motion, pc_channels=6 if profile.dp3.use_pc_color else 3, points=num_points or POINTS)
+    reg.checked.add(checked)
+
+
+def check_task_policy(policy_id: str, spec, profile) -> None:
+    """The contract check `build_task_policy` makes, without building the policy a run trains: a sweep
+    makes it for each plug-in before any run starts."""
+    _check_plugin(resolve_policy(policy_id), spec.action_dim, spec.agent_pos_dim, profile,
+                  dict(imagined_points=spec.imagined_points, point_cloud_norm=spec.point_cloud_norm), spec.num_points)
 
 
 def build_task_policy(policy_id: str, spec, profile):
     """`build_policy` for a task (a `mbabench.tasks.TaskSpec`): its widths and observation settings."""
     return build_policy(policy_id, spec.action_dim, spec.agent_pos_dim, profile, imagined_points=spec.imagined_points,
-                        point_cloud_norm=spec.point_cloud_norm)
+                        point_cloud_norm=spec.point_cloud_norm, num_points=spec.num_points)

@@ -102,7 +102,7 @@ class Registry:
 
     def __init__(self):
         self.specs: dict[str, PolicySpec] = {}
-        self.checked: set[str] = set()
+        self.checked: set[tuple] = set()  # (policy, action width, agent_pos width, points) a contract check passed
         for spec in _builtins().values():
             self._add(spec)
         self.builtin_names = tuple(self.specs)
@@ -133,6 +133,9 @@ class Registry:
                                 f"{'the built-in policy' if taken.builtin else 'package ' + taken.package} {name!r}")
         if name in RESERVED_SECTIONS:
             raise MbabenchError(f"policy plug-in {name!r} from package {package}: {name!r} is a profile section of mbabench")
+        if name == "all":
+            raise MbabenchError(f"policy plug-in {name!r} from package {package}: 'all' means every built-in policy "
+                                "in `sweep --policies`")
         if spec.config is not None and not dataclasses.is_dataclass(spec.config):
             raise MbabenchError(f"policy plug-in {name!r} from package {package}: config must be a dataclass, "
                                 f"got {spec.config!r}")
@@ -160,7 +163,7 @@ class Registry:
         version = ep.dist.version if ep.dist is not None else "unknown"
         try:
             obj = ep.load()
-        except Exception as e:  # a plug-in's import error: any exception, reported in one line
+        except (Exception, SystemExit) as e:  # any exception, reported in one line; SystemExit: an argparse at import
             raise MbabenchError(f"policy plug-in {ep.name!r} from package {package} failed to import "
                                 f"({type(e).__name__}: {_first_line(e)}); fix or uninstall the package") from None
         if isinstance(obj, PolicySpec) and obj.name != ep.name:
@@ -181,7 +184,7 @@ class Registry:
         try:
             mod = importlib.import_module(module)
             obj = getattr(mod, host_ref.partition(":")[2])
-        except Exception as e:
+        except (Exception, SystemExit) as e:
             raise MbabenchError(f"policy reference {reference!r} (package {module.partition('.')[0]}) failed to import "
                                 f"({type(e).__name__}: {_first_line(e)})") from None
         package, version = _package_of(module)
@@ -261,11 +264,19 @@ def resolve_policy(name: str) -> PolicySpec:
     reg = get_registry()
     if ":" in name:
         return reg.load_reference(name)
+    base = name[: -len(MBA_SUFFIX)] if name.endswith(MBA_SUFFIX) else name
+    if name in reg.specs and not reg.specs[name].builtin and base in reg.failures:
+        # two installed packages offer the name: which one loaded first is entry-point order, not the user's choice
+        raise MbabenchError(f"policy {name!r} is ambiguous: package {reg.specs[name].package} registers it, but "
+                            f"{reg.failures[base]}; uninstall one of the two")
     if name not in reg.specs:
-        base = name[: -len(MBA_SUFFIX)] if name.endswith(MBA_SUFFIX) else name
         for key in (name, base):
             if key in reg.failures:
                 raise MbabenchError(reg.failures[key])
+        host = reg.specs.get(base) if base != name else None
+        if host is not None:
+            raise MbabenchError(f"policy {name!r}: {base!r} from package {host.package} is not an MBA host "
+                                "(mba_host=False), so it has no +MBA variant")
         raise MbabenchError(f"unknown policy {name!r}; expected one of {', '.join(reg.specs)} "
                             "(or package.module:NAME of a plug-in)")
     return reg.specs[name]

@@ -25,7 +25,7 @@ from mbabench.sweep.plan import Estimate, Plan, combined, estimate, make_plan
 
 EXECUTORS = ("local", "ray", "slurm")
 
-__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_settings", "check_sweep_args", "combined", "dry_run",
+__all__ = ["EXECUTORS", "Estimate", "Plan", "SweepOutcome", "check_plugins", "check_settings", "check_sweep_args", "combined", "dry_run",
            "ensure_demos", "estimate", "generate_command", "make_plan", "outcome_lines", "run_grids", "run_sweep",
            "sweep_grids"]
 
@@ -98,6 +98,25 @@ def check_settings(plan: Plan, overrides: dict | None) -> None:
                             f"(e.g. {key}: {'; '.join(differences[:2])}): give another --out for these settings")
 
 
+def check_plugins(plan: Plan, overrides: dict | None) -> None:
+    """Refuse a plug-in that breaks the policy contract before any run starts: otherwise its runs would fail
+    (with every retry) after the built-ins' runs had trained. Checked once per task shape, on the runs
+    still to do."""
+    from mbabench.policies import check_task_policy, resolve_policy
+    from mbabench.profiles import task_profile
+
+    specs = {t.id: t for t in plan.tasks}
+    seen = set()
+    for key in plan.pending():
+        spec = specs[key.task]
+        shape = (key.policy, key.profile, spec.action_dim, spec.agent_pos_dim, spec.num_points, spec.imagined_points,
+                 spec.point_cloud_norm)
+        if shape in seen or resolve_policy(key.policy).builtin:
+            continue
+        seen.add(shape)
+        check_task_policy(key.policy, spec, task_profile(spec, key.profile, overrides))
+
+
 def check_sweep_args(*, executor: str = "local", workers: int = 1, retries: int = 1, device: str = "auto",
                      cpus_per_run: float = 1.0, gpus_per_run: float | None = None, logger: str = "none") -> None:
     """The sweep's own options, checked before anything runs (and by `--dry-run`, which runs nothing)."""
@@ -137,6 +156,7 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
     from mbabench.sweep.state import claim_lock, reconcile
 
     check_settings(plan, overrides)
+    check_plugins(plan, overrides)
     if executor == "slurm":
         from mbabench.sweep.slurm_executor import check_can_submit
 
@@ -222,6 +242,7 @@ def dry_run(grids, demos: Path | str, workers: int | None) -> list:
 
     for p, o in grids:  # what the real sweep would refuse
         check_settings(p, o)
+        check_plugins(p, o)
     plan = combined(grids)
     progress = plan_progress(plan.runs, plan.out)  # read once: the tables and the estimate both use it
     est = estimate(plan, workers=workers or 1, progress=progress)

@@ -95,6 +95,21 @@ def test_a_plugin_setting_does_not_make_other_policies_runs_other_settings(plugi
         assert found == (["toy.width: 2 -> 9"] if differs else []), policy
 
 
+def test_a_run_made_by_another_plugin_of_the_same_name_is_not_continued(plugins, tmp_path):
+    """One package uninstalled, another registering the same name installed: the old run folder is the old
+    code's, so resuming or counting it as done is refused; a new version of the same code continues it."""
+    from mbabench import constants as C
+    from mbabench.io import write_json
+
+    plugins(FakeEntryPoint("toy", "TOY"))
+    smoke = profile_to_dict(resolve_profile("smoke"))
+    for reference, version, found in (("other_pkg:TOY", "0.3.1", ["policy toy_mba: 'other_pkg:TOY' -> 'toy_plugins:TOY'"]),
+                                      ("toy_plugins:TOY", "0.1.0", [])):
+        write_json(tmp_path / "config.json", {"policy": "toy_mba", "profile": smoke,
+                                              C.RUN_PLUGIN: {"package": "p", "version": version, "reference": reference}})
+        assert stored_profile_differences(tmp_path, resolve_profile("smoke")) == found
+
+
 def test_builtins_are_built_as_before_with_a_plugin_installed(plugins):
     import torch
 
@@ -122,6 +137,40 @@ def test_a_plugin_that_takes_a_name_or_is_no_spec_is_refused_naming_its_package(
         resolve_policy(name) if name != "dp3" else build_policy("toy_plugins:CLASH", A, S, resolve_profile("smoke"))
 
 
+def test_a_name_two_installed_packages_offer_is_refused_naming_both(plugins):
+    """Which of the two loaded first is entry-point order, not the user's choice: neither is used."""
+    plugins(FakeEntryPoint("toy", "TOY", package="pkg-a"), FakeEntryPoint("toy", "TOY_AGAIN", package="pkg-b"))
+    for name in ("toy", "toy_mba"):
+        with pytest.raises(MbabenchError, match=rf"^policy {name!r} is ambiguous: package pkg-a registers it, but policy "
+                                                r"plug-in 'toy' from package pkg-b: the name is taken by package pkg-a"):
+            resolve_policy(name)
+    assert build_policy("dp3", A, S, resolve_profile("smoke")) is not None
+
+
+@pytest.mark.parametrize("error", [SystemExit(2), ImportError("No module named 'torchx'")])
+def test_a_plugin_that_exits_or_fails_while_importing_stops_only_what_names_it(plugins, error):
+    """SystemExit: research code that parses sys.argv at import (argparse) would otherwise end every command."""
+    reg = plugins(FakeEntryPoint("broken", "TOY", package="broken-pkg", error=error))
+    with pytest.raises(MbabenchError, match=rf"^policy plug-in 'broken' from package broken-pkg failed to import "
+                                            rf"\({type(error).__name__}: "):
+        resolve_policy("broken")
+    assert "broken" in reg.failures and build_policy("dp3", A, S, resolve_profile("smoke")) is not None
+
+
+def test_the_variant_of_a_policy_that_is_no_mba_host_says_so(plugins):
+    plugins(FakeEntryPoint("nohost", "NO_HOST"))
+    with pytest.raises(MbabenchError, match=r"^policy 'nohost_mba': 'nohost' from package toy-plugins is not an MBA host"):
+        resolve_policy("nohost_mba")
+    with pytest.raises(MbabenchError, match="unknown policy 'nohost2'"):
+        resolve_policy("nohost2")
+
+
+def test_a_plugin_named_all_is_refused(plugins):
+    plugins(FakeEntryPoint("all", "ALL"))
+    with pytest.raises(MbabenchError, match="'all' means every built-in policy"):
+        resolve_policy("all")
+
+
 def test_a_plugin_that_fails_to_import_stops_only_what_names_it(plugins):
     reg = plugins(FakeEntryPoint("broken", "TOY", package="broken-pkg", error=ImportError("No module named 'torchx'")),
                   FakeEntryPoint("toy", "TOY"))
@@ -139,6 +188,20 @@ def test_a_plugin_that_breaks_the_contract_is_refused_on_build(plugins, attr, wh
     with pytest.raises(MbabenchError, match=f"policy plug-in '{name}' from package toy-plugins does not honour the "
                                             f"policy contract.*{why}"):
         build_policy(name, A, S, resolve_profile("smoke"))
+
+
+def test_the_contract_check_feeds_the_tasks_point_count_and_names_the_method_that_broke(plugins):
+    """A policy made for DexArt's 1024-point clouds passes for a DexArt task, and is refused for 512 points
+    with the method that raised (the check used to feed 64 points to every task)."""
+    from mbabench.policies import build_task_policy
+    from mbabench.tasks import get_task
+
+    plugins(FakeEntryPoint("fixedpoints", "FIXED_POINTS"))
+    with pytest.raises(MbabenchError, match=r"contract.*: compute_loss raised RuntimeError on a 2-window batch of "
+                                            r"512-point clouds: built for 1024 points, got 512"):
+        build_task_policy("fixedpoints", get_task("metaworld/reach"), resolve_profile("smoke"))
+    assert get_task("dexart/laptop").num_points == 1024
+    assert build_policy("fixedpoints", A, S, resolve_profile("smoke"), num_points=1024) is not None
 
 
 def test_the_contract_check_leaves_the_rng_and_the_built_policy_alone(plugins):
@@ -209,3 +272,19 @@ def test_default_pairs_pair_every_base_with_its_variant_builtins_first():
 
     assert default_pairs(["flow_mba", "dp", "flow", "dp3_mba", "dp3", "dp_mba", "solo"]) == [
         ("dp3", "dp3_mba"), ("dp", "dp_mba"), ("flow", "flow_mba")]
+
+
+def test_a_sweep_refuses_a_plugin_that_breaks_the_contract_before_any_run(plugins, tmp_path):
+    """Not after the built-ins' runs have trained, and not once per retry: before anything is written,
+    by the dry run too."""
+    from mbabench.sweep import dry_run, make_plan, run_sweep
+
+    plugins(FakeEntryPoint("wrongchunk", "WRONG_CHUNK"))
+    out = tmp_path / "runs"
+    plan = make_plan(tasks="metaworld/reach", policies="dp3,wrongchunk", seeds="0", profile="smoke", out=out)
+    why = r"policy plug-in 'wrongchunk' .* contract.*predict_action's 'action' is \(2, 7, 4\)"
+    with pytest.raises(MbabenchError, match=why):
+        dry_run([(plan, None)], tmp_path / "data", 1)
+    with pytest.raises(MbabenchError, match=why):
+        run_sweep(plan, demos=tmp_path / "data")
+    assert not out.exists() and not (tmp_path / "data").exists()

@@ -53,9 +53,25 @@ class NoActionLoss(WrongChunk):
         return {"loss": self.inner.compute_loss(batch)["loss"]}
 
 
+class FixedPoints(WrongChunk):
+    """An encoder over a fixed number of points (a flattening MLP, say): right only for DexArt's 1024."""
+
+    def compute_loss(self, batch):
+        if batch["point_cloud"].shape[2] != 1024:
+            raise RuntimeError(f"built for 1024 points, got {batch['point_cloud'].shape[2]}")
+        return self.inner.compute_loss(batch)
+
+    def predict_action(self, obs, generator=None):
+        return self.inner.predict_action(obs, generator)
+
+
 WRONG_CHUNK = PolicySpec("wrongchunk", lambda a, s, p, **kw: WrongChunk(build_toy(a, s, p, **kw)))
 NO_ACTION_LOSS = PolicySpec("noactionloss", lambda a, s, p, **kw: NoActionLoss(build_toy(a, s, p, **kw)))
+FIXED_POINTS = PolicySpec("fixedpoints", lambda a, s, p, **kw: FixedPoints(build_toy(a, s, p, **kw)))
 CLASH = PolicySpec("dp3", build_toy)
+TOY_AGAIN = PolicySpec("toy", build_toy)  # another package's policy of the same name
+ALL = PolicySpec("all", build_toy)
+NO_HOST = PolicySpec("nohost", build_toy)  # mba_host=False: no nohost_mba
 CLASH_VARIANT = PolicySpec("toy_mba", build_toy)
 CLASH_SECTION = PolicySpec("training", build_toy)
 NOT_A_SPEC = {"name": "dict"}
