@@ -36,8 +36,10 @@ vulkan:
 
 setup: system-deps $(VENV)/.installed vulkan
 
+# One pytest-xdist worker per core, at most 4 (each holds torch and the simulators in memory); the suite's
+# processes run one torch thread each, so the workers share the cores instead of fighting over them.
 test: setup
-	source scripts/env.sh && $(PY) -m pytest -q tests
+	source scripts/env.sh && $(PY) -m pytest -q -n logical --maxprocesses 4 tests
 
 # The tests marked `numerics` (closed loops over floating-point results) again under other CPU kernels:
 # numpy's BLAS as on a Zen and a Sandy Bridge, torch's kernels at AVX2 and at no SIMD (docs/determinism.md).

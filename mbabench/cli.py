@@ -30,8 +30,9 @@ err_console = Console(stderr=True)
 
 
 def _print(*lines) -> None:
+    """Text lines unwrapped (a sweep's log in a file is read with grep); tables as rich lays them out."""
     for line in lines:
-        console.print(line, highlight=False)
+        console.print(line, highlight=False, soft_wrap=isinstance(line, str))
 
 
 # ---------------------------------------------------------------- registry
@@ -337,7 +338,7 @@ def sweep_cmd(
     done, errors = sweep.outcome_lines(outcome, plan)
     _print(*done)
     for line in errors:
-        err_console.print(line, highlight=False)
+        err_console.print(line, highlight=False, soft_wrap=True)
     if not outcome.ok:
         raise typer.Exit(1)
 

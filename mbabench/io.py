@@ -186,11 +186,22 @@ def read_json(path: Path | str) -> Any:
         raise MbabenchError(f"{path}: corrupt JSON ({e.msg}: line {e.lineno}, column {e.colno})") from None
 
 
+def _fsync(path: Path) -> None:
+    """Flush a written temp file to the storage before it is renamed into place: after a node crash the
+    rename may survive while unflushed data does not, leaving a checkpoint or log cut short."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def torch_save(obj: Any, path: Path | str) -> None:
     import torch
 
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
+        _fsync(tmp)
 
 
 def torch_load(path: Path | str, map_location: str = "cpu") -> Any:
@@ -234,6 +245,7 @@ def checkpoint_error_cause(e: Exception) -> str:
 def write_parquet(df, path: Path | str) -> None:
     with atomic_path(path, suffix=".parquet") as tmp:
         df.to_parquet(tmp, index=False)
+        _fsync(tmp)
 
 
 def append_parquet(path: Path | str, rows: list[dict]) -> None:

@@ -9,6 +9,10 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+# rich fixes a console's width when it is made, and the CLI makes its console on import: without one width
+# for the whole session, whichever test imported the CLI first would set it for every later test (and
+# the tests that read tables would pass or fail with the order, or with the pytest-xdist worker they ran in)
+os.environ.setdefault("COLUMNS", "250")
 _icd = os.path.expanduser("~/.cache/mbabench-vulkan/lvp_icd_local.json")
 if "VK_ICD_FILENAMES" not in os.environ and os.path.exists(_icd):
     os.environ["VK_ICD_FILENAMES"] = _icd

@@ -165,17 +165,17 @@ class LocalExecutor:
         if st.status == "running":  # judged dead before we noticed its end: another sweep runs it now
             self._attempts[run.key] -= 1
             self._waiting.append(run.key)
-            self.console.print(f"[yellow]busy[/]    {label}: taken over by another sweep", highlight=False)
+            self.console.print(f"[yellow]busy[/]    {label}: taken over by another sweep", highlight=False, soft_wrap=True)
         elif st.status == "done":
             self._durations.append(time.time() - run.started)
             self.outcome.ran.append(run.key)
-            self.console.print(f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)", highlight=False)
+            self.console.print(f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)", highlight=False, soft_wrap=True)
         elif self._attempts[run.key] <= self.retries:
-            self.console.print(f"[yellow]retry[/]   {label}: {escape(st.error)}", highlight=False)
+            self.console.print(f"[yellow]retry[/]   {label}: {escape(st.error)}", highlight=False, soft_wrap=True)
             self._queue.append(run.key)
         else:
             self.outcome.failed[run.key] = st.error
-            self.console.print(f"[red]failed[/]  {label}: {escape(st.error)} (log: {run.log})", highlight=False)
+            self.console.print(f"[red]failed[/]  {label}: {escape(st.error)} (log: {run.log})", highlight=False, soft_wrap=True)
 
     # ---------------------------------------------------------------- view
     def _eta(self) -> str:

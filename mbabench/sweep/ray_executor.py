@@ -186,16 +186,16 @@ class _RaySweep:
         outcome, console = self.outcome, self.console
         if status == "done":
             outcome.ran.append(key)
-            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(self.plan)})", highlight=False)
+            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(self.plan)})", highlight=False, soft_wrap=True)
         elif status == "running":
             outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
-            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False)
+            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False, soft_wrap=True)
         elif self.attempts[key] <= self.retries:
-            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
+            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False, soft_wrap=True)
             self.submit(key)
         else:
             outcome.failed[key] = error
-            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
+            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False, soft_wrap=True)
 
     def _look_at_dead(self) -> None:
         """The watched runs whose wait is over: still heart-beating (left running) or released (failed)."""
@@ -222,6 +222,6 @@ class _RaySweep:
                 wait = S.STALE_AFTER_S + S.HEARTBEAT_S
                 self.dead.append((time.monotonic() + wait, key, token, error))
                 self.console.print(f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
-                                   f"looking again in {wait:.0f} s", highlight=False)
+                                   f"looking again in {wait:.0f} s", highlight=False, soft_wrap=True)
                 return
         self.record(key, status, error)

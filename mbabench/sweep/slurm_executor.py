@@ -193,16 +193,16 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
     def record(key, status, error) -> None:
         if status == "done":
             outcome.ran.append(key)
-            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(plan)})", highlight=False)
+            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(plan)})", highlight=False, soft_wrap=True)
         elif status == "running":
             outcome.busy.append(key)
-            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False)
+            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False, soft_wrap=True)
         elif attempts[key] <= retries:
-            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False)
+            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False, soft_wrap=True)
             submit([key])
         else:
             outcome.failed[key] = error
-            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False)
+            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False, soft_wrap=True)
 
     todo = []
     for key in plan.runs:

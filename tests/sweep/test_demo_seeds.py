@@ -27,7 +27,7 @@ def _old_summary_row(policy: str, seed: int, top5: float) -> dict:
     """A summary row as the report wrote it before demo seeds were recorded (no demo_seed column)."""
     return dict(task="metaworld/reach", suite="metaworld", group="easy", policy=policy, profile="smoke", seed=seed,
                 top5_pct=top5, final_pct=top5, trained_mean_pct=top5, best_pct=top5, best_epoch=1, n_evals=2, epochs=2,
-                wall_time_s=1.0, code_version="v", suite_version=1, eval_set="mbabench:100000+3",
+                wall_time_s=1.0, code_version="v", suite_version=1, eval_set="mbabench:100000+3 max_steps=16",
                 motion_translation_cm=float("nan"), motion_rotation_deg=float("nan"), protocol="mbabench",
                 eval_epochs=[0, 1], eval_success_pct=[0.0, top5], hardware="")
 

@@ -193,3 +193,18 @@ def test_a_run_trained_by_hand_is_waited_for_not_retried_at_every_poll(tmp_path,
         holder.wait()
     assert outcome.ran == [key] and outcome.ok
     assert len(spawns) == 2  # refused once while held, started once the holder was gone (30 polls meanwhile)
+
+
+def test_a_failed_runs_line_is_one_line_in_a_log_file(tmp_path):
+    """Sweeps run under nohup or sbatch write to a file, where rich wraps at 80 columns: the failure line,
+    with its log's path, must stay one line for grep."""
+    import io
+
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / ("deep" * 20))
+    buf = io.StringIO()
+    why = "a user error whose message is long enough to be wrapped at eighty columns by rich"
+    outcome = run_local(plan, demos=Path("unused"), trainer=fake_trainer.TRAINER, poll_s=0.05, retries=0,
+                        overrides={"user_error": why}, console=Console(file=buf, width=80))
+    assert not outcome.ok
+    (line,) = [ln for ln in buf.getvalue().splitlines() if ln.startswith("failed")]
+    assert why in line and str(plan.folder(plan.runs[0]) / S.WORKER_LOG) in line
