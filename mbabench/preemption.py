@@ -5,6 +5,12 @@ time ahead, `--signal`). A sweep worker installs `listen()`; the trainer calls `
 each epoch and, when the signal has come, writes its checkpoint and raises `StopRequested`. The
 checkpoint falls on an epoch boundary like every other one, so the resumed run is the run that was
 never stopped (mbabench.train). Without the signal nothing changes.
+
+A sweep worker treats SIGTERM the same way: it is how everything else stops a job (`scancel`, a Slurm
+pre-emption without the warning, a Ray cancel, the sweep's own Ctrl-C, the parent-death signal when the
+sweep is killed), and without this each one lost every epoch since the last scheduled checkpoint (up
+to 200 in the paper profile). Whoever sends it still kills the process if it does not end in time
+(Slurm's KillWait, the sweep's 10 s), and a second SIGTERM ends it at once.
 """
 
 from __future__ import annotations
@@ -23,12 +29,18 @@ class StopRequested(MbabenchError):
 
 def _on_signal(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
     global _requested
+    if signum == signal.SIGTERM and _requested:  # asked twice: end now, as SIGTERM would have
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.raise_signal(signal.SIGTERM)
     _requested = True
 
 
-def listen() -> None:
-    """From now on STOP_SIGNAL asks this process to stop at the next checkpoint (instead of killing it)."""
+def listen(sigterm: bool = False) -> None:
+    """From now on STOP_SIGNAL (and SIGTERM with `sigterm`) asks this process to stop at the next
+    checkpoint instead of killing it."""
     signal.signal(STOP_SIGNAL, _on_signal)
+    if sigterm:
+        signal.signal(signal.SIGTERM, _on_signal)
 
 
 def requested() -> bool:

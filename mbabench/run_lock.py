@@ -6,8 +6,10 @@ or when a sweep on another node judges a live run dead (its heartbeat went stale
 outage) and starts it again. The sweep's claims cannot see the first case and can be fooled in the
 second; the lock sees both, and the second trainer stops before it has read or written anything.
 
-The lock is an `flock`, which the kernel drops when its holder dies in any way (SIGKILL, out of
-memory), so a killed run is never left locked; on NFS the server holds it, for every host.
+The lock is an `flock`, which the kernel drops when its holder process dies in any way (SIGKILL, out
+of memory), so a killed run is never left locked; on NFS the server holds it, for every host (until a
+host that died comes back). A mount that locks within one node only (NFS `nolock`, Lustre
+`localflock`) cannot be detected from here (docs/full-scale.md#interrupting-resuming-gpus).
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ def _lock(folder: Path) -> tuple[int, bool]:
                 os.close(fd)
                 raise RunBusy(f"{folder} is being trained by another process ({holder}); wait for it to end, or "
                               "stop it and re-run (the run resumes from its last checkpoint)") from None
-            if e.errno in (errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP):  # NFS `nolock`, Lustre without flock
+            if e.errno in (errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP):  # a mount that refuses locks (Lustre without flock)
                 print(f"warning: {folder}: this file system has no file locks ({os.strerror(e.errno)}), so a second "
                       "trainer of this run would not be stopped", file=sys.stderr, flush=True)
                 return fd, False

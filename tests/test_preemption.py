@@ -53,3 +53,24 @@ def test_the_stop_signal_sets_the_request_instead_of_killing(monkeypatch):
         assert preemption.requested()
     finally:
         signal.signal(preemption.STOP_SIGNAL, previous)
+
+
+def test_a_sweep_worker_takes_sigterm_as_a_stop_request_and_a_second_one_ends_it(tmp_path):
+    """scancel, a Ray cancel or the sweep's own Ctrl-C send SIGTERM: the worker checkpoints at the end of
+    its epoch instead of losing every epoch since the last checkpoint; a second SIGTERM ends it at once."""
+    import subprocess
+    import sys
+
+    code = ("import sys, time\nfrom mbabench import preemption\npreemption.listen(sigterm=True)\n"
+            "print('listening', flush=True)\n"
+            "while not preemption.requested(): time.sleep(0.01)\n"
+            "print('stop requested', flush=True)\n"
+            "time.sleep(0.2) if sys.argv[1] == 'once' else time.sleep(600)\n")
+    for mode in ("once", "twice"):
+        proc = subprocess.Popen([sys.executable, "-c", code, mode], stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == "listening"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.stdout.readline().strip() == "stop requested"
+        if mode == "twice":
+            proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == (0 if mode == "once" else -signal.SIGTERM)

@@ -184,6 +184,8 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
         for key in keys:
             attempts[key] = attempts.get(key, 0) + 1
         jobs = [(key, f"slurm:{uuid.uuid4().hex[:12]}") for key in keys]
+        if options.cluster == "slurm" and not options.array_parallelism:  # no cap (submitit's own default is 256)
+            executor.update_parameters(slurm_array_parallelism=len(keys))
         with executor.batch():  # one job array on Slurm
             handles = [executor.submit(SlurmAttempt(grace), job_for(key, plan, demos, device, overrides, trainer,
                                                                        logger).to_json(), token, gpus > 0)

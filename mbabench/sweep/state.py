@@ -217,7 +217,7 @@ def claim_lock(folder: Path | str) -> Iterator[None]:
     with open(folder / LOCK_FILE, "a") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX)
-        except OSError as e:  # e.g. NFS mounted `nolock`, Lustre `noflock`: sweeps cannot share this folder
+        except OSError as e:  # a mount that refuses locks (Lustre `noflock`): sweeps cannot share this folder
             raise MbabenchError(f"file locks do not work under {folder} ({e.strerror or e}): put the results "
                                 "folder on storage with working flock (docs/full-scale.md#on-a-ray-cluster)") from None
         try:

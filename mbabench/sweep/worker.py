@@ -78,7 +78,7 @@ def run_job(job: Job) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    preemption.listen()  # Slurm's warning signal checkpoints the run and stops it (mbabench.preemption)
+    preemption.listen(sigterm=True)  # Slurm's warning, or any SIGTERM: checkpoint the run, then stop (mbabench.preemption)
     try:
         if len(argv) != 1:
             raise MbabenchError("usage: python -m mbabench.sweep '<job as JSON>' (started by `mbabench sweep`)")

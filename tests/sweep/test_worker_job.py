@@ -16,7 +16,7 @@ from mbabench.sweep import worker
     ([], "usage: python -m mbabench.sweep"),
 ])
 def test_a_malformed_job_is_a_one_line_error(argv, says, capsys, monkeypatch):
-    monkeypatch.setattr(worker.preemption, "listen", lambda: None)  # no signal handler in the test process
+    monkeypatch.setattr(worker.preemption, "listen", lambda **kw: None)  # no signal handler in the test process
     assert worker.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and says in err and "\n" not in err and "Traceback" not in err
