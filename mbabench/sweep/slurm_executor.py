@@ -186,10 +186,14 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
         jobs = [(key, f"slurm:{uuid.uuid4().hex[:12]}") for key in keys]
         if options.cluster == "slurm" and not options.array_parallelism:  # no cap (submitit's own default is 256)
             executor.update_parameters(slurm_array_parallelism=len(keys))
-        with executor.batch():  # one job array on Slurm
-            handles = [executor.submit(SlurmAttempt(grace), job_for(key, plan, demos, device, overrides, trainer,
-                                                                       logger).to_json(), token, gpus > 0)
-                       for key, token in jobs]
+        try:
+            with executor.batch():  # one job array on Slurm
+                handles = [executor.submit(SlurmAttempt(grace), job_for(key, plan, demos, device, overrides, trainer,
+                                                                           logger).to_json(), token, gpus > 0)
+                           for key, token in jobs]
+        except Exception as e:  # sbatch refused: a bad partition or account, a submit limit, a timed-out controller
+            text = (str(e).strip().splitlines() or [""])[-1][:200]
+            raise MbabenchError(f"Slurm refused {len(keys)} job(s) ({type(e).__name__}: {text})") from None
         inflight.update(zip(handles, jobs))
 
     def record(key, status, error) -> None:
@@ -201,7 +205,11 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False, soft_wrap=True)
         elif attempts[key] <= retries:
             console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False, soft_wrap=True)
-            submit([key])
+            try:
+                submit([key])
+            except MbabenchError as e:  # one refused resubmission fails that run, not the sweep's other jobs
+                outcome.failed[key] = str(e)
+                console.print(f"[red]failed[/]  {key}: {escape(str(e))}", highlight=False, soft_wrap=True)
         else:
             outcome.failed[key] = error
             console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False, soft_wrap=True)
@@ -222,10 +230,12 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             for job in finished:
                 key, token = inflight.pop(job)
                 record(key, *_job_outcome(job, plan.folder(key), token))
-    except BaseException:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
+    except KeyboardInterrupt:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
         for job in inflight:
             job.cancel(check=False)
         raise
+    # Any other error here (the storage failing the driver, say) ends the driver only: its jobs keep
+    # training and record their ends in the run folders, as when the login node's sweep is killed.
     return outcome
 
 

@@ -186,3 +186,50 @@ def test_the_job_script_asks_for_what_the_options_say(tmp_path, monkeypatch):
     for line in ("--partition=gpu", "--account=proj", "--time=600", "--cpus-per-task=4", "--gpus-per-node=1",
                  "--signal=USR2@120", "--qos=high", "--constraint=a100", "--job-name=mbabench"):
         assert f"#SBATCH {line}" in script, line
+
+
+def _refusing_sbatch(monkeypatch, refuse_after: int) -> None:
+    """sbatch fails for every array after the first `refuse_after`."""
+    import contextlib
+
+    from mbabench.sweep import slurm_executor
+
+    real = slurm_executor.make_executor
+
+    def flaky(*args, **kwargs):
+        executor, arrays = real(*args, **kwargs), []
+        real_batch = executor.batch
+
+        @contextlib.contextmanager
+        def batch():
+            arrays.append(1)
+            if len(arrays) > refuse_after:
+                raise RuntimeError("sbatch: error: Socket timed out on send/recv operation")
+            with real_batch():
+                yield
+
+        executor.batch = batch
+        return executor
+
+    monkeypatch.setattr(slurm_executor, "make_executor", flaky)
+
+
+def test_a_refused_first_submission_is_one_line(tmp_path, monkeypatch):
+    _refusing_sbatch(monkeypatch, 0)
+    plan = make_plan(tasks="metaworld/reach,metaworld/push", policies="dp3", seeds="0", out=tmp_path / "r")
+    with pytest.raises(MbabenchError, match=r"^Slurm refused 2 job\(s\) \(RuntimeError: sbatch: error: Socket timed out"):
+        _slurm(plan)
+
+
+def test_a_refused_resubmission_fails_that_run_and_leaves_the_other_jobs_running(tmp_path, monkeypatch):
+    """A retry's sbatch timing out, days into a sweep, used to cancel every job in flight."""
+    _refusing_sbatch(monkeypatch, 1)
+    plan = make_plan(tasks="metaworld/reach,metaworld/push", policies="dp3", seeds="0", out=tmp_path / "r")
+    reach, push = plan.runs
+    plan.folder(push).mkdir(parents=True)
+    (plan.folder(push) / "fake_attempts").write_text("1")  # push's next attempt succeeds, reach's first fails
+    outcome = _slurm(plan, retries=1, overrides={"fail_times": 1, "epochs": 3, "sleep": 0.3})
+    assert outcome.ran == [push] and list(outcome.failed) == [reach]
+    assert outcome.failed[reach] == ("Slurm refused 1 job(s) (RuntimeError: sbatch: error: Socket timed out on "
+                                     "send/recv operation)")
+    assert _epochs(plan.folder(push)) == [0, 1, 2]
