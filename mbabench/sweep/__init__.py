@@ -166,7 +166,11 @@ def run_sweep(plan: Plan, *, executor: str = "local", demos: Path | str = Path("
         if folder.is_dir():
             with claim_lock(folder):
                 reconcile(folder)
-    ensure_demos(plan, demos, generate=generate, console=console, workers=workers)
+    from mbabench.sweep.local import usable_cores
+
+    # a cluster's --workers counts its jobs, but missing demos are generated here, on the driver's cores
+    demo_workers = workers if executor == "local" else min(workers, usable_cores())
+    ensure_demos(plan, demos, generate=generate, console=console, workers=demo_workers)
     if executor == "slurm":
         from mbabench.sweep.slurm_executor import run_slurm
 

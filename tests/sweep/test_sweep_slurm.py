@@ -233,3 +233,18 @@ def test_a_refused_resubmission_fails_that_run_and_leaves_the_other_jobs_running
     assert outcome.failed[reach] == ("Slurm refused 1 job(s) (RuntimeError: sbatch: error: Socket timed out on "
                                      "send/recv operation)")
     assert _epochs(plan.folder(push)) == [0, 1, 2]
+
+
+def test_a_cluster_sweep_generates_missing_demos_on_the_drivers_cores_only(tmp_path, monkeypatch):
+    """`--workers 64` caps the array's jobs; it must not start 64 simulators on the login node."""
+    import mbabench.sweep as sweep
+    from mbabench.sweep.slurm_executor import SlurmOptions
+
+    asked = {}
+    monkeypatch.setattr(sweep, "ensure_demos", lambda plan, demos, **kw: asked.update(kw))
+    monkeypatch.setattr("mbabench.sweep.local.usable_cores", lambda: 2)
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    outcome = sweep.run_sweep(plan, executor="slurm", workers=64, demos=tmp_path / "data", trainer=fake_trainer.TRAINER,
+                              device="cpu", console=QUIET, retries=0, overrides={"epochs": 1},
+                              slurm=SlurmOptions(cluster="local", array_parallelism=64))
+    assert outcome.ok and asked["workers"] == 2
