@@ -57,9 +57,10 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
 def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str | None,
             logger: str = "none") -> Job:
     """The worker's job, its folders absolute: a Ray worker starts wherever `ray start` ran on its node,
-    not in the driver's working directory (`--out results` would land elsewhere on every node)."""
-    return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=str(Path(plan.out).resolve()),
-               demos=str(Path(demos).resolve()), device=device, overrides=overrides, trainer=trainer, logger=logger,
+    not in the driver's working directory (`--out results` would land elsewhere on every node). Symlinks
+    are kept: `/shared` may be a link or an automount that resolves to another path on the login node."""
+    return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=os.path.abspath(plan.out),
+               demos=os.path.abspath(demos), device=device, overrides=overrides, trainer=trainer, logger=logger,
                demo_seed=key.demo_seed)
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import subprocess
 import time
 import uuid
 from pathlib import Path
@@ -231,12 +232,23 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
                 key, token = inflight.pop(job)
                 record(key, *_job_outcome(job, plan.folder(key), token))
     except KeyboardInterrupt:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
-        for job in inflight:
-            job.cancel(check=False)
+        cancel(list(inflight), options.cluster)
         raise
     # Any other error here (the storage failing the driver, say) ends the driver only: its jobs keep
     # training and record their ends in the run folders, as when the login node's sweep is killed.
     return outcome
+
+
+def cancel(jobs, cluster: str) -> None:
+    """Cancel the jobs in flight: on Slurm with one `scancel` of their arrays and single jobs (one call
+    per job, as submitit's own cancel, takes longer than the Ctrl-C grace for a few hundred jobs)."""
+    if cluster != "slurm":
+        for job in jobs:
+            job.cancel(check=False)
+        return
+    ids = sorted({str(job.job_id).split("_")[0] for job in jobs})
+    if ids:
+        subprocess.run(["scancel", *ids], check=False, capture_output=True, timeout=60)
 
 
 def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:

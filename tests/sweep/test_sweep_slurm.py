@@ -248,3 +248,16 @@ def test_a_cluster_sweep_generates_missing_demos_on_the_drivers_cores_only(tmp_p
                               device="cpu", console=QUIET, retries=0, overrides={"epochs": 1},
                               slurm=SlurmOptions(cluster="local", array_parallelism=64))
     assert outcome.ok and asked["workers"] == 2
+
+
+def test_ctrl_c_cancels_the_jobs_in_flight_with_one_scancel(monkeypatch):
+    """One scancel per job takes longer than the Ctrl-C grace for hundreds of jobs: one call for all."""
+    import types
+
+    from mbabench.sweep import slurm_executor
+
+    calls = []
+    monkeypatch.setattr(slurm_executor.subprocess, "run", lambda args, **kw: calls.append(args))
+    jobs = [types.SimpleNamespace(job_id=i) for i in ("4242_0", "4242_7", "4250", "4242_3")]  # an array, a retry
+    slurm_executor.cancel(jobs, "slurm")
+    assert calls == [["scancel", "4242", "4250"]]
