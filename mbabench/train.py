@@ -295,11 +295,14 @@ class _Training:
 
     def train_epoch(self, bar, bar_task) -> tuple[dict, float]:
         """One pass over (at most `steps_per_epoch` batches of) the shuffled demos: the mean losses and
-        the epoch's wall time. The per-step losses are summed on the host, so the loss check costs no sync."""
+        the epoch's wall time. The per-step losses are summed in float64 on the training device and read
+        once per epoch: reading them every step would make the host wait for the GPU at every step. The
+        sums are the float64 sums of the same float32 values in the same order as on the host."""
         t0 = time.time()
         model, dev = self.model, self.dev
         model.train()
-        sums = {"loss": 0.0, "loss_action": 0.0, "loss_object": 0.0}
+        sums = {k: torch.zeros((), dtype=torch.float64, device=dev) for k in ("loss", "loss_action", "loss_object")}
+        absent: set[str] = set()  # a loss the policy does not report (loss_object without MBA): NaN
         n_batches = 0
         for batch in self.loader:
             if n_batches == self.steps_per_epoch:
@@ -315,11 +318,15 @@ class _Training:
             self.step += 1
             n_batches += 1
             for k in sums:
-                sums[k] += float(losses[k].detach()) if k in losses else float("nan")
-            bar.update(bar_task, loss=float(losses["loss"].detach()))
+                if k in losses:
+                    sums[k] += losses[k].detach().to(torch.float64)
+                else:
+                    absent.add(k)
+        means = {k: float("nan") if k in absent else float(v) / max(n_batches, 1) for k, v in sums.items()}
+        bar.update(bar_task, loss=means["loss"])
         epoch_time = time.time() - t0
         self.wall += epoch_time
-        return {k: v / max(n_batches, 1) for k, v in sums.items()}, epoch_time
+        return means, epoch_time
 
 
 def _loader(dataset: DemoDataset, t, dev: torch.device, generator: torch.Generator):
