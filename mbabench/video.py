@@ -28,8 +28,7 @@ from mbabench.motion import window_times
 FPS = 20
 ACTUAL_BGR = (60, 200, 60)
 PREDICTED_BGR = (230, 60, 230)
-VIDEO_SIZE = 256
-"""pixels per side of a video frame (the observation cameras render 84-128)"""
+LINE_SCALE_AT = 256  # the frame size (pixels per side) at which the drawn lines have their base widths
 
 
 def project(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -56,7 +55,7 @@ def draw_frame(rgb: np.ndarray, step: int, success: bool, actual_uv=None, actual
     import cv2
 
     img = np.ascontiguousarray(rgb[..., ::-1])  # cv2 draws in BGR
-    scale = img.shape[0] / 256
+    scale = img.shape[0] / LINE_SCALE_AT
     if actual_uv is not None:
         _polyline(img, actual_uv[: now + 1], actual_ok[: now + 1], ACTUAL_BGR, max(1, round(2 * scale)))
         _polyline(img, actual_uv[now:], actual_ok[now:], ACTUAL_BGR, 1)

@@ -12,6 +12,7 @@ from typing import Optional
 import typer
 from rich.console import Console
 
+from mbabench.bench.demos import DEFAULT_TASKS
 from mbabench.cli_options import BenchOutOption, DemosOption, DeviceOption, ProfileOption, RunOption, SetOption
 from mbabench.errors import MbabenchError
 from mbabench.io import check_writable_dir, check_writable_file
@@ -22,7 +23,7 @@ console = Console()
 
 @bench_app.command("demos")
 def bench_demos_cmd(
-    tasks: str = typer.Option("metaworld/drawer-open,metaworld/pick-place,metaworld/assembly", help="comma-separated MetaWorld task ids"),
+    tasks: str = typer.Option(",".join(DEFAULT_TASKS), help="comma-separated MetaWorld task ids"),
     steps: int = typer.Option(200, help="env steps timed per task and mode"),
     baseline_steps: int = typer.Option(50, help="env steps timed for the (slow) default-render baseline"),
 ) -> None:
