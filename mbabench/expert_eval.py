@@ -15,7 +15,6 @@ generation builds (`demos.generate.demo_env_kwargs`: DexArt's with DP3's fork's 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import time
 from pathlib import Path
 
@@ -55,14 +54,14 @@ def evaluate_expert(spec: TaskSpec, expert: str | Path | None = None, episodes: 
     from mbabench.demos.generate import episode_seed
     from mbabench.evaluate import SCORING, success_rule
     from mbabench.experts import resolve_expert
-    from mbabench.suites import make_env
+    from mbabench.suites import make_env, suite_module
 
     if episodes <= 0:
         raise MbabenchError(f"--episodes must be positive, got {episodes}")
     COUNT.check("--episodes", episodes)  # at most an int32's worth, as every count
     episode_seed(seed, spec.id, 0)  # a bad --seed fails before the expert and the env are built
     kind, agent = resolve_expert(spec, expert)
-    suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
+    suite = suite_module(spec)
     score = SCORING[(success_rule(spec, "mbabench"), "mbabench")]
     score_dp3 = SCORING[(success_rule(spec, "dp3"), "dp3")]
     from mbabench.demos.generate import demo_env_kwargs

@@ -14,7 +14,6 @@ recorded replay's own infos decide in the end). Other experts are recorded direc
 from __future__ import annotations
 
 import hashlib
-import importlib
 import importlib.metadata
 import shutil
 import time
@@ -174,10 +173,10 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
 
     Kept episodes are saved as they come (`demos.partial`): with `resume`, a killed run's episodes are
     taken up again and generation goes on at its next attempt."""
-    from mbabench.suites import make_env
+    from mbabench.suites import make_env, suite_module
 
     start = time.perf_counter()
-    suite = importlib.import_module(f"mbabench.suites.{spec.suite}")
+    suite = suite_module(spec)
     agent, agent_name = _load_agent(spec, expert, dexart_expert)
     # Probing without cameras only works for experts that act on state (scripted); learned experts
     # that act on pixels or point clouds (VRL3, PPO) are rolled out with cameras from the start.

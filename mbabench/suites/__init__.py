@@ -15,10 +15,14 @@ def make_env(task: TaskSpec | str, seed: int | None = None, **kwargs):
 
     spec = get_task(task) if isinstance(task, str) else task
     load_torch_compiler_first()
-    module = importlib.import_module(_MODULES[spec.suite])
-    return module.make_env(spec, seed=seed, **kwargs)
+    return suite_module(spec).make_env(spec, seed=seed, **kwargs)
+
+
+def suite_module(spec: TaskSpec):
+    """The adapter module of `spec`'s suite (its demo filter, env options, `PROTOCOLS`), imported now."""
+    return importlib.import_module(_MODULES[spec.suite])
 
 
 def env_protocols(spec: TaskSpec) -> tuple[str, ...]:
     """The `protocol` values the suite's env takes (its module's `PROTOCOLS`)."""
-    return tuple(importlib.import_module(_MODULES[spec.suite]).PROTOCOLS)
+    return tuple(suite_module(spec).PROTOCOLS)
