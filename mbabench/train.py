@@ -319,7 +319,7 @@ class _Training:
             n_batches += 1
             for k in sums:
                 if k in losses:
-                    sums[k] += losses[k].detach().to(torch.float64)
+                    sums[k] += losses[k].detach().reshape(()).to(torch.float64)  # a (1,) loss too
                 else:
                     absent.add(k)
         means = {k: float("nan") if k in absent else float(v) / max(n_batches, 1) for k, v in sums.items()}

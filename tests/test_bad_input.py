@@ -466,7 +466,7 @@ def test_bad_input_is_refused_in_one_line_and_changes_nothing(case, workspace, c
     import shlex
 
     monkeypatch.chdir(workspace)
-    monkeypatch.setenv("COLUMNS", "400")  # one line is one line, however long the path
+    monkeypatch.setenv("COLUMNS", "400")  # consoles made from here on: one line is one line, however long the path
     extra = case.setup(workspace) if case.setup else ""
     before = _checksums(workspace)
     folders = {p for p in workspace.rglob("*") if p.is_dir()}

@@ -3,6 +3,7 @@ epoch in progress and exits; the same command then finishes the run with the epo
 
 import os
 import signal
+import time
 
 import pytest
 
@@ -56,21 +57,36 @@ def test_the_stop_signal_sets_the_request_instead_of_killing(monkeypatch):
 
 
 def test_a_sweep_worker_takes_sigterm_as_a_stop_request_and_a_second_one_ends_it(tmp_path):
-    """scancel, a Ray cancel or the sweep's own Ctrl-C send SIGTERM: the worker checkpoints at the end of
-    its epoch instead of losing every epoch since the last checkpoint; a second SIGTERM ends it at once."""
+    """scancel, a Ray cancel or the sweep stopping its workers send SIGTERM: the worker checkpoints at the
+    end of its epoch instead of losing every epoch since the last checkpoint. One SIGTERM delivered twice
+    at once is one request; a second one later ends it at once; with nobody to follow up with SIGKILL
+    (an orphan), it ends itself after the grace."""
     import subprocess
     import sys
 
-    code = ("import sys, time\nfrom mbabench import preemption\npreemption.listen(sigterm=True)\n"
-            "print('listening', flush=True)\n"
+    code = ("import sys, time\nfrom mbabench import preemption\n"
+            "preemption.REPEAT_S, preemption.SIGTERM_GRACE_S = 0.5, float(sys.argv[2])\n"
+            "preemption.listen(sigterm=True)\nprint('listening', flush=True)\n"
             "while not preemption.requested(): time.sleep(0.01)\n"
             "print('stop requested', flush=True)\n"
-            "time.sleep(0.2) if sys.argv[1] == 'once' else time.sleep(600)\n")
-    for mode in ("once", "twice"):
-        proc = subprocess.Popen([sys.executable, "-c", code, mode], stdout=subprocess.PIPE, text=True)
+            "time.sleep(1.0) if sys.argv[1] == 'epoch ends' else time.sleep(600)\n")
+
+    def worker(mode: str, grace: float) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, "-c", code, mode, str(grace)], stdout=subprocess.PIPE, text=True)
         assert proc.stdout.readline().strip() == "listening"
-        proc.send_signal(signal.SIGTERM)
-        assert proc.stdout.readline().strip() == "stop requested"
-        if mode == "twice":
-            proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=30) == (0 if mode == "once" else -signal.SIGTERM)
+        return proc
+
+    proc = worker("epoch ends", 60)  # the same SIGTERM twice at once: still one request, the epoch ends
+    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.stdout.readline().strip() == "stop requested"
+    assert proc.wait(timeout=30) == 0
+    proc = worker("stuck", 60)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.stdout.readline().strip() == "stop requested"
+    time.sleep(0.7)
+    proc.send_signal(signal.SIGTERM)  # asked again, later: ends now
+    assert proc.wait(timeout=30) == -signal.SIGTERM
+    proc = worker("stuck", 1.0)  # an orphan: nobody sends SIGKILL, so it does
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == -signal.SIGKILL

@@ -59,7 +59,7 @@ def test_filters():
         ("{id: nosuite, group: easy}", "suite/name"),
         # YAML would keep the second value silently
         ("{id: metaworld/x, group: easy, env_id: x-v3, object: obj, object_note: n, group: hard}",
-         "not valid YAML \(line [0-9]+, column 79: key 'group' given twice"),
+         r"not valid YAML \(line [0-9]+, column 79: key 'group' given twice"),
     ],
 )
 def test_bad_entries_are_named(tmp_path, row, message):

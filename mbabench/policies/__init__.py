@@ -36,7 +36,7 @@ def build_policy(policy_id: str, action_dim: int, agent_pos_dim: int, profile, *
     """The policy `policy_id` for a task with these action / agent_pos widths, configured by `profile`.
 
     A plug-in (or its +MBA variant) is first exercised on a tiny batch with the task's `num_points`
-    (`contract.check_contract`), once per name, widths and point count in a process; the built-ins are
+    (`contract.check_contract`), once per name, task shape and profile in a process; the built-ins are
     not (their tests hold them to the contract)."""
     spec = resolve_policy(policy_id)
     inputs = dict(imagined_points=imagined_points, point_cloud_norm=point_cloud_norm)
@@ -46,8 +46,12 @@ def build_policy(policy_id: str, action_dim: int, agent_pos_dim: int, profile, *
 
 def _check_plugin(spec: PolicySpec, action_dim: int, agent_pos_dim: int, profile, inputs: dict, num_points: int | None) -> None:
     reg = get_registry()
-    checked = (spec.name, action_dim, agent_pos_dim, num_points)
-    if spec.builtin or checked in reg.checked:
+    if spec.builtin:
+        return
+    from mbabench.profiles import profile_json
+
+    checked = (spec.name, action_dim, agent_pos_dim, num_points, tuple(sorted(inputs.items())), profile_json(profile))
+    if checked in reg.checked:
         return
     from mbabench.policies.contract import POINTS, check_contract
 

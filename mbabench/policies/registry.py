@@ -102,7 +102,7 @@ class Registry:
 
     def __init__(self):
         self.specs: dict[str, PolicySpec] = {}
-        self.checked: set[tuple] = set()  # (policy, action width, agent_pos width, points) a contract check passed
+        self.checked: set[tuple] = set()  # (policy, widths, points, task inputs, profile) a contract check passed
         for spec in _builtins().values():
             self._add(spec)
         self.builtin_names = tuple(self.specs)

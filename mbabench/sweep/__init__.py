@@ -198,6 +198,8 @@ def run_grids(grids, *, executor: str = "local", **kwargs) -> SweepOutcome:
 
     outcome = SweepOutcome()
     wait_now = len(grids) == 1 or executor != "local"
+    for plan, overrides in grids:  # every grid's plug-ins, before the first grid's runs start
+        check_plugins(plan, overrides or None)
 
     def sweep(selected, wait: bool) -> None:
         for plan, overrides in selected:

@@ -59,8 +59,8 @@ def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict |
     """The worker's job, its folders absolute: a Ray worker starts wherever `ray start` ran on its node,
     not in the driver's working directory (`--out results` would land elsewhere on every node). Symlinks
     are kept: `/shared` may be a link or an automount that resolves to another path on the login node."""
-    return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=os.path.abspath(plan.out),
-               demos=os.path.abspath(demos), device=device, overrides=overrides, trainer=trainer, logger=logger,
+    return Job(task=key.task, policy=key.policy, seed=key.seed, profile=key.profile, out=str(Path(plan.out).absolute()),
+               demos=str(Path(demos).absolute()), device=device, overrides=overrides, trainer=trainer, logger=logger,
                demo_seed=key.demo_seed)
 
 
@@ -267,9 +267,10 @@ class LocalExecutor:
         for run in self._running.values():
             if run.proc.poll() is None:
                 run.proc.terminate()
+        deadline = time.monotonic() + 10  # one grace for all (they checkpoint at their epoch's end, in parallel)
         for run in self._running.values():
             try:
-                run.proc.wait(timeout=10)
+                run.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 run.proc.kill()
 

@@ -248,7 +248,10 @@ def cancel(jobs, cluster: str) -> None:
         return
     ids = sorted({str(job.job_id).split("_")[0] for job in jobs})
     if ids:
-        subprocess.run(["scancel", *ids], check=False, capture_output=True, timeout=60)
+        try:
+            subprocess.run(["scancel", *ids], check=False, capture_output=True, timeout=60)
+        except (OSError, subprocess.TimeoutExpired):  # keep the Ctrl-C's own exit; `squeue -n mbabench` shows what is left
+            pass
 
 
 def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:

@@ -179,20 +179,30 @@ def test_a_run_trained_by_hand_is_waited_for_not_retried_at_every_poll(tmp_path,
     (key,) = plan.runs
     folder = plan.folder(key)
     folder.mkdir(parents=True)
-    code = ("import sys, time; from mbabench.run_lock import one_trainer\n"
-            "with one_trainer(sys.argv[1]):\n    print('held', flush=True); time.sleep(1.5)")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
+    release = tmp_path / "release"
+    code = ("import os, sys, time; from mbabench.run_lock import one_trainer\n"
+            "with one_trainer(sys.argv[1]):\n    print('held', flush=True)\n"
+            "    while not os.path.exists(sys.argv[2]): time.sleep(0.01)\n    time.sleep(0.5)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(folder), str(release)], stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
     spawns = []
     spawn = local.LocalExecutor._spawn
-    monkeypatch.setattr(local.LocalExecutor, "_spawn", lambda self, *a: spawns.append(1) or spawn(self, *a))
+
+    def counted(self, *args):
+        spawns.append(1)
+        run = spawn(self, *args)
+        if run is None:
+            release.touch()  # the trainer ends half a second (about 10 polls) after the sweep was refused
+        return run
+
+    monkeypatch.setattr(local.LocalExecutor, "_spawn", counted)
     try:
         outcome = _run(plan)
     finally:
         holder.kill()
         holder.wait()
     assert outcome.ran == [key] and outcome.ok
-    assert len(spawns) == 2  # refused once while held, started once the holder was gone (30 polls meanwhile)
+    assert len(spawns) == 2  # refused once while held, started once the holder was gone
 
 
 def test_a_failed_runs_line_is_one_line_in_a_log_file(tmp_path):

@@ -148,8 +148,8 @@ def test_jobs_carry_absolute_folders_and_the_drivers_environment(tmp_path, monke
     (tmp_path / "storage").mkdir()
     (tmp_path / "shared").symlink_to(tmp_path / "storage")  # /shared, a link on the login node only
     linked = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out="shared/results")
-    assert job_for(linked.runs[0], linked, "shared/../shared/data", "auto", None, None).out == str(tmp_path / "shared" / "results")
-    assert job_for(linked.runs[0], linked, "shared/../shared/data", "auto", None, None).demos == str(tmp_path / "shared" / "data")
+    job = job_for(linked.runs[0], linked, "shared/data", "auto", None, None)
+    assert (job.out, job.demos) == (str(tmp_path / "shared" / "results"), str(tmp_path / "shared" / "data"))
     env = {"WANDB_API_KEY": "k", "MUJOCO_GL": "egl", "VK_ICD_FILENAMES": "/x.json", "HOME": "/root", "OMP_NUM_THREADS": "8"}
     assert forwarded_env(env) == {"WANDB_API_KEY": "k", "MUJOCO_GL": "egl", "VK_ICD_FILENAMES": "/x.json"}
 
