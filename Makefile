@@ -37,7 +37,8 @@ vulkan:
 setup: system-deps $(VENV)/.installed vulkan
 
 # One pytest-xdist worker per core, at most 4 (each holds torch and the simulators in memory); the suite's
-# processes run one torch thread each, so the workers share the cores instead of fighting over them.
+# processes run one torch thread each, so the workers share the cores instead of fighting over them
+# (two workers on two cores: 3.6 min, against 6.4 min in one process, same clone and machine).
 test: setup
 	source scripts/env.sh && $(PY) -m pytest -q -n logical --maxprocesses 4 tests
 
