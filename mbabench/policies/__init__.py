@@ -64,11 +64,20 @@ def _check_plugin(spec: PolicySpec, action_dim: int, agent_pos_dim: int, profile
 def check_task_policy(policy_id: str, spec, profile) -> None:
     """The contract check `build_task_policy` makes, without building the policy a run trains: a sweep
     makes it for each plug-in before any run starts."""
-    _check_plugin(resolve_policy(policy_id), spec.action_dim, spec.agent_pos_dim, profile,
-                  dict(imagined_points=spec.imagined_points, point_cloud_norm=spec.point_cloud_norm), spec.num_points)
+    inputs = dict(imagined_points=spec.imagined_points, point_cloud_norm=spec.point_cloud_norm)
+    for points in _point_counts(spec, profile):
+        _check_plugin(resolve_policy(policy_id), spec.action_dim, spec.agent_pos_dim, profile, inputs, points)
+
+
+def _point_counts(spec, profile) -> tuple[int, ...]:
+    """The cloud sizes a run's policy meets: the task's (its demos) and, when `eval.num_points` sets
+    another, the evaluation's."""
+    evaluated = profile.eval.num_points
+    return (spec.num_points,) if evaluated in (None, spec.num_points) else (spec.num_points, evaluated)
 
 
 def build_task_policy(policy_id: str, spec, profile):
     """`build_policy` for a task (a `mbabench.tasks.TaskSpec`): its widths and observation settings."""
+    check_task_policy(policy_id, spec, profile)  # at the evaluation's point count too (a no-op for the built-ins)
     return build_policy(policy_id, spec.action_dim, spec.agent_pos_dim, profile, imagined_points=spec.imagined_points,
                         point_cloud_norm=spec.point_cloud_norm, num_points=spec.num_points)

@@ -202,6 +202,9 @@ def test_the_contract_check_feeds_the_tasks_point_count_and_names_the_method_tha
         build_task_policy("fixedpoints", get_task("metaworld/reach"), resolve_profile("smoke"))
     assert get_task("dexart/laptop").num_points == 1024
     assert build_policy("fixedpoints", A, S, resolve_profile("smoke"), num_points=1024) is not None
+    # a DexArt run evaluated on 512-point clouds (--set eval.num_points=512) meets both counts: refused
+    with pytest.raises(MbabenchError, match="batch of 512-point clouds: built for 1024 points"):
+        build_task_policy("fixedpoints", get_task("dexart/laptop"), resolve_profile("smoke", {"eval.num_points": "512"}))
 
 
 def test_the_contract_check_leaves_the_rng_and_the_built_policy_alone(plugins):
