@@ -33,7 +33,7 @@ _first_sigterm: float | None = None
 
 
 class StopRequested(MbabenchError):
-    """The run checkpointed and stopped because it was asked to (pre-emption, time limit)."""
+    """The run checkpointed and stopped because it was asked to (pre-emption, time limit, SIGTERM)."""
 
 
 def _end_now() -> None:

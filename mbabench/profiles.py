@@ -319,17 +319,18 @@ def stored_profile_differences(folder: Path | str, wanted: Profile) -> list[str]
     saved = read_json(path)
     if not isinstance(saved, dict) or not isinstance(saved.get("profile"), dict):
         raise MbabenchError(f"{path}: not a run configuration (no profile); pass --no-resume to start the run over")
-    from mbabench.policies.registry import MBA_SUFFIX, get_registry, plugin_sections
+    from mbabench.policies.registry import get_registry, plugin_sections
 
     # Another plug-in's section configures nothing in this run: `--set flow.num_steps=5` in a sweep of dp3
     # and flow keeps the dp3 runs made without it.
-    own = str(saved.get("policy", "")).removesuffix(MBA_SUFFIX)
+    own = str(saved.get("policy", "")).removesuffix(C.MBA_SUFFIX)
     others = set(plugin_sections()) - {own}
     differences = [d for d in profile_differences(profile_from_dict(saved["profile"], source=path), wanted)
                    if d.split(".", 1)[0] not in others]
     # Two plug-ins may take the same name at different times (one uninstalled, another installed): the run
     # belongs to the code it was made with. Its version is not compared (a bug-fix release continues it).
-    made_by = (saved.get(C.RUN_PLUGIN) or {}).get("reference") if isinstance(saved.get(C.RUN_PLUGIN), dict) else None
+    plugin = saved.get(C.RUN_PLUGIN)
+    made_by = plugin.get("reference") if isinstance(plugin, dict) else None
     now = get_registry().specs.get(str(saved.get("policy", "")))
     if made_by and now is not None and not now.builtin and now.reference != made_by:
         differences.insert(0, f"policy {saved['policy']}: {made_by!r} -> {now.reference!r}")

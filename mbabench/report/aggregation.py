@@ -31,22 +31,21 @@ from mbabench.tasks import all_tasks
 
 METHODS = {"dp3": "DP3", "dp3_mba": "DP3+MBA", "dp": "DP", "dp_mba": "DP+MBA"}  # the paper's column order
 PAIRS = (("dp3", "dp3_mba"), ("dp", "dp_mba"))  # base, +MBA: the better one is set in bold
-MBA_SUFFIX = C.MBA_SUFFIX
 
 
 def method_name(policy: str) -> str:
     """A policy's label: the paper's for the built-ins, `<name>+MBA` for a plug-in's variant, else its id."""
     if policy in METHODS:
         return METHODS[policy]
-    if policy.endswith(MBA_SUFFIX):
-        return method_name(policy[: -len(MBA_SUFFIX)]) + "+MBA"
+    if policy.endswith(C.MBA_SUFFIX):
+        return method_name(policy[: -len(C.MBA_SUFFIX)]) + "+MBA"
     return policy
 
 
 def policy_order(policies) -> list[str]:
     """The built-ins in the paper's order, then any other policy, each base followed by its +MBA variant."""
     present = set(policies)
-    others = sorted(present - set(METHODS), key=lambda p: (p.removesuffix(MBA_SUFFIX), p.endswith(MBA_SUFFIX)))
+    others = sorted(present - set(METHODS), key=lambda p: (p.removesuffix(C.MBA_SUFFIX), p.endswith(C.MBA_SUFFIX)))
     return [p for p in METHODS if p in present] + others
 GROUPS = {"adroit": "Adroit", "dexart": "DexArt", "easy": "MetaWorld Easy", "medium": "MetaWorld Medium",
           "hard": "MetaWorld Hard", "very_hard": "MetaWorld Very Hard"}

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from mbabench import constants as C
-
 from mbabench.report.aggregation import GROUPS, METHODS, SUITE_NAMES, method_name, policy_order
 from mbabench.report.tables import task_title
 

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import math
 
+from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.report.aggregation import MBA_SUFFIX, PAIRS, method_name, paper_results, policy_order, with_demo_seed
+from mbabench.report.aggregation import PAIRS, method_name, paper_results, policy_order, with_demo_seed
 from mbabench.report.stats import DECIMALS, TIE_POINTS, bootstrap_ci, outcome, over_tasks
 
 PAIRED_COLUMNS = ("source", "base", "mba", "task", "group", "n_seeds", "delta", "delta_std", "ci95_low", "ci95_high",
@@ -56,7 +57,7 @@ def pair_name(base: str, mba: str) -> str:
 def default_pairs(policies) -> list[tuple[str, str]]:
     """Every base with its +MBA variant among `policies` (dp3 → dp3_mba, flow → flow_mba, ...), built-ins first."""
     present = set(policies)
-    return [(p, p + MBA_SUFFIX) for p in policy_order(present) if p + MBA_SUFFIX in present]
+    return [(p, p + C.MBA_SUFFIX) for p in policy_order(present) if p + C.MBA_SUFFIX in present]
 
 
 def parse_pairs(text: str) -> list[tuple[str, str]]:
@@ -90,7 +91,7 @@ def pairs_in(deltas) -> list[tuple[str, str]]:
 
 def is_mba_pairing(pairs) -> bool:
     """Whether every pair is a base and its +MBA variant (the captions then say 'MBA against its base')."""
-    return all(b == a + MBA_SUFFIX for a, b in pairs)
+    return all(b == a + C.MBA_SUFFIX for a, b in pairs)
 
 
 def paired_deltas(summary, tie: float = TIE_POINTS, metric: str = PRIMARY_METRIC, pairs=None):

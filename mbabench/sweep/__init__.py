@@ -100,20 +100,18 @@ def check_settings(plan: Plan, overrides: dict | None) -> None:
 
 def check_plugins(plan: Plan, overrides: dict | None) -> None:
     """Refuse a plug-in that breaks the policy contract before any run starts: otherwise its runs would fail
-    (with every retry) after the built-ins' runs had trained. Checked once per task shape, on the runs
-    still to do."""
+    (with every retry) after the built-ins' runs had trained. Checked on the runs still to do, once per
+    policy, profile and task (the registry skips shapes it has checked)."""
     from mbabench.policies import check_task_policy, resolve_policy
     from mbabench.profiles import task_profile
 
     specs = {t.id: t for t in plan.tasks}
     seen = set()
     for key in plan.pending():
-        spec = specs[key.task]
-        shape = (key.policy, key.profile, spec.action_dim, spec.agent_pos_dim, spec.num_points, spec.imagined_points,
-                 spec.point_cloud_norm)
-        if shape in seen or resolve_policy(key.policy).builtin:
+        if (key.policy, key.profile, key.task) in seen or resolve_policy(key.policy).builtin:
             continue
-        seen.add(shape)
+        seen.add((key.policy, key.profile, key.task))
+        spec = specs[key.task]
         check_task_policy(key.policy, spec, task_profile(spec, key.profile, overrides))
 
 

@@ -45,6 +45,12 @@ class SweepOutcome:
         return not self.failed and not self.busy
 
 
+def say(console: Console, line: str) -> None:
+    """One of a sweep's status lines (done, retry, failed, busy), never wrapped: in a log file (nohup,
+    an sbatch log) it is read with grep, its worker log's path included."""
+    console.print(line, highlight=False, soft_wrap=True)
+
+
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     """Ask Linux to SIGTERM this worker when the sweep process dies (even by kill -9)."""
     try:
@@ -166,17 +172,17 @@ class LocalExecutor:
         if st.status == "running":  # judged dead before we noticed its end: another sweep runs it now
             self._attempts[run.key] -= 1
             self._waiting.append(run.key)
-            self.console.print(f"[yellow]busy[/]    {label}: taken over by another sweep", highlight=False, soft_wrap=True)
+            say(self.console, f"[yellow]busy[/]    {label}: taken over by another sweep")
         elif st.status == "done":
             self._durations.append(time.time() - run.started)
             self.outcome.ran.append(run.key)
-            self.console.print(f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)", highlight=False, soft_wrap=True)
+            say(self.console, f"[green]done[/]    {label} ({time.time() - run.started:.0f} s)")
         elif self._attempts[run.key] <= self.retries:
-            self.console.print(f"[yellow]retry[/]   {label}: {escape(st.error)}", highlight=False, soft_wrap=True)
+            say(self.console, f"[yellow]retry[/]   {label}: {escape(st.error)}")
             self._queue.append(run.key)
         else:
             self.outcome.failed[run.key] = st.error
-            self.console.print(f"[red]failed[/]  {label}: {escape(st.error)} (log: {run.log})", highlight=False, soft_wrap=True)
+            say(self.console, f"[red]failed[/]  {label}: {escape(st.error)} (log: {run.log})")
 
     # ---------------------------------------------------------------- view
     def _eta(self) -> str:

@@ -23,7 +23,7 @@ from mbabench.errors import MbabenchError
 from mbabench.results import RunKey
 from mbabench.run_lock import held
 from mbabench.sweep import state as S
-from mbabench.sweep.local import PACKAGE_ROOT, SweepOutcome, _die_with_parent, job_for
+from mbabench.sweep.local import PACKAGE_ROOT, SweepOutcome, _die_with_parent, job_for, say
 from mbabench.sweep.plan import Plan
 from mbabench.sweep.worker import Job
 
@@ -186,16 +186,16 @@ class _RaySweep:
         outcome, console = self.outcome, self.console
         if status == "done":
             outcome.ran.append(key)
-            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(self.plan)})", highlight=False, soft_wrap=True)
+            say(console, f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(self.plan)})")
         elif status == "running":
             outcome.busy.append(key)  # another sweep owns it; rerun the command once that one ends
-            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False, soft_wrap=True)
+            say(console, f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}")
         elif self.attempts[key] <= self.retries:
-            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False, soft_wrap=True)
+            say(console, f"[yellow]retry[/]   {key}: {escape(error)}")
             self.submit(key)
         else:
             outcome.failed[key] = error
-            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False, soft_wrap=True)
+            say(console, f"[red]failed[/]  {key}: {escape(error)}")
 
     def _look_at_dead(self) -> None:
         """The watched runs whose wait is over: still heart-beating (left running) or released (failed)."""
@@ -221,7 +221,7 @@ class _RaySweep:
             if S.release(self.plan.folder(key), token, error) == "alive":
                 wait = S.STALE_AFTER_S + S.HEARTBEAT_S
                 self.dead.append((time.monotonic() + wait, key, token, error))
-                self.console.print(f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
-                                   f"looking again in {wait:.0f} s", highlight=False, soft_wrap=True)
+                say(self.console, f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
+                  f"looking again in {wait:.0f} s")
                 return
         self.record(key, status, error)

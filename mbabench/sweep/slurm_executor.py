@@ -27,7 +27,7 @@ from rich.markup import escape
 from mbabench.errors import MbabenchError
 from mbabench.preemption import STOP_SIGNAL
 from mbabench.sweep import state as S
-from mbabench.sweep.local import SweepOutcome, job_for
+from mbabench.sweep.local import SweepOutcome, job_for, say
 from mbabench.sweep.plan import Plan
 from mbabench.sweep.ray_executor import run_attempt
 
@@ -200,20 +200,20 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
     def record(key, status, error) -> None:
         if status == "done":
             outcome.ran.append(key)
-            console.print(f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(plan)})", highlight=False, soft_wrap=True)
+            say(console, f"[green]done[/]    {key} ({len(outcome.done) + len(outcome.ran)}/{len(plan)})")
         elif status == "running":
             outcome.busy.append(key)
-            console.print(f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}", highlight=False, soft_wrap=True)
+            say(console, f"[yellow]busy[/]    {key}: {escape(error or 'owned by another live sweep')}")
         elif attempts[key] <= retries:
-            console.print(f"[yellow]retry[/]   {key}: {escape(error)}", highlight=False, soft_wrap=True)
+            say(console, f"[yellow]retry[/]   {key}: {escape(error)}")
             try:
                 submit([key])
             except MbabenchError as e:  # one refused resubmission fails that run, not the sweep's other jobs
                 outcome.failed[key] = str(e)
-                console.print(f"[red]failed[/]  {key}: {escape(str(e))}", highlight=False, soft_wrap=True)
+                say(console, f"[red]failed[/]  {key}: {escape(str(e))}")
         else:
             outcome.failed[key] = error
-            console.print(f"[red]failed[/]  {key}: {escape(error)}", highlight=False, soft_wrap=True)
+            say(console, f"[red]failed[/]  {key}: {escape(error)}")
 
     todo = []
     for key in plan.runs:
