@@ -20,7 +20,7 @@ from mbabench.bench.cli import bench_app
 from mbabench.cli_options import (DemosOption, DeviceOption, EvalSetOption, GroupOption, LeRobotFormatOption, LoggerOption,
                                   ProfileOption, RunOption, SetOption, StoresOutOption, SuiteOption, TasksOption)
 from mbabench.errors import MbabenchError
-from mbabench.exit_status import add_epilogs, run
+from mbabench.exit_status import EXIT_BUSY, EXIT_FAILED, add_epilogs, run
 from mbabench.io import check_writable_dir, check_writable_file
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Benchmark harness for Motion Before Action (MBA).")
@@ -339,8 +339,10 @@ def sweep_cmd(
     _print(*done)
     for line in errors:
         err_console.print(line, highlight=False, soft_wrap=True)
-    if not outcome.ok:
-        raise typer.Exit(1)
+    if outcome.failed:
+        raise typer.Exit(EXIT_FAILED)
+    if outcome.busy:  # nothing failed: the same command later finds them done or takes them over
+        raise typer.Exit(EXIT_BUSY)
 
 
 @app.command("report")

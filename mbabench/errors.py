@@ -11,5 +11,5 @@ class RunFailed(MbabenchError):
 
 
 class RunBusy(RunFailed):
-    """Valid work that another process is doing right now (a run another trainer holds): exit status 1,
-    as for a sweep run held by another live sweep; re-running later resumes or finds it done."""
+    """Valid work that another process is doing right now (a run another trainer holds): exit status 75, as for
+    a sweep with a run held by another live sweep; re-running later resumes or finds it done."""

@@ -1,8 +1,10 @@
-"""The exit status a script can trust (docs/exit-codes.md): 0 done, 1 the work failed, 2 bad input, 130 interrupted.
+"""The exit status a script can trust (docs/exit-codes.md): 0 done, 1 the work failed, 2 bad input, 75 busy (another
+process holds the work: run the same command later), 130 interrupted.
 
 `run` calls the Typer app and maps every outcome to one of them, with at most one line on stderr: a library error
-(`MbabenchError`; `RunFailed` is a failure, not bad input), a usage error of click (as typer vendors it), a Ctrl-C
-(with what to do next: the verbs in `resumable` continue where they stopped).
+(`MbabenchError`; `RunFailed` is a failure, not bad input, and `RunBusy` work another process is doing), a usage
+error of click (as typer vendors it), a Ctrl-C (with what to do next: the verbs in `resumable` continue where they
+stopped).
 
 A Ctrl-C is answered by `CtrlC`: the first one unwinds the verb (closing its envs and trackers); if that unwind
 hangs, or a second Ctrl-C comes, the process ends at once, still with 130. Nothing is lost by ending it: every
@@ -21,13 +23,16 @@ import threading
 import typer
 from rich.console import Console
 
-from mbabench.errors import MbabenchError, RunFailed
+from mbabench.errors import MbabenchError, RunBusy, RunFailed
 
 EXIT_DONE, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_BUSY = 75
+"""sysexits' EX_TEMPFAIL: nothing failed, but some of the work is held by another live process (a sweep, a trainer);
+a wrapper loop sleeps and runs the same command again, where on 1 it would stop and read the logs."""
 STOP_GRACE_S = 30.0
 """How long a Ctrl-C'd verb may take to unwind before it is ended (`CtrlC`); a sweep stopping its workers needs ~10 s."""
-EXIT_EPILOG = ("Exit status: 0 done; 1 the work failed (sweep: a run failed or is held by another sweep); "
-               "2 bad input; 130 interrupted (docs/exit-codes.md).")
+EXIT_EPILOG = ("Exit status: 0 done; 1 the work failed (sweep: a run failed); 2 bad input; 75 busy (another process "
+               "holds a run: try again later); 130 interrupted (docs/exit-codes.md).")
 err_console = Console(stderr=True)
 
 
@@ -89,6 +94,13 @@ class CtrlC:
         os._exit(EXIT_INTERRUPTED)
 
 
+def exit_code_of(error: MbabenchError) -> int:
+    """The status of a library error: busy, failed, or (any other) bad input."""
+    if isinstance(error, RunBusy):
+        return EXIT_BUSY
+    return EXIT_FAILED if isinstance(error, RunFailed) else EXIT_BAD_INPUT
+
+
 def _error(message: str, code: int) -> None:
     from rich.markup import escape  # a message like "pip install 'mbabench[ray]'" must not be read as rich markup
 
@@ -134,7 +146,7 @@ def _run(app: typer.Typer, ctrl_c: CtrlC) -> None:
         if ctrl_c.seen:  # raised by the interrupt itself: an extension module whose import it cut short says ImportError
             _interrupted(ctrl_c.hint)
         if isinstance(e, MbabenchError):
-            _error(str(e), EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT)
+            _error(str(e), exit_code_of(e))
         if isinstance(e, OSError) and e.errno == errno.ENAMETOOLONG:  # a path the user gave, wherever it is met
             _error(f"file name too long: {e.filename}", EXIT_BAD_INPUT)
         if isinstance(e, typer.Exit):

@@ -31,7 +31,7 @@ TRAIN_LOCK = ".train.lock"
 
 @contextmanager
 def one_trainer(folder: Path | str) -> Iterator[None]:
-    """Hold `folder`'s trainer lock for the block; `RunBusy` (exit 1) when another process holds it.
+    """Hold `folder`'s trainer lock for the block; `RunBusy` (exit 75) when another process holds it.
     The folders this call had to create are removed again if the block leaves nothing else in them."""
     folder = Path(folder)
     made = [p for p in (folder, *folder.parents) if not p.exists()]  # deepest first

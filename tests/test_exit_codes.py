@@ -1,5 +1,6 @@
 """The exit-status contract of docs/exit-codes.md, verb by verb: 0 done, 1 the work failed (a sweep with
-a failed run), 2 bad input, 130 interrupted (with one line saying what to do next).
+a failed run), 2 bad input, 75 busy (another process holds the work), 130 interrupted (with one line
+saying what to do next).
 
 Each verb has a row: a cheap invocation that finishes (0), a bad input (2), and the library call a
 Ctrl-C interrupts (130, raised in-process). A real SIGINT to a training subprocess checks the same."""
@@ -185,18 +186,19 @@ def test_train_expert_done_is_0(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "adroit" / "door" / "checkpoint.pt").is_file()
 
 
-@pytest.mark.parametrize("failed, busy", [(True, False), (False, True)])
-def test_a_sweep_that_did_not_finish_everything_is_1(failed, busy, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("failed, busy, status", [(True, False, 1), (False, True, 75), (True, True, 1)])
+def test_a_sweep_that_did_not_finish_everything_is_1_or_75(failed, busy, status, tmp_path, monkeypatch, capsys):
+    """A failed run is 1 (read its log), even beside a busy one; only busy runs are 75 (run it again later)."""
     from mbabench.results import RunKey
     from mbabench.sweep.local import SweepOutcome
 
-    key = RunKey("metaworld/reach", "dp3", "smoke", 0)
-    outcome = SweepOutcome(failed={key: "RuntimeError: boom"} if failed else {}, busy=[key] if busy else [])
+    key, other = RunKey("metaworld/reach", "dp3", "smoke", 0), RunKey("metaworld/reach", "dp3", "smoke", 1)
+    outcome = SweepOutcome(failed={key: "RuntimeError: boom"} if failed else {}, busy=[other] if busy else [])
     monkeypatch.setattr("mbabench.sweep.run_grids", lambda *a, **k: outcome)
     code, err = run_main(monkeypatch, capsys, "sweep", "--tasks", "metaworld/reach", "--policies", "dp3", "--seeds", "0",
                          "--profile", "smoke", "--out", tmp_path / "results", "--demos", tmp_path / "data")
-    assert code == 1, err
-    assert ("failed" in err) if failed else ("owned by another live sweep" in err)
+    assert code == status, err
+    assert ("failed" in err) == failed and ("owned by another live sweep" in err) == busy
 
 
 def test_sigint_stops_a_training_with_130_and_the_resume_hint(tmp_path):

@@ -45,7 +45,7 @@ def test_a_second_train_of_a_run_being_trained_stops_and_changes_nothing(tmp_pat
     try:
         for extra in ([], ["--no-resume", "--overwrite"]):  # resuming, and discarding the finished run
             code, err = run_main(monkeypatch, capsys, *args, *extra)
-            assert_one_line_error(code, err, f"is being trained by another process (pid {holder.pid} on", status=1)
+            assert_one_line_error(code, err, f"is being trained by another process (pid {holder.pid} on", status=75)
             assert _files(folder) == before
     finally:
         holder.kill()

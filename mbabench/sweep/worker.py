@@ -1,9 +1,10 @@
 """One sweep run in its own process: `python -m mbabench.sweep '<json job>'` (mbabench/sweep/__main__.py).
 
 The worker calls the trainer with `resume=True`, so a run interrupted at any point continues from
-its last checkpoint; a finished run returns at once. Exit codes: 0 done, 2 `MbabenchError` (one line
-on stderr, `error: ...`), 1 a run that failed or another process trains (`RunFailed`, one line too) and
-anything else (a traceback on stderr). The executor records the outcome.
+its last checkpoint; a finished run returns at once. Exit codes, as the CLI's (`exit_status.exit_code_of`):
+0 done, 2 `MbabenchError` (one line on stderr, `error: ...`), 1 a run that failed (`RunFailed`, one line
+too) and anything else (a traceback on stderr), 75 a run another process trains (`RunBusy`). The
+executor records the outcome.
 
 The worker calls `mbabench.train.train_run`. Only the sweep's own tests set the job's `trainer`
 ("module:function", `train_run`'s signature) to substitute a small fake trainer that can be made
@@ -21,8 +22,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from mbabench import preemption
-from mbabench.errors import MbabenchError, RunFailed
-from mbabench.exit_status import EXIT_BAD_INPUT, EXIT_DONE, EXIT_FAILED
+from mbabench.errors import MbabenchError
+from mbabench.exit_status import EXIT_DONE, EXIT_FAILED, exit_code_of
 
 @dataclasses.dataclass(frozen=True)
 class Job:
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         folder = run_job(job)
     except MbabenchError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
-        return EXIT_FAILED if isinstance(e, RunFailed) else EXIT_BAD_INPUT  # as the CLI: failed or busy; bad input
+        return exit_code_of(e)  # as the CLI: busy, failed or bad input
     except Exception:
         traceback.print_exc()
         sys.stderr.flush()
