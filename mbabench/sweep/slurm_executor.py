@@ -9,6 +9,12 @@ signal on to the trainer, which checkpoints at the end of its epoch and exits (m
 then submitit requeues the job, which resumes the run from that checkpoint. A job killed outright
 leaves a stale claim: the next `mbabench sweep` with the same arguments resumes it. submitit is an
 optional extra, imported here only; its local and debug executors stand in for a cluster in tests.
+
+submitit follows a job through `sacct` and counts PREEMPTED and UNKNOWN as not finished. A job pre-empted
+without a requeue stays PREEMPTED, and on a cluster without accounting every job is UNKNOWN, so a job that
+died without writing its result would keep the driver waiting for ever. `QueueWatch` asks `squeue` about a
+job that has been in one of those states for `LOST_AFTER_S`; one the queue no longer holds is over, and is
+recorded (and retried) like a job that died.
 """
 
 from __future__ import annotations
@@ -34,6 +40,9 @@ from mbabench.sweep.ray_executor import run_attempt
 CLUSTERS = ("slurm", "local", "debug")  # submitit's: a real cluster, or its stand-ins on this machine
 LOG_FOLDER = ".submitit"  # under the results folder: submitit's pickles, <job id>_0_log.out / .err
 POLL_S = 5.0
+UNFOLLOWED_STATES = ("PREEMPTED", "UNKNOWN")  # what submitit waits on for ever when the job has gone
+LOST_AFTER_S = 600.0  # in such a state this long: ask squeue whether the job is still queued
+ASK_EVERY_S = 300.0  # at most one squeue call per this long (a login node's controller is shared)
 
 
 def _import_submitit():
@@ -145,6 +154,47 @@ class SlurmAttempt:
         return submitit.helpers.DelayedSubmission(SlurmAttempt(self.grace_s), job_json, token, gpu)
 
 
+def queued_job_ids() -> set[str] | None:
+    """The ids of this user's jobs Slurm still holds (pending, running, requeued; array tasks one by one,
+    as submitit names them: 4242_7), or None when squeue cannot answer (the controller busy or down)."""
+    import getpass
+
+    try:
+        out = subprocess.run(["squeue", "--noheader", "--array", "--user", getpass.getuser(), "--format", "%i"],
+                             capture_output=True, text=True, timeout=60, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return {line.strip() for line in out.stdout.splitlines() if line.strip()} if out.returncode == 0 else None
+
+
+class QueueWatch:
+    """Finds the jobs in flight that have left the queue while submitit still waits on them (module docstring):
+    in an unfollowed state for `after_s`, not listed by `squeue`, and with no result written meanwhile."""
+
+    def __init__(self, after_s: float = LOST_AFTER_S, ask_every_s: float = ASK_EVERY_S, squeue=queued_job_ids,
+                 clock=time.monotonic):
+        self.after_s, self.ask_every_s, self.squeue, self.clock = after_s, ask_every_s, squeue, clock
+        self._since: dict[str, float] = {}  # job id -> when it was first seen in an unfollowed state
+        self._asked = -math.inf
+
+    def lost(self, jobs) -> list:
+        now = self.clock()
+        for job in jobs:
+            if str(job.state).upper() in UNFOLLOWED_STATES:
+                self._since.setdefault(str(job.job_id), now)
+            else:
+                self._since.pop(str(job.job_id), None)
+        due = [j for j in jobs if now - self._since.get(str(j.job_id), math.inf) >= self.after_s]
+        if not due or now - self._asked < self.ask_every_s:
+            return []
+        self._asked = now
+        queued = self.squeue()
+        if queued is None:
+            return []
+        # done() after squeue: a job that wrote its result and left the queue in between is finished, not lost
+        return [j for j in due if str(j.job_id) not in queued and not j.done()]
+
+
 def make_executor(folder: Path, options: SlurmOptions, cpus: int, gpus: int):
     """submitit's executor for `options.cluster`, with the per-job resources set."""
     submitit = _import_submitit()
@@ -222,15 +272,22 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
         submit(todo)
         console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {max(1, math.ceil(cpus_per_run))} CPU + "
                       f"{gpus} GPU each; logs in {Path(plan.out) / LOG_FOLDER}", highlight=False)
+    watch = QueueWatch() if options.cluster == "slurm" else None  # submitit's stand-ins report no such states
     try:
         while inflight:
             finished = [j for j in inflight if j.done()]
-            if not finished:
+            lost = [] if finished or watch is None else watch.lost(list(inflight))
+            if not finished and not lost:
                 time.sleep(POLL_S)
                 continue
             for job in finished:
                 key, token = inflight.pop(job)
                 record(key, *_job_outcome(job, plan.folder(key), token))
+            for job in lost:
+                key, token = inflight.pop(job)
+                error = (f"slurm job {job.job_id} left the queue without a result (state {job.state}: pre-empted "
+                         "without a requeue, or not in Slurm's accounting)")
+                record(key, *_dead_job_outcome(job, plan.folder(key), token, error))
     except KeyboardInterrupt:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
         cancel(list(inflight), options.cluster)
         raise
@@ -260,7 +317,13 @@ def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:
         return job.result()
     except Exception as e:  # killed, out of memory, node lost: the job never reported
         error = f"slurm job {job.job_id} died: {type(e).__name__}: {(str(e).strip().splitlines() or [''])[-1][:160]}"
-        if S.release(folder, token, error) == "alive":
-            return "running", f"its Slurm job {job.job_id} died, but its trainer still heart-beats"
-        return "failed", error
+        return _dead_job_outcome(job, folder, token, error)
+
+
+def _dead_job_outcome(job, folder: Path, token: str, error: str) -> tuple[str, str]:
+    """A job that ended without reporting: its attempt's claim is released, unless its trainer still
+    heart-beats (a node cut off from Slurm but not from the storage), when the run is left to it."""
+    if S.release(folder, token, error) == "alive":
+        return "running", f"its Slurm job {job.job_id} is gone, but its trainer still heart-beats"
+    return "failed", error
 

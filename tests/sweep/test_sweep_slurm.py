@@ -261,3 +261,84 @@ def test_ctrl_c_cancels_the_jobs_in_flight_with_one_scancel(monkeypatch):
     jobs = [types.SimpleNamespace(job_id=i) for i in ("4242_0", "4242_7", "4250", "4242_3")]  # an array, a retry
     slurm_executor.cancel(jobs, "slurm")
     assert calls == [["scancel", "4242", "4250"]]
+
+
+class _Job:
+    """A submitit job as the driver sees it: an id, a state from sacct, never done."""
+
+    def __init__(self, job_id: str, state: str = "UNKNOWN"):
+        self.job_id, self.state, self.finished = job_id, state, False
+
+    def done(self) -> bool:
+        return self.finished
+
+    def result(self):
+        raise AssertionError("the driver read the result of a job that never finished")
+
+
+def test_the_queue_is_asked_about_a_job_unfollowed_too_long_and_one_it_lost_is_over():
+    from mbabench.sweep.slurm_executor import QueueWatch
+
+    now, queued, asked = [0.0], {"7_0", "7_1", "8"}, []
+
+    def squeue():
+        asked.append(now[0])
+        return set(queued)
+
+    watch = QueueWatch(after_s=600, ask_every_s=300, squeue=squeue, clock=lambda: now[0])
+    pending, preempted, running = _Job("7_0"), _Job("7_1", "PREEMPTED"), _Job("8", "RUNNING")
+    jobs = [pending, preempted, running]
+    assert watch.lost(jobs) == [] and asked == []
+    now[0] = 599.0
+    assert watch.lost(jobs) == [] and asked == []  # not yet due
+    now[0] = 600.0
+    assert watch.lost(jobs) == [] and asked == [600.0]  # due, and still queued (pending with sacct silent)
+    queued -= {"7_0", "7_1", "8"}
+    now[0] = 700.0
+    assert watch.lost(jobs) == [] and asked == [600.0]  # one squeue per 300 s
+    pending.state, preempted.finished = "RUNNING", True  # sacct caught up; the other wrote its result
+    now[0] = 900.0
+    assert watch.lost(jobs) == [] and asked == [600.0, 900.0]  # gone from the queue, but finished: not lost
+    preempted.finished = False
+    now[0] = 1200.0
+    assert watch.lost(jobs) == [preempted] and asked == [600.0, 900.0, 1200.0]  # RUNNING never counts
+    pending.state = "UNKNOWN"  # seen unfollowed again: its wait starts over
+    now[0] = 1500.0
+    watch.squeue = lambda: None  # squeue failing: nothing is declared lost
+    assert watch.lost(jobs) == []
+    watch.squeue = squeue
+    now[0] = 2000.0
+    assert watch.lost(jobs) == [preempted] and asked[-1] == 2000.0  # pending: 500 s unfollowed, not due
+
+
+@pytest.mark.timeout(30)  # the bug was a hang
+def test_a_job_preempted_without_a_requeue_is_retried_and_then_failed_instead_of_waited_on(tmp_path, monkeypatch):
+    """submitit counts PREEMPTED as unfinished: the driver used to wait on such a job for ever."""
+    import contextlib
+
+    from mbabench.sweep import slurm_executor
+
+    submitted = []
+
+    class Executor:
+        def update_parameters(self, **kwargs):
+            pass
+
+        @contextlib.contextmanager
+        def batch(self):
+            yield
+
+        def submit(self, fn, *args):
+            submitted.append(_Job(f"{len(submitted) + 1}_0", "PREEMPTED"))
+            return submitted[-1]
+
+    monkeypatch.setattr(slurm_executor, "make_executor", lambda *a, **k: Executor())
+    real_watch = slurm_executor.QueueWatch
+    monkeypatch.setattr(slurm_executor, "QueueWatch", lambda: real_watch(after_s=0, ask_every_s=0, squeue=set))
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    outcome = _slurm(plan, cluster="slurm", retries=1)
+    assert [j.job_id for j in submitted] == ["1_0", "2_0"]  # the retry, then no more
+    (key,) = plan.runs
+    assert outcome.failed == {key: "slurm job 2_0 left the queue without a result (state PREEMPTED: pre-empted without "
+                                   "a requeue, or not in Slurm's accounting)"}
+    assert S.read_state(plan.folder(key)).status != "running"
