@@ -357,7 +357,8 @@ def report_cmd(
     study: Optional[str] = typer.Option(None, "--study", help="report a named study: its folder (unless --results) and "
                                         "profile; the captions say how many of its runs have finished"),
     from_summary: Optional[Path] = typer.Option(None, "--from-summary", help="re-make every table, statistic and figure "
-                                                "from a summary.parquet (e.g. one committed in results/), no run folders"),
+                                                "from a summary.parquet (e.g. one committed in results/), no run folders; "
+                                                "with --out, the Parquet files go there too (else beside the summary)"),
     pairs: Optional[str] = typer.Option(None, "--pairs", help="compare these pairs instead of each base with its +MBA "
                                         "variant: A:B[,C:D] (Δ = B − A), e.g. dp3:flow,flow:flow_mba"),
 ) -> None:

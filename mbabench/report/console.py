@@ -24,7 +24,8 @@ def check_options(*, results, from_summary, paper_only: bool, no_paper: bool, pr
 
 def console_lines(rep, compare_paper: bool = True, scope_line: str = "") -> list:
     """The report on the console, in order: the overview and what qualifies it (mixed suite versions, unfinished
-    runs, compute), the paired statistics, `scope_line` (a study's), the pairs left out, the floor tasks, the files."""
+    runs, compute), the paired statistics (a study's endpoints), `scope_line` (a study's), the pairs left out, the
+    floor tasks, the files."""
     from mbabench.report.aggregation import paper_aggregate
     from mbabench.report.render import to_console
     from mbabench.report.tables import overview, protocol_note, suite_version_note
@@ -40,12 +41,14 @@ def console_lines(rep, compare_paper: bool = True, scope_line: str = "") -> list
         total = rep.compute.iloc[-1]  # the "all" row
         lines.append(f"compute: {total['hours']:.2f} h of run time over {total['runs']} finished run(s), on "
                      f"{total['hardware']} (per policy: the report's compute table)")
-    stats = next((t for t in rep.tables if t.name == "stats"), None)
+    # a study's endpoints rather than `stats`, which pools its task sets (its controls with its primary set)
+    stats = next((t for t in rep.tables if t.name == "endpoints"), None) or next(
+        (t for t in rep.tables if t.name == "stats"), None)
     if stats is not None:  # its caption's first sentence says what is compared with what
-        lines.append(to_console(stats, title=f"{stats.caption.split('. ')[0]}: Δ in points (the stats table)"))
+        lines.append(to_console(stats, title=f"{stats.caption.split('. ')[0]}: Δ in points (the {stats.name} table)"))
     if scope_line:
         lines.append(scope_line)
     lines += [f"[yellow]not paired (different evaluation episodes):[/] {line}" for line in rep.unpaired]
-    lines += [f"[yellow]at the floor (neither policy above its untrained, epoch-0 score; its Δ says little):[/] {line}"
-              for line in rep.floor]
+    lines += [f"[yellow]at the floor (neither policy more than {rep.tie:g} points above its untrained, epoch-0 score; "
+              f"its Δ says little):[/] {line}" for line in rep.floor]
     return lines + [f"wrote {path}" for path in rep.files]

@@ -4,7 +4,8 @@ A study file may label its grids (`label: headroom`, `label: controls`); the lab
 first one is the primary. Per pair and source (ours; the paper's Δ on exactly the tasks we have), this
 module computes the over-tasks statistics (mean Δ, bootstrap CI, W / T / L, Wilcoxon) on each set, on each
 MetaWorld group within the primary set, and on the primary set without its floor tasks (a sensitivity:
-the primary endpoint keeps them). It also asks whether our per-task Δ rank the tasks as the paper's do:
+the primary endpoint keeps them); and ours on the primary set with Δ taken on the other run metrics (the
+final evaluation, the mean after epoch 0: `paired.METRICS`), the secondary endpoints. It also asks whether our per-task Δ rank the tasks as the paper's do:
 Spearman's ρ with a two-sided permutation p-value (scipy's `permutation_test`, fixed seed).
 """
 
@@ -15,7 +16,7 @@ import math
 import numpy as np
 
 from mbabench.report.aggregation import GROUPS
-from mbabench.report.paired import PAIRED_SUMMARY_COLUMNS, floor_rows
+from mbabench.report.paired import METRICS, PAIRED_SUMMARY_COLUMNS, floor_rows
 from mbabench.report.stats import BOOTSTRAP_SEED, TIE_POINTS, over_tasks
 
 N_PERMUTATIONS = 10_000
@@ -37,11 +38,18 @@ def _scopes(task_sets: dict[str, list[str]], ours, groups: dict[str, str]) -> li
     return scopes
 
 
-def endpoint_rows(deltas, task_sets: dict[str, list[str]], tie: float = TIE_POINTS):
-    """One row per (pair, scope, source) with the statistics over the scope's tasks that have ours."""
+def metric_scope(primary: str, metric: str) -> str:
+    """The scope name of a secondary endpoint: the primary set, Δ on another run metric."""
+    return f"{primary}, {METRICS[metric]}"
+
+
+def endpoint_rows(deltas, task_sets: dict[str, list[str]], tie: float = TIE_POINTS, metric_deltas=None):
+    """One row per (pair, scope, source) with the statistics over the scope's tasks that have ours;
+    `metric_deltas` ({metric: ours' per-task Δ on it}) adds ours over the primary set on each metric."""
     import pandas as pd
 
     rows = []
+    primary_name, primary = next(iter(task_sets.items()))
     for (base, mba), ours in deltas[deltas["source"] == "ours"].groupby(["base", "mba"], sort=False):
         paper = deltas[(deltas["source"] == "paper") & (deltas["base"] == base) & (deltas["mba"] == mba)]
         groups = dict(zip(paper["task"], paper["group"])) | dict(zip(ours["task"], ours["group"]))
@@ -53,6 +61,11 @@ def endpoint_rows(deltas, task_sets: dict[str, list[str]], tie: float = TIE_POIN
                 sub = frame[frame["task"].isin(have)]
                 if len(sub):
                     rows.append(dict(source=source, base=base, mba=mba, scope=scope, **over_tasks(sub["delta"], tie)))
+        for metric, other in (metric_deltas or {}).items():
+            sub = other[(other["base"] == base) & (other["mba"] == mba) & other["task"].isin(primary)]
+            if len(sub):
+                rows.append(dict(source="ours", base=base, mba=mba, scope=metric_scope(primary_name, metric),
+                                 **over_tasks(sub["delta"], tie)))
     return pd.DataFrame(rows, columns=list(PAIRED_SUMMARY_COLUMNS))
 
 

@@ -143,9 +143,12 @@ def _save(fig, out_stem: Path) -> list[Path]:
     return paths
 
 
-def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
+def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dict[str, list[str]] | None = None) -> list[Path]:
     """Per-task paired Δ (+MBA − base, points) with 95% CIs, ours next to the paper's, one panel per pair;
-    the last row of each panel is the mean over tasks with its CI over tasks. Band: the |Δ| ≤ tie zone."""
+    the last row of each panel is the mean over tasks with its CI over tasks. Band: the |Δ| ≤ tie zone.
+
+    With a study's `task_sets` (the first the primary) the mean row is the primary endpoint (`summary_rows`
+    then holds the endpoints rows), and the tasks of its other sets are labelled with their set's name."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,6 +162,8 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
     if not pairs:
         return []
     has_ours = (deltas["source"] == "ours").any()
+    primary = next(iter(task_sets or {}), None)
+    set_of = {t: name for name, tasks in list((task_sets or {}).items())[1:] for t in tasks}
     order = {t.id: i for i, t in enumerate(all_tasks())}
     style = {"ours": dict(color="tab:red", marker="o", label="ours"),
              "paper": dict(color="0.35", marker="D", mfc="none", label="paper")}
@@ -180,7 +185,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
             xerr = [(rows["delta"] - rows["ci95_low"]).fillna(0).to_numpy(), (rows["ci95_high"] - rows["delta"]).fillna(0).to_numpy()]
             ax.errorbar(rows["delta"], ys, xerr=xerr, linestyle="none", markersize=3.5, capsize=0, elinewidth=1,
                         **style[source])
-            scope = SAME_TASKS if (source == "paper" and has_ours) else ALL_TASKS
+            scope = primary or (SAME_TASKS if (source == "paper" and has_ours) else ALL_TASKS)
             s = [r for r in summary_rows if (r["source"], r["base"], r["mba"], r["scope"]) == (source, base, mba, scope)]
             if s:
                 r = s[0]
@@ -190,7 +195,10 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float) -> list[Path]:
         labels = [task_title(t) if t.startswith("metaworld/") else f"{SUITE_NAMES[t.split('/')[0]]} {task_title(t)}" for t in tasks]
         floor = set(floor_rows(d)["task"])
         labels = [f"{label} (floor)" if t in floor else label for t, label in zip(tasks, labels)]
-        ax.set_yticks([0] + [y[t] for t in tasks], [f"mean ({len(tasks)} tasks)"] + labels, fontsize=6)
+        labels = [f"{label} ({set_of[t]})" if t in set_of else label for t, label in zip(tasks, labels)]
+        n_primary = sum(t in (task_sets or {}).get(primary, ()) for t in tasks)
+        mean = f"mean, {primary} ({n_primary} tasks)" if primary else f"mean ({len(tasks)} tasks)"
+        ax.set_yticks([0] + [y[t] for t in tasks], [mean] + labels, fontsize=6)
         ax.axhline(0.5, color="0.7", linewidth=0.6)
         ax.set_ylim(-0.8, len(tasks) + 0.8)
         ax.set_xlabel("Δ top-5 success (points)", fontsize=8)

@@ -18,8 +18,8 @@ from mbabench.io import check_writable_dir, ensure_dir, write_parquet, write_tex
 from mbabench.report.aggregation import (ALL, GROUPS, SHOWCASE, aggregate, compute, group_members, merge_summaries,
                                          paper_aggregate, read_summary, summarize)
 from mbabench.report.figures import forest_plot, learning_curves, task_curves, variance_bars
-from mbabench.report.paired import (at_floor, check_pairs, metric_sensitivity, paired_deltas, paired_summary, pairs_in,
-                                    paper_deltas, unpaired)
+from mbabench.report.paired import (METRICS, PRIMARY_METRIC, at_floor, check_pairs, metric_sensitivity, paired_deltas,
+                                    paired_summary, pairs_in, paper_deltas, unpaired)
 from mbabench.report.render import to_csv, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Table,
@@ -44,6 +44,7 @@ class Report:
     unpaired: list[str] = dataclasses.field(default_factory=list)  # pairs left out: evaluated on different episodes
     floor: list[str] = dataclasses.field(default_factory=list)  # ours' tasks where neither policy learned (paired.at_floor)
     compute: object | None = None  # run time per policy and in all (aggregation.compute); None with --paper-only
+    tie: float = TIE_POINTS  # the tie margin (points), which the floor rule uses too
 
 
 def build(results: Path | str | None = Path(C.DEFAULT_OUT), out: Path | str | None = None, fmt: str | Sequence[str] = "latex",
@@ -61,8 +62,9 @@ def build(results: Path | str | None = Path(C.DEFAULT_OUT), out: Path | str | No
     table of an unfinished study says it is one.
 
     `from_summary` (a summary.parquet this function wrote, e.g. the one committed in results/) replaces
-    the run folders: everything is re-made from it, the Parquet outputs next to it (it is not rewritten),
-    the tables into `out` (default: its folder's report/); the html page then has no videos.
+    the run folders: everything is re-made from it (it is never rewritten), the tables and the Parquet outputs
+    into `out`; without `out`, the tables into its folder's report/ and the Parquet next to it, where the
+    committed ones lie. The html page then has no videos.
 
     `extra_summaries` (summary.parquet files, e.g. a study's committed one and those it reuses) add the runs
     they hold that have no run folder under `results` and, with `only_runs` (a set of (task, policy, profile,
@@ -99,7 +101,7 @@ def build(results: Path | str | None = Path(C.DEFAULT_OUT), out: Path | str | No
     return Report(files=src.files, summary=summary, aggregate=src.agg, tables=tables, missing=_missing(summary),
                   paired=paired.deltas if found else None, paired_summary=paired.rows if found else None,
                   unpaired=unpaired(summary, pairs) if summary is not None else [], compute=src.cost,
-                  floor=at_floor(paired.deltas) if found else [])
+                  floor=at_floor(paired.deltas) if found else [], tie=tie)
 
 
 @dataclasses.dataclass
@@ -151,7 +153,8 @@ def _our_inputs(results, out, profile, compare_paper, scope, from_summary, extra
     policy the runs do not have is refused here, before any folder or file is made."""
     if from_summary is not None:
         summary = read_summary(from_summary, profile)
-        results = Path(from_summary).parent
+        # `out` holds everything made from it, so a committed report can be re-made elsewhere and compared
+        results = Path(out) if out is not None else Path(from_summary).parent
     elif results is None:
         raise MbabenchError("give --results (the sweep's --out folder) or --paper-only")
     else:
@@ -217,7 +220,7 @@ def _result_tables(src: _Inputs, compare_paper: bool) -> None:
     src.outputs += [(t, lambda name=t.name: to_csv(ours, paper_csv, keys[name]))
                     for t in (table1(ours_idx, paper_idx, src.note), table2(ours_idx, paper_idx, src.task_note),
                               appendix(ours_idx, paper_idx, src.note))]
-    motion = motion_table(summary)
+    motion = motion_table(summary, src.ours_note)
     if motion is not None:
         src.outputs.append((motion, lambda: summary[summary["motion_translation_cm"].notna()].to_csv(index=False,
                                                                                                    float_format="%.4g")))
@@ -237,6 +240,7 @@ class _Paired:
     deltas: object
     rows: object
     correlation: object | None = None  # Spearman's ρ of ours' Δ and the paper's, per task set
+    endpoints: object | None = None  # a study's: the statistics per task set (the first the primary endpoint)
 
 
 def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, task_sets) -> _Paired:
@@ -259,27 +263,32 @@ def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, tas
     if not len(rows):
         return paired
     parquets = {"paired": deltas, "paired_summary": rows}
+    # A study's sets together are not its primary endpoint (its controls are in): a reader of `stats` must not take
+    # them for it.
+    pooled = (f"; over every task of the study, {' and '.join(task_sets)} together: its pre-registered endpoints, "
+              f"per task set, are the endpoints table" if task_sets and not src.paper_only else "")
     # over tasks, per task, and (ours) the same over tasks on two other run metrics: does the finding depend on top-5?
-    frames = [(stats_table(rows.to_dict("records"), tie, note), rows), (paired_table(deltas, note, tie), deltas)]
+    frames = [(stats_table(rows.to_dict("records"), tie, note + pooled), rows), (paired_table(deltas, note, tie), deltas)]
     if not src.paper_only:
         sens = parquets["sensitivity"] = metric_sensitivity(summary, tie, pairs)
-        frames.append((sensitivity_table(sens.to_dict("records"), tie, note), sens))
+        frames.append((sensitivity_table(sens.to_dict("records"), tie, note + pooled), sens))
         if task_sets and len(ours_deltas):
-            frames += _endpoints(deltas, task_sets, tie, note, compare_paper, parquets)
-            paired.correlation = parquets.get("correlation")
+            metric_deltas = {m: paired_deltas(summary, tie, m, pairs) for m in METRICS if m != PRIMARY_METRIC}
+            frames += _endpoints(deltas, task_sets, tie, note, compare_paper, parquets, metric_deltas)
+            paired.correlation, paired.endpoints = parquets.get("correlation"), parquets["endpoints"]
     for name, df in parquets.items():
         src.parquet(df, parquet_dir / f"{name}.parquet")
     src.outputs += [(t, lambda frame=frame: frame.to_csv(index=False, float_format="%.6g")) for t, frame in frames]
     return paired
 
 
-def _endpoints(deltas, task_sets, tie: float, note: str, compare_paper: bool, parquets: dict) -> list:
-    """A study's endpoints (per task set, per group, without the floor tasks) and, beside the paper's,
-    the correlation of the per-task Δ: their (table, frame) pairs; their frames join `parquets`."""
+def _endpoints(deltas, task_sets, tie: float, note: str, compare_paper: bool, parquets: dict, metric_deltas) -> list:
+    """A study's endpoints (per task set, per group, without the floor tasks, on the other run metrics) and,
+    beside the paper's, the correlation of the per-task Δ: their (table, frame) pairs; their frames join `parquets`."""
     from mbabench.report.endpoints import correlation_rows, endpoint_rows
     from mbabench.report.tables import correlation_table, endpoints_table
 
-    ends = parquets["endpoints"] = endpoint_rows(deltas, task_sets, tie)
+    ends = parquets["endpoints"] = endpoint_rows(deltas, task_sets, tie, metric_deltas)
     frames = [(endpoints_table(ends.to_dict("records"), tie, note), ends)]
     if compare_paper:
         corr = parquets["correlation"] = correlation_rows(deltas, task_sets)
@@ -315,7 +324,10 @@ def _draw_figures(src: _Inputs, paired: _Paired, variance_rows, tie: float, task
     """The forest plot (and the study's Δ scatter), the variance bars, and ours' learning curves."""
     out, files = src.out, src.files
     if len(paired.rows):
-        files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie)
+        if paired.endpoints is not None:  # a study's: its mean row is the primary endpoint, not every task pooled
+            files += forest_plot(paired.deltas, paired.endpoints.to_dict("records"), out / "forest", tie, task_sets)
+        else:
+            files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie)
         if paired.correlation is not None:
             from mbabench.report.figures import delta_scatter
 

@@ -329,9 +329,10 @@ def sensitivity_table(rows, tie: float, note: str) -> Table:
 
 def endpoints_table(rows, tie: float, note: str) -> Table:
     """A study's endpoints: over-tasks statistics per named task set (the first is the primary), per group
-    within it and without its floor tasks; ours beside the paper's Δ on the same tasks."""
+    within it, without its floor tasks and on the other run metrics; ours beside the paper's Δ on the same tasks."""
     caption = (f"A study's endpoints: MBA against its base over each of the study's task sets (the first is the "
-               f"primary), over each MetaWorld group within it, and over it without its floor tasks; the paper's "
+               f"primary), over each MetaWorld group within it, over it without its floor tasks, and (ours) over it "
+               f"with Δ on the final evaluation and on the mean after epoch 0 instead of top-5; the paper's "
                f"Δ on exactly the tasks of each row. {SUMMARY_NOTE.format(tie=tie)}. {note}.")
     return _over_tasks_table("endpoints", caption, rows, ("Tasks, source", lambda r: f"{r['scope']}, {r['source']}"), tie)
 
@@ -401,8 +402,9 @@ MOTION_NOTE = ("mean error of the object motion predicted by the object head aga
                "every predicted frame of every chunk with a known actual pose, at the final evaluation (mbabench.motion)")
 
 
-def motion_table(summary) -> Table | None:
-    """One row per MBA run: its predicted-motion error next to its success rates (None without MBA runs)."""
+def motion_table(summary, note: str = "") -> Table | None:
+    """One row per MBA run: its predicted-motion error next to its success rates (None without MBA runs);
+    `note` says what the runs are (an unfinished study's count), as in every other table of ours."""
     if summary is None or "motion_translation_cm" not in summary:
         return None
     runs = summary[summary["motion_translation_cm"].notna()]
@@ -413,7 +415,8 @@ def motion_table(summary) -> Table | None:
     rows = [[Cell(label=task_title(r.task)), Cell(label=method_name(r.policy)), Cell(label=str(r.seed)),
              Cell(mean=r.final_pct), Cell(mean=r.top5_pct), Cell(mean=r.motion_translation_cm, decimals=2),
              Cell(mean=r.motion_rotation_deg)] for r in runs.itertuples()]
-    return Table("motion", f"Predicted object motion vs success. {MOTION_NOTE[0].upper()}{MOTION_NOTE[1:]}.", header, rows)
+    return Table("motion", f"Predicted object motion vs success. {MOTION_NOTE[0].upper()}{MOTION_NOTE[1:]}."
+                 + (f" {note}." if note else ""), header, rows)
 
 
 def _epochs_text(epochs: list[int]) -> str:

@@ -91,10 +91,10 @@ def check_study(tmp_path: Path, study: str) -> None:
     _same_text_files(tmp_path / "report", RESULTS / study / "report",
                      f"mbabench report --study {study} --format latex,markdown (from the run folders)", skip=BOOTSTRAPPED)
     for name in ("aggregate", "paired", "paired_summary", "sensitivity"):
-        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / f"{name}.parquet"),
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "report" / f"{name}.parquet"),
                                       pd.read_parquet(RESULTS / study / f"{name}.parquet"))
     if (RESULTS / study / "variance.parquet").exists():
-        made, committed = (pd.read_parquet(d / "variance.parquet") for d in (tmp_path, RESULTS / study))
+        made, committed = (pd.read_parquet(d / "variance.parquet") for d in (tmp_path / "report", RESULTS / study))
         points = [c for c in committed.columns if not INTERVAL_COLUMNS.fullmatch(c)]
         pd.testing.assert_frame_equal(made[points], committed[points])
 

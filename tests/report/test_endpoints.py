@@ -54,3 +54,38 @@ def test_correlation_rows_pair_ours_with_the_papers_tasks():
     deltas = _deltas({"a": 1, "b": 2, "c": 3, "d": 4}, {"a": 10, "b": 20, "c": 30, "d": 40, "e": 50})
     corr = correlation_rows(deltas, {"primary": ["a", "b", "c", "d", "e"]}).iloc[0]
     assert corr["n_tasks"] == 4 and corr["spearman_rho"] == pytest.approx(1.0)
+
+
+def test_the_secondary_metrics_get_a_row_over_the_primary_set_only():
+    deltas = _deltas({"a": 10, "b": 20, "c": -5, "e": 4}, {t: 1.0 for t in TASKS})
+    final = _deltas({"a": 2, "b": 4, "c": 6, "e": 100}, {})
+    rows = endpoint_rows(deltas, {"primary": ["a", "b", "c", "d"], "controls": ["e"]}, metric_deltas={"final_pct": final})
+    row = rows[rows["scope"] == "primary, final evaluation"]
+    assert list(row["source"]) == ["ours"]  # the paper has no such metric
+    assert row["n_tasks"].item() == 3 and row["delta_mean"].item() == 4  # the control's 100 left out
+
+
+def test_a_study_report_leads_with_its_primary_endpoint_not_its_sets_pooled(tmp_path):
+    """The stats table pools the controls with the primary set: the caption, the console and the forest plot's
+    mean row must not let it pass for the pre-registered endpoint."""
+    from report_tree import make_run
+
+    from mbabench import report
+    from mbabench.report.console import console_lines
+
+    out = tmp_path / "runs"
+    primary = ["metaworld/reach", "metaworld/push", "metaworld/pick-place"]
+    for task, gain in zip([*primary, "metaworld/drawer-open"], (0.1, 0.2, 0.0, 0.6)):
+        for seed in (0, 1):
+            make_run(out, task, "dp3", seed, [0.0, 0.3, 0.3])
+            make_run(out, task, "dp3_mba", seed, [0.0, 0.3 + gain, 0.3 + gain])
+    rep = report.build(out, tmp_path / "report", fmt="markdown",
+                       task_sets={"headroom": primary, "controls": ["metaworld/drawer-open"]})
+    stats = (tmp_path / "report" / "stats.md").read_text()
+    assert "over every task of the study, headroom and controls together" in stats
+    endpoints = pd.read_parquet(tmp_path / "runs" / "endpoints.parquet").set_index(["scope", "source"])
+    assert endpoints.loc[("headroom", "ours"), "delta_mean"] == pytest.approx(20 / 3)  # top-5 of 3 evals: 2/3 of each gain; the control's +40 not in it
+    assert endpoints.loc[("headroom, final evaluation", "ours"), "n_tasks"] == 3
+    text = "\n".join(str(getattr(line, "title", None) or line) for line in console_lines(rep))  # tables by title
+    assert "the endpoints table" in text and "the stats table" not in text
+    assert (tmp_path / "report" / "forest.png").exists()

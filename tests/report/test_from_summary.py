@@ -24,9 +24,14 @@ def test_tables_from_the_summary_are_the_tables_from_the_run_folders(results, tm
     assert "runs.md" in tables and "stats.md" in tables and "compute.md" in tables
     for name in tables:
         assert (tmp_path / "b" / name).read_text() == (tmp_path / "a" / name).read_text(), name
-    pd.testing.assert_frame_equal(pd.read_parquet(committed / "aggregate.parquet"), from_folders)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "b" / "aggregate.parquet"), from_folders)
     assert (tmp_path / "b" / "task_curves.png").stat().st_size > 0  # the curves come from the summary's columns
+    # with --out, everything goes there: a committed folder is re-made elsewhere and compared, never touched
+    assert [p.name for p in committed.iterdir()] == ["summary.parquet"]
     assert committed / "summary.parquet" not in rep.files  # the input is read, never rewritten
+    report.build(None, None, fmt="markdown", figures=False, from_summary=committed / "summary.parquet")
+    pd.testing.assert_frame_equal(pd.read_parquet(committed / "aggregate.parquet"), from_folders)  # without: beside it
+    assert (committed / "report" / "stats.md").read_text() == (tmp_path / "a" / "stats.md").read_text()
 
 
 def test_study_captions_count_the_runs_the_summary_holds(tmp_path):

@@ -115,14 +115,14 @@ def test_the_report_adds_the_decomposition_only_with_several_demo_sets(tmp_path,
         (tmp_path / name).mkdir()
         summary.to_parquet(tmp_path / name / "summary.parquet")
     build(from_summary=tmp_path / "one" / "summary.parquet", out=tmp_path / "one" / "report", fmt="markdown")
-    assert not (tmp_path / "one" / "variance.parquet").exists() and not (tmp_path / "one" / "report" / "variance.md").exists()
+    assert not (tmp_path / "one" / "report" / "variance.parquet").exists() and not (tmp_path / "one" / "report" / "variance.md").exists()
     assert "Demo set" not in (tmp_path / "one" / "report" / "runs.md").read_text()
     monkeypatch.setattr("mbabench.report.variance.N_BOOTSTRAP", 20)  # the report's default is slower than needed here
     rep = build(from_summary=tmp_path / "three" / "summary.parquet", out=tmp_path / "three" / "report",
                 fmt=["markdown", "latex"])
     table = (tmp_path / "three" / "report" / "variance.md").read_text()
     assert "Pooled over 2 tasks" in table and "Δ DP3 → DP3+MBA" in table and "3 × 3 |" in table  # a full grid
-    assert (tmp_path / "three" / "report" / "variance.png").exists() and (tmp_path / "three" / "variance.parquet").exists()
+    assert (tmp_path / "three" / "report" / "variance.png").exists() and (tmp_path / "three" / "report" / "variance.parquet").exists()
     assert "Demo set" in (tmp_path / "three" / "report" / "runs.md").read_text()
     assert "9 runs (training seeds × 3 demo sets" in (tmp_path / "three" / "report" / "table1.md").read_text()
     assert rep.missing == 0
