@@ -119,10 +119,21 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         run = _check_inputs(*inputs)  # again, under the lock: the folder may have changed since (done, put back)
         try:
             _train(run, Path(demos), resume, logger, progress)
-        except BaseException:
+        except BaseException as e:
             _put_back_a_discard(run.folder, "the new run stopped before its first checkpoint")
+            if isinstance(e, Exception) and not isinstance(e, MbabenchError):
+                e.add_note(_failure_note(run))  # printed under the traceback's last line
             raise
     return run.folder
+
+
+def _failure_note(run: "_Run") -> str:
+    """Which run an unexpected exception ended, and whose code: in a sweep's worker.log, or a plug-in's
+    traceback, the last line otherwise names neither."""
+    spec = run.policy_spec
+    version = f" {spec.version}" if spec.version not in ("", "unknown") else " (version unknown)"
+    source = "built-in" if spec.builtin else f"plug-in {spec.reference} from {spec.package}{version}"
+    return f"mbabench: training {run.folder} failed (policy {spec.name}: {source}); the folder keeps its last checkpoint"
 
 
 def _train(run: "_Run", demos: Path, resume: bool, logger: str, progress: bool) -> None:

@@ -291,3 +291,18 @@ def test_a_sweep_refuses_a_plugin_that_breaks_the_contract_before_any_run(plugin
     with pytest.raises(MbabenchError, match=why):
         run_sweep(plan, demos=tmp_path / "data")
     assert not out.exists() and not (tmp_path / "data").exists()
+
+
+def test_an_exception_in_a_plugin_while_training_names_the_run_and_the_plugin(plugins, tmp_path, toy_demos):
+    """The traceback's last line is the plug-in's own error: a note under it says which run it ended
+    and whose code ran (a sweep's worker.log otherwise names neither)."""
+    from mbabench.train import train_run
+
+    plugins(FakeEntryPoint("failing", "FAILS_IN_TRAINING"))
+    with pytest.raises(RuntimeError, match="shape mismatch in my_layer") as error:
+        train_run("metaworld/drawer-open", "failing", 0, "smoke", out=tmp_path / "runs", demos=toy_demos, device="cpu",
+                  progress=False, overrides={"eval.episodes": "1", "eval.max_steps": "8"})
+    (note,) = error.value.__notes__
+    folder = tmp_path / "runs" / "metaworld" / "drawer-open" / "failing" / "smoke" / "seed0"
+    assert note == (f"mbabench: training {folder} failed (policy failing: plug-in toy_plugins:FAILS_IN_TRAINING from "
+                    "toy-plugins 0.3.1); the folder keeps its last checkpoint")

@@ -65,6 +65,16 @@ class FixedPoints(WrongChunk):
         return self.inner.predict_action(obs, generator)
 
 
+class FailsInTraining(FixedPoints):
+    """Passes the contract check's 2-window batch, then breaks on the first training batch (a plug-in's bug)."""
+
+    def compute_loss(self, batch):
+        if batch["point_cloud"].shape[0] > 2:
+            raise RuntimeError("shape mismatch in my_layer")
+        return self.inner.compute_loss(batch)
+
+
+FAILS_IN_TRAINING = PolicySpec("failing", lambda a, s, p, **kw: FailsInTraining(build_toy(a, s, p, **kw)))
 WRONG_CHUNK = PolicySpec("wrongchunk", lambda a, s, p, **kw: WrongChunk(build_toy(a, s, p, **kw)))
 NO_ACTION_LOSS = PolicySpec("noactionloss", lambda a, s, p, **kw: NoActionLoss(build_toy(a, s, p, **kw)))
 FIXED_POINTS = PolicySpec("fixedpoints", lambda a, s, p, **kw: FixedPoints(build_toy(a, s, p, **kw)))
