@@ -56,8 +56,9 @@ SHOWCASE = ("adroit/door", "adroit/pen", "dexart/laptop", "dexart/toilet", "meta
 SUITE_NAMES = {"adroit": "Adroit", "dexart": "DexArt", "metaworld": "MetaWorld"}
 SUMMARY_COLUMNS = ("task", "suite", "group", "policy", "profile", "seed", "demo_seed", "top5_pct", "final_pct", "trained_mean_pct", "best_pct",
                    "best_epoch", "n_evals", "epochs", "wall_time_s", "code_version", "suite_version", "eval_set",
-                   "motion_translation_cm", "motion_rotation_deg", "protocol", "eval_epochs", "eval_success_pct", "hardware")
-_TEXT = ("task", "suite", "group", "policy", "profile", "code_version", "eval_set", "protocol", "hardware")
+                   "motion_translation_cm", "motion_rotation_deg", "protocol", "eval_epochs", "eval_success_pct", "hardware",
+                   "policy_source")
+_TEXT = ("task", "suite", "group", "policy", "profile", "code_version", "eval_set", "protocol", "hardware", "policy_source")
 _INTEGER = ("seed", "best_epoch", "n_evals", "epochs", "suite_version")
 SUMMARY_TYPES = {c: "str" if c in _TEXT else "int64" if c in _INTEGER else "list" if c.startswith("eval_") else "float64"
                  for c in SUMMARY_COLUMNS}  # what a --from-summary file is checked against
@@ -65,6 +66,8 @@ SUMMARY_TYPES = {c: "str" if c in _TEXT else "int64" if c in _INTEGER else "list
 # a less noisy metric than top-5 when a run has few evaluations (the paired statistics' sensitivity check).
 # eval_*: the run's learning curve (every evaluation's epoch and success %), for the per-run table.
 # hardware: what the run computed on (RunResult.hardware; "" when not recorded), for the compute table.
+# policy_source: a plug-in's package, version and reference ("my-pkg 0.1.0 (my_pkg.policy:POLICY)", from
+# config.json); "" for a built-in policy and in summaries written before it was recorded.
 # demo_seed: the demo set the run trained on (generate-demos --seed; 0 in summaries written before it was recorded).
 # motion_*: MBA runs, the final evaluation's mean error of the predicted object motion (mbabench.motion); NaN otherwise
 TOP_K = 5  # a run with fewer evaluations has a top-5 of fewer values: the tables mark it
@@ -116,7 +119,19 @@ def summarize_run(folder: Path) -> dict:
                 wall_time_s=float(result.wall_time_s), code_version=result.code_version,
                 suite_version=int(result.suite_version), eval_set=eval_set(folder),
                 motion_translation_cm=motion_cm, motion_rotation_deg=motion_deg, protocol=protocol,
-                eval_epochs=curve_epochs, eval_success_pct=curve_pct, hardware=result.hardware)
+                eval_epochs=curve_epochs, eval_success_pct=curve_pct, hardware=result.hardware,
+                policy_source=policy_source(folder))
+
+
+def policy_source(folder: Path) -> str:
+    """Which plug-in made a run (its config.json's record): the package, version and reference; "" for a built-in."""
+    from mbabench.io import read_json
+
+    path = Path(folder) / C.RUN_CONFIG
+    origin = read_json(path).get(C.RUN_PLUGIN) if path.exists() else None
+    if not isinstance(origin, dict):
+        return ""
+    return f"{origin.get('package', '?')} {origin.get('version', '?')} ({origin.get('reference', '?')})"
 
 
 def eval_set(folder: Path) -> str:
@@ -185,8 +200,9 @@ def read_summary(path: Path | str, profile: str | None = None):
         df = pd.read_parquet(path)
     except Exception as e:  # pyarrow's errors are long and many-typed: one line for the user
         raise MbabenchError(f"{path}: not a readable Parquet file ({type(e).__name__})") from None
-    if "hardware" not in df.columns:  # summaries written before it was recorded
-        df = df.assign(hardware="")
+    for col in ("hardware", "policy_source"):  # summaries written before they were recorded
+        if col not in df.columns:
+            df = df.assign(**{col: ""})
     if "demo_seed" not in df.columns:  # written before demo sets were an axis: every run trained on set 0
         df = df.assign(demo_seed=0)
     missing = [c for c in SUMMARY_COLUMNS if c not in df.columns]

@@ -306,3 +306,19 @@ def test_an_exception_in_a_plugin_while_training_names_the_run_and_the_plugin(pl
     folder = tmp_path / "runs" / "metaworld" / "drawer-open" / "failing" / "smoke" / "seed0"
     assert note == (f"mbabench: training {folder} failed (policy failing: plug-in toy_plugins:FAILS_IN_TRAINING from "
                     "toy-plugins 0.3.1); the folder keeps its last checkpoint")
+
+
+def test_the_summary_says_which_plugin_made_a_run_and_a_builtin_none(plugins, tmp_path, toy_demos):
+    """A plug-in's package, version and reference reach summary.parquet, so two versions of one policy can
+    be told apart in a report without opening each run's config.json."""
+    from mbabench.report.aggregation import summarize
+    from mbabench.train import train_run
+
+    plugins(FakeEntryPoint("toy", "TOY"))
+    fast = {"training.num_epochs": "1", "eval.episodes": "1", "eval.max_steps": "8"}
+    for policy in ("toy", "dp3"):
+        train_run("metaworld/drawer-open", policy, 0, "smoke", out=tmp_path / "runs", demos=toy_demos, device="cpu",
+                  progress=False, overrides=fast)
+    summary = summarize(tmp_path / "runs").set_index("policy")
+    assert summary.loc["toy", "policy_source"] == "toy-plugins 0.3.1 (toy_plugins:TOY)"
+    assert summary.loc["dp3", "policy_source"] == ""
