@@ -308,6 +308,13 @@ def sweep_cmd(
     slurm_arg: Optional[list[str]] = typer.Option(None, "--slurm-arg", help="slurm executor: another sbatch option as "
                                                   "key=value, e.g. qos=high (repeatable)"),
     slurm_cluster: str = typer.Option("slurm", help="slurm executor: slurm, or submitit's local / debug on this machine"),
+    slurm_gpu_type: Optional[str] = typer.Option(None, help="slurm executor: the GPU model each job asks for, as the "
+                                                 "cluster names it (e.g. a100: --gpus-per-node=a100:1)"),
+    slurm_warning: int = typer.Option(120, help="slurm executor: seconds before the time limit or a pre-emption that "
+                                      "Slurm warns a job, which then checkpoints at its epoch's end (an epoch with an "
+                                      "evaluation must fit)"),
+    slurm_requeues: int = typer.Option(3, help="slurm executor: times a job that reaches its time limit is requeued "
+                                       "(to resume from its checkpoint)"),
 ) -> None:
     """Run every (task, policy, seed) of the grid that is not done yet; re-run the same command to resume."""
     from mbabench import sweep
@@ -317,8 +324,9 @@ def sweep_cmd(
     sweep.check_sweep_args(executor=executor, workers=workers, retries=retries, device=device, cpus_per_run=cpus_per_run,
                            gpus_per_run=gpus_per_run, logger=logger)  # a dry run checks what the real one would
     overrides = parse_overrides(set_) or None
-    slurm = slurm_options(executor, slurm_partition, slurm_account, slurm_time, slurm_arg, slurm_cluster, workers,
-                          gpus_per_run)
+    slurm = slurm_options(executor, partition=slurm_partition, account=slurm_account, time_min=slurm_time, args=slurm_arg,
+                          cluster=slurm_cluster, workers=workers, gpus_per_run=gpus_per_run, gpu_type=slurm_gpu_type,
+                          warning_s=slurm_warning, requeues=slurm_requeues)
     grids, intro = sweep.sweep_grids(study=study, suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
                                      demo_seeds=demo_seeds, profile=profile, out=out, overrides=overrides)
     _print(*intro)

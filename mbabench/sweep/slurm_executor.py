@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import subprocess
 import time
 import uuid
@@ -64,6 +65,8 @@ class SlurmOptions:
     signal_delay_s: int = 120  # how long before the end Slurm warns the job (an eval epoch must fit)
     extra: dict[str, str] = dataclasses.field(default_factory=dict)  # any other sbatch option, key=value
     cluster: str = "slurm"
+    gpu_type: str | None = None  # a GPU model the job asks for (`--gpus-per-node=a100:1`)
+    requeues: int = 3  # times a job that reaches its time limit is requeued (submitit's max_num_timeout)
 
 
 def parse_slurm_args(items: list[str] | None) -> dict[str, str]:
@@ -84,18 +87,33 @@ def parse_slurm_args(items: list[str] | None) -> dict[str, str]:
 # sbatch options the executor sets, and what sets them instead of --slurm-arg.
 OWN_SBATCH_OPTIONS = {
     "time": "give --slurm-time", "partition": "give --slurm-partition", "account": "give --slurm-account",
-    "cpus_per_task": "give --cpus-per-run", "gpus_per_node": "give --gpus-per-run", "gres": "give --gpus-per-run",
-    "signal": "the warning before the time limit, which checkpoints the run", "array": "one job array per sweep",
+    "cpus_per_task": "give --cpus-per-run", "gpus_per_node": "give --gpus-per-run and --slurm-gpu-type",
+    "gres": "give --gpus-per-run and --slurm-gpu-type",
+    "signal": "give --slurm-warning (the warning before the time limit, which checkpoints the run)",
+    "array": "one job array per sweep",
     "output": "the job logs under the results folder", "error": "the job logs under the results folder",
     "job_name": "the job name", "ntasks_per_node": "one task per job",
 }
 
 
+GPU_TYPE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")  # what Slurm's gres names look like: a100, h100_80gb, rtx8000
+
+
 def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> None:
     if options.cluster not in CLUSTERS:
         raise MbabenchError(f"unknown --slurm-cluster {options.cluster!r}; valid: {', '.join(CLUSTERS)}")
+    if options.signal_delay_s < 10:
+        raise MbabenchError(f"--slurm-warning must be at least 10 s (the run checkpoints at the end of its epoch), "
+                            f"got {options.signal_delay_s}")
+    if options.requeues < 0:
+        raise MbabenchError(f"--slurm-requeues must be non-negative, got {options.requeues}")
+    if options.gpu_type is not None and not GPU_TYPE.fullmatch(options.gpu_type):
+        raise MbabenchError(f"--slurm-gpu-type wants a GPU type as the cluster names it (e.g. a100), got "
+                            f"{options.gpu_type!r}")
+    if options.gpu_type is not None and gpus_per_run == 0:
+        raise MbabenchError("--slurm-gpu-type asks for a GPU model, but --gpus-per-run 0 gives the runs no GPU")
     if options.time_min * 60 < options.signal_delay_s + 60:  # the warning must leave the job time to train
-        raise MbabenchError(f"--slurm-time must be at least {options.signal_delay_s // 60 + 1} minutes (Slurm warns each "
+        raise MbabenchError(f"--slurm-time must be at least {math.ceil(options.signal_delay_s / 60) + 1} minutes (Slurm warns each "
                             f"job {options.signal_delay_s} s before its end, to checkpoint), got {options.time_min}")
     if options.array_parallelism is not None and options.array_parallelism < 1:
         raise MbabenchError(f"--workers must be at least 1, got {options.array_parallelism}")
@@ -103,13 +121,15 @@ def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> No
         raise MbabenchError(f"the Slurm executor gives each run a whole GPU or none: --gpus-per-run 0 or 1, got {gpus_per_run:g}")
 
 
-def slurm_options(executor: str, partition: str | None, account: str | None, time_min: int, args: list[str] | None,
-                  cluster: str, workers: int, gpus_per_run: float | None) -> SlurmOptions | None:
+def slurm_options(executor: str, *, partition: str | None, account: str | None, time_min: int, args: list[str] | None,
+                  cluster: str, workers: int, gpus_per_run: float | None, gpu_type: str | None = None,
+                  warning_s: int = 120, requeues: int = 3) -> SlurmOptions | None:
     """The `sweep --slurm-*` options as the executor's job settings, checked (None for another executor)."""
     if executor != "slurm":
         return None
     options = SlurmOptions(partition=partition, account=account, time_min=time_min, extra=parse_slurm_args(args),
-                           cluster=cluster, array_parallelism=workers if workers > 1 else None)
+                           cluster=cluster, array_parallelism=workers if workers > 1 else None, gpu_type=gpu_type,
+                           signal_delay_s=warning_s, requeues=requeues)
     check_slurm_options(options, gpus_per_run)
     return options
 
@@ -198,15 +218,19 @@ class QueueWatch:
 def make_executor(folder: Path, options: SlurmOptions, cpus: int, gpus: int):
     """submitit's executor for `options.cluster`, with the per-job resources set."""
     submitit = _import_submitit()
+    own = {"slurm_max_num_timeout": options.requeues} if options.cluster == "slurm" else {}
     try:
-        executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER), cluster=options.cluster)
+        executor = submitit.AutoExecutor(folder=str(Path(folder) / LOG_FOLDER), cluster=options.cluster, **own)
     except RuntimeError as e:  # submitit looks for `srun`: not a Slurm login node
         raise MbabenchError(f"cannot submit to Slurm here ({str(e).splitlines()[0][:120]}): run the sweep on the "
                             "cluster's login node, or try it on this machine with --slurm-cluster local") from None
     params = {"name": "mbabench", "timeout_min": options.time_min, "cpus_per_task": cpus, "tasks_per_node": 1}
     if options.cluster == "slurm":
+        extra = dict(options.extra)
+        if options.gpu_type and gpus:  # Slurm's typed count, where a cluster has several GPU models; submitit's
+            extra["gpus_per_node"] = f"{options.gpu_type}:{gpus}"  # own parameter takes only a number
         params |= {"gpus_per_node": gpus, "slurm_signal_delay_s": options.signal_delay_s,
-                   "slurm_additional_parameters": dict(options.extra)}
+                   "slurm_additional_parameters": extra}
         if options.partition:
             params["slurm_partition"] = options.partition
         if options.account:
@@ -225,6 +249,9 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
     check_slurm_options(options, gpus_per_run)
     console = console or Console()
     gpus = int(gpus_per_run if gpus_per_run is not None else (0 if device == "cpu" else 1))
+    if options.gpu_type and not gpus:
+        raise MbabenchError(f"--slurm-gpu-type {options.gpu_type} asks for a GPU model, but the runs get no GPU "
+                            "(--device cpu)")
     executor = make_executor(plan.out, options, max(1, math.ceil(cpus_per_run)), gpus)
     grace = max(10.0, options.signal_delay_s - 10.0)
     outcome = SweepOutcome()

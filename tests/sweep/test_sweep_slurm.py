@@ -127,6 +127,13 @@ def test_a_killed_sweep_and_its_jobs_resume_from_the_checkpoint_when_run_again(t
     (["--slurm-time", "2"], "Slurm warns each job 120 s before its end"),
     (["--slurm-arg", "time=5"], "--slurm-arg time=... is set by mbabench itself: give --slurm-time"),
     (["--slurm-arg", "--job-name=x"], "--slurm-arg job-name=... is set by mbabench itself"),
+    (["--slurm-arg", "gres=gpu:a100:1"], "--slurm-arg gres=... is set by mbabench itself: give --gpus-per-run and --slurm-gpu-type"),
+    (["--slurm-warning", "300", "--slurm-time", "5"], "--slurm-time must be at least 6 minutes (Slurm warns each job 300 s"),
+    (["--slurm-warning", "150", "--slurm-time", "3"], "--slurm-time must be at least 4 minutes"),
+    (["--slurm-warning", "5"], "--slurm-warning must be at least 10 s"),
+    (["--slurm-requeues", "-1"], "--slurm-requeues must be non-negative"),
+    (["--slurm-gpu-type", "a100;rm"], "--slurm-gpu-type wants a GPU type"),
+    (["--slurm-gpu-type", "a100", "--gpus-per-run", "0"], "--gpus-per-run 0 gives the runs no GPU"),
 ])
 def test_bad_slurm_options_are_one_line_errors(monkeypatch, capsys, tmp_path, args, message):
     from mbabench import cli
@@ -186,6 +193,13 @@ def test_the_job_script_asks_for_what_the_options_say(tmp_path, monkeypatch):
     for line in ("--partition=gpu", "--account=proj", "--time=600", "--cpus-per-task=4", "--gpus-per-node=1",
                  "--signal=USR2@120", "--qos=high", "--constraint=a100", "--job-name=mbabench"):
         assert f"#SBATCH {line}" in script, line
+    typed = SlurmOptions(gpu_type="h100_80gb", signal_delay_s=300, requeues=7)
+    executor = make_executor(tmp_path, typed, 4, 1)._executor
+    script = executor._make_submission_file_text("python -m x", "abc")
+    assert "#SBATCH --gpus-per-node=h100_80gb:1" in script and "#SBATCH --signal=USR2@300" in script
+    assert executor.max_num_timeout == 7  # a job at its time limit is requeued 7 times, not submitit's 3
+    script = make_executor(tmp_path, typed, 4, 0)._executor._make_submission_file_text("python -m x", "abc")
+    assert "--gpus-per-node" not in script or "#SBATCH --gpus-per-node=0" in script  # no GPU: no type either
 
 
 def _refusing_sbatch(monkeypatch, refuse_after: int) -> None:
