@@ -60,6 +60,27 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         pass  # not Linux: orphaned workers finish their run; the next sweep waits for them (pid check)
 
 
+def worker_env(cuda_visible: str | None = None) -> dict[str, str]:
+    """A worker's environment: ours, importing this copy of mbabench; `cuda_visible` its GPUs ("" none).
+
+    `python -m` would put the working directory first on sys.path, so a worker started where another copy
+    of mbabench lies (a second checkout, an older tree) would import that one instead of the driver's code."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
+    env["PYTHONSAFEPATH"] = "1"
+    if cuda_visible is not None:
+        env["CUDA_VISIBLE_DEVICES"] = cuda_visible
+    return env
+
+
+def start_worker(job: Job | str, log, env: dict[str, str]) -> subprocess.Popen:
+    """`python -m mbabench.sweep JOB`, its output appended to the open `log`; it dies with this process (Linux)."""
+    job_json = job if isinstance(job, str) else job.to_json()
+    return subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, env=env,
+                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+
+
 def job_for(key: RunKey, plan: Plan, demos: Path, device: str, overrides: dict | None, trainer: str | None,
             logger: str = "none") -> Job:
     """The worker's job, its folders absolute: a Ray worker starts wherever `ray start` ran on its node,
@@ -144,13 +165,7 @@ class LocalExecutor:
             if st.status in ("done", "running") or held(folder):  # held: trained by a process no claim names
                 return None
             log = folder / S.WORKER_LOG
-            env = dict(os.environ)
-            env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
-            # `python -m` would put the working directory first on sys.path, so a worker started where another copy
-            # of mbabench lies (a second checkout, an older tree) would import that one instead of the driver's code.
-            env["PYTHONSAFEPATH"] = "1"
-            if self.gpus:
-                env["CUDA_VISIBLE_DEVICES"] = self.gpus[slot % len(self.gpus)]  # one GPU per concurrent run
+            env = worker_env(self.gpus[slot % len(self.gpus)] if self.gpus else None)  # one GPU per concurrent run
             # K workers share the cores: without a cap each torch would start one thread per core and
             # they would thrash (Ray applies the same rule to its tasks). A user's own setting wins.
             env.setdefault("OMP_NUM_THREADS", str(max(1, usable_cores() // self.workers)))
@@ -159,9 +174,7 @@ class LocalExecutor:
                 f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} at {time.strftime('%Y-%m-%d %H:%M:%S')}"
                         f"{' (resuming an interrupted attempt)' if st.stale else ''} ===\n")
                 f.flush()
-                proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job.to_json()],
-                                        stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+                proc = start_worker(job, f, env)
             attempt = S.mark_running(folder, proc.pid)
         return _Running(key, proc, log, time.time(), attempt)
 

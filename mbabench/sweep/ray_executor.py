@@ -10,8 +10,6 @@ only, and its absence is a one-line error.
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -23,7 +21,7 @@ from mbabench.errors import MbabenchError
 from mbabench.results import RunKey
 from mbabench.run_lock import held
 from mbabench.sweep import state as S
-from mbabench.sweep.local import PACKAGE_ROOT, SweepOutcome, _die_with_parent, job_for, say
+from mbabench.sweep.local import SweepOutcome, job_for, say, start_worker, worker_env
 from mbabench.sweep.plan import Plan
 from mbabench.sweep.worker import Job
 
@@ -66,21 +64,13 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None,
     # "running" left behind under its pid would block the run on this node until the worker exits.
     error = None
     try:
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")]))
-        # `python -m` would put the working directory first on sys.path, so a worker started where another copy
-        # of mbabench lies (a second checkout, an older tree) would import that one instead of the driver's code.
-        env["PYTHONSAFEPATH"] = "1"
-        if not gpu:
-            env["CUDA_VISIBLE_DEVICES"] = ""
+        env = worker_env(None if gpu else "")
         log = folder / S.WORKER_LOG
         with open(log, "a") as f:
             f.write(f"=== attempt {st.attempts + 1} on {S.hostname()} ({executor}) at {time.strftime('%Y-%m-%d %H:%M:%S')} ===\n")
             f.flush()
             # the trainer dies with this Ray worker (a worker killed for memory must not leave it writing)
-            proc = subprocess.Popen([sys.executable, "-m", "mbabench.sweep", job_json], stdout=f,
-                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+            proc = start_worker(job_json, f, env)
         if on_start is not None:
             on_start(proc)
         try:

@@ -94,13 +94,13 @@ def test_a_task_without_gpus_hides_them_from_its_run(tmp_path, monkeypatch):
 def test_a_cancelled_task_stops_its_run_and_records_it(tmp_path, monkeypatch):
     """Ray reuses its worker processes: a cancelled attempt left "running" under a live pid would block
     the run until that worker exits. It is recorded, and the next sweep resumes it."""
-    from mbabench.sweep import ray_executor
+    from mbabench.sweep import local, ray_executor
 
     plan, job = _job(tmp_path, monkeypatch, {"epochs": 50, "sleep": 0.2})
     folder = plan.folder(plan.runs[0])
     children = []
-    real_popen = ray_executor.subprocess.Popen
-    monkeypatch.setattr(ray_executor.subprocess, "Popen", lambda *a, **k: children.append(real_popen(*a, **k)) or children[-1])
+    real_popen = local.subprocess.Popen  # the worker is started by local.start_worker
+    monkeypatch.setattr(local.subprocess, "Popen", lambda *a, **k: children.append(real_popen(*a, **k)) or children[-1])
     ticks = iter(range(3))
 
     def sleep(seconds):  # three polls, then Ray's cancellation arrives
