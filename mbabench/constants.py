@@ -37,6 +37,11 @@ ZARR_KEY = {
 # changes, so that old demos and results are never silently mixed with new ones.
 SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 4}  # dexart 2: floating base range 0.5 -> 1.0 m; 3: forearm along the arm; 4: arm contacts per link, per-point cloud noise
 
+# The seeds a run takes: training (and episode reset) seeds are what numpy and the simulators accept,
+# demo seeds 31 bits, as the per-episode demo seeds derived from them (demos.generate.episode_seed).
+MAX_SEED = 2**32 - 1
+MAX_DEMO_SEED = 2**31 - 1
+
 # Where every verb writes by default: a folder git ignores (.gitignore), so that a clone's committed
 # results/ only ever holds what was committed (a study names its own folder, e.g. results/<study>/).
 DEFAULT_OUT = "runs"

@@ -11,6 +11,7 @@ import types
 import typing
 from typing import Any
 
+from mbabench.constants import MAX_SEED
 from mbabench.errors import MbabenchError
 
 def parse_value(value: Any, typ: Any, path: str) -> Any:
@@ -107,7 +108,7 @@ NON_NEGATIVE_INT = Range(0, integer=True)
 POSITIVE = Range(0, low_open=True)      # finite and > 0 (learning rate, eps, EMA warmup constants)
 NON_NEGATIVE = Range(0)
 FRACTION = Range(0, 1, high_open=True)  # Adam's betas: [0, 1)
-SEED = Range(0, 2**32 - 1, integer=True)
+SEED = Range(0, MAX_SEED, integer=True)
 
 
 def check_ranges(obj: Any, ranges: dict[type, dict[str, Range]], prefix: str = "") -> None:

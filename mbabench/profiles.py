@@ -200,7 +200,7 @@ def check_profile(profile: Profile) -> Profile:
                                 f"({c.scheduler.num_train_timesteps})")
     e = profile.eval
     if e.seed_base + e.episodes - 1 > SEED.high:
-        raise MbabenchError(f"eval.seed_base + eval.episodes - 1 ({e.seed_base + e.episodes - 1}) must be <= 2**32 - 1 "
+        raise MbabenchError(f"eval.seed_base + eval.episodes - 1 ({e.seed_base + e.episodes - 1}) must be <= {SEED.high} "
                             "(episode k resets with seed seed_base + k)")
     return profile
 

@@ -187,10 +187,10 @@ def _check_inputs(task, policy, seed, profile, out, overrides, resume, device, l
 
     spec = get_task(task)
     policy_spec = resolve_policy(policy)  # a name, or package.module:NAME of a plug-in
-    if not 0 <= seed < 2**32:
-        raise MbabenchError(f"--seed must be between 0 and 2**32 - 1, got {seed}")
-    if not 0 <= demo_seed < 2**31:
-        raise MbabenchError(f"--demo-seed must be between 0 and 2**31 - 1, got {demo_seed}")
+    if not 0 <= seed <= C.MAX_SEED:
+        raise MbabenchError(f"--seed must be between 0 and {C.MAX_SEED}, got {seed}")
+    if not 0 <= demo_seed <= C.MAX_DEMO_SEED:
+        raise MbabenchError(f"--demo-seed must be between 0 and {C.MAX_DEMO_SEED}, got {demo_seed}")
     prof = task_profile(spec, profile, overrides)
     dev = resolve_device(device)
     check_logger(logger)

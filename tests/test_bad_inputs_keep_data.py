@@ -36,7 +36,7 @@ def test_no_resume_with_missing_demos_keeps_the_finished_run(toy_demos, toy_env,
 
 
 def test_a_negative_seed_is_a_one_line_error(tmp_path):
-    with pytest.raises(MbabenchError, match="--seed must be between 0 and 2\\*\\*32 - 1, got -1"):
+    with pytest.raises(MbabenchError, match="--seed must be between 0 and 4294967295, got -1"):
         train_run("metaworld/drawer-open", "dp3", -1, "smoke", out=tmp_path / "runs", demos=tmp_path, progress=False)
 
 

@@ -76,8 +76,8 @@ def demo_env_kwargs(suite) -> dict:
 
 def episode_seed(seed: int, task_id: str, attempt: int) -> int:
     """A 31-bit seed that depends only on (base seed, task, attempt)."""
-    if not 0 <= int(seed) <= 2**31 - 1:  # the demo sets `--demo-seed` can name
-        raise MbabenchError(f"--seed must be between 0 and 2147483647, got {seed}")
+    if not 0 <= int(seed) <= C.MAX_DEMO_SEED:  # the demo sets `--demo-seed` can name
+        raise MbabenchError(f"--seed must be between 0 and {C.MAX_DEMO_SEED}, got {seed}")
     ss = np.random.SeedSequence([int(seed), zlib.crc32(task_id.encode()), int(attempt)])
     return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 

@@ -52,13 +52,11 @@ def parse_policies(value: str | None) -> list[str]:
     return list(dict.fromkeys(policy_name(n) for n in names))
 
 
-MAX_SEED = 2**32 - 1  # what `train --seed` takes
-MAX_DEMO_SEED = 2**31 - 1  # what `train --demo-seed` takes
 MAX_SEEDS = 1000  # seeds one --seeds may name (the paper's protocol uses 3)
 
 
 def parse_seeds(value: str | None, default: tuple[int, ...] = (0, 1, 2), option: str = "--seeds",
-                maximum: int = MAX_SEED) -> list[int]:
+                maximum: int = C.MAX_SEED) -> list[int]:
     """`0,1,2` or a range `0-2` -> [0, 1, 2]. The paper's protocol uses seeds 0, 1, 2 (and one demo set)."""
     if value is None:
         return list(default)
@@ -103,7 +101,7 @@ def check_profile(profile: str, overrides: dict | None = None) -> str:
 
 def parse_demo_seeds(value: str | None) -> list[int]:
     """--demo-seeds in --seeds' syntax; default [0], the one demo set per task the paper trains every seed on."""
-    return parse_seeds(value, default=(0,), option="--demo-seeds", maximum=MAX_DEMO_SEED)
+    return parse_seeds(value, default=(0,), option="--demo-seeds", maximum=C.MAX_DEMO_SEED)
 
 
 def make_plan(*, suite: str | None = None, group: str | None = None, tasks: str | None = None,

@@ -42,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from mbabench import constants as C
 from mbabench.errors import MbabenchError
 from mbabench.io import load_yaml
 from mbabench.results import RunKey, eval_set_label, is_done
@@ -298,9 +299,11 @@ def _reused_path(raw: str, study_file: Path) -> Path:
 
 
 def _seed_list(raw, key: str, where: str) -> list[int]:
+    """A grid's `seeds` or `demo_seeds`, within what `train` takes (else every run would fail at its start)."""
     seeds = raw if isinstance(raw, list) else [raw]
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-        raise MbabenchError(f"{where}: '{key}' must be a list of non-negative integers")
+    top = C.MAX_DEMO_SEED if key == "demo_seeds" else C.MAX_SEED
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= top for s in seeds):
+        raise MbabenchError(f"{where}: '{key}' must be a list of integers from 0 to {top}")
     return seeds
 
 

@@ -80,9 +80,11 @@ def test_a_study_with_demo_seeds_round_trips_through_the_run_folders_and_the_sum
     assert (tmp_path / "out" / "variance.parquet").exists() and (tmp_path / "out" / "report" / "variance.md").exists()
 
 
-def test_bad_demo_seeds_are_a_one_line_error(tmp_path):
-    with pytest.raises(MbabenchError, match="grid 1: 'demo_seeds' must be a list of non-negative integers"):
-        load_study(str(_study(tmp_path, demo_seeds="[one]")))
+@pytest.mark.parametrize("value", ["[one]", "[-1]", "[2147483648]"])
+def test_bad_demo_seeds_are_a_one_line_error(tmp_path, value):
+    """Out of `train --demo-seed`'s range too: the study would load, then every run of it fail."""
+    with pytest.raises(MbabenchError, match="grid 1: 'demo_seeds' must be a list of integers from 0 to 2147483647"):
+        load_study(str(_study(tmp_path, demo_seeds=value)))
 
 
 def test_the_dry_run_and_the_missing_demos_name_every_demo_set(monkeypatch, capsys, tmp_path):
