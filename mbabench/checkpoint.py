@@ -74,16 +74,11 @@ def set_rng_state(state: dict, loader: torch.Generator | None = None, numpy_rng:
 def truncate_log(path: Path, column: str, last: int) -> None:
     """Drop the rows of a Parquet log with `column > last`: rows written after the checkpoint a run
     resumes from (before a crash), which the resumed run writes again; a resume never duplicates rows."""
-    import pandas as pd
-
-    from mbabench.io import write_parquet
+    from mbabench.io import read_parquet, write_parquet
 
     if not path.exists():
         return
-    try:
-        df = pd.read_parquet(path)
-    except Exception as e:
-        raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__})") from None
+    df = read_parquet(path, "; the log was not cut back to the checkpoint")
     if (df[column] > last).any():
         write_parquet(df[df[column] <= last], path)
 

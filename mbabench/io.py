@@ -248,20 +248,27 @@ def write_parquet(df, path: Path | str) -> None:
         _fsync(tmp)
 
 
-def append_parquet(path: Path | str, rows: list[dict]) -> None:
-    """Append rows to a small Parquet log by rewrite + rename (logs are KBs; atomicity beats speed)."""
+def read_parquet(path: Path | str, then: str = ""):
+    """A Parquet file as a DataFrame; a damaged or foreign file is a one-line error ending in `then` (what was not
+    done), never pyarrow's long and many-typed exceptions. The file is left as it is, for the user to look at."""
     import pandas as pd
 
     from mbabench.errors import MbabenchError
 
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:
+        raise MbabenchError(f"{path}: not a readable Parquet file ({type(e).__name__}){then}") from None
+
+
+def append_parquet(path: Path | str, rows: list[dict]) -> None:
+    """Append rows to a small Parquet log by rewrite + rename (logs are KBs; atomicity beats speed)."""
+    import pandas as pd
+
     path = Path(path)
     new = pd.DataFrame(rows)
     if path.exists():
-        try:
-            old = pd.read_parquet(path)
-        except Exception as e:  # a damaged log: say so in one line, and leave it for the user to look at
-            raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__}); nothing was appended") from None
-        new = pd.concat([old, new], ignore_index=True)
+        new = pd.concat([read_parquet(path, "; nothing was appended"), new], ignore_index=True)
     write_parquet(new, path)
 
 

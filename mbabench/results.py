@@ -28,7 +28,7 @@ import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.io import append_parquet, read_json, write_json
+from mbabench.io import append_parquet, read_json, read_parquet, write_json
 
 TRAIN_LOG_COLUMNS = {
     "epoch": "int64", "step": "int64", "loss": "float64", "loss_action": "float64",
@@ -220,10 +220,7 @@ def read_table(folder: Path | str, name: str):
         return empty
     if not path.is_file():
         raise MbabenchError(f"{path}: a folder, not a Parquet file")
-    try:
-        df = pd.read_parquet(path)
-    except Exception as e:
-        raise MbabenchError(f"{path}: unreadable Parquet ({type(e).__name__})") from None
+    df = read_parquet(path)
     if len(df) == 0:  # a log appended with no rows has no columns either
         return empty
     check_columns(df, columns, path)

@@ -1,6 +1,7 @@
 """Checkpoint loading errors: one line, the path, the cause, never a cut word."""
 
 import os
+import re
 
 import pandas as pd
 import pytest
@@ -28,7 +29,7 @@ def test_bad_checkpoints_say_corrupt_or_not_a_mbabench_checkpoint(tmp_path, make
     msg = str(e.value)
     assert msg.startswith(f"corrupt or not a mbabench checkpoint: {path} (") and cause in msg
     assert len(msg.splitlines()) == 1 and "Re-running" not in msg
-    assert len(msg) < 300
+    assert len(msg.replace(str(path), "PATH")) < 250  # the cause is cut short, whatever the temp folder's length
 
 
 def _good(p):
@@ -91,10 +92,27 @@ def test_appending_to_a_damaged_log_is_one_line_and_keeps_the_file(tmp_path):
 
     log = tmp_path / "evals.parquet"
     log.write_bytes(b"PAR1 cut short by a full disk")
-    with pytest.raises(MbabenchError, match=r"evals.parquet: unreadable Parquet \(\w+\); nothing was appended"):
+    with pytest.raises(MbabenchError, match=r"evals.parquet: not a readable Parquet file \(\w+\); nothing was appended"):
         append_parquet(log, [{"epoch": 1}])
     assert log.read_bytes() == b"PAR1 cut short by a full disk"
     log.unlink()
     append_parquet(log, [{"epoch": 0}])
     append_parquet(log, [{"epoch": 1}])
     assert pd.read_parquet(log)["epoch"].tolist() == [0, 1]
+
+
+def test_every_damaged_parquet_a_verb_reads_is_one_line(tmp_path):
+    """The run logs, the checkpoint's log cut-back, a PPO expert's log and a summary read through io.read_parquet."""
+    from mbabench.checkpoint import truncate_log
+    from mbabench.experts.ppo import LOG, training_log
+    from mbabench.report.aggregation import read_summary
+    from mbabench.results import read_table
+
+    for name in ("evals.parquet", LOG, "summary.parquet"):
+        (tmp_path / name).write_bytes(b"PAR1 cut short")
+    for read, then in ((lambda: read_table(tmp_path, "evals.parquet"), ""),
+                       (lambda: truncate_log(tmp_path / "evals.parquet", "epoch", 3), "; the log was not cut back"),
+                       (lambda: training_log(tmp_path), ""), (lambda: read_summary(tmp_path / "summary.parquet"), "")):
+        with pytest.raises(MbabenchError, match=r"\.parquet: not a readable Parquet file \(\w+\)" + re.escape(then)):
+            read()
+    assert (tmp_path / "evals.parquet").read_bytes() == b"PAR1 cut short"

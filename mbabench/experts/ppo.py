@@ -40,7 +40,7 @@ from mbabench.errors import MbabenchError
 from mbabench.experts.dexart_state import state_env
 from mbabench.experts.ppo_config import PROFILES, PPOProfile  # noqa: F401  (PROFILES: looked up here too)
 from mbabench.experts.settings import ExpertSettings, record_settings, refuse_other_settings
-from mbabench.io import append_parquet, atomic_path, ensure_dir, read_json, torch_load, torch_save, write_json
+from mbabench.io import append_parquet, atomic_path, ensure_dir, read_json, read_parquet, torch_load, torch_save, write_json
 from mbabench.tasks import TaskSpec
 
 CHECKPOINT = "ppo_policy.pt"  # state dicts + counters, loaded weights-only (module docstring)
@@ -388,9 +388,7 @@ def _policy(meta: dict, meta_path: Path):
 
 def training_log(folder: Path | str):
     """The Parquet log of a PPO run (timesteps, mean_return, success_rate per iteration)."""
-    import pandas as pd
-
     path = Path(folder) / LOG
     if not path.exists():
         raise MbabenchError(f"no PPO training log at {path}")
-    return pd.read_parquet(path)
+    return read_parquet(path)

@@ -25,6 +25,7 @@ import numpy as np
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
+from mbabench.io import read_parquet
 from mbabench.report.stats import bootstrap_ci, mean_std_ci
 from mbabench.results import HARDWARE_NOT_RECORDED, RunResult, check_columns, eval_set_label, read_table, top_k_mean
 from mbabench.tasks import all_tasks
@@ -196,10 +197,7 @@ def read_summary(path: Path | str, profile: str | None = None):
     path = Path(path)
     if not path.is_file():
         raise MbabenchError(f"summary file not found: {path}")
-    try:
-        df = pd.read_parquet(path)
-    except Exception as e:  # pyarrow's errors are long and many-typed: one line for the user
-        raise MbabenchError(f"{path}: not a readable Parquet file ({type(e).__name__})") from None
+    df = read_parquet(path)
     for col in ("hardware", "policy_source"):  # summaries written before they were recorded
         if col not in df.columns:
             df = df.assign(**{col: ""})

@@ -44,7 +44,7 @@ from pathlib import Path
 
 from mbabench import constants as C
 from mbabench.errors import MbabenchError
-from mbabench.io import load_yaml
+from mbabench.io import load_yaml, read_parquet
 from mbabench.results import RunKey, eval_set_label, is_done
 from mbabench.sweep.plan import Plan, check_profile, make_plan, parse_demo_seeds, parse_policies, parse_seeds
 from mbabench.tasks import split_commas
@@ -211,17 +211,13 @@ def seed_major(plan: Plan) -> Plan:
 
 def _summary_runs(path: Path) -> list[tuple[RunKey, int, str]]:
     """(key, epochs, evaluation set) of every run in a summary.parquet; a file that is not one is a one-line error."""
-    import pandas as pd
-
     if not Path(path).is_file():
         raise MbabenchError(f"summary file not found: {path}")
     cols = ["task", "policy", "profile", "seed", "epochs", "eval_set"]
-    try:
-        df = pd.read_parquet(path)
-        df = df.assign(demo_seed=0) if "demo_seed" not in df.columns else df  # written before demo sets: set 0
-        df = df[[*cols, "demo_seed"]]
-    except Exception as e:  # pyarrow's errors are many-typed: one line for the user
-        raise MbabenchError(f"{path}: not a report summary with columns {', '.join(cols)} ({type(e).__name__})") from None
+    df = read_parquet(path)
+    df = df.assign(demo_seed=0) if "demo_seed" not in df.columns else df  # written before demo sets: set 0
+    if missing := [c for c in cols if c not in df.columns]:
+        raise MbabenchError(f"{path}: not a report summary (missing column(s) {', '.join(missing)})")
     try:
         return [(RunKey(str(r.task), str(r.policy), str(r.profile), int(r.seed), int(r.demo_seed)), int(r.epochs),
                  str(r.eval_set)) for r in df.itertuples()]
