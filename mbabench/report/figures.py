@@ -274,7 +274,7 @@ def variance_bars(rows, out_stem: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mbabench.report.tables import variance_quantity
+    from mbabench.report.stats_tables import variance_quantity
 
     scores = list(dict.fromkeys((r["quantity"], r["policy"], r["base"]) for r in rows))
     if not scores:

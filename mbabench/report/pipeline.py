@@ -22,9 +22,10 @@ from mbabench.report.paired import (METRICS, PRIMARY_METRIC, at_floor, check_pai
                                     paired_summary, pairs_in, paper_deltas, unpaired)
 from mbabench.report.render import to_csv, to_latex, to_markdown
 from mbabench.report.stats import TIE_POINTS
+from mbabench.report.stats_tables import paired_table, sensitivity_table, stats_table, variance_table
 from mbabench.report.tables import (FEW_EVALS_NOTE, PAPER_STD_NOTE, PAPER_TASK_NOTE, STD_NOTE, TASK_STD_NOTE, Table,
-                                    appendix, by_key, compute_table, motion_table, paired_table, protocol_note, runs_table,
-                                    sensitivity_table, stats_table, suite_version_note, table1, table2, variance_table)
+                                    appendix, by_key, compute_table, motion_table, protocol_note, runs_table,
+                                    suite_version_note, table1, table2)
 from mbabench.report.variance import decompose, has_design
 
 FORMATS = ("latex", "markdown", "csv", "html")
@@ -286,7 +287,7 @@ def _endpoints(deltas, task_sets, tie: float, note: str, compare_paper: bool, pa
     """A study's endpoints (per task set, per group, without the floor tasks, on the other run metrics) and,
     beside the paper's, the correlation of the per-task Δ: their (table, frame) pairs; their frames join `parquets`."""
     from mbabench.report.endpoints import correlation_rows, endpoint_rows
-    from mbabench.report.tables import correlation_table, endpoints_table
+    from mbabench.report.stats_tables import correlation_table, endpoints_table
 
     ends = parquets["endpoints"] = endpoint_rows(deltas, task_sets, tie, metric_deltas)
     frames = [(endpoints_table(ends.to_dict("records"), tie, note), ends)]

@@ -130,7 +130,7 @@ def test_the_report_adds_the_decomposition_only_with_several_demo_sets(tmp_path,
 
 def test_an_unfinished_grid_says_how_many_runs_the_fit_had():
     """An interim study's "2 × 3" must not read as six runs per demo set when demo set 1 has one so far."""
-    from mbabench.report.tables import _design_label
+    from mbabench.report.stats_tables import _design_label
 
     assert _design_label({"n_demo_sets": 2, "n_seeds": 3, "n_runs": 6}, tasks=1) == "2 × 3"
     assert _design_label({"n_demo_sets": 2, "n_seeds": 3, "n_runs": 4}, tasks=1) == "2 × 3 (4 of 6)"
