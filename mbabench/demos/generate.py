@@ -210,23 +210,7 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
                 raise MbabenchError(
                     f"{spec.id}: only {len(state.episodes)} of {episodes} expert episodes passed the demo filter in "
                     f"{state.attempts} attempts (expert success {state.successes}/{state.attempts})")
-            s = episode_seed(seed, spec.id, state.attempts)
-            state.attempts += 1
-            episode, kept = None, False
-            if probe_env is not None:
-                infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
-            else:
-                infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
-            flags = [bool(i.get("success", False)) for i in infos]
-            if any(flags):
-                state.successes += 1
-                state.first_success_steps.append(flags.index(True))
-            if not filter_demos or suite.keep_demo(infos):
-                if episode is None:
-                    infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
-                if not filter_demos or suite.keep_demo(infos):  # the recorded episode decides
-                    state.keep(episode, s)
-                    kept = True
+            kept = _attempt(state, spec, suite, agent, env, probe_env, seed, filter_demos)
             partial.save(state, new_episode=kept)
             if kept and len(state.episodes) == 1:
                 _refuse_a_store_too_big_for_memory(spec, state.episodes, episodes)
@@ -247,6 +231,31 @@ def generate_task(spec: TaskSpec, episodes: int, seed: int = 0, out: Path = Path
     write_store(path, state.episodes, attrs)
     partial.clear()
     return report
+
+
+def _attempt(state, spec: TaskSpec, suite, agent, env, probe_env, seed: int, filter_demos: bool) -> bool:
+    """One expert attempt, the next of `state` (its seed fixed by the attempt's index): counted, and the episode
+    kept in `state` if it passes the demo filter. With a probe env (a state-based expert) the attempt runs
+    without cameras first and is recorded only if it passes; the recorded episode then decides."""
+    s = episode_seed(seed, spec.id, state.attempts)
+    state.attempts += 1
+    episode = None
+    if probe_env is not None:
+        infos, _ = _rollout(probe_env, agent, s, spec.episode_length, record=False)
+    else:
+        infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
+    flags = [bool(i.get("success", False)) for i in infos]
+    if any(flags):
+        state.successes += 1
+        state.first_success_steps.append(flags.index(True))
+    if filter_demos and not suite.keep_demo(infos):
+        return False
+    if episode is None:
+        infos, episode = _rollout(env, agent, s, spec.episode_length, record=True)
+    if filter_demos and not suite.keep_demo(infos):
+        return False
+    state.keep(episode, s)
+    return True
 
 
 def _refuse_a_store_too_big_for_memory(spec: TaskSpec, kept: list[dict[str, np.ndarray]], episodes: int,
