@@ -326,7 +326,7 @@ def sweep_cmd(
     overrides = parse_overrides(set_) or None
     slurm = slurm_options(executor, partition=slurm_partition, account=slurm_account, time_min=slurm_time, args=slurm_arg,
                           cluster=slurm_cluster, workers=workers, gpus_per_run=gpus_per_run, gpu_type=slurm_gpu_type,
-                          warning_s=slurm_warning, requeues=slurm_requeues)
+                          warning_s=slurm_warning, requeues=slurm_requeues, device=device)
     grids, intro = sweep.sweep_grids(study=study, suite=suite, group=group, tasks=tasks, policies=policies, seeds=seeds,
                                      demo_seeds=demo_seeds, profile=profile, out=out, overrides=overrides)
     _print(*intro)

@@ -42,6 +42,10 @@ SUITE_VERSION = {"metaworld": 1, "adroit": 1, "dexart": 4}  # dexart 2: floating
 MAX_SEED = 2**32 - 1
 MAX_DEMO_SEED = 2**31 - 1
 
+# How the note under an unexpected training exception starts (mbabench.train); a sweep reading a worker's
+# log for the error looks past it (mbabench.sweep.state.last_error_line).
+FAILURE_NOTE = "mbabench: training "
+
 # Where every verb writes by default: a folder git ignores (.gitignore), so that a clone's committed
 # results/ only ever holds what was committed (a study names its own folder, e.g. results/<study>/).
 DEFAULT_OUT = "runs"

@@ -122,7 +122,7 @@ def train_run(task: str, policy: str, seed: int, profile: str = "smoke", out: Pa
         except BaseException as e:
             _put_back_a_discard(run.folder, "the new run stopped before its first checkpoint")
             if isinstance(e, Exception) and not isinstance(e, MbabenchError):
-                e.add_note(_failure_note(run))  # printed under the traceback's last line
+                _add_note(e, _failure_note(run))
             raise
     return run.folder
 
@@ -133,7 +133,16 @@ def _failure_note(run: "_Run") -> str:
     spec = run.policy_spec
     version = f" {spec.version}" if spec.version not in ("", "unknown") else " (version unknown)"
     source = "built-in" if spec.builtin else f"plug-in {spec.reference} from {spec.package}{version}"
-    return f"mbabench: training {run.folder} failed (policy {spec.name}: {source}); the folder keeps its last checkpoint"
+    kept = "the folder keeps its last checkpoint" if run.checkpoint.exists() else "no checkpoint was written yet"
+    return f"{C.FAILURE_NOTE}{run.folder} failed (policy {spec.name}: {source}); {kept}"
+
+
+def _add_note(error: Exception, note: str) -> None:
+    """The note under the traceback's last line (Python 3.11+); on 3.10, which prints no notes, on stderr now."""
+    if hasattr(error, "add_note"):
+        error.add_note(note)
+    else:
+        print(note, file=sys.stderr, flush=True)
 
 
 def _train(run: "_Run", demos: Path, resume: bool, logger: str, progress: bool) -> None:

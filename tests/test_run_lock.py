@@ -1,5 +1,5 @@
 """One trainer per run folder: a second `train` of a run another process is training stops at once
-(exit 1, one line naming the holder) and touches nothing; a holder killed with SIGKILL frees the run."""
+(exit 75, busy: one line naming the holder) and touches nothing; a holder killed with SIGKILL frees the run."""
 
 from __future__ import annotations
 

@@ -129,7 +129,11 @@ def policy_source(folder: Path) -> str:
     from mbabench.io import read_json
 
     path = Path(folder) / C.RUN_CONFIG
-    origin = read_json(path).get(C.RUN_PLUGIN) if path.exists() else None
+    try:
+        config = read_json(path) if path.exists() else {}
+    except MbabenchError:  # a damaged config.json costs the run this column, as it does eval_set, not the report
+        return ""
+    origin = config.get(C.RUN_PLUGIN) if isinstance(config, dict) else None
     if not isinstance(origin, dict):
         return ""
     return f"{origin.get('package', '?')} {origin.get('version', '?')} ({origin.get('reference', '?')})"

@@ -143,12 +143,14 @@ def _save(fig, out_stem: Path) -> list[Path]:
     return paths
 
 
-def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dict[str, list[str]] | None = None) -> list[Path]:
+def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dict[str, list[str]] | None = None,
+                primary_rows=None) -> list[Path]:
     """Per-task paired Δ (+MBA − base, points) with 95% CIs, ours next to the paper's, one panel per pair;
     the last row of each panel is the mean over tasks with its CI over tasks. Band: the |Δ| ≤ tie zone.
 
-    With a study's `task_sets` (the first the primary) the mean row is the primary endpoint (`summary_rows`
-    then holds the endpoints rows), and the tasks of its other sets are labelled with their set's name."""
+    With a study's `task_sets` (the first the primary) the mean row is the primary endpoint, from
+    `primary_rows` (the endpoints rows), for a pair that has it (else the mean over its tasks, as without
+    sets), and the tasks of its other sets, or of none, are labelled so."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -164,6 +166,7 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dic
     has_ours = (deltas["source"] == "ours").any()
     primary = next(iter(task_sets or {}), None)
     set_of = {t: name for name, tasks in list((task_sets or {}).items())[1:] for t in tasks}
+    in_primary = set((task_sets or {}).get(primary, ()))
     order = {t.id: i for i, t in enumerate(all_tasks())}
     style = {"ours": dict(color="tab:red", marker="o", label="ours"),
              "paper": dict(color="0.35", marker="D", mfc="none", label="paper")}
@@ -174,6 +177,9 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dic
         d = deltas[(deltas["base"] == base) & (deltas["mba"] == mba)]
         tasks = sorted(set(d[d["source"] == ("ours" if has_ours else "paper")]["task"]), key=order.get)
         y = {t: len(tasks) - i for i, t in enumerate(tasks)}
+        lead = "ours" if has_ours else "paper"
+        means = [r for r in (primary_rows or []) if (r["source"], r["base"], r["mba"], r["scope"]) == (lead, base, mba, primary)]
+        pooled = not means  # no primary endpoint for this pair (none of its tasks in the primary set): its tasks' mean
         ax.axvspan(-tie, tie, color="0.92", zorder=0)
         ax.axvline(0, color="0.5", linewidth=0.8, zorder=1)
         for k, source in enumerate(("ours", "paper")):
@@ -185,8 +191,11 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dic
             xerr = [(rows["delta"] - rows["ci95_low"]).fillna(0).to_numpy(), (rows["ci95_high"] - rows["delta"]).fillna(0).to_numpy()]
             ax.errorbar(rows["delta"], ys, xerr=xerr, linestyle="none", markersize=3.5, capsize=0, elinewidth=1,
                         **style[source])
-            scope = primary or (SAME_TASKS if (source == "paper" and has_ours) else ALL_TASKS)
-            s = [r for r in summary_rows if (r["source"], r["base"], r["mba"], r["scope"]) == (source, base, mba, scope)]
+            if pooled:
+                rows_of, scope = summary_rows, (SAME_TASKS if (source == "paper" and has_ours) else ALL_TASKS)
+            else:
+                rows_of, scope = primary_rows, primary
+            s = [r for r in rows_of if (r["source"], r["base"], r["mba"], r["scope"]) == (source, base, mba, scope)]
             if s:
                 r = s[0]
                 ax.errorbar([r["delta_mean"]], [off], xerr=[[r["delta_mean"] - r["ci95_low"]], [r["ci95_high"] - r["delta_mean"]]],
@@ -195,9 +204,10 @@ def forest_plot(deltas, summary_rows, out_stem: Path, tie: float, task_sets: dic
         labels = [task_title(t) if t.startswith("metaworld/") else f"{SUITE_NAMES[t.split('/')[0]]} {task_title(t)}" for t in tasks]
         floor = set(floor_rows(d)["task"])
         labels = [f"{label} (floor)" if t in floor else label for t, label in zip(tasks, labels)]
-        labels = [f"{label} ({set_of[t]})" if t in set_of else label for t, label in zip(tasks, labels)]
-        n_primary = sum(t in (task_sets or {}).get(primary, ()) for t in tasks)
-        mean = f"mean, {primary} ({n_primary} tasks)" if primary else f"mean ({len(tasks)} tasks)"
+        if primary:
+            labels = [label if t in in_primary else f"{label} ({set_of.get(t, 'in no task set')})"
+                      for t, label in zip(tasks, labels)]
+        mean = f"mean ({len(tasks)} tasks)" if pooled else f"mean, {primary} ({means[0]['n_tasks']} tasks)"
         ax.set_yticks([0] + [y[t] for t in tasks], [mean] + labels, fontsize=6)
         ax.axhline(0.5, color="0.7", linewidth=0.6)
         ax.set_ylim(-0.8, len(tasks) + 0.8)

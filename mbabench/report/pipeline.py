@@ -267,7 +267,7 @@ def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, tas
     # A study's sets together are not its primary endpoint (its controls are in): a reader of `stats` must not take
     # them for it.
     pooled = (f"; over every task of the study, {' and '.join(task_sets)} together: its pre-registered endpoints, "
-              f"per task set, are the endpoints table" if task_sets and not src.paper_only else "")
+              f"per task set, are the endpoints table" if task_sets and len(task_sets) > 1 and not src.paper_only else "")
     # over tasks, per task, and (ours) the same over tasks on two other run metrics: does the finding depend on top-5?
     frames = [(stats_table(rows.to_dict("records"), tie, note + pooled), rows), (paired_table(deltas, note, tie), deltas)]
     if not src.paper_only:
@@ -326,7 +326,8 @@ def _draw_figures(src: _Inputs, paired: _Paired, variance_rows, tie: float, task
     out, files = src.out, src.files
     if len(paired.rows):
         if paired.endpoints is not None:  # a study's: its mean row is the primary endpoint, not every task pooled
-            files += forest_plot(paired.deltas, paired.endpoints.to_dict("records"), out / "forest", tie, task_sets)
+            files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie, task_sets,
+                                 paired.endpoints.to_dict("records"))
         else:
             files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie)
         if paired.correlation is not None:

@@ -24,6 +24,7 @@ from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
+from mbabench.exit_status import EXIT_BUSY
 from mbabench.results import RunKey
 from mbabench.run_lock import held
 from mbabench.sweep import state as S
@@ -182,10 +183,13 @@ class LocalExecutor:
         folder = self.plan.folder(run.key)
         st = S.mark_finished(folder, S.attempt_error(rc, run.log), run.attempt)
         label = str(run.key)
-        if st.status == "running":  # judged dead before we noticed its end: another sweep runs it now
+        if st.status == "running" or (rc == EXIT_BUSY and st.status != "done"):
+            # judged dead before we noticed its end, so another sweep runs it now; or the worker found a trainer
+            # started by hand holding it: not a failed attempt, the run is watched until it is let go
             self._attempts[run.key] -= 1
             self._waiting.append(run.key)
-            say(self.console, f"[yellow]busy[/]    {label}: taken over by another sweep")
+            say(self.console, f"[yellow]busy[/]    {label}: " + ("taken over by another sweep" if st.status == "running"
+                                                              else "trained by another process"))
         elif st.status == "done":
             self._durations.append(time.time() - run.started)
             self.outcome.ran.append(run.key)

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from mbabench.errors import MbabenchError
+from mbabench.exit_status import EXIT_BUSY
 from mbabench.results import RunKey
 from mbabench.run_lock import held
 from mbabench.sweep import state as S
@@ -97,6 +98,8 @@ def run_attempt(job_json: str, token: str = "", gpu: bool = True, on_start=None,
         raise
     finally:
         st = S.mark_finished(folder, error, attempt)
+    if proc.returncode == EXIT_BUSY and st.status != "done":  # a trainer started by hand holds the run
+        return "running", st.error
     return st.status, st.error
 
 

@@ -10,11 +10,12 @@ then submitit requeues the job, which resumes the run from that checkpoint. A jo
 leaves a stale claim: the next `mbabench sweep` with the same arguments resumes it. submitit is an
 optional extra, imported here only; its local and debug executors stand in for a cluster in tests.
 
-submitit follows a job through `sacct` and counts PREEMPTED and UNKNOWN as not finished. A job pre-empted
-without a requeue stays PREEMPTED, and on a cluster without accounting every job is UNKNOWN, so a job that
-died without writing its result would keep the driver waiting for ever. `QueueWatch` asks `squeue` about a
-job that has been in one of those states for `LOST_AFTER_S`; one the queue no longer holds is over, and is
-recorded (and retried) like a job that died.
+submitit follows a job through `sacct` and counts PREEMPTED, UNKNOWN, REQUEUED and the like as not finished.
+A job pre-empted without a requeue stays PREEMPTED, on a cluster without accounting every job is UNKNOWN, and
+an accounting record can stay RUNNING after its job is gone, so a job that died without writing its result
+would keep the driver waiting for ever. `QueueWatch` asks `squeue` about the jobs in flight for longer than
+`LOST_AFTER_S`; one the queue no longer holds, with no result, is over, and is recorded (and retried) like a
+job that died.
 """
 
 from __future__ import annotations
@@ -41,8 +42,7 @@ from mbabench.sweep.ray_executor import run_attempt
 CLUSTERS = ("slurm", "local", "debug")  # submitit's: a real cluster, or its stand-ins on this machine
 LOG_FOLDER = ".submitit"  # under the results folder: submitit's pickles, <job id>_0_log.out / .err
 POLL_S = 5.0
-UNFOLLOWED_STATES = ("PREEMPTED", "UNKNOWN")  # what submitit waits on for ever when the job has gone
-LOST_AFTER_S = 600.0  # in such a state this long: ask squeue whether the job is still queued
+LOST_AFTER_S = 600.0  # in flight this long: ask squeue whether the job is still queued
 ASK_EVERY_S = 300.0  # at most one squeue call per this long (a login node's controller is shared)
 
 
@@ -99,7 +99,7 @@ OWN_SBATCH_OPTIONS = {
 GPU_TYPE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")  # what Slurm's gres names look like: a100, h100_80gb, rtx8000
 
 
-def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> None:
+def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None, device: str = "auto") -> None:
     if options.cluster not in CLUSTERS:
         raise MbabenchError(f"unknown --slurm-cluster {options.cluster!r}; valid: {', '.join(CLUSTERS)}")
     if options.signal_delay_s < 10:
@@ -110,8 +110,9 @@ def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> No
     if options.gpu_type is not None and not GPU_TYPE.fullmatch(options.gpu_type):
         raise MbabenchError(f"--slurm-gpu-type wants a GPU type as the cluster names it (e.g. a100), got "
                             f"{options.gpu_type!r}")
-    if options.gpu_type is not None and gpus_per_run == 0:
-        raise MbabenchError("--slurm-gpu-type asks for a GPU model, but --gpus-per-run 0 gives the runs no GPU")
+    if options.gpu_type is not None and (gpus_per_run == 0 or (gpus_per_run is None and device == "cpu")):
+        why = "--gpus-per-run 0" if gpus_per_run == 0 else "--device cpu"
+        raise MbabenchError(f"--slurm-gpu-type asks for a GPU model, but {why} gives the runs no GPU")
     if options.time_min * 60 < options.signal_delay_s + 60:  # the warning must leave the job time to train
         raise MbabenchError(f"--slurm-time must be at least {math.ceil(options.signal_delay_s / 60) + 1} minutes (Slurm warns each "
                             f"job {options.signal_delay_s} s before its end, to checkpoint), got {options.time_min}")
@@ -123,14 +124,14 @@ def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None) -> No
 
 def slurm_options(executor: str, *, partition: str | None, account: str | None, time_min: int, args: list[str] | None,
                   cluster: str, workers: int, gpus_per_run: float | None, gpu_type: str | None = None,
-                  warning_s: int = 120, requeues: int = 3) -> SlurmOptions | None:
+                  warning_s: int = 120, requeues: int = 3, device: str = "auto") -> SlurmOptions | None:
     """The `sweep --slurm-*` options as the executor's job settings, checked (None for another executor)."""
     if executor != "slurm":
         return None
     options = SlurmOptions(partition=partition, account=account, time_min=time_min, extra=parse_slurm_args(args),
                            cluster=cluster, array_parallelism=workers if workers > 1 else None, gpu_type=gpu_type,
                            signal_delay_s=warning_s, requeues=requeues)
-    check_slurm_options(options, gpus_per_run)
+    check_slurm_options(options, gpus_per_run, device)
     return options
 
 
@@ -189,22 +190,20 @@ def queued_job_ids() -> set[str] | None:
 
 class QueueWatch:
     """Finds the jobs in flight that have left the queue while submitit still waits on them (module docstring):
-    in an unfollowed state for `after_s`, not listed by `squeue`, and with no result written meanwhile."""
+    in flight for `after_s`, not listed by `squeue`, and with no result written meanwhile. Whatever `sacct`
+    says of them: a job Slurm still holds is listed, pending, running or requeued."""
 
     def __init__(self, after_s: float = LOST_AFTER_S, ask_every_s: float = ASK_EVERY_S, squeue=queued_job_ids,
                  clock=time.monotonic):
         self.after_s, self.ask_every_s, self.squeue, self.clock = after_s, ask_every_s, squeue, clock
-        self._since: dict[str, float] = {}  # job id -> when it was first seen in an unfollowed state
+        self._since: dict[str, float] = {}  # job id -> when it was first seen in flight
         self._asked = -math.inf
 
     def lost(self, jobs) -> list:
         now = self.clock()
         for job in jobs:
-            if str(job.state).upper() in UNFOLLOWED_STATES:
-                self._since.setdefault(str(job.job_id), now)
-            else:
-                self._since.pop(str(job.job_id), None)
-        due = [j for j in jobs if now - self._since.get(str(j.job_id), math.inf) >= self.after_s]
+            self._since.setdefault(str(job.job_id), now)
+        due = [j for j in jobs if now - self._since[str(j.job_id)] >= self.after_s]
         if not due or now - self._asked < self.ask_every_s:
             return []
         self._asked = now
@@ -246,12 +245,9 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
               console: Console | None = None, logger: str = "none", options: SlurmOptions | None = None) -> SweepOutcome:
     """Submit every pending run as a job of one array; resubmit failures up to `retries` times."""
     options = options or SlurmOptions()
-    check_slurm_options(options, gpus_per_run)
+    check_slurm_options(options, gpus_per_run, device)
     console = console or Console()
     gpus = int(gpus_per_run if gpus_per_run is not None else (0 if device == "cpu" else 1))
-    if options.gpu_type and not gpus:
-        raise MbabenchError(f"--slurm-gpu-type {options.gpu_type} asks for a GPU model, but the runs get no GPU "
-                            "(--device cpu)")
     executor = make_executor(plan.out, options, max(1, math.ceil(cpus_per_run)), gpus)
     grace = max(10.0, options.signal_delay_s - 10.0)
     outcome = SweepOutcome()
@@ -299,7 +295,7 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
         submit(todo)
         console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {max(1, math.ceil(cpus_per_run))} CPU + "
                       f"{gpus} GPU each; logs in {Path(plan.out) / LOG_FOLDER}", highlight=False)
-    watch = QueueWatch() if options.cluster == "slurm" else None  # submitit's stand-ins report no such states
+    watch = QueueWatch() if options.cluster == "slurm" else None  # submitit's stand-ins have no queue to ask
     try:
         while inflight:
             finished = [j for j in inflight if j.done()]
@@ -312,8 +308,8 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
                 record(key, *_job_outcome(job, plan.folder(key), token))
             for job in lost:
                 key, token = inflight.pop(job)
-                error = (f"slurm job {job.job_id} left the queue without a result (state {job.state}: pre-empted "
-                         "without a requeue, or not in Slurm's accounting)")
+                error = (f"slurm job {job.job_id} left the queue without a result (sacct: {job.state}; pre-empted "
+                         "without a requeue, or lost from Slurm's accounting)")
                 record(key, *_dead_job_outcome(job, plan.folder(key), token, error))
     except KeyboardInterrupt:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
         cancel(list(inflight), options.cluster)

@@ -310,6 +310,7 @@ def last_error_line(log: Path | str, limit: int = 300) -> str:
         lines = [ln.strip() for ln in Path(log).read_text(errors="replace").splitlines() if ln.strip()]
     except FileNotFoundError:
         return ""
+    lines = [ln for ln in lines if not ln.startswith(C.FAILURE_NOTE)]  # the trainer's note under a traceback names the run
     for ln in reversed(lines):
         if ln.startswith("error:") or "Error" in ln.split(":")[0] or "Exception" in ln.split(":")[0]:
             return ln[:limit]

@@ -305,7 +305,7 @@ def test_an_exception_in_a_plugin_while_training_names_the_run_and_the_plugin(pl
     (note,) = error.value.__notes__
     folder = tmp_path / "runs" / "metaworld" / "drawer-open" / "failing" / "smoke" / "seed0"
     assert note == (f"mbabench: training {folder} failed (policy failing: plug-in toy_plugins:FAILS_IN_TRAINING from "
-                    "toy-plugins 0.3.1); the folder keeps its last checkpoint")
+                    "toy-plugins 0.3.1); no checkpoint was written yet")  # it broke on the first batch
 
 
 def test_the_summary_says_which_plugin_made_a_run_and_a_builtin_none(plugins, tmp_path, toy_demos):

@@ -90,7 +90,8 @@ def check_study(tmp_path: Path, study: str) -> None:
     assert res.exit_code == 0, res.output
     _same_text_files(tmp_path / "report", RESULTS / study / "report",
                      f"mbabench report --study {study} --format latex,markdown (from the run folders)", skip=BOOTSTRAPPED)
-    for name in ("aggregate", "paired", "paired_summary", "sensitivity"):
+    optional = [n for n in ("endpoints", "correlation") if (RESULTS / study / f"{n}.parquet").exists()]  # a study's
+    for name in ("aggregate", "paired", "paired_summary", "sensitivity", *optional):
         pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "report" / f"{name}.parquet"),
                                       pd.read_parquet(RESULTS / study / f"{name}.parquet"))
     if (RESULTS / study / "variance.parquet").exists():

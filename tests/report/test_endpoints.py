@@ -89,3 +89,28 @@ def test_a_study_report_leads_with_its_primary_endpoint_not_its_sets_pooled(tmp_
     text = "\n".join(str(getattr(line, "title", None) or line) for line in console_lines(rep))  # tables by title
     assert "the endpoints table" in text and "the stats table" not in text
     assert (tmp_path / "report" / "forest.png").exists()
+
+
+def test_the_forest_plots_mean_row_is_the_primary_endpoint_where_a_pair_has_one(tmp_path, monkeypatch):
+    """A pair with no task in the primary set keeps the mean over its tasks; tasks outside the primary set say so."""
+    import matplotlib.axes
+
+    from mbabench.report.figures import forest_plot
+
+    ticks = []
+    real = matplotlib.axes.Axes.set_yticks
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_yticks", lambda self, t, labels=None, **k: ticks.append(labels)
+                        or real(self, t, labels, **k))
+    reach, push, drawer = "metaworld/reach", "metaworld/push", "metaworld/drawer-open"
+    rows = [dict(source="ours", base=b, mba=m, task=t, group="easy", delta=d, at_floor=False, ci95_low=d, ci95_high=d)
+            for b, m, t, d in (("dp3", "dp3_mba", reach, 10), ("dp3", "dp3_mba", push, 20), ("dp3", "dp3_mba", drawer, 4),
+                               ("dp", "dp_mba", drawer, 6))]
+    deltas = pd.DataFrame(rows)
+    sets = {"primary": [reach, push], "controls": [drawer]}
+    primary = endpoint_rows(deltas, sets).to_dict("records")
+    pooled = [dict(source="ours", base=b, mba=m, scope="all tasks", delta_mean=d, ci95_low=d, ci95_high=d, n_tasks=n)
+              for b, m, d, n in (("dp3", "dp3_mba", 34 / 3, 3), ("dp", "dp_mba", 6.0, 1))]
+    assert forest_plot(deltas, pooled, tmp_path / "forest", 5.0, sets, primary)
+    dp3, dp = ticks
+    assert dp3[0] == "mean, primary (2 tasks)" and "Drawer Open (controls)" in dp3 and "Push" in dp3
+    assert dp[0] == "mean (1 tasks)"  # no primary endpoint for DP -> DP+MBA: the mean over its own tasks

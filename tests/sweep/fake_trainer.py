@@ -6,6 +6,7 @@ crashes, hangs and kills happen on purpose and fast. Behaviour comes from `overr
   sleep (0.0)      seconds per epoch (lets a test kill the sweep mid-run)
   fail_times (0)   the first N attempts raise RuntimeError (counted in <run>/fake_attempts)
   user_error ("")  raise MbabenchError(user_error) on every attempt
+  busy_times (0)   the first N attempts raise RunBusy, as when a trainer started by hand holds the run
 Every epoch actually trained is appended to <run>/fake_epochs, so a test can prove a resumed run
 continued from its checkpoint instead of starting over; <run>/fake_env.json holds the worker's
 CUDA_VISIBLE_DEVICES (null when unset) and its working directory.
@@ -19,7 +20,7 @@ import time
 from pathlib import Path
 
 from mbabench import preemption
-from mbabench.errors import MbabenchError
+from mbabench.errors import MbabenchError, RunBusy
 from mbabench.io import write_json
 from mbabench.results import RunResult, append_evals, is_done, run_dir, running_top_k, top_k_mean
 
@@ -37,6 +38,8 @@ def train_run(task, policy, seed, profile="smoke", out=Path("runs"), demos=Path(
     write_json(folder / "fake_env.json", {"CUDA_VISIBLE_DEVICES": os.environ.get("CUDA_VISIBLE_DEVICES"), "cwd": os.getcwd()})
     if o.get("user_error"):
         raise MbabenchError(o["user_error"])
+    if 0 < attempt <= int(o.get("busy_times", 0)):
+        raise RunBusy(f"{folder} is being trained by another process (injected, attempt {attempt})")
     if attempt <= int(o.get("fail_times", 0)):
         raise RuntimeError(f"injected failure on attempt {attempt}")
     ckpt = folder / "checkpoint.json"

@@ -51,6 +51,15 @@ def test_failures_are_retried_then_recorded_and_retried_next_invocation(tmp_path
     assert S.read_state(plan.folder(push)).attempts == 3
 
 
+def test_a_worker_that_finds_its_run_held_by_another_trainer_costs_no_attempt(tmp_path):
+    """A `train` started by hand can take the run's lock between the sweep's look and its worker's: the worker
+    exits 75 (busy). The run is watched and started again once free, not failed (with --retries 0 it was)."""
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path)
+    outcome = _run(plan, overrides={"busy_times": 1})
+    assert outcome.ok and outcome.ran == list(plan.runs)
+    assert (plan.folder(plan.runs[0]) / "fake_attempts").read_text() == "2"
+
+
 def test_each_concurrent_run_gets_one_of_the_gpus_the_sweep_was_given(tmp_path, monkeypatch):
     """A scheduler's allocation (CUDA_VISIBLE_DEVICES=4,6) is what the runs share, never GPUs 0 and 1."""
     from mbabench.sweep import local

@@ -91,6 +91,15 @@ def test_a_task_without_gpus_hides_them_from_its_run(tmp_path, monkeypatch):
         assert json.loads((plan.folder(plan.runs[0]) / "fake_env.json").read_text())["CUDA_VISIBLE_DEVICES"] == seen
 
 
+def test_a_task_whose_run_another_trainer_holds_reports_it_busy_not_failed(tmp_path, monkeypatch):
+    from mbabench.sweep.ray_executor import run_attempt
+
+    plan, job = _job(tmp_path, monkeypatch, {"busy_times": 1})
+    status, error = run_attempt(job.to_json(), "t1")
+    assert status == "running" and "is being trained by another process" in error  # the driver's "busy"
+    assert run_attempt(job.to_json(), "t2") == ("done", "")
+
+
 def test_a_cancelled_task_stops_its_run_and_records_it(tmp_path, monkeypatch):
     """Ray reuses its worker processes: a cancelled attempt left "running" under a live pid would block
     the run until that worker exits. It is recorded, and the next sweep resumes it."""

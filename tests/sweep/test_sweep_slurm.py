@@ -134,6 +134,7 @@ def test_a_killed_sweep_and_its_jobs_resume_from_the_checkpoint_when_run_again(t
     (["--slurm-requeues", "-1"], "--slurm-requeues must be non-negative"),
     (["--slurm-gpu-type", "a100;rm"], "--slurm-gpu-type wants a GPU type"),
     (["--slurm-gpu-type", "a100", "--gpus-per-run", "0"], "--gpus-per-run 0 gives the runs no GPU"),
+    (["--slurm-gpu-type", "a100", "--device", "cpu"], "--device cpu gives the runs no GPU"),
 ])
 def test_bad_slurm_options_are_one_line_errors(monkeypatch, capsys, tmp_path, args, message):
     from mbabench import cli
@@ -290,7 +291,9 @@ class _Job:
         raise AssertionError("the driver read the result of a job that never finished")
 
 
-def test_the_queue_is_asked_about_a_job_unfollowed_too_long_and_one_it_lost_is_over():
+def test_the_queue_is_asked_about_a_job_in_flight_too_long_and_one_it_lost_is_over():
+    """Whatever sacct says (UNKNOWN without accounting, PREEMPTED without a requeue, a stale RUNNING), a job
+    squeue no longer lists and that wrote no result is over; one it lists is left alone."""
     from mbabench.sweep.slurm_executor import QueueWatch
 
     now, queued, asked = [0.0], {"7_0", "7_1", "8"}, []
@@ -304,25 +307,24 @@ def test_the_queue_is_asked_about_a_job_unfollowed_too_long_and_one_it_lost_is_o
     jobs = [pending, preempted, running]
     assert watch.lost(jobs) == [] and asked == []
     now[0] = 599.0
-    assert watch.lost(jobs) == [] and asked == []  # not yet due
+    assert watch.lost(jobs) == [] and asked == []  # not yet due: no squeue call at all
     now[0] = 600.0
-    assert watch.lost(jobs) == [] and asked == [600.0]  # due, and still queued (pending with sacct silent)
-    queued -= {"7_0", "7_1", "8"}
+    assert watch.lost(jobs) == [] and asked == [600.0]  # due, and all still queued (pending with sacct silent)
+    queued.clear()
     now[0] = 700.0
     assert watch.lost(jobs) == [] and asked == [600.0]  # one squeue per 300 s
-    pending.state, preempted.finished = "RUNNING", True  # sacct caught up; the other wrote its result
+    preempted.finished = True  # wrote its result just before it left the queue
     now[0] = 900.0
-    assert watch.lost(jobs) == [] and asked == [600.0, 900.0]  # gone from the queue, but finished: not lost
-    preempted.finished = False
-    now[0] = 1200.0
-    assert watch.lost(jobs) == [preempted] and asked == [600.0, 900.0, 1200.0]  # RUNNING never counts
-    pending.state = "UNKNOWN"  # seen unfollowed again: its wait starts over
-    now[0] = 1500.0
+    assert watch.lost(jobs) == [pending, running] and asked == [600.0, 900.0]  # a stale RUNNING counts too
     watch.squeue = lambda: None  # squeue failing: nothing is declared lost
+    now[0] = 1200.0
     assert watch.lost(jobs) == []
+    late = _Job("9")  # submitted later (a retry): its own wait
     watch.squeue = squeue
-    now[0] = 2000.0
-    assert watch.lost(jobs) == [preempted] and asked[-1] == 2000.0  # pending: 500 s unfollowed, not due
+    now[0] = 1500.0
+    assert watch.lost([late]) == [] and asked == [600.0, 900.0]  # 0 s in flight: not due
+    now[0] = 2100.0
+    assert watch.lost([late]) == [late] and asked == [600.0, 900.0, 2100.0]
 
 
 @pytest.mark.timeout(30)  # the bug was a hang
@@ -353,6 +355,5 @@ def test_a_job_preempted_without_a_requeue_is_retried_and_then_failed_instead_of
     outcome = _slurm(plan, cluster="slurm", retries=1)
     assert [j.job_id for j in submitted] == ["1_0", "2_0"]  # the retry, then no more
     (key,) = plan.runs
-    assert outcome.failed == {key: "slurm job 2_0 left the queue without a result (state PREEMPTED: pre-empted without "
-                                   "a requeue, or not in Slurm's accounting)"}
-    assert S.read_state(plan.folder(key)).status != "running"
+    assert outcome.failed == {key: "slurm job 2_0 left the queue without a result (sacct: PREEMPTED; pre-empted without "
+                                   "a requeue, or lost from Slurm's accounting)"}

@@ -122,6 +122,11 @@ def test_last_error_line_finds_the_exception(tmp_path):
     log = tmp_path / "worker.log"
     log.write_text("=== attempt 1 ===\nTraceback (most recent call last):\n  File x\nValueError: bad shape\n")
     assert S.last_error_line(log) == "ValueError: bad shape"
+    # the trainer's note under the traceback names the run, not the error; an error class without "Error" in its name
+    log.write_text("Traceback (most recent call last):\n  File x\nShapeMismatch: 512 points, expected 1024\n"
+                   "mbabench: training runs/metaworld/reach/mine/cpu/seed0 failed (policy mine: plug-in m:P from m 1.0); "
+                   "no checkpoint was written yet\n")
+    assert S.last_error_line(log) == "ShapeMismatch: 512 points, expected 1024"
     log.write_text("epoch 1\nerror: demos missing for metaworld/reach\n")
     assert S.last_error_line(log) == "error: demos missing for metaworld/reach"
     assert S.last_error_line(tmp_path / "absent.log") == ""
