@@ -72,3 +72,13 @@ def test_profiles_are_never_mixed(results):
     assert len(report.summarize(results, profile="cpu")) == 1
     with pytest.raises(MbabenchError, match="no finished 'paper' run"):
         report.summarize(results, profile="paper")
+
+
+@pytest.mark.parametrize("config", ['{"profile": ', "[1, 2]", '{"plugin": "not a record"}'])
+def test_a_damaged_config_json_costs_its_run_the_config_columns_not_the_report(tmp_path, config):
+    from mbabench.report.aggregation import summarize
+
+    make_run(tmp_path, "metaworld/reach", "dp3", 0, [0.1, 0.5])
+    next(tmp_path.rglob("result.json")).with_name("config.json").write_text(config)
+    row = summarize(tmp_path).iloc[0]
+    assert row["policy_source"] == "" and row["eval_set"] == "" and row["top5_pct"] == 30.0
