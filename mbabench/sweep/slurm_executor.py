@@ -16,6 +16,10 @@ an accounting record can stay RUNNING after its job is gone, so a job that died 
 would keep the driver waiting for ever. `QueueWatch` asks `squeue` about the jobs in flight for longer than
 `LOST_AFTER_S`; one the queue no longer holds, with no result, is over, and is recorded (and retried) like a
 job that died.
+
+Each run folder remembers the job submitted for it (`JOB_FILE`), so a driver started again after the last
+one died (a login node rebooted, a tmux session lost) follows the jobs still queued or running instead of
+submitting each run a second time, which would hold a second allocation just to find the run taken.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from mbabench.errors import MbabenchError
+from mbabench.io import read_json, write_json
 from mbabench.preemption import STOP_SIGNAL
 from mbabench.sweep import state as S
 from mbabench.sweep.local import SweepOutcome, job_for, say
@@ -43,6 +48,7 @@ CLUSTERS = ("slurm", "local", "debug")  # submitit's: a real cluster, or its sta
 LOG_FOLDER = ".submitit"  # under the results folder: submitit's pickles, <job id>_0_log.out / .err
 POLL_S = 5.0
 LOST_AFTER_S = 600.0  # in flight this long: ask squeue whether the job is still queued
+JOB_FILE = ".slurm_job.json"  # in a run folder: the Slurm job (id, attempt token) a driver has in flight for it
 ASK_EVERY_S = 300.0  # at most one squeue call per this long (a login node's controller is shared)
 
 
@@ -214,6 +220,51 @@ class QueueWatch:
         return [j for j in due if str(j.job_id) not in queued and not j.done()]
 
 
+def remember_job(folder: Path, job_id: str, token: str, job_json: str) -> None:
+    """What a later driver needs to follow the job: its id, the attempt's token, and the job it runs."""
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    write_json(Path(folder) / JOB_FILE, {"job_id": str(job_id), "token": token, "job": job_json})
+
+
+def forget_job(folder: Path) -> None:
+    (Path(folder) / JOB_FILE).unlink(missing_ok=True)
+
+
+def job_handle(out: Path, job_id: str):
+    """submitit's handle on a job an earlier driver submitted (its result and logs are under `out`'s LOG_FOLDER)."""
+    from submitit.slurm.slurm import SlurmJob
+
+    return SlurmJob(folder=Path(out).expanduser().absolute() / LOG_FOLDER, job_id=job_id)
+
+
+def still_queued(plan: Plan, keys, job_json_of) -> dict:
+    """{job: (run key, token)} of the runs among `keys` whose remembered job Slurm still holds; {} when squeue cannot
+    answer (the runs are then submitted again: a duplicate finds its run owned and ends at once, as before).
+
+    A held job that runs another job than this sweep would (`job_json_of(key)`: other `--set` values, another
+    device) is refused: followed, it would train the old settings into this sweep's results."""
+    remembered = {}
+    for key in keys:
+        path = plan.folder(key) / JOB_FILE
+        try:
+            record = read_json(path) if path.exists() else None
+        except MbabenchError:  # cut short by a crash: treat it as no job
+            record = None
+        if isinstance(record, dict) and all(isinstance(record.get(f), str) for f in ("job_id", "token", "job")):
+            remembered[key] = record
+    queued = queued_job_ids() if remembered else None
+    if not queued:
+        return {}
+    held = {key: r for key, r in remembered.items() if r["job_id"] in queued}
+    other = [(key, r["job_id"]) for key, r in held.items() if r["job"] != job_json_of(key)]
+    if other:
+        ids = sorted({job_id.split("_")[0] for _, job_id in other})
+        raise MbabenchError(f"{len(other)} run(s) have a Slurm job of an earlier sweep with other settings still queued or "
+                            f"running (e.g. job {other[0][1]} for {other[0][0]}): wait for them or cancel them "
+                            f"(`scancel {' '.join(ids)}`), then run this sweep again")
+    return {job_handle(plan.out, r["job_id"]): (key, r["token"]) for key, r in held.items()}
+
+
 def make_executor(folder: Path, options: SlurmOptions, cpus: int, gpus: int):
     """submitit's executor for `options.cluster`, with the per-job resources set."""
     submitit = _import_submitit()
@@ -254,6 +305,9 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
     attempts: dict = {}
     inflight: dict = {}  # submitit job -> (run key, attempt token)
 
+    def job_json(key) -> str:
+        return job_for(key, plan, demos, device, overrides, trainer, logger).to_json()
+
     def submit(keys) -> None:
         for key in keys:
             attempts[key] = attempts.get(key, 0) + 1
@@ -262,13 +316,14 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             executor.update_parameters(slurm_array_parallelism=len(keys))
         try:
             with executor.batch():  # one job array on Slurm
-                handles = [executor.submit(SlurmAttempt(grace), job_for(key, plan, demos, device, overrides, trainer,
-                                                                           logger).to_json(), token, gpus > 0)
-                           for key, token in jobs]
+                handles = [executor.submit(SlurmAttempt(grace), job_json(key), token, gpus > 0) for key, token in jobs]
         except Exception as e:  # sbatch refused: a bad partition or account, a submit limit, a timed-out controller
             text = (str(e).strip().splitlines() or [""])[-1][:200]
             raise MbabenchError(f"Slurm refused {len(keys)} job(s) ({type(e).__name__}: {text})") from None
         inflight.update(zip(handles, jobs))
+        if options.cluster == "slurm":
+            for handle, (key, token) in zip(handles, jobs):
+                remember_job(plan.folder(key), handle.job_id, token, job_json(key))
 
     def record(key, status, error) -> None:
         if status == "done":
@@ -291,6 +346,13 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
     todo = []
     for key in plan.runs:
         (outcome.done if S.read_state(plan.folder(key)).status == "done" else todo).append(key)
+    followed = still_queued(plan, todo, job_json) if options.cluster == "slurm" else {}
+    if followed:  # an earlier driver's jobs: followed as this one's own, never submitted twice
+        inflight.update(followed)
+        attempts.update({key: 1 for key, _ in followed.values()})
+        todo = [k for k in todo if k not in attempts]
+        console.print(f"slurm: {len(followed)} job(s) an earlier sweep submitted are still queued or running: "
+                      "followed, not submitted again", highlight=False)
     if todo:
         submit(todo)
         console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {max(1, math.ceil(cpus_per_run))} CPU + "
@@ -305,9 +367,11 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
                 continue
             for job in finished:
                 key, token = inflight.pop(job)
+                forget_job(plan.folder(key))
                 record(key, *_job_outcome(job, plan.folder(key), token))
             for job in lost:
                 key, token = inflight.pop(job)
+                forget_job(plan.folder(key))
                 error = (f"slurm job {job.job_id} left the queue without a result (sacct: {job.state}; pre-empted "
                          "without a requeue, or lost from Slurm's accounting)")
                 record(key, *_dead_job_outcome(job, plan.folder(key), token, error))

@@ -1,6 +1,7 @@
 """The Slurm executor through submitit's local executor (a job controller per run on this machine, the
 same USR2 warning and requeue as on a cluster), running the fake trainer in real worker processes."""
 
+import contextlib
 import json
 import os
 import signal
@@ -330,25 +331,11 @@ def test_the_queue_is_asked_about_a_job_in_flight_too_long_and_one_it_lost_is_ov
 @pytest.mark.timeout(30)  # the bug was a hang
 def test_a_job_preempted_without_a_requeue_is_retried_and_then_failed_instead_of_waited_on(tmp_path, monkeypatch):
     """submitit counts PREEMPTED as unfinished: the driver used to wait on such a job for ever."""
-    import contextlib
-
     from mbabench.sweep import slurm_executor
 
-    submitted = []
-
-    class Executor:
-        def update_parameters(self, **kwargs):
-            pass
-
-        @contextlib.contextmanager
-        def batch(self):
-            yield
-
-        def submit(self, fn, *args):
-            submitted.append(_Job(f"{len(submitted) + 1}_0", "PREEMPTED"))
-            return submitted[-1]
-
-    monkeypatch.setattr(slurm_executor, "make_executor", lambda *a, **k: Executor())
+    executor = _FakeExecutor()
+    submitted = executor.submitted
+    monkeypatch.setattr(slurm_executor, "make_executor", lambda *a, **k: executor)
     real_watch = slurm_executor.QueueWatch
     monkeypatch.setattr(slurm_executor, "QueueWatch", lambda: real_watch(after_s=0, ask_every_s=0, squeue=set))
     plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
@@ -357,3 +344,63 @@ def test_a_job_preempted_without_a_requeue_is_retried_and_then_failed_instead_of
     (key,) = plan.runs
     assert outcome.failed == {key: "slurm job 2_0 left the queue without a result (sacct: PREEMPTED; pre-empted without "
                                    "a requeue, or lost from Slurm's accounting)"}
+
+
+class _FakeExecutor:
+    """submitit's executor as the driver uses it, submitting nothing: each job is PREEMPTED and never done."""
+
+    def __init__(self):
+        self.submitted = []
+
+    def update_parameters(self, **kwargs):
+        pass
+
+    @contextlib.contextmanager
+    def batch(self):
+        yield
+
+    def submit(self, fn, *args):
+        self.submitted.append(_Job(f"{len(self.submitted) + 1}_0", "PREEMPTED"))
+        return self.submitted[-1]
+
+
+class _FinishedJob(_Job):
+    def __init__(self, job_id):
+        super().__init__(job_id, "COMPLETED")
+        self.finished = True
+
+    def result(self):
+        return "done", ""
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("case", ["held", "held with other settings", "gone"])
+def test_a_driver_started_again_follows_the_jobs_slurm_still_holds(tmp_path, monkeypatch, case):
+    """The login node's sweep died; its jobs are still queued. Run again, it follows them instead of submitting
+    each run a second time (a second allocation, only to find the run taken), unless they run other settings."""
+    from mbabench.sweep import slurm_executor
+    from mbabench.sweep.local import job_for
+
+    executor = _FakeExecutor()
+    monkeypatch.setattr(slurm_executor, "make_executor", lambda *a, **k: executor)
+    monkeypatch.setattr(slurm_executor, "queued_job_ids", lambda: set() if case == "gone" else {"77_3"})
+    monkeypatch.setattr(slurm_executor, "job_handle", lambda out, job_id: _FinishedJob(job_id))
+    real_watch = slurm_executor.QueueWatch
+    monkeypatch.setattr(slurm_executor, "QueueWatch", lambda: real_watch(after_s=0, ask_every_s=0, squeue=set))
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    (key,) = plan.runs
+    overrides = {"epochs": 9} if case == "held with other settings" else None
+    earlier = job_for(key, plan, Path("unused"), "cpu", overrides, fake_trainer.TRAINER).to_json()
+    slurm_executor.remember_job(plan.folder(key), "77_3", "slurm:earlier", earlier)
+    if case == "held with other settings":
+        with pytest.raises(MbabenchError, match=r"^1 run\(s\) have a Slurm job of an earlier sweep with other settings .*"
+                                                r"\(`scancel 77`\)"):
+            _slurm(plan, cluster="slurm", retries=0)
+        assert executor.submitted == []
+        return
+    outcome = _slurm(plan, cluster="slurm", retries=0)
+    if case == "held":
+        assert executor.submitted == [] and outcome.ran == [key]  # followed to its end, nothing submitted
+        assert not (plan.folder(key) / slurm_executor.JOB_FILE).exists()
+    else:  # the queue no longer holds it: submitted anew, and the new job remembered until it ends
+        assert [j.job_id for j in executor.submitted] == ["1_0"] and list(outcome.failed) == [key]
