@@ -122,6 +122,13 @@ def check_slurm_options(options: SlurmOptions, gpus_per_run: float | None, devic
     if options.time_min * 60 < options.signal_delay_s + 60:  # the warning must leave the job time to train
         raise MbabenchError(f"--slurm-time must be at least {math.ceil(options.signal_delay_s / 60) + 1} minutes (Slurm warns each "
                             f"job {options.signal_delay_s} s before its end, to checkpoint), got {options.time_min}")
+    # submitit counts a warning as the time limit's (lowering the requeues left) only once the job has run
+    # min(80% of its time, its time - 10 min); an earlier one is taken for a pre-emption and requeued without end
+    longest = int(max(0.2 * options.time_min * 60, 600)) - 60
+    if options.signal_delay_s > longest:
+        raise MbabenchError(f"--slurm-warning {options.signal_delay_s} is too long for --slurm-time {options.time_min}: "
+                            f"submitit would take the time limit's warning for a pre-emption and requeue the job without "
+                            f"end; at most {longest} s here (or a longer --slurm-time)")
     if options.array_parallelism is not None and options.array_parallelism < 1:
         raise MbabenchError(f"--workers must be at least 1, got {options.array_parallelism}")
     if gpus_per_run is not None and gpus_per_run not in (0, 1):
@@ -187,7 +194,8 @@ def queued_job_ids() -> set[str] | None:
     import getpass
 
     try:
-        out = subprocess.run(["squeue", "--noheader", "--array", "--user", getpass.getuser(), "--format", "%i"],
+        # --all: jobs in hidden partitions, or ones the user's group cannot see, are listed too
+        out = subprocess.run(["squeue", "--noheader", "--all", "--array", "--user", getpass.getuser(), "--format", "%i"],
                              capture_output=True, text=True, timeout=60, check=False)
     except (OSError, subprocess.TimeoutExpired):
         return None
@@ -220,10 +228,11 @@ class QueueWatch:
         return [j for j in due if str(j.job_id) not in queued and not j.done()]
 
 
-def remember_job(folder: Path, job_id: str, token: str, job_json: str) -> None:
-    """What a later driver needs to follow the job: its id, the attempt's token, and the job it runs."""
+def remember_job(folder: Path, job_id: str, token: str, job: dict) -> None:
+    """What a later driver needs to follow the job: its id, the attempt's token, and what it runs
+    (`job`: the worker's job and the resources it asked for, as `run_slurm`'s `expected` gives them)."""
     Path(folder).mkdir(parents=True, exist_ok=True)
-    write_json(Path(folder) / JOB_FILE, {"job_id": str(job_id), "token": token, "job": job_json})
+    write_json(Path(folder) / JOB_FILE, {"job_id": str(job_id), "token": token, **job})
 
 
 def forget_job(folder: Path) -> None:
@@ -237,12 +246,12 @@ def job_handle(out: Path, job_id: str):
     return SlurmJob(folder=Path(out).expanduser().absolute() / LOG_FOLDER, job_id=job_id)
 
 
-def still_queued(plan: Plan, keys, job_json_of) -> dict:
+def still_queued(plan: Plan, keys, expected) -> dict:
     """{job: (run key, token)} of the runs among `keys` whose remembered job Slurm still holds; {} when squeue cannot
     answer (the runs are then submitted again: a duplicate finds its run owned and ends at once, as before).
 
-    A held job that runs another job than this sweep would (`job_json_of(key)`: other `--set` values, another
-    device) is refused: followed, it would train the old settings into this sweep's results."""
+    A held job that runs another job than this sweep would (`expected(key)`: other `--set` values, another device,
+    other CPUs, GPUs or GPU model) is refused: followed, it would train the old settings into this sweep's results."""
     remembered = {}
     for key in keys:
         path = plan.folder(key) / JOB_FILE
@@ -250,13 +259,14 @@ def still_queued(plan: Plan, keys, job_json_of) -> dict:
             record = read_json(path) if path.exists() else None
         except MbabenchError:  # cut short by a crash: treat it as no job
             record = None
-        if isinstance(record, dict) and all(isinstance(record.get(f), str) for f in ("job_id", "token", "job")):
+        if isinstance(record, dict) and all(isinstance(record.get(f), str) for f in ("job_id", "token")):
             remembered[key] = record
     queued = queued_job_ids() if remembered else None
     if not queued:
         return {}
     held = {key: r for key, r in remembered.items() if r["job_id"] in queued}
-    other = [(key, r["job_id"]) for key, r in held.items() if r["job"] != job_json_of(key)]
+    other = [(key, r["job_id"]) for key, r in held.items()
+             if {f: r.get(f) for f in expected(key)} != expected(key)]
     if other:
         ids = sorted({job_id.split("_")[0] for _, job_id in other})
         raise MbabenchError(f"{len(other)} run(s) have a Slurm job of an earlier sweep with other settings still queued or "
@@ -299,7 +309,8 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
     check_slurm_options(options, gpus_per_run, device)
     console = console or Console()
     gpus = int(gpus_per_run if gpus_per_run is not None else (0 if device == "cpu" else 1))
-    executor = make_executor(plan.out, options, max(1, math.ceil(cpus_per_run)), gpus)
+    cpus = max(1, math.ceil(cpus_per_run))
+    executor = make_executor(plan.out, options, cpus, gpus)
     grace = max(10.0, options.signal_delay_s - 10.0)
     outcome = SweepOutcome()
     attempts: dict = {}
@@ -307,6 +318,9 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
 
     def job_json(key) -> str:
         return job_for(key, plan, demos, device, overrides, trainer, logger).to_json()
+
+    def expected(key) -> dict:  # what a job of this sweep runs, for `still_queued` to compare a held job with
+        return {"job": job_json(key), "resources": {"cpus": cpus, "gpus": gpus, "gpu_type": options.gpu_type}}
 
     def submit(keys) -> None:
         for key in keys:
@@ -323,7 +337,7 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
         inflight.update(zip(handles, jobs))
         if options.cluster == "slurm":
             for handle, (key, token) in zip(handles, jobs):
-                remember_job(plan.folder(key), handle.job_id, token, job_json(key))
+                remember_job(plan.folder(key), handle.job_id, token, expected(key))
 
     def record(key, status, error) -> None:
         if status == "done":
@@ -343,23 +357,39 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             outcome.failed[key] = error
             say(console, f"[red]failed[/]  {key}: {escape(error)}")
 
+    dead: list = []  # (when to look again, key, token, error, job id): jobs gone while their trainer heart-beats
+
+    def ended(job, key, token, status, error) -> None:
+        """A job's end; one gone without a result whose trainer still heart-beats (a node cut off from Slurm, not
+        from the storage) is looked at again once a live trainer would have heart-beaten, as the Ray executor does."""
+        if status != "alive":
+            return record(key, status, error)
+        wait = S.STALE_AFTER_S + S.HEARTBEAT_S
+        dead.append((time.monotonic() + wait, key, token, error, job.job_id))
+        say(console, f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, looking again in {wait:.0f} s")
+
     todo = []
     for key in plan.runs:
         (outcome.done if S.read_state(plan.folder(key)).status == "done" else todo).append(key)
-    followed = still_queued(plan, todo, job_json) if options.cluster == "slurm" else {}
-    if followed:  # an earlier driver's jobs: followed as this one's own, never submitted twice
-        inflight.update(followed)
-        attempts.update({key: 1 for key, _ in followed.values()})
-        todo = [k for k in todo if k not in attempts]
-        console.print(f"slurm: {len(followed)} job(s) an earlier sweep submitted are still queued or running: "
-                      "followed, not submitted again", highlight=False)
-    if todo:
-        submit(todo)
-        console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {max(1, math.ceil(cpus_per_run))} CPU + "
-                      f"{gpus} GPU each; logs in {Path(plan.out) / LOG_FOLDER}", highlight=False)
     watch = QueueWatch() if options.cluster == "slurm" else None  # submitit's stand-ins have no queue to ask
-    try:
-        while inflight:
+    try:  # from the first submission on, a Ctrl-C cancels what was submitted
+        followed = still_queued(plan, todo, expected) if options.cluster == "slurm" else {}
+        if followed:  # an earlier driver's jobs: followed as this one's own, never submitted twice
+            inflight.update(followed)
+            attempts.update({key: 1 for key, _ in followed.values()})
+            todo = [k for k in todo if k not in attempts]
+            console.print(f"slurm: {len(followed)} job(s) an earlier sweep submitted are still queued or running: "
+                          "followed, not submitted again", highlight=False)
+        if todo:
+            submit(todo)
+            console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {cpus} CPU + "
+                          f"{gpus} GPU each; logs in {Path(plan.out) / LOG_FOLDER}", highlight=False)
+        while inflight or dead:
+            for entry in [d for d in dead if d[0] <= time.monotonic()]:
+                dead.remove(entry)
+                _, key, token, error, job_id = entry
+                status, error = _dead_job_outcome(job_id, plan.folder(key), token, error)
+                record(key, "running" if status == "alive" else status, error)  # still alive: another's now
             finished = [j for j in inflight if j.done()]
             lost = [] if finished or watch is None else watch.lost(list(inflight))
             if not finished and not lost:
@@ -368,13 +398,13 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             for job in finished:
                 key, token = inflight.pop(job)
                 forget_job(plan.folder(key))
-                record(key, *_job_outcome(job, plan.folder(key), token))
+                ended(job, key, token, *_job_outcome(job, plan.folder(key), token))
             for job in lost:
                 key, token = inflight.pop(job)
                 forget_job(plan.folder(key))
                 error = (f"slurm job {job.job_id} left the queue without a result (sacct: {job.state}; pre-empted "
                          "without a requeue, or lost from Slurm's accounting)")
-                record(key, *_dead_job_outcome(job, plan.folder(key), token, error))
+                ended(job, key, token, *_dead_job_outcome(job.job_id, plan.folder(key), token, error))
     except KeyboardInterrupt:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
         cancel(list(inflight), options.cluster)
         raise
@@ -404,13 +434,15 @@ def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:
         return job.result()
     except Exception as e:  # killed, out of memory, node lost: the job never reported
         error = f"slurm job {job.job_id} died: {type(e).__name__}: {(str(e).strip().splitlines() or [''])[-1][:160]}"
-        return _dead_job_outcome(job, folder, token, error)
+        return _dead_job_outcome(job.job_id, folder, token, error)
 
 
-def _dead_job_outcome(job, folder: Path, token: str, error: str) -> tuple[str, str]:
-    """A job that ended without reporting: its attempt's claim is released, unless its trainer still
-    heart-beats (a node cut off from Slurm but not from the storage), when the run is left to it."""
+def _dead_job_outcome(job_id: str, folder: Path, token: str, error: str) -> tuple[str, str]:
+    """A job that ended without reporting: done if its run finished all the same (result.json written, the job
+    lost after it); else its attempt's claim is released (failed), unless its trainer still heart-beats ("alive")."""
+    if S.read_state(folder).status == "done":
+        return "done", ""
     if S.release(folder, token, error) == "alive":
-        return "running", f"its Slurm job {job.job_id} is gone, but its trainer still heart-beats"
+        return "alive", f"its Slurm job {job_id} is gone, but its trainer still heart-beats"
     return "failed", error
 

@@ -132,6 +132,8 @@ def test_a_killed_sweep_and_its_jobs_resume_from_the_checkpoint_when_run_again(t
     (["--slurm-warning", "300", "--slurm-time", "5"], "--slurm-time must be at least 6 minutes (Slurm warns each job 300 s"),
     (["--slurm-warning", "150", "--slurm-time", "3"], "--slurm-time must be at least 4 minutes"),
     (["--slurm-warning", "5"], "--slurm-warning must be at least 10 s"),
+    (["--slurm-warning", "900", "--slurm-time", "60"], "--slurm-warning 900 is too long for --slurm-time 60: submitit "
+                                                         "would take the time limit's warning for a pre-emption"),
     (["--slurm-requeues", "-1"], "--slurm-requeues must be non-negative"),
     (["--slurm-gpu-type", "a100;rm"], "--slurm-gpu-type wants a GPU type"),
     (["--slurm-gpu-type", "a100", "--gpus-per-run", "0"], "--gpus-per-run 0 gives the runs no GPU"),
@@ -374,7 +376,7 @@ class _FinishedJob(_Job):
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("case", ["held", "held with other settings", "gone"])
+@pytest.mark.parametrize("case", ["held", "held with other settings", "held on a GPU", "gone"])
 def test_a_driver_started_again_follows_the_jobs_slurm_still_holds(tmp_path, monkeypatch, case):
     """The login node's sweep died; its jobs are still queued. Run again, it follows them instead of submitting
     each run a second time (a second allocation, only to find the run taken), unless they run other settings."""
@@ -391,8 +393,9 @@ def test_a_driver_started_again_follows_the_jobs_slurm_still_holds(tmp_path, mon
     (key,) = plan.runs
     overrides = {"epochs": 9} if case == "held with other settings" else None
     earlier = job_for(key, plan, Path("unused"), "cpu", overrides, fake_trainer.TRAINER).to_json()
-    slurm_executor.remember_job(plan.folder(key), "77_3", "slurm:earlier", earlier)
-    if case == "held with other settings":
+    resources = {"cpus": 1, "gpus": 1 if case == "held on a GPU" else 0, "gpu_type": None}  # this sweep's: --device cpu
+    slurm_executor.remember_job(plan.folder(key), "77_3", "slurm:earlier", {"job": earlier, "resources": resources})
+    if case in ("held with other settings", "held on a GPU"):
         with pytest.raises(MbabenchError, match=r"^1 run\(s\) have a Slurm job of an earlier sweep with other settings .*"
                                                 r"\(`scancel 77`\)"):
             _slurm(plan, cluster="slurm", retries=0)
@@ -404,3 +407,60 @@ def test_a_driver_started_again_follows_the_jobs_slurm_still_holds(tmp_path, mon
         assert not (plan.folder(key) / slurm_executor.JOB_FILE).exists()
     else:  # the queue no longer holds it: submitted anew, and the new job remembered until it ends
         assert [j.job_id for j in executor.submitted] == ["1_0"] and list(outcome.failed) == [key]
+
+
+class _DiedJob(_Job):
+    """A job that ended without a result (node lost, SIGKILL): submitit's result() raises."""
+
+    def __init__(self, job_id):
+        super().__init__(job_id, "FAILED")
+        self.finished = True
+
+    def result(self):
+        raise RuntimeError("Job 7 (task: 0) with path ... has not produced any output (state: NODE_FAIL)")
+
+
+@pytest.mark.timeout(30)
+def test_a_job_that_died_while_its_trainer_heart_beats_is_looked_at_again_then_retried(tmp_path, monkeypatch):
+    """Seen dead while the run's claim is fresh (the driver noticed within two minutes), the job was reported
+    busy and never retried. Now it is looked at again once the claim is stale, then retried."""
+    from mbabench.sweep import slurm_executor
+
+    monkeypatch.setattr(S, "STALE_AFTER_S", 0.4)
+    monkeypatch.setattr(S, "HEARTBEAT_S", 0.1)
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    (key,) = plan.runs
+    executor = _FakeExecutor()
+
+    def submit(fn, job_json, token, gpu):  # the first job claims the run from another node, then dies
+        if not executor.submitted:
+            S.mark_running(plan.folder(key), 4242, host="node17", token=token)
+            executor.submitted.append(_DiedJob("1_0"))
+        else:
+            executor.submitted.append(_FinishedJob("2_0"))
+        return executor.submitted[-1]
+
+    executor.submit = submit
+    monkeypatch.setattr(slurm_executor, "make_executor", lambda *a, **k: executor)
+    outcome = _slurm(plan, cluster="local", retries=1)
+    assert [j.job_id for j in executor.submitted] == ["1_0", "2_0"] and outcome.ran == [key] and not outcome.busy
+
+
+def test_a_job_lost_after_its_run_finished_counts_the_run_done(tmp_path, monkeypatch):
+    """result.json written, then the job died before submitit's own result: the run is done, not failed."""
+    from mbabench.results import RunResult
+    from mbabench.sweep import slurm_executor
+
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path / "r")
+    (key,) = plan.runs
+    executor = _FakeExecutor()
+
+    def submit(fn, job_json, token, gpu):
+        RunResult(key.task, key.policy, key.profile, 0, 0.5, 0.5, 0.5, 0, 1, 1, 1.0, "test", 1).write(plan.folder(key))
+        executor.submitted.append(_DiedJob("1_0"))
+        return executor.submitted[-1]
+
+    executor.submit = submit
+    monkeypatch.setattr(slurm_executor, "make_executor", lambda *a, **k: executor)
+    outcome = _slurm(plan, cluster="local", retries=0)
+    assert outcome.ran == [key] and not outcome.failed
