@@ -3,7 +3,8 @@
 The worker calls the trainer with `resume=True`, so a run interrupted at any point continues from
 its last checkpoint; a finished run returns at once. Exit codes, as the CLI's (`exit_status.exit_code_of`):
 0 done, 2 `MbabenchError` (one line on stderr, `error: ...`), 1 a run that failed (`RunFailed`, one line
-too) and anything else (a traceback on stderr), 75 a run another process trains (`RunBusy`). The
+too) and anything else (a traceback on stderr), 75 a run another process trains (`RunBusy`), 130 a run
+that checkpointed and stopped on request (SIGTERM, Slurm's warning: `preemption.StopRequested`). The
 executor records the outcome.
 
 The worker calls `mbabench.train.train_run`. Only the sweep's own tests set the job's `trainer`
@@ -23,7 +24,7 @@ from typing import Any, Callable
 
 from mbabench import preemption
 from mbabench.errors import MbabenchError
-from mbabench.exit_status import EXIT_DONE, EXIT_FAILED, exit_code_of
+from mbabench.exit_status import EXIT_DONE, EXIT_FAILED, EXIT_INTERRUPTED, exit_code_of
 
 @dataclasses.dataclass(frozen=True)
 class Job:
@@ -85,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
             raise MbabenchError("usage: python -m mbabench.sweep '<job as JSON>' (started by `mbabench sweep`)")
         job = Job.from_json(argv[0])
         folder = run_job(job)
+    except preemption.StopRequested as e:  # checkpointed on request: interrupted, not bad input
+        print(f"error: {e}", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
     except MbabenchError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
         return exit_code_of(e)  # as the CLI: busy, failed or bad input
