@@ -191,14 +191,15 @@ class _RaySweep:
             say(console, f"[red]failed[/]  {key}: {escape(error)}")
 
     def _look_at_dead(self) -> None:
-        """The watched runs whose wait is over: still heart-beating (left running) or released (failed)."""
+        """The watched runs whose wait is over: still heart-beating (left running), finished, or released (failed)."""
         for entry in [d for d in self.dead if d[0] <= time.monotonic()]:
             self.dead.remove(entry)
             _, key, token, error = entry
-            if S.release(self.plan.folder(key), token, error) == "alive":
+            status = S.dead_attempt_outcome(self.plan.folder(key), token, error)
+            if status == "alive":
                 self.record(key, "running", "its Ray task died, but its trainer is still heart-beating")
             else:
-                self.record(key, "failed", error)
+                self.record(key, status, "" if status == "done" else error)
 
     def _collect_one(self) -> None:
         """Wait for one task to end (at most until a watched run is due) and record how it ended."""
@@ -210,8 +211,10 @@ class _RaySweep:
         try:
             status, error = self.ray.get(ready[0])
         except Exception as e:  # the task itself died (node lost, worker OOM-killed)
-            status, error = "failed", f"ray task died: {type(e).__name__}"
-            if S.release(self.plan.folder(key), token, error) == "alive":
+            error = f"ray task died: {type(e).__name__}"
+            status = S.dead_attempt_outcome(self.plan.folder(key), token, error)  # done if its run finished first
+            error = "" if status == "done" else error
+            if status == "alive":
                 wait = S.STALE_AFTER_S + S.HEARTBEAT_S
                 self.dead.append((time.monotonic() + wait, key, token, error))
                 say(self.console, f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "

@@ -438,11 +438,7 @@ def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:
 
 
 def _dead_job_outcome(job_id: str, folder: Path, token: str, error: str) -> tuple[str, str]:
-    """A job that ended without reporting: done if its run finished all the same (result.json written, the job
-    lost after it); else its attempt's claim is released (failed), unless its trainer still heart-beats ("alive")."""
-    if S.read_state(folder).status == "done":
-        return "done", ""
-    if S.release(folder, token, error) == "alive":
-        return "alive", f"its Slurm job {job_id} is gone, but its trainer still heart-beats"
-    return "failed", error
+    """(status, error) of a job that ended without reporting (`state.dead_attempt_outcome`)."""
+    status = S.dead_attempt_outcome(folder, token, error)
+    return status, {"done": "", "alive": f"its Slurm job {job_id} is gone, but its trainer still heart-beats"}.get(status, error)
 

@@ -289,6 +289,16 @@ def release(folder: Path | str, token: str, error: str) -> str:
         return "released"
 
 
+def dead_attempt_outcome(folder: Path | str, token: str, error: str) -> str:
+    """What a driver records for attempt `token`, whose task or job died without reporting: "done" when its run
+    finished all the same (result.json written, the task lost after it), "alive" while its trainer still
+    heart-beats (a node cut off from the scheduler, not from the storage: look again later), else "failed"
+    (the attempt's claim released with `error`)."""
+    if read_state(folder).status == "done":
+        return "done"
+    return "alive" if release(folder, token, error) == "alive" else "failed"
+
+
 def attempt_error(returncode: int, log: Path | str) -> str | None:
     """What went wrong in an attempt, in one line (None when it succeeded)."""
     if returncode == 0:

@@ -152,3 +152,16 @@ def test_a_filesystem_without_file_locks_is_a_one_line_error(tmp_path, monkeypat
         with S.claim_lock(tmp_path):
             pass
     assert len(str(e.value).splitlines()) == 1
+
+
+def test_a_dead_attempt_is_done_alive_or_failed(tmp_path, monkeypatch):
+    """What a Ray or Slurm driver records for a task or job that died without reporting."""
+    folder = tmp_path / "run"
+    S.mark_running(folder, 4242, host="node17", token="t1")  # from another host, heart-beating now
+    assert S.dead_attempt_outcome(folder, "t1", "node lost") == "alive"
+    monkeypatch.setattr(S, "STALE_AFTER_S", 0.0)  # its heartbeat has stopped
+    assert S.dead_attempt_outcome(folder, "t1", "node lost") == "failed"
+    assert (S.read_state(folder).status, S.read_state(folder).error) == ("failed", "node lost")
+    S.mark_running(folder, 4242, host="node17", token="t2")
+    RunResult("metaworld/reach", "dp3", "smoke", 0, 0.5, 0.5, 0.5, 0, 1, 1, 1.0, "test", 1).write(folder)
+    assert S.dead_attempt_outcome(folder, "t2", "node lost") == "done"  # it finished before the task was lost
