@@ -227,3 +227,42 @@ def test_a_failed_runs_line_is_one_line_in_a_log_file(tmp_path):
     assert not outcome.ok
     (line,) = [ln for ln in buf.getvalue().splitlines() if ln.startswith("failed")]
     assert why in line and str(plan.folder(plan.runs[0]) / S.WORKER_LOG) in line
+
+
+def test_a_run_another_trainer_finished_with_other_settings_is_not_counted_as_this_sweeps(tmp_path, monkeypatch):
+    """The sweep compares settings when it starts; a run it then waited on was finished by a hand-started
+    `train` with another `--set`. Counting it done would report the other settings as this sweep's."""
+    from mbabench.io import write_json
+    from mbabench.profiles import profile_to_dict, task_profile
+    from mbabench.sweep import local
+    from mbabench.tasks import get_task
+
+    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path)
+    (key,) = plan.runs
+    folder = plan.folder(key)
+    folder.mkdir(parents=True)
+    release = tmp_path / "release"
+    code = ("import os, sys, time; from mbabench.run_lock import one_trainer\n"
+            "with one_trainer(sys.argv[1]):\n    print('held', flush=True)\n"
+            "    while not os.path.exists(sys.argv[2]): time.sleep(0.01)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(folder), str(release)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    spawn = local.LocalExecutor._spawn
+
+    def finish_elsewhere(self, *args):
+        run = spawn(self, *args)
+        if run is None:  # held: the other trainer finishes the run, with another learning rate
+            other = task_profile(get_task(key.task), key.profile, {"training.lr": "0.001"})
+            write_json(folder / "config.json", {"task": key.task, "policy": key.policy, "profile": profile_to_dict(other)})
+            fake_trainer.RunResult(key.task, key.policy, key.profile, 0, 0.5, 0.5, 0.5, 0, 1, 1, 1.0, "test", 1).write(folder)
+            release.touch()
+        return run
+
+    monkeypatch.setattr(local.LocalExecutor, "_spawn", finish_elsewhere)
+    try:
+        outcome = _run(plan)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert not outcome.done and not outcome.ran
+    assert outcome.failed[key].startswith("finished by another sweep or trainer with other settings (training.lr: ")
