@@ -358,7 +358,8 @@ def report_cmd(
     results: Optional[Path] = typer.Option(None, help="the sweep's --out folder (default runs)"),
     fmt: str = typer.Option("latex", "--format", help="latex, markdown, csv or html (one page with the tables, curves "
                                                       "and rollout videos), or several comma-separated (latex,markdown)"),
-    out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report)"),
+    out: Optional[Path] = typer.Option(None, help="folder for the tables and figures (default <results>/report); "
+                                       "with --from-summary, the Parquet files too"),
     profile: Optional[str] = typer.Option(None, help="the profile to report when the results hold several"),
     paper_only: bool = typer.Option(False, "--paper-only", help="render the paper's own tables from its per-task numbers"),
     no_paper: bool = typer.Option(False, "--no-paper", help="leave the paper's numbers and the deltas out"),

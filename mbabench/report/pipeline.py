@@ -265,14 +265,17 @@ def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, tas
         return paired
     parquets = {"paired": deltas, "paired_summary": rows}
     # A study's sets together are not its primary endpoint (its controls are in): a reader of `stats` must not take
-    # them for it.
-    pooled = (f"; over every task of the study, {' and '.join(task_sets)} together: its pre-registered endpoints, "
-              f"per task set, are the endpoints table" if task_sets and len(task_sets) > 1 and not src.paper_only else "")
+    # them for it. Said right after what ours are, before the paper's part of the note.
+    pooled_note = note
+    if task_sets and len(task_sets) > 1 and not src.paper_only:
+        pooled_note = (f"{src.ours_note}; ours pool every task of the study, its sets {' and '.join(task_sets)} "
+                       f"together: not its pre-registered primary endpoint, which is in the endpoints table"
+                       + (f"; {PAPER_NOTE}" if compare_paper else ""))
     # over tasks, per task, and (ours) the same over tasks on two other run metrics: does the finding depend on top-5?
-    frames = [(stats_table(rows.to_dict("records"), tie, note + pooled), rows), (paired_table(deltas, note, tie), deltas)]
+    frames = [(stats_table(rows.to_dict("records"), tie, pooled_note), rows), (paired_table(deltas, note, tie), deltas)]
     if not src.paper_only:
         sens = parquets["sensitivity"] = metric_sensitivity(summary, tie, pairs)
-        frames.append((sensitivity_table(sens.to_dict("records"), tie, note + pooled), sens))
+        frames.append((sensitivity_table(sens.to_dict("records"), tie, pooled_note), sens))
         if task_sets and len(ours_deltas):
             metric_deltas = {m: paired_deltas(summary, tie, m, pairs) for m in METRICS if m != PRIMARY_METRIC}
             frames += _endpoints(deltas, task_sets, tie, note, compare_paper, parquets, metric_deltas)

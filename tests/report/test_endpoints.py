@@ -82,7 +82,8 @@ def test_a_study_report_leads_with_its_primary_endpoint_not_its_sets_pooled(tmp_
     rep = report.build(out, tmp_path / "report", fmt="markdown",
                        task_sets={"headroom": primary, "controls": ["metaworld/drawer-open"]})
     stats = (tmp_path / "report" / "stats.md").read_text()
-    assert "over every task of the study, headroom and controls together" in stats
+    assert ("ours pool every task of the study, its sets headroom and controls together: not its pre-registered "
+            "primary endpoint") in stats
     endpoints = pd.read_parquet(tmp_path / "runs" / "endpoints.parquet").set_index(["scope", "source"])
     assert endpoints.loc[("headroom", "ours"), "delta_mean"] == pytest.approx(20 / 3)  # top-5 of 3 evals: 2/3 of each gain; the control's +40 not in it
     assert endpoints.loc[("headroom, final evaluation", "ours"), "n_tasks"] == 3
