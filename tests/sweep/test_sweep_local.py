@@ -179,11 +179,9 @@ def test_workers_import_the_drivers_package_not_a_copy_in_the_working_directory(
     assert outcome.ok and outcome.ran == list(plan.runs), (plan.folder(plan.runs[0]) / S.WORKER_LOG).read_text()
 
 
-def test_a_run_trained_by_hand_is_waited_for_not_retried_at_every_poll(tmp_path, monkeypatch):
-    """A `mbabench train` started by hand holds the run's lock but writes no sweep state: the sweep leaves
-    the run alone until the trainer lets go, then runs it, without asking to start it at every poll."""
-    from mbabench.sweep import local
-
+def _held_by_hand(tmp_path, linger_s: float = 0.0):
+    """A one-run plan whose run folder a process holds with the trainer's lock (a `train` started by hand),
+    until the file `release` appears (then `linger_s` more). -> (plan, key, folder, release, holder)."""
     plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path)
     (key,) = plan.runs
     folder = plan.folder(key)
@@ -191,27 +189,42 @@ def test_a_run_trained_by_hand_is_waited_for_not_retried_at_every_poll(tmp_path,
     release = tmp_path / "release"
     code = ("import os, sys, time; from mbabench.run_lock import one_trainer\n"
             "with one_trainer(sys.argv[1]):\n    print('held', flush=True)\n"
-            "    while not os.path.exists(sys.argv[2]): time.sleep(0.01)\n    time.sleep(0.5)")
+            f"    while not os.path.exists(sys.argv[2]): time.sleep(0.01)\n    time.sleep({linger_s})")
     holder = subprocess.Popen([sys.executable, "-c", code, str(folder), str(release)], stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
-    spawns = []
-    spawn = local.LocalExecutor._spawn
+    return plan, key, folder, release, holder
 
-    def counted(self, *args):
+
+def _sweep_beside(plan, holder, monkeypatch, when_refused) -> tuple:
+    """Run the plan while `holder` holds its run; `when_refused()` when the sweep is refused a start (the run
+    held). -> (outcome, starts asked for)."""
+    from mbabench.sweep import local
+
+    spawns, spawn = [], local.LocalExecutor._spawn
+
+    def watched(self, *args):
         spawns.append(1)
         run = spawn(self, *args)
         if run is None:
-            release.touch()  # the trainer ends half a second (about 10 polls) after the sweep was refused
+            when_refused()
         return run
 
-    monkeypatch.setattr(local.LocalExecutor, "_spawn", counted)
+    monkeypatch.setattr(local.LocalExecutor, "_spawn", watched)
     try:
-        outcome = _run(plan)
+        return _run(plan), len(spawns)
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_run_trained_by_hand_is_waited_for_not_retried_at_every_poll(tmp_path, monkeypatch):
+    """A `mbabench train` started by hand holds the run's lock but writes no sweep state: the sweep leaves
+    the run alone until the trainer lets go, then runs it, without asking to start it at every poll."""
+    plan, key, folder, release, holder = _held_by_hand(tmp_path, linger_s=0.5)
+    # the trainer ends half a second (about 10 polls) after the sweep was refused
+    outcome, spawns = _sweep_beside(plan, holder, monkeypatch, release.touch)
     assert outcome.ran == [key] and outcome.ok
-    assert len(spawns) == 2  # refused once while held, started once the holder was gone
+    assert spawns == 2  # refused once while held, started once the holder was gone
 
 
 def test_a_failed_runs_line_is_one_line_in_a_log_file(tmp_path):
@@ -234,35 +247,16 @@ def test_a_run_another_trainer_finished_with_other_settings_is_not_counted_as_th
     `train` with another `--set`. Counting it done would report the other settings as this sweep's."""
     from mbabench.io import write_json
     from mbabench.profiles import profile_to_dict, task_profile
-    from mbabench.sweep import local
     from mbabench.tasks import get_task
 
-    plan = make_plan(tasks="metaworld/reach", policies="dp3", seeds="0", out=tmp_path)
-    (key,) = plan.runs
-    folder = plan.folder(key)
-    folder.mkdir(parents=True)
-    release = tmp_path / "release"
-    code = ("import os, sys, time; from mbabench.run_lock import one_trainer\n"
-            "with one_trainer(sys.argv[1]):\n    print('held', flush=True)\n"
-            "    while not os.path.exists(sys.argv[2]): time.sleep(0.01)")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(folder), str(release)], stdout=subprocess.PIPE, text=True)
-    assert holder.stdout.readline().strip() == "held"
-    spawn = local.LocalExecutor._spawn
+    plan, key, folder, release, holder = _held_by_hand(tmp_path)
 
-    def finish_elsewhere(self, *args):
-        run = spawn(self, *args)
-        if run is None:  # held: the other trainer finishes the run, with another learning rate
-            other = task_profile(get_task(key.task), key.profile, {"training.lr": "0.001"})
-            write_json(folder / "config.json", {"task": key.task, "policy": key.policy, "profile": profile_to_dict(other)})
-            fake_trainer.RunResult(key.task, key.policy, key.profile, 0, 0.5, 0.5, 0.5, 0, 1, 1, 1.0, "test", 1).write(folder)
-            release.touch()
-        return run
+    def finish_elsewhere():  # held: the other trainer finishes the run, with another learning rate
+        other = task_profile(get_task(key.task), key.profile, {"training.lr": "0.001"})
+        write_json(folder / "config.json", {"task": key.task, "policy": key.policy, "profile": profile_to_dict(other)})
+        fake_trainer.RunResult(key.task, key.policy, key.profile, 0, 0.5, 0.5, 0.5, 0, 1, 1, 1.0, "test", 1).write(folder)
+        release.touch()
 
-    monkeypatch.setattr(local.LocalExecutor, "_spawn", finish_elsewhere)
-    try:
-        outcome = _run(plan)
-    finally:
-        holder.kill()
-        holder.wait()
+    outcome, _ = _sweep_beside(plan, holder, monkeypatch, finish_elsewhere)
     assert not outcome.done and not outcome.ran
     assert outcome.failed[key].startswith("finished by another sweep or trainer with other settings (training.lr: ")
