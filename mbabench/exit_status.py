@@ -95,7 +95,12 @@ class CtrlC:
 
 
 def exit_code_of(error: MbabenchError) -> int:
-    """The status of a library error: busy, failed, or (any other) bad input."""
+    """The status of a library error: busy, failed, stopped on request (checkpointed: interrupted), or (any other)
+    bad input."""
+    from mbabench.preemption import StopRequested
+
+    if isinstance(error, StopRequested):
+        return EXIT_INTERRUPTED
     if isinstance(error, RunBusy):
         return EXIT_BUSY
     return EXIT_FAILED if isinstance(error, RunFailed) else EXIT_BAD_INPUT

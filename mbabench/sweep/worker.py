@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 from mbabench import preemption
 from mbabench.errors import MbabenchError
-from mbabench.exit_status import EXIT_DONE, EXIT_FAILED, EXIT_INTERRUPTED, exit_code_of
+from mbabench.exit_status import EXIT_DONE, EXIT_FAILED, exit_code_of
 
 @dataclasses.dataclass(frozen=True)
 class Job:
@@ -86,12 +86,9 @@ def main(argv: list[str] | None = None) -> int:
             raise MbabenchError("usage: python -m mbabench.sweep '<job as JSON>' (started by `mbabench sweep`)")
         job = Job.from_json(argv[0])
         folder = run_job(job)
-    except preemption.StopRequested as e:  # checkpointed on request: interrupted, not bad input
-        print(f"error: {e}", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
     except MbabenchError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
-        return exit_code_of(e)  # as the CLI: busy, failed or bad input
+        return exit_code_of(e)  # as the CLI: busy, failed, stopped on request or bad input
     except Exception:
         traceback.print_exc()
         sys.stderr.flush()
