@@ -85,13 +85,7 @@ def check_settings(plan: Plan, overrides: dict | None) -> None:
     folders = {k: plan.folder(k) for k in plan.runs}
     started = [k for k, f in folders.items() if (f / C.RUN_CONFIG).exists()
                and ((f / C.RUN_RESULT).exists() or (f / C.RUN_CHECKPOINT).exists())]
-    if not started:
-        return
-    from mbabench.profiles import stored_profile_differences, task_profile
-
-    specs = {t.id: t for t in plan.tasks}
-    conflicts = [(k, d) for k in started
-                 if (d := stored_profile_differences(folders[k], task_profile(specs[k.task], k.profile, overrides)))]
+    conflicts = [(k, d) for k in started if (d := plan.settings_differences(k, overrides))]
     if conflicts:
         key, differences = conflicts[0]
         raise MbabenchError(f"{len(conflicts)} run(s) under {plan.out} were made with other settings than this sweep's "

@@ -24,7 +24,6 @@ from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
-from mbabench import constants as C
 from mbabench.exit_status import EXIT_BUSY
 from mbabench.results import RunKey
 from mbabench.run_lock import held
@@ -264,7 +263,8 @@ class LocalExecutor:
             st = S.read_state(self.plan.folder(key))
             if st.status == "done":
                 self._waiting.remove(key)
-                if differences := self._other_settings(key):  # finished by someone else, not as this sweep asks
+                # finished by someone else, perhaps not as this sweep asks: compared again (it was at the start)
+                if differences := self.plan.settings_differences(key, self.overrides):
                     self.outcome.failed[key] = (f"finished by another sweep or trainer with other settings "
                                                 f"({'; '.join(differences[:2])}): give another --out for these settings")
                     say(self.console, f"[red]failed[/]  {key}: {escape(self.outcome.failed[key])}")
@@ -290,18 +290,6 @@ class LocalExecutor:
             self._last_beat = now
             for key, run in self._running.items():
                 S.heartbeat(self.plan.folder(key), run.attempt)
-
-    def _other_settings(self, key: RunKey) -> list[str]:
-        """How the settings a run was finished with differ from this sweep's. The sweep compares them when it
-        starts (`sweep.check_settings`), but a run it waited on was finished later, by another sweep or a
-        hand-started `train` that may have had other `--set` values."""
-        folder = self.plan.folder(key)
-        if not (folder / C.RUN_CONFIG).exists():  # a trainer that writes none (the sweep tests' fake)
-            return []
-        from mbabench.profiles import stored_profile_differences, task_profile
-
-        spec = next(t for t in self.plan.tasks if t.id == key.task)
-        return stored_profile_differences(folder, task_profile(spec, key.profile, self.overrides))
 
     def _stop_all(self) -> None:
         """Interrupted (Ctrl-C, an exception): stop the workers; their runs resume next time."""

@@ -35,6 +35,16 @@ class Plan:
     def folder(self, key: RunKey) -> Path:
         return key.folder(self.out)
 
+    def settings_differences(self, key: RunKey, overrides: dict | None) -> list[str]:
+        """How the settings the run's folder was made with (its config.json) differ from these `overrides`' ([] before
+        the run first started): run folders are not named by `--set` values, so a sweep compares them."""
+        if not (self.folder(key) / C.RUN_CONFIG).exists():
+            return []
+        from mbabench.profiles import stored_profile_differences, task_profile
+
+        spec = next(t for t in self.tasks if t.id == key.task)
+        return stored_profile_differences(self.folder(key), task_profile(spec, key.profile, overrides))
+
     def pending(self) -> list[RunKey]:
         """Runs without a result.json (not done yet, whatever their recorded state)."""
         return [k for k in self.runs if not is_done(self.folder(k))]
