@@ -210,14 +210,15 @@ def paired_summary(deltas, tie: float = TIE_POINTS, same_tasks_as=None):
 SENSITIVITY_COLUMNS = ("metric", *PAIRED_SUMMARY_COLUMNS)
 
 
-def metric_sensitivity(summary, tie: float = TIE_POINTS, pairs=None):
-    """Ours over tasks, per pair, with Δ taken on each of METRICS: whether the finding depends on
-    DP3's top-5 (which, with few evaluations, can pick the untrained policy's epoch-0 score)."""
+def metric_sensitivity(deltas_by_metric: dict, tie: float = TIE_POINTS):
+    """Ours over tasks, per pair, with Δ taken on each of METRICS (`deltas_by_metric`: `paired_deltas` on each):
+    whether the finding depends on DP3's top-5 (which, with few evaluations, can pick the untrained policy's
+    epoch-0 score)."""
     import pandas as pd
 
     frames = []
-    for metric in METRICS:
-        rows = paired_summary(paired_deltas(summary, tie, metric, pairs), tie)
+    for metric, deltas in deltas_by_metric.items():
+        rows = paired_summary(deltas, tie)
         if len(rows):
             frames.append(rows.assign(metric=metric))
     if not frames:

@@ -255,11 +255,14 @@ def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, tas
         rows = paired_summary(deltas, tie)
         note, parquet_dir = "The paper's per-task numbers", src.out
     else:
-        ours_deltas = deltas = paired_deltas(summary, tie, pairs=pairs)  # `pairs` was checked with the summary
+        # Δ on each run metric (top-5 the primary; the others for the sensitivity table and a study's endpoints)
+        by_metric = {m: paired_deltas(summary, tie, m, pairs) for m in METRICS}  # `pairs` was checked with the summary
+        ours_deltas = deltas = by_metric[PRIMARY_METRIC]
         if compare_paper and len(ours_deltas):  # the paper's numbers for the pairs we ran
             deltas = pd.concat([ours_deltas, paper_deltas(tie, pairs_in(ours_deltas))], ignore_index=True)
         rows = paired_summary(deltas, tie, same_tasks_as=ours_deltas)
-        note, parquet_dir = src.ours_note + (f"; {PAPER_NOTE}" if compare_paper else ""), src.results
+        paper_part = f"; {PAPER_NOTE}" if compare_paper else ""
+        note, parquet_dir = src.ours_note + paper_part, src.results
     paired = _Paired(deltas, rows)
     if not len(rows):
         return paired
@@ -269,16 +272,15 @@ def _paired_statistics(src: _Inputs, compare_paper: bool, tie: float, pairs, tas
     pooled_note = note
     if task_sets and len(task_sets) > 1 and not src.paper_only:
         pooled_note = (f"{src.ours_note}; ours pool every task of the study, its sets {' and '.join(task_sets)} "
-                       f"together: not its pre-registered primary endpoint, which is in the endpoints table"
-                       + (f"; {PAPER_NOTE}" if compare_paper else ""))
+                       f"together: not its pre-registered primary endpoint, which is in the endpoints table{paper_part}")
     # over tasks, per task, and (ours) the same over tasks on two other run metrics: does the finding depend on top-5?
     frames = [(stats_table(rows.to_dict("records"), tie, pooled_note), rows), (paired_table(deltas, note, tie), deltas)]
     if not src.paper_only:
-        sens = parquets["sensitivity"] = metric_sensitivity(summary, tie, pairs)
+        sens = parquets["sensitivity"] = metric_sensitivity(by_metric, tie)
         frames.append((sensitivity_table(sens.to_dict("records"), tie, pooled_note), sens))
         if task_sets and len(ours_deltas):
-            metric_deltas = {m: paired_deltas(summary, tie, m, pairs) for m in METRICS if m != PRIMARY_METRIC}
-            frames += _endpoints(deltas, task_sets, tie, note, compare_paper, parquets, metric_deltas)
+            secondary = {m: d for m, d in by_metric.items() if m != PRIMARY_METRIC}
+            frames += _endpoints(deltas, task_sets, tie, note, compare_paper, parquets, secondary)
             paired.correlation, paired.endpoints = parquets.get("correlation"), parquets["endpoints"]
     for name, df in parquets.items():
         src.parquet(df, parquet_dir / f"{name}.parquet")
@@ -328,11 +330,9 @@ def _draw_figures(src: _Inputs, paired: _Paired, variance_rows, tie: float, task
     """The forest plot (and the study's Δ scatter), the variance bars, and ours' learning curves."""
     out, files = src.out, src.files
     if len(paired.rows):
-        if paired.endpoints is not None:  # a study's: its mean row is the primary endpoint, not every task pooled
-            files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie, task_sets,
-                                 paired.endpoints.to_dict("records"))
-        else:
-            files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie)
+        # a study's mean row is its primary endpoint (the endpoints rows), not every task pooled
+        endpoints = paired.endpoints.to_dict("records") if paired.endpoints is not None else None
+        files += forest_plot(paired.deltas, paired.rows.to_dict("records"), out / "forest", tie, task_sets, endpoints)
         if paired.correlation is not None:
             from mbabench.report.figures import delta_scatter
 
