@@ -266,7 +266,7 @@ def still_queued(plan: Plan, keys, expected) -> dict:
         return {}
     held = {key: r for key, r in remembered.items() if r["job_id"] in queued}
     other = [(key, r["job_id"]) for key, r in held.items()
-             if {f: r.get(f) for f in expected(key)} != expected(key)]
+             if (want := expected(key)) != {f: r.get(f) for f in want}]
     if other:
         ids = sorted({job_id.split("_")[0] for _, job_id in other})
         raise MbabenchError(f"{len(other)} run(s) have a Slurm job of an earlier sweep with other settings still queued or "

@@ -294,10 +294,9 @@ def _reused_path(raw: str, study_file: Path) -> Path:
     raise MbabenchError(f"study file {study_file}: reused summary not found: {raw}")
 
 
-def _seed_list(raw, key: str, where: str) -> list[int]:
-    """A grid's `seeds` or `demo_seeds`, within what `train` takes (else every run would fail at its start)."""
+def _seed_list(raw, key: str, where: str, top: int) -> list[int]:
+    """A grid's `seeds` or `demo_seeds`, within what `train` takes (`top`; else every run would fail at its start)."""
     seeds = raw if isinstance(raw, list) else [raw]
-    top = C.MAX_DEMO_SEED if key == "demo_seeds" else C.MAX_SEED
     if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= top for s in seeds):
         raise MbabenchError(f"{where}: '{key}' must be a list of integers from 0 to {top}")
     return seeds
@@ -353,8 +352,8 @@ def load_study(name: str) -> Study:
         if bad or not {"tasks", "policies", "seeds"} <= set(g):
             raise MbabenchError(f"{where}: keys must be tasks, policies, seeds (and optionally demo_seeds, overrides, label); "
                                 f"got {', '.join(sorted(map(str, g)))}")
-        seeds = _seed_list(g["seeds"], "seeds", where)
-        demo_seeds = _seed_list(g.get("demo_seeds", [0]), "demo_seeds", where)
+        seeds = _seed_list(g["seeds"], "seeds", where, C.MAX_SEED)
+        demo_seeds = _seed_list(g.get("demo_seeds", [0]), "demo_seeds", where, C.MAX_DEMO_SEED)
         try:  # unknown policies, tasks and overrides the profile cannot take fail here, before anything runs
             grid = Grid(tasks=tuple(_str_list(g["tasks"], "tasks", where)),
                         policies=tuple(parse_policies(",".join(_str_list(g["policies"], "policies", where)))),
