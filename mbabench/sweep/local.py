@@ -52,6 +52,36 @@ def say(console: Console, line: str) -> None:
     console.print(line, highlight=False, soft_wrap=True)
 
 
+class Lingering:
+    """The runs of a Ray or Slurm driver whose task or job died while their trainer still heart-beats (a node cut
+    off from the scheduler, not from the storage): retrying at once would start a second trainer in the run's
+    folder, so each is looked at again once a live trainer would have heart-beaten."""
+
+    def __init__(self, console: Console):
+        self.console, self._entries = console, []  # (when to look again, key, token, error, message if still alive)
+
+    def __bool__(self) -> bool:
+        return bool(self._entries)
+
+    def add(self, key: RunKey, token: str, error: str, still_alive: str) -> None:
+        wait = S.STALE_AFTER_S + S.HEARTBEAT_S
+        self._entries.append((time.monotonic() + wait, key, token, error, still_alive))
+        say(self.console, f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, looking again in {wait:.0f} s")
+
+    def due_in(self) -> float | None:
+        """Seconds until the next look (None: nothing to look at)."""
+        return max(0.0, min(e[0] for e in self._entries) - time.monotonic()) if self._entries else None
+
+    def recheck(self, plan: Plan, record) -> None:
+        """`record(key, status, error)` each run whose wait is over: finished, failed (its claim released), or still
+        heart-beating, then left to that trainer as another's ("running")."""
+        for entry in [e for e in self._entries if e[0] <= time.monotonic()]:
+            self._entries.remove(entry)
+            _, key, token, error, still_alive = entry
+            status = S.dead_attempt_outcome(plan.folder(key), token, error)
+            record(key, *{"alive": ("running", still_alive), "done": ("done", "")}.get(status, (status, error)))
+
+
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     """Ask Linux to SIGTERM this worker when the sweep process dies (even by kill -9)."""
     try:

@@ -22,7 +22,7 @@ from mbabench.exit_status import EXIT_BUSY
 from mbabench.results import RunKey
 from mbabench.run_lock import held
 from mbabench.sweep import state as S
-from mbabench.sweep.local import SweepOutcome, job_for, say, start_worker, worker_env
+from mbabench.sweep.local import Lingering, SweepOutcome, job_for, say, start_worker, worker_env
 from mbabench.sweep.plan import Plan
 from mbabench.sweep.worker import Job
 
@@ -146,7 +146,7 @@ class _RaySweep:
         self.outcome = SweepOutcome()
         self.attempts: dict = {}
         self.inflight: dict = {}  # Ray object ref -> (key, the attempt's token)
-        self.dead: list = []  # (when to look again, key, token, error)
+        self.lingering = Lingering(console)
 
     def run(self) -> SweepOutcome:
         """Submit the runs not done yet; collect each task's end until nothing is in flight or watched."""
@@ -156,12 +156,12 @@ class _RaySweep:
             else:
                 self.submit(key)
         try:
-            while self.inflight or self.dead:
-                self._look_at_dead()
+            while self.inflight or self.lingering:
+                self.lingering.recheck(self.plan, self.record)
                 if self.inflight:
                     self._collect_one()
-                elif self.dead:
-                    time.sleep(max(0.0, min(d[0] for d in self.dead) - time.monotonic()))
+                elif self.lingering:
+                    time.sleep(self.lingering.due_in())
         except BaseException:
             for ref in self.inflight:
                 self.ray.cancel(ref, force=False)
@@ -190,20 +190,9 @@ class _RaySweep:
             outcome.failed[key] = error
             say(console, f"[red]failed[/]  {key}: {escape(error)}")
 
-    def _look_at_dead(self) -> None:
-        """The watched runs whose wait is over: still heart-beating (left running), finished, or released (failed)."""
-        for entry in [d for d in self.dead if d[0] <= time.monotonic()]:
-            self.dead.remove(entry)
-            _, key, token, error = entry
-            status = S.dead_attempt_outcome(self.plan.folder(key), token, error)
-            if status == "alive":
-                self.record(key, "running", "its Ray task died, but its trainer is still heart-beating")
-            else:
-                self.record(key, status, "" if status == "done" else error)
-
     def _collect_one(self) -> None:
         """Wait for one task to end (at most until a watched run is due) and record how it ended."""
-        timeout = max(0.0, min(d[0] for d in self.dead) - time.monotonic()) if self.dead else None
+        timeout = self.lingering.due_in()
         ready, _ = self.ray.wait(list(self.inflight), num_returns=1, timeout=timeout)
         if not ready:
             return
@@ -215,9 +204,6 @@ class _RaySweep:
             status = S.dead_attempt_outcome(self.plan.folder(key), token, error)  # done if its run finished first
             error = "" if status == "done" else error
             if status == "alive":
-                wait = S.STALE_AFTER_S + S.HEARTBEAT_S
-                self.dead.append((time.monotonic() + wait, key, token, error))
-                say(self.console, f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, "
-                  f"looking again in {wait:.0f} s")
+                self.lingering.add(key, token, error, "its Ray task died, but its trainer is still heart-beating")
                 return
         self.record(key, status, error)

@@ -40,7 +40,7 @@ from mbabench.errors import MbabenchError
 from mbabench.io import read_json, write_json
 from mbabench.preemption import STOP_SIGNAL
 from mbabench.sweep import state as S
-from mbabench.sweep.local import SweepOutcome, job_for, say
+from mbabench.sweep.local import Lingering, SweepOutcome, job_for, say
 from mbabench.sweep.plan import Plan
 from mbabench.sweep.ray_executor import run_attempt
 
@@ -357,17 +357,13 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             outcome.failed[key] = error
             say(console, f"[red]failed[/]  {key}: {escape(error)}")
 
-    dead: list = []  # (when to look again, key, token, error, job id): jobs gone while their trainer heart-beats
+    lingering = Lingering(console)  # jobs gone while their trainer heart-beats
 
     def ended(job, key, token, status, error) -> None:
-        """A job's end; one gone without a result whose trainer still heart-beats (a node cut off from Slurm, not
-        from the storage) is looked at again once a live trainer would have heart-beaten, as the Ray executor does."""
+        """A job's end; one gone without a result whose trainer still heart-beats is looked at again later."""
         if status != "alive":
             return record(key, status, error)
-        wait = S.STALE_AFTER_S + S.HEARTBEAT_S
-        dead.append((time.monotonic() + wait, key, token, error, job.job_id))
-        say(console, f"[yellow]wait[/]    {key}: {escape(error)}; its trainer still heart-beats, looking again in {wait:.0f} s")
-
+        lingering.add(key, token, error, f"its Slurm job {job.job_id} is gone, but its trainer still heart-beats")
     todo = []
     for key in plan.runs:
         (outcome.done if S.read_state(plan.folder(key)).status == "done" else todo).append(key)
@@ -384,12 +380,8 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
             submit(todo)
             console.print(f"slurm ({options.cluster}): {len(todo)} job(s) submitted, {cpus} CPU + "
                           f"{gpus} GPU each; logs in {Path(plan.out) / LOG_FOLDER}", highlight=False)
-        while inflight or dead:
-            for entry in [d for d in dead if d[0] <= time.monotonic()]:
-                dead.remove(entry)
-                _, key, token, error, job_id = entry
-                status, error = _dead_job_outcome(job_id, plan.folder(key), token, error)
-                record(key, "running" if status == "alive" else status, error)  # still alive: another's now
+        while inflight or lingering:
+            lingering.recheck(plan, record)
             finished = [j for j in inflight if j.done()]
             lost = [] if finished or watch is None else watch.lost(list(inflight))
             if not finished and not lost:
@@ -404,7 +396,7 @@ def run_slurm(plan: Plan, *, demos: Path, retries: int = 1, device: str = "auto"
                 forget_job(plan.folder(key))
                 error = (f"slurm job {job.job_id} left the queue without a result (sacct: {job.state}; pre-empted "
                          "without a requeue, or lost from Slurm's accounting)")
-                ended(job, key, token, *_dead_job_outcome(job.job_id, plan.folder(key), token, error))
+                ended(job, key, token, *_dead_job_outcome(plan.folder(key), token, error))
     except KeyboardInterrupt:  # Ctrl-C on the login node: the jobs stop too; their runs resume next time
         cancel(list(inflight), options.cluster)
         raise
@@ -434,11 +426,12 @@ def _job_outcome(job, folder: Path, token: str) -> tuple[str, str]:
         return job.result()
     except Exception as e:  # killed, out of memory, node lost: the job never reported
         error = f"slurm job {job.job_id} died: {type(e).__name__}: {(str(e).strip().splitlines() or [''])[-1][:160]}"
-        return _dead_job_outcome(job.job_id, folder, token, error)
+        return _dead_job_outcome(folder, token, error)
 
 
-def _dead_job_outcome(job_id: str, folder: Path, token: str, error: str) -> tuple[str, str]:
-    """(status, error) of a job that ended without reporting (`state.dead_attempt_outcome`)."""
+def _dead_job_outcome(folder: Path, token: str, error: str) -> tuple[str, str]:
+    """(status, error) of a job that ended without reporting (`state.dead_attempt_outcome`); "alive" keeps the
+    job's error, which the claim is released with once the trainer is found gone too."""
     status = S.dead_attempt_outcome(folder, token, error)
-    return status, {"done": "", "alive": f"its Slurm job {job_id} is gone, but its trainer still heart-beats"}.get(status, error)
+    return status, "" if status == "done" else error
 
